@@ -1,0 +1,43 @@
+# eegexp configuration root. Every stage is a Hydra app composing this tree:
+#   python -m eegexp.<stage> key=value ...
+# Lengths are mm, rotations on disk are rotation vectors (rad), transforms map b -> a (T_a_b).
+defaults:
+  - eegexp_schema          # structured schema (eegexp/config.py): types and ranges
+  - _self_
+  - rig: sim
+  - capture: default
+  - calibration: default
+  - labels: default
+  - model: densenet121
+  - modality: rgbd
+  - target: 3d
+  - train: paper
+  - experiment: tiny       # tiny (laptop/CI) or paper (the paper's full study, GPU)
+  - override hydra/job_logging: eegexp
+
+experiment_name: default
+seed: 0
+session: train             # capture session a stage works on: calib, train or test
+out_dir: ???               # the stage's output folder; Snakemake passes it
+
+paths:
+  results: results
+  root: ${paths.results}/${experiment_name}
+
+cap:
+  name: sim_8ch
+  montage: fsaverage_1020  # MNE standard montage that places the electrodes
+  electrodes: [Fz, F3, F4, Cz, C3, C4, Pz, Oz]
+  electrode_radius_mm: 6.0
+  electrode_height_mm: 3.0
+  cap_margin_mm: 15.0
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: ${out_dir}
+  output_subdir: .hydra    # the composed config lands beside the stage's artifacts
+  sweep:
+    dir: ${out_dir}
+    subdir: ${hydra.job.num}

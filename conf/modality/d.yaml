@@ -1,0 +1,2 @@
+name: d
+channels: 1

@@ -1,0 +1,2 @@
+name: rgb
+channels: 3

@@ -1,0 +1,2 @@
+name: rgbd
+channels: 4

@@ -1,0 +1,3 @@
+name: seresnext50_32x4d
+short: SR
+pretrained_file: null

@@ -1,0 +1,49 @@
+# The built-in simulated rig: UR3-like robot + Kinect V2-like camera + fsaverage head phantom.
+backend: sim
+camera:
+  preset: kinect_v2
+  filter_occlusions: true
+limits:                    # safety envelope: a plan leaving it is refused before any move
+  workspace:
+    center: [250.0, 0.0, 150.0]   # flange positions, robot base R, mm
+    size: [520.0, 520.0, 320.0]
+  orientation:
+    nominal_rotvec: [0.0, 0.0, 0.0]   # flange z up
+    limits_deg: [30.0, 30.0, 40.0]    # about the flange's x, y, z (intrinsic XYZ)
+  max_step_mm: null
+sim:
+  frame_period_s: 1.0      # stop-and-go: move, settle, grab
+  robot:
+    repeatability_mm: 0.03   # UR3: +-0.1 mm
+    repeatability_deg: 0.005
+    settle_error_mm: 0.01
+    scale_error: [0.004, -0.003, 0.002]   # unmodelled kinematic error, per base axis
+    tilt_error_deg_per_m: 0.6             # grows with distance from the workspace centre
+  camera:
+    depth_noise_base_mm: 0.5
+    depth_noise_mm_at_1m: 1.0  # axial noise grows with z^2
+    depth_bias_mm: 1.0
+    grazing_cos: 0.2
+    dropout_fraction: 0.002
+    edge_threshold_mm: 25.0
+    flying_pixel_fraction: 0.3
+    min_range_mm: 500.0
+    max_range_mm: 4500.0
+    ambient: 0.35
+    diffuse: 0.65
+    color_noise: 2.0
+    color_blur_px: 0.7
+    extrinsic_error_mm: 0.5    # true T_K_C differs from the factory calibration
+    extrinsic_error_deg: 0.1
+  scene:
+    camera_eye_R: [-392.8, 0.0, 1086.0]   # 1.0 m from the head, 40 deg above horizontal, facing the face
+    camera_target_R: [250.0, 0.0, 320.0]
+    camera_up_R: [0.0, 0.0, 1.0]
+    wall_distance_mm: 2200.0
+    T_EF_H: [0.0, 0.0, 170.0, 0.0, 0.0, 1.5707963]        # head on the flange, face towards -x_R
+    T_EF_CB: [61.2965, 120.0, 201.4076, -1.8169534, 1.8169534, -0.6610584]  # board faces the camera at the nominal pose
+    head_subdivisions: 2
+    skin_color: [226, 192, 166]
+    cap_color: [46, 56, 112]
+    electrode_color: [222, 222, 214]
+    wall_color: [150, 148, 140]

@@ -1,0 +1,2 @@
+name: 2d
+dims: 2

@@ -1,0 +1,2 @@
+name: 3d
+dims: 3

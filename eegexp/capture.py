@@ -1,0 +1,309 @@
+"""Capture stage (paper 2.1): move the flange through planned poses and record RGB-D frames.
+
+``python -m eegexp.capture session=train out_dir=results/tiny/capture/train``
+
+Writes, in ``out_dir``: ``frames/{i:06d}_color.png`` (8-bit RGB), ``frames/{i:06d}_depth.png``
+(uint16 mm), ``frames.csv`` (frame, timestamps, the reported ``T_R_EF`` as x, y, z (mm),
+rx, ry, rz (rad)), ``camera.json``, ``rig.json`` and, on the simulator, ``truth/``.
+
+Progress goes to ``journal.jsonl`` one line per frame (fsync'd after the frame's images are
+on disk), so an interrupted capture resumes where it stopped: no frame lost, duplicated or
+out of order. A rerun of a finished capture with the same plan re-captures nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import platform
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from . import __version__
+from . import geometry as geo
+from .app import run_stage
+from .errors import ArtifactError, ConfigError, PlanError
+from .io import read_csv, write_csv, write_json, write_png
+from .rig import Rig, make_rig
+
+log = logging.getLogger("eegexp.capture")
+
+FRAME_COLUMNS = ["frame", "t_color", "t_depth", "t_pose", "x", "y", "z", "rx", "ry", "rz"]
+POSE_COLUMNS = ["x", "y", "z", "rx", "ry", "rz"]
+JOURNAL = "journal.jsonl"
+
+
+def frame_paths(out_dir: Path, i: int) -> tuple[Path, Path]:
+    """Color and depth PNG paths of frame ``i``."""
+    return out_dir / "frames" / f"{i:06d}_color.png", out_dir / "frames" / f"{i:06d}_depth.png"
+
+
+# --- planning ---------------------------------------------------------------------------
+
+def plan_session(cfg: DictConfig, session: str) -> np.ndarray:
+    """Planned flange poses ``T_R_EF`` (F, 4, 4) for a session: from ``capture.plan_file`` or sampled."""
+    sess = cfg.capture.sessions[session]
+    if cfg.capture.plan_file:
+        path = Path(cfg.capture.plan_file)
+        df = read_csv(path, POSE_COLUMNS)
+        poses = df[POSE_COLUMNS].to_numpy(dtype=float)
+        if not np.all(np.isfinite(poses)):
+            bad = int(np.flatnonzero(~np.isfinite(poses).all(1))[0])
+            raise PlanError(f"{path}: pose {bad} has non-finite values")
+        if len(poses) != sess.n_frames:
+            raise ConfigError(
+                f"capture.sessions.{session}.n_frames: {sess.n_frames} but {path} holds {len(poses)} poses"
+            )
+        return geo.pose_to_T(poses)
+    rng = np.random.default_rng([int(cfg.seed), int.from_bytes(session.encode(), "little"), 7])
+    R_nominal = geo.rotvec_to_matrix(np.asarray(cfg.rig.limits.orientation.nominal_rotvec, dtype=float))
+    ws = cfg.capture.workspace
+    return geo.sample_poses(rng, int(sess.n_frames), ws.center, ws.size, R_nominal, sess.orientation_limits_deg)
+
+
+def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan") -> None:
+    """Refuse a plan with any pose outside the safety envelope, before the first move.
+
+    ``limits`` is ``rig.limits``: the workspace box of flange positions (R, mm), the
+    orientation limits about the nominal orientation (intrinsic XYZ, degrees) and an
+    optional maximum step between consecutive poses (mm).
+    """
+    T_R_EF = np.asarray(T_R_EF, dtype=float)
+    if T_R_EF.ndim != 3 or T_R_EF.shape[1:] != (4, 4) or len(T_R_EF) == 0:
+        raise PlanError(f"{label}: expected (F, 4, 4) poses, got shape {T_R_EF.shape}")
+    bad = np.flatnonzero(~np.isfinite(T_R_EF).reshape(len(T_R_EF), -1).all(1))
+    if bad.size:
+        raise PlanError(f"{label}: pose {int(bad[0])} has non-finite values")
+    c = np.asarray(limits.workspace.center, dtype=float)
+    half = np.asarray(limits.workspace.size, dtype=float) / 2.0
+    p = T_R_EF[:, :3, 3]
+    out = np.abs(p - c) > half + 1e-6
+    if out.any():
+        i, ax = map(int, np.argwhere(out)[0])
+        raise PlanError(
+            f"{label}: pose {i} at {np.round(p[i], 1).tolist()} mm leaves rig.limits.workspace along "
+            f"{'xyz'[ax]} (allowed {c[ax]:g} +- {half[ax]:g} mm)"
+        )
+    R_nom = geo.rotvec_to_matrix(np.asarray(limits.orientation.nominal_rotvec, dtype=float))
+    dev = geo.orientation_deviation_deg(R_nom, T_R_EF[:, :3, :3])
+    lim = np.asarray(limits.orientation.limits_deg, dtype=float)
+    out = np.abs(dev) > lim + 1e-6
+    if out.any():
+        i, ax = map(int, np.argwhere(out)[0])
+        raise PlanError(
+            f"{label}: pose {i} rotates {dev[i, ax]:.1f} deg about the flange {'xyz'[ax]} axis, beyond "
+            f"rig.limits.orientation.limits_deg[{ax}] = {lim[ax]:g}"
+        )
+    if limits.max_step_mm is not None and len(p) > 1:
+        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        i = int(np.argmax(steps))
+        if steps[i] > limits.max_step_mm:
+            raise PlanError(
+                f"{label}: step from pose {i} to {i + 1} is {steps[i]:.1f} mm, above rig.limits.max_step_mm = "
+                f"{limits.max_step_mm:g}"
+            )
+
+
+# --- journal ----------------------------------------------------------------------------
+
+def plan_fingerprint(cfg: DictConfig, session: str, T_R_EF: np.ndarray) -> str:
+    """Hash of everything that decides what a session's frames look like."""
+    parts = {
+        "session": session,
+        "seed": cfg.seed,
+        "rig": OmegaConf.to_container(cfg.rig, resolve=True),
+        "cap": OmegaConf.to_container(cfg.cap, resolve=True),
+        "checkerboard": OmegaConf.to_container(cfg.calibration.checkerboard, resolve=True),
+        "session_cfg": OmegaConf.to_container(cfg.capture.sessions[session], resolve=True),
+    }
+    h = hashlib.sha256(json.dumps(parts, sort_keys=True).encode())
+    h.update(np.ascontiguousarray(np.round(T_R_EF, 9)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def read_journal(out_dir: Path, fingerprint: str) -> list[dict]:
+    """The frames already captured, in order; a torn last line or a frame whose images are gone ends it."""
+    path = out_dir / JOURNAL
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    try:
+        head = json.loads(lines[0]) if lines else {}
+    except json.JSONDecodeError:
+        head = {}
+    if head.get("plan") != fingerprint:
+        raise ArtifactError(
+            f"{path}: an earlier capture with a different plan or rig config is here "
+            f"(journal {head.get('plan')!r}, now {fingerprint!r}); use another experiment_name or "
+            f"move {out_dir} away. Nothing was overwritten."
+        )
+    rows: list[dict] = []
+    for line in lines[1:]:
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            break  # torn write: the process died mid-line
+        if row.get("frame") != len(rows) or not all(p.exists() for p in frame_paths(out_dir, len(rows))):
+            break
+        rows.append(row)
+    return rows
+
+
+def _start_journal(out_dir: Path, fingerprint: str, rows: list[dict]) -> "os.PathLike":
+    from .io import atomic_write_text
+
+    text = json.dumps({"plan": fingerprint}) + "\n" + "".join(json.dumps(r) + "\n" for r in rows)
+    return atomic_write_text(out_dir / JOURNAL, text)
+
+
+# --- capture ----------------------------------------------------------------------------
+
+def _truth_record(truth: dict | None) -> dict | None:
+    if truth is None:
+        return None
+    rec = {"T_R_EF": geo.T_to_pose(truth["T_R_EF"]).tolist(), "T_K_O": geo.T_to_pose(truth["T_K_O"]).tolist()}
+    if "points_K" in truth:
+        rec["electrodes"] = [
+            [*map(float, p), float(uv[0]), float(uv[1]), bool(v)]
+            for p, uv, v in zip(truth["points_K"], truth["pixels"], truth["visible"])
+        ]
+    return rec
+
+
+def capture_frames(
+    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, png_compression: int = 1,
+    progress: bool = True,
+) -> list[dict]:
+    """Drive the rig through the plan, resuming after the frames already in the journal."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = read_journal(out_dir, fingerprint)
+    n = len(T_R_EF_plan)
+    if rows:
+        log.info("resuming %s at frame %d of %d", out_dir, len(rows), n)
+    _start_journal(out_dir, fingerprint, rows)
+    if len(rows) >= n:
+        return rows[:n]
+    with open(out_dir / JOURNAL, "a") as journal, tqdm(
+        total=n, initial=len(rows), desc=f"capture {out_dir.name}", unit="frame", disable=not progress
+    ) as bar:
+        for i in range(len(rows), n):
+            rig.prepare(i)
+            rig.robot.move_to(T_R_EF_plan[i])
+            T_R_EF, t_pose = rig.robot.get_pose()
+            frame = rig.camera.grab()
+            color_path, depth_path = frame_paths(out_dir, i)
+            write_png(color_path, frame.color, png_compression)
+            write_png(depth_path, frame.depth, png_compression)
+            row = {
+                "frame": i, "t_color": frame.t_color, "t_depth": frame.t_depth, "t_pose": float(t_pose),
+                "pose": geo.T_to_pose(T_R_EF).tolist(), "truth": _truth_record(rig.truth()),
+            }
+            journal.write(json.dumps(row) + "\n")
+            journal.flush()
+            os.fsync(journal.fileno())
+            rows.append(row)
+            bar.update(1)
+    return rows
+
+
+def _versions() -> dict:
+    import cv2
+    import open3d
+
+    v = {"eegexp": __version__, "python": platform.python_version(), "numpy": np.__version__,
+         "opencv": cv2.__version__, "open3d": open3d.__version__}
+    try:
+        import mne
+
+        v["mne"] = mne.__version__
+    except ImportError:
+        pass
+    return v
+
+
+def write_session(out_dir: Path, rows: list[dict], rig: Rig, cfg: DictConfig, session: str, fingerprint: str) -> None:
+    """Write frames.csv, camera.json, rig.json and truth/ from the journal (frames.csv last)."""
+    poses = np.array([r["pose"] for r in rows], dtype=float).reshape(-1, 6)
+    frames = pd.DataFrame({
+        "frame": [r["frame"] for r in rows],
+        "t_color": [r["t_color"] for r in rows],
+        "t_depth": [r["t_depth"] for r in rows],
+        "t_pose": [r["t_pose"] for r in rows],
+    })
+    for k, c in enumerate(POSE_COLUMNS):
+        frames[c] = poses[:, k]
+    static = rig.truth_static()
+    if static is not None:
+        truth_dir = out_dir / "truth"
+        write_json(truth_dir / "static.json", static)
+        tp = np.array([r["truth"]["T_R_EF"] for r in rows]).reshape(-1, 6)
+        to = np.array([r["truth"]["T_K_O"] for r in rows]).reshape(-1, 6)
+        df = pd.DataFrame({"frame": frames["frame"]})
+        for k, c in enumerate(POSE_COLUMNS):
+            df[c] = tp[:, k]
+        for k, c in enumerate(POSE_COLUMNS):
+            df[f"K_{c}"] = to[:, k]  # T_K_H (head) or T_K_CB (checkerboard)
+        write_csv(truth_dir / "poses.csv", df)
+        if "electrode_names" in static:
+            names = static["electrode_names"]
+            recs = [
+                {"frame": r["frame"], "electrode": names[j], "x": e[0], "y": e[1], "z": e[2],
+                 "u": e[3], "v": e[4], "visible": e[5]}
+                for r in rows for j, e in enumerate(r["truth"]["electrodes"])
+            ]
+            write_csv(truth_dir / "electrodes.csv", pd.DataFrame(recs))
+    write_json(out_dir / "camera.json", rig.camera.model.to_dict())
+    write_json(out_dir / "rig.json", {
+        **rig.info(),
+        "session": session,
+        "n_frames": len(rows),
+        "plan": fingerprint,
+        "mode": cfg.capture.mode,
+        "versions": _versions(),
+        "config": {
+            "seed": cfg.seed,
+            "rig": OmegaConf.to_container(cfg.rig, resolve=True),
+            "cap": OmegaConf.to_container(cfg.cap, resolve=True),
+            "checkerboard": OmegaConf.to_container(cfg.calibration.checkerboard, resolve=True),
+            "session": OmegaConf.to_container(cfg.capture.sessions[session], resolve=True),
+            "workspace": OmegaConf.to_container(cfg.capture.workspace, resolve=True),
+        },
+    })
+    write_csv(out_dir / "frames.csv", frames[FRAME_COLUMNS])
+
+
+def capture(cfg: DictConfig, progress: bool = True) -> Path:
+    """Plan, check and capture one session (``cfg.session``) into ``cfg.out_dir``; returns the folder."""
+    session = cfg.session
+    out_dir = Path(cfg.out_dir)
+    T_R_EF = plan_session(cfg, session)
+    check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
+    fingerprint = plan_fingerprint(cfg, session, T_R_EF)
+    rig = make_rig(cfg, session)
+    try:
+        rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
+    except KeyboardInterrupt:
+        n = len(read_journal(out_dir, fingerprint))
+        log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)
+        raise
+    finally:
+        rig.close()
+    write_session(out_dir, rows, rig, cfg, session, fingerprint)
+    log.info("captured %d frames into %s", len(rows), out_dir)
+    return out_dir
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("capture", capture, cfg)
+
+
+if __name__ == "__main__":
+    main()

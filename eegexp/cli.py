@@ -1,0 +1,32 @@
+"""``eegexp <stage> [key=value ...]``: runs a stage's Hydra app, like ``python -m eegexp.<stage>``."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+STAGES = {
+    "capture": "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
+}
+
+USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(
+    f"  {k:<10} {v}" for k, v in STAGES.items()
+) + "\n\nHydra options work as usual, e.g. `eegexp capture --cfg job` prints the composed config.\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        sys.stdout.write(USAGE)
+        return
+    stage, rest = argv[0], argv[1:]
+    if stage not in STAGES:
+        sys.stderr.write(f"eegexp: error: unknown stage {stage!r} (known: {', '.join(STAGES)})\n")
+        sys.exit(2)
+    module = importlib.import_module(f"eegexp.{stage}")
+    sys.argv = [f"eegexp {stage}", *rest]
+    module.main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,323 @@
+"""Structured configs: the schema of ``conf/``, registered with Hydra's ConfigStore.
+
+OmegaConf checks types when Hydra composes the tree; :func:`validate` then checks ranges
+and choices declared in each field's metadata (``gt``, ``ge``, ``le``, ``lt``, ``len``,
+``choices``) and a few cross-key rules, raising :class:`ConfigError` naming the full key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+
+from .errors import ConfigError
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+SESSIONS = ("calib", "train", "test")
+TARGETS = ("head", "checkerboard")
+BACKENDS = ("sim",)
+
+
+def _f(default: Any = MISSING, **checks: Any):
+    """A dataclass field with range metadata; list defaults are copied per instance."""
+    if isinstance(default, list):
+        return field(default_factory=lambda d=default: list(d), metadata=checks)
+    return field(default=default, metadata=checks)
+
+
+@dataclass
+class PathsConf:
+    results: str = "results"
+    root: str = "${paths.results}/${experiment_name}"
+
+
+@dataclass
+class BoxConf:
+    center: list[float] = _f([250.0, 0.0, 150.0], len=3)
+    size: list[float] = _f([500.0, 500.0, 300.0], len=3, gt=0)
+
+
+@dataclass
+class OrientationConf:
+    nominal_rotvec: list[float] = _f([0.0, 0.0, 0.0], len=3)
+    limits_deg: list[float] = _f([25.0, 25.0, 35.0], len=3, ge=0, le=90)
+
+
+@dataclass
+class LimitsConf:
+    """The rig's safety envelope: every planned pose must lie inside it."""
+
+    workspace: BoxConf = field(default_factory=BoxConf)
+    orientation: OrientationConf = field(default_factory=OrientationConf)
+    max_step_mm: Optional[float] = _f(None, gt=0)
+
+
+@dataclass
+class CameraConf:
+    preset: str = _f("kinect_v2", choices=("kinect_v2",))
+    filter_occlusions: bool = True
+
+
+@dataclass
+class SimRobotConf:
+    repeatability_mm: float = _f(0.03, ge=0)
+    repeatability_deg: float = _f(0.005, ge=0)
+    settle_error_mm: float = _f(0.01, ge=0)
+    scale_error: list[float] = _f([0.004, -0.003, 0.002], len=3, gt=-0.1, lt=0.1)
+    tilt_error_deg_per_m: float = _f(0.6, ge=0)
+
+
+@dataclass
+class SimCameraConf:
+    depth_noise_base_mm: float = _f(0.5, ge=0)
+    depth_noise_mm_at_1m: float = _f(1.0, ge=0)
+    depth_bias_mm: float = 1.0
+    grazing_cos: float = _f(0.2, gt=0, lt=1)
+    dropout_fraction: float = _f(0.002, ge=0, le=1)
+    edge_threshold_mm: float = _f(25.0, gt=0)
+    flying_pixel_fraction: float = _f(0.3, ge=0, le=1)
+    min_range_mm: float = _f(500.0, ge=0)
+    max_range_mm: float = _f(4500.0, gt=0)
+    ambient: float = _f(0.35, ge=0)
+    diffuse: float = _f(0.65, ge=0)
+    color_noise: float = _f(2.0, ge=0)
+    color_blur_px: float = _f(0.7, ge=0)
+    extrinsic_error_mm: float = _f(0.5, ge=0)
+    extrinsic_error_deg: float = _f(0.1, ge=0)
+
+
+@dataclass
+class SimSceneConf:
+    camera_eye_R: list[float] = _f([-392.8, 0.0, 1086.0], len=3)
+    camera_target_R: list[float] = _f([250.0, 0.0, 320.0], len=3)
+    camera_up_R: list[float] = _f([0.0, 0.0, 1.0], len=3)
+    wall_distance_mm: float = _f(2200.0, gt=0)
+    T_EF_H: list[float] = _f([0.0, 0.0, 170.0, 0.0, 0.0, 1.5707963267948966], len=6)
+    T_EF_CB: list[float] = _f([0.0, 0.0, 120.0, 0.0, 0.0, 0.0], len=6)
+    head_subdivisions: int = _f(2, ge=0, le=3)
+    skin_color: list[int] = _f([226, 192, 166], len=3, ge=0, le=255)
+    cap_color: list[int] = _f([46, 56, 112], len=3, ge=0, le=255)
+    electrode_color: list[int] = _f([222, 222, 214], len=3, ge=0, le=255)
+    wall_color: list[int] = _f([150, 148, 140], len=3, ge=0, le=255)
+
+
+@dataclass
+class SimConf:
+    frame_period_s: float = _f(1.0, gt=0)
+    robot: SimRobotConf = field(default_factory=SimRobotConf)
+    camera: SimCameraConf = field(default_factory=SimCameraConf)
+    scene: SimSceneConf = field(default_factory=SimSceneConf)
+
+
+@dataclass
+class RigConf:
+    backend: str = _f("sim", choices=BACKENDS)
+    camera: CameraConf = field(default_factory=CameraConf)
+    limits: LimitsConf = field(default_factory=LimitsConf)
+    sim: SimConf = field(default_factory=SimConf)
+
+
+@dataclass
+class CapConf:
+    name: str = "sim_8ch"
+    montage: str = "fsaverage_1020"
+    electrodes: list[str] = _f(["Fz", "F3", "F4", "Cz", "C3", "C4", "Pz", "Oz"], minlen=1)
+    electrode_radius_mm: float = _f(6.0, gt=0)
+    electrode_height_mm: float = _f(3.0, gt=0)
+    cap_margin_mm: float = _f(15.0, ge=0)
+
+
+@dataclass
+class SessionConf:
+    n_frames: int = _f(10, ge=1)
+    target: str = _f("head", choices=TARGETS)
+    orientation_limits_deg: list[float] = _f([20.0, 20.0, 30.0], len=3, ge=0, le=90)
+
+
+@dataclass
+class CaptureConf:
+    workspace: BoxConf = field(default_factory=BoxConf)
+    sessions: dict[str, SessionConf] = field(default_factory=dict)
+    mode: str = _f("stop_and_go", choices=("stop_and_go",))
+    png_compression: int = _f(1, ge=0, le=9)
+    plan_file: Optional[str] = None
+
+
+@dataclass
+class CheckerboardConf:
+    inner_corners: list[int] = _f([7, 5], len=2, ge=2)
+    square_mm: float = _f(40.0, gt=0)
+
+
+@dataclass
+class CalibrationConf:
+    checkerboard: CheckerboardConf = field(default_factory=CheckerboardConf)
+    n_solve: int = _f(40, ge=3)
+    n_eval: int = _f(10, ge=1)
+    max_reprojection_px: float = _f(1.0, gt=0)
+    refine: bool = True
+    methods: list[str] = _f(["qr24", "shah", "li"])
+
+
+@dataclass
+class LabelsConf:
+    visible_max_distance_mm: float = _f(5.0, gt=0)
+    annotation_noise_px: float = _f(1.0, ge=0)
+    manual_noise_px: float = _f(0.5, ge=0)
+
+
+@dataclass
+class ModelConf:
+    name: str = "densenet121"
+    short: str = "DN"
+    pretrained_file: Optional[str] = None
+
+
+@dataclass
+class ModalityConf:
+    name: str = _f("rgbd", choices=("rgb", "d", "rgbd"))
+    channels: int = _f(4, ge=1, le=4)
+
+
+@dataclass
+class TargetConf:
+    name: str = _f("3d", choices=("2d", "3d"))
+    dims: int = _f(3, ge=2, le=3)
+
+
+@dataclass
+class TrainConf:
+    epochs: int = _f(300, ge=1)
+    batch_size: int = _f(10, ge=1)
+    lr: float = _f(1e-5, gt=0)
+    lr_step_epochs: int = _f(50, ge=1)
+    lr_gamma: float = _f(0.5, gt=0, le=1)
+    loss: str = _f("mse", choices=("mse",))
+    val_fraction: float = _f(0.1, gt=0, lt=1)
+    crop_margin_px: int = _f(20, ge=0)
+    device: str = "auto"
+
+
+@dataclass
+class Config:
+    experiment_name: str = "default"
+    seed: int = _f(0, ge=0)
+    session: str = _f("train", choices=SESSIONS)
+    out_dir: str = MISSING
+    paths: PathsConf = field(default_factory=PathsConf)
+    rig: RigConf = field(default_factory=RigConf)
+    cap: CapConf = field(default_factory=CapConf)
+    capture: CaptureConf = field(default_factory=CaptureConf)
+    calibration: CalibrationConf = field(default_factory=CalibrationConf)
+    labels: LabelsConf = field(default_factory=LabelsConf)
+    model: ModelConf = field(default_factory=ModelConf)
+    modality: ModalityConf = field(default_factory=ModalityConf)
+    target: TargetConf = field(default_factory=TargetConf)
+    train: TrainConf = field(default_factory=TrainConf)
+
+
+def register() -> None:
+    """Register the schema as ``eegexp_schema`` (the first entry of conf/config.yaml's defaults)."""
+    ConfigStore.instance().store(name="eegexp_schema", node=Config)
+
+
+register()
+
+
+def _check_value(key: str, value: Any, meta: dict) -> None:
+    if value is None:
+        return
+    if isinstance(value, (list, ListConfig)):
+        if "len" in meta and len(value) != meta["len"]:
+            raise ConfigError(f"{key}: expected {meta['len']} values, got {len(value)} ({list(value)})")
+        if "minlen" in meta and len(value) < meta["minlen"]:
+            raise ConfigError(f"{key}: needs at least {meta['minlen']} entries")
+        for i, v in enumerate(value):
+            _check_value(f"{key}[{i}]", v, {k: m for k, m in meta.items() if k not in ("len", "minlen")})
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{key}: {value!r} is not one of {list(meta['choices'])}")
+    bounds = {"gt": (lambda v, b: v > b, ">"), "ge": (lambda v, b: v >= b, ">="),
+              "lt": (lambda v, b: v < b, "<"), "le": (lambda v, b: v <= b, "<=")}
+    for name, (ok, sym) in bounds.items():
+        if name in meta and not ok(value, meta[name]):
+            raise ConfigError(f"{key}: {value!r} must be {sym} {meta[name]}")
+
+
+def _walk(schema: type, node: DictConfig, prefix: str) -> None:
+    for f in dataclasses.fields(schema):
+        key = f"{prefix}{f.name}"
+        if OmegaConf.is_missing(node, f.name):
+            continue
+        value = node[f.name]
+        if dataclasses.is_dataclass(f.type) or (isinstance(f.type, type) and dataclasses.is_dataclass(f.type)):
+            _walk(f.type, value, key + ".")
+            continue
+        if f.name == "sessions" and schema is CaptureConf:
+            for name, sess in value.items():
+                _walk(SessionConf, sess, f"{key}.{name}.")
+            continue
+        _check_value(key, value, dict(f.metadata))
+
+
+def _resolve_types(schema: type) -> None:
+    # dataclass field types are strings under `from __future__ import annotations`
+    import typing
+
+    hints = typing.get_type_hints(schema)
+    for f in dataclasses.fields(schema):
+        f.type = hints[f.name]
+        if dataclasses.is_dataclass(f.type):
+            _resolve_types(f.type)
+
+
+_resolve_types(Config)
+
+
+def validate(cfg: DictConfig) -> DictConfig:
+    """Check ranges, choices and cross-key rules; raise ConfigError naming the first bad key."""
+    _walk(Config, cfg, "")
+    sessions = cfg.capture.sessions
+    for s in SESSIONS:
+        if s not in sessions:
+            raise ConfigError(f"capture.sessions: session {s!r} is missing")
+    extra = set(sessions) - set(SESSIONS)
+    if extra:
+        raise ConfigError(f"capture.sessions: unknown session(s) {sorted(extra)} (known: {list(SESSIONS)})")
+    if sessions.calib.target != "checkerboard":
+        raise ConfigError("capture.sessions.calib.target: the calibration session must capture the checkerboard")
+    for s in ("train", "test"):
+        if sessions[s].target != "head":
+            raise ConfigError(f"capture.sessions.{s}.target: must be 'head'")
+    cal = cfg.calibration
+    if cal.n_solve + cal.n_eval > sessions.calib.n_frames:
+        raise ConfigError(
+            f"calibration.n_solve + calibration.n_eval = {cal.n_solve + cal.n_eval} exceeds "
+            f"capture.sessions.calib.n_frames = {sessions.calib.n_frames}"
+        )
+    cam = cfg.rig.sim.camera
+    if cam.min_range_mm >= cam.max_range_mm:
+        raise ConfigError(f"rig.sim.camera.min_range_mm: {cam.min_range_mm} must be < max_range_mm {cam.max_range_mm}")
+    if cfg.modality.channels != {"rgb": 3, "d": 1, "rgbd": 4}[cfg.modality.name]:
+        raise ConfigError(f"modality.channels: {cfg.modality.channels} does not fit modality {cfg.modality.name!r}")
+    if cfg.target.dims != {"2d": 2, "3d": 3}[cfg.target.name]:
+        raise ConfigError(f"target.dims: {cfg.target.dims} does not fit target {cfg.target.name!r}")
+    return cfg
+
+
+def compose(overrides: list[str] | None = None, config_dir: str | Path | None = None) -> DictConfig:
+    """Compose the config tree like a stage app would (for Snakemake and tests); validated."""
+    from hydra import compose as h_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(Path(config_dir or CONF_DIR).resolve()), version_base="1.3"):
+        cfg = h_compose(config_name="config", overrides=list(overrides or []))
+    return validate(cfg)

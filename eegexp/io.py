@@ -1,0 +1,101 @@
+"""Artifact I/O. Every write is atomic (temp file in the same folder, fsync, rename), so an
+interrupted run never leaves a file that looks complete."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .errors import ArtifactError
+
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; artifacts are ordinary files
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode())
+
+
+def write_json(path: str | Path, obj) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found") from None
+    except json.JSONDecodeError as e:
+        raise ArtifactError(f"{path}: not valid JSON ({e})") from None
+
+
+def write_csv(path: str | Path, df: pd.DataFrame) -> Path:
+    return atomic_write_text(path, df.to_csv(index=False, lineterminator="\n"))
+
+
+def read_csv(path: str | Path, columns: list[str] | None = None) -> pd.DataFrame:
+    path = Path(path)
+    try:
+        df = pd.read_csv(path)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise ArtifactError(f"{path}: not a readable CSV ({e})") from None
+    if columns:
+        missing = [c for c in columns if c not in df.columns]
+        if missing:
+            raise ArtifactError(f"{path}: missing column(s) {missing}")
+    return df
+
+
+def write_png(path: str | Path, image: np.ndarray, compression: int = 1) -> Path:
+    """Write an 8-bit RGB (H, W, 3) or 16-bit single-channel (H, W) image as PNG, atomically."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    if not ok:
+        raise ArtifactError(f"{path}: PNG encoding failed")
+    return atomic_write_bytes(path, buf.tobytes())
+
+
+def read_png(path: str | Path, color: bool) -> np.ndarray:
+    """Read a color PNG as RGB uint8 (``color=True``) or a depth PNG as uint16 mm."""
+    path = Path(path)
+    flag = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
+    img = cv2.imread(str(path), flag)
+    if img is None:
+        raise ArtifactError(f"{path}: missing or not a readable image")
+    if color:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise ArtifactError(f"{path}: depth must be single-channel uint16 mm, got {img.dtype} {img.shape}")
+    return img
