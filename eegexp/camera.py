@@ -190,15 +190,16 @@ def register_color_to_depth(
     depth_mm: np.ndarray,
     camera: RGBDCamera,
     filter_occlusions: bool = True,
-    occlusion_tolerance_mm: float = 15.0,
+    occlusion_tolerance: float = 0.02,
 ) -> np.ndarray:
     """Map the color image into the depth frame K, one color sample per depth pixel.
 
     For each depth pixel: back-project with its depth, transform to C, project with the
     color intrinsics, take the nearest color pixel. No depth, a projection outside the
     color image, or (with ``filter_occlusions``) a point the color camera cannot see
-    because a nearer surface covers it gives black, the artifact Kinect registrations
-    show. Returns an (H_depth, W_depth, channels) array of the color image's dtype.
+    because a nearer surface covers it (by more than ``occlusion_tolerance`` times its
+    depth plus 5 mm, to stay above the sensor noise) gives black, the artifact Kinect
+    registrations show. Returns an (H_depth, W_depth, channels) array of the color image's dtype.
     """
     color = np.asarray(color)
     if color.shape[:2] != camera.color.shape:
@@ -222,7 +223,7 @@ def register_color_to_depth(
         z = points_C[idx, 2]
         zbuf = np.full((camera.color.height // cell + 1) * cw, np.inf)
         np.minimum.at(zbuf, key, z)
-        visible = z <= zbuf[key] + occlusion_tolerance_mm
+        visible = z <= zbuf[key] * (1.0 + occlusion_tolerance) + 5.0
         idx, ui, vi = idx[visible], ui[visible], vi[visible]
     channels = color.shape[2:] if color.ndim == 3 else ()
     out = np.zeros((camera.depth.height * camera.depth.width,) + channels, dtype=color.dtype)

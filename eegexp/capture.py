@@ -113,9 +113,10 @@ def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan") -> None:
 
 # --- journal ----------------------------------------------------------------------------
 
-def plan_fingerprint(cfg: DictConfig, session: str, T_R_EF: np.ndarray) -> str:
-    """Hash of everything that decides what a session's frames look like."""
+def plan_fingerprint(cfg: DictConfig, session: str, T_R_EF: np.ndarray, rig: Rig | None = None) -> str:
+    """Hash of everything that decides what a session's frames look like (for the simulator, its code too)."""
     parts = {
+        "code": rig.code_fingerprint() if rig is not None else None,
         "session": session,
         "seed": cfg.seed,
         "rig": OmegaConf.to_container(cfg.rig, resolve=True),
@@ -128,8 +129,12 @@ def plan_fingerprint(cfg: DictConfig, session: str, T_R_EF: np.ndarray) -> str:
     return h.hexdigest()[:16]
 
 
-def read_journal(out_dir: Path, fingerprint: str) -> list[dict]:
-    """The frames already captured, in order; a torn last line or a frame whose images are gone ends it."""
+def read_journal(out_dir: Path, fingerprint: str, reproducible: bool = False) -> list[dict]:
+    """The frames already captured, in order; a torn last line or a frame whose images are gone ends it.
+
+    A journal of a different plan is an error (real frames are never overwritten), unless the
+    rig is ``reproducible`` (the simulator): then the session is simply rendered anew.
+    """
     path = out_dir / JOURNAL
     if not path.exists():
         return []
@@ -139,6 +144,9 @@ def read_journal(out_dir: Path, fingerprint: str) -> list[dict]:
     except json.JSONDecodeError:
         head = {}
     if head.get("plan") != fingerprint:
+        if reproducible:
+            log.warning("%s: plan, rig config or simulator changed; rendering the session anew", out_dir)
+            return []
         raise ArtifactError(
             f"{path}: an earlier capture with a different plan or rig config is here "
             f"(journal {head.get('plan')!r}, now {fingerprint!r}); use another experiment_name or "
@@ -183,7 +191,7 @@ def capture_frames(
 ) -> list[dict]:
     """Drive the rig through the plan, resuming after the frames already in the journal."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = read_journal(out_dir, fingerprint)
+    rows = read_journal(out_dir, fingerprint, rig.reproducible)
     n = len(T_R_EF_plan)
     if rows:
         log.info("resuming %s at frame %d of %d", out_dir, len(rows), n)
@@ -285,12 +293,12 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path:
     out_dir = Path(cfg.out_dir)
     T_R_EF = plan_session(cfg, session)
     check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
-    fingerprint = plan_fingerprint(cfg, session, T_R_EF)
     rig = make_rig(cfg, session)
+    fingerprint = plan_fingerprint(cfg, session, T_R_EF, rig)
     try:
         rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
     except KeyboardInterrupt:
-        n = len(read_journal(out_dir, fingerprint))
+        n = len(read_journal(out_dir, fingerprint, rig.reproducible))
         log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)
         raise
     finally:

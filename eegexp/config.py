@@ -22,10 +22,12 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 SESSIONS = ("calib", "train", "test")
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim",)
+OPTIONAL_MISSING = {"out_dir"}  # given per stage call; composing without it is fine
 
 
 def _f(default: Any = MISSING, **checks: Any):
-    """A dataclass field with range metadata; list defaults are copied per instance."""
+    """A dataclass field with range metadata. Values live in conf/*.yaml (one source of truth);
+    the schema holds types and ranges, so most fields default to MISSING."""
     if isinstance(default, list):
         return field(default_factory=lambda d=default: list(d), metadata=checks)
     return field(default=default, metadata=checks)
@@ -33,20 +35,20 @@ def _f(default: Any = MISSING, **checks: Any):
 
 @dataclass
 class PathsConf:
-    results: str = "results"
-    root: str = "${paths.results}/${experiment_name}"
+    results: str = MISSING
+    root: str = MISSING
 
 
 @dataclass
 class BoxConf:
-    center: list[float] = _f([250.0, 0.0, 150.0], len=3)
-    size: list[float] = _f([500.0, 500.0, 300.0], len=3, gt=0)
+    center: list[float] = _f(MISSING, len=3)
+    size: list[float] = _f(MISSING, len=3, gt=0)
 
 
 @dataclass
 class OrientationConf:
-    nominal_rotvec: list[float] = _f([0.0, 0.0, 0.0], len=3)
-    limits_deg: list[float] = _f([25.0, 25.0, 35.0], len=3, ge=0, le=90)
+    nominal_rotvec: list[float] = _f(MISSING, len=3)
+    limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
 
 
 @dataclass
@@ -60,56 +62,56 @@ class LimitsConf:
 
 @dataclass
 class CameraConf:
-    preset: str = _f("kinect_v2", choices=("kinect_v2",))
-    filter_occlusions: bool = True
+    preset: str = _f(MISSING, choices=("kinect_v2",))
+    filter_occlusions: bool = MISSING
 
 
 @dataclass
 class SimRobotConf:
-    repeatability_mm: float = _f(0.03, ge=0)
-    repeatability_deg: float = _f(0.005, ge=0)
-    settle_error_mm: float = _f(0.01, ge=0)
-    scale_error: list[float] = _f([0.004, -0.003, 0.002], len=3, gt=-0.1, lt=0.1)
-    tilt_error_deg_per_m: float = _f(0.6, ge=0)
+    repeatability_mm: float = _f(MISSING, ge=0)
+    repeatability_deg: float = _f(MISSING, ge=0)
+    settle_error_mm: float = _f(MISSING, ge=0)
+    scale_error: list[float] = _f(MISSING, len=3, gt=-0.1, lt=0.1)
+    tilt_error_deg_per_m: float = _f(MISSING, ge=0)
 
 
 @dataclass
 class SimCameraConf:
-    depth_noise_base_mm: float = _f(0.5, ge=0)
-    depth_noise_mm_at_1m: float = _f(1.0, ge=0)
-    depth_bias_mm: float = 1.0
-    grazing_cos: float = _f(0.2, gt=0, lt=1)
-    dropout_fraction: float = _f(0.002, ge=0, le=1)
-    edge_threshold_mm: float = _f(25.0, gt=0)
-    flying_pixel_fraction: float = _f(0.3, ge=0, le=1)
-    min_range_mm: float = _f(500.0, ge=0)
-    max_range_mm: float = _f(4500.0, gt=0)
-    ambient: float = _f(0.35, ge=0)
-    diffuse: float = _f(0.65, ge=0)
-    color_noise: float = _f(2.0, ge=0)
-    color_blur_px: float = _f(0.7, ge=0)
-    extrinsic_error_mm: float = _f(0.5, ge=0)
-    extrinsic_error_deg: float = _f(0.1, ge=0)
+    depth_noise_base_mm: float = _f(MISSING, ge=0)
+    depth_noise_mm_at_1m: float = _f(MISSING, ge=0)
+    depth_bias_mm: float = MISSING
+    grazing_cos: float = _f(MISSING, gt=0, lt=1)
+    dropout_fraction: float = _f(MISSING, ge=0, le=1)
+    edge_threshold_mm: float = _f(MISSING, gt=0)
+    flying_pixel_fraction: float = _f(MISSING, ge=0, le=1)
+    min_range_mm: float = _f(MISSING, ge=0)
+    max_range_mm: float = _f(MISSING, gt=0)
+    ambient: float = _f(MISSING, ge=0)
+    diffuse: float = _f(MISSING, ge=0)
+    color_noise: float = _f(MISSING, ge=0)
+    color_blur_px: float = _f(MISSING, ge=0)
+    extrinsic_error_mm: float = _f(MISSING, ge=0)
+    extrinsic_error_deg: float = _f(MISSING, ge=0)
 
 
 @dataclass
 class SimSceneConf:
-    camera_eye_R: list[float] = _f([-392.8, 0.0, 1086.0], len=3)
-    camera_target_R: list[float] = _f([250.0, 0.0, 320.0], len=3)
-    camera_up_R: list[float] = _f([0.0, 0.0, 1.0], len=3)
-    wall_distance_mm: float = _f(2200.0, gt=0)
-    T_EF_H: list[float] = _f([0.0, 0.0, 170.0, 0.0, 0.0, 1.5707963267948966], len=6)
-    T_EF_CB: list[float] = _f([0.0, 0.0, 120.0, 0.0, 0.0, 0.0], len=6)
-    head_subdivisions: int = _f(2, ge=0, le=3)
-    skin_color: list[int] = _f([226, 192, 166], len=3, ge=0, le=255)
-    cap_color: list[int] = _f([46, 56, 112], len=3, ge=0, le=255)
-    electrode_color: list[int] = _f([222, 222, 214], len=3, ge=0, le=255)
-    wall_color: list[int] = _f([150, 148, 140], len=3, ge=0, le=255)
+    camera_eye_R: list[float] = _f(MISSING, len=3)
+    camera_target_R: list[float] = _f(MISSING, len=3)
+    camera_up_R: list[float] = _f(MISSING, len=3)
+    wall_distance_mm: float = _f(MISSING, gt=0)
+    T_EF_H: list[float] = _f(MISSING, len=6)
+    T_EF_CB: list[float] = _f(MISSING, len=6)
+    head_subdivisions: int = _f(MISSING, ge=0, le=3)
+    skin_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    cap_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    electrode_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    wall_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
 
 
 @dataclass
 class SimConf:
-    frame_period_s: float = _f(1.0, gt=0)
+    frame_period_s: float = _f(MISSING, gt=0)
     robot: SimRobotConf = field(default_factory=SimRobotConf)
     camera: SimCameraConf = field(default_factory=SimCameraConf)
     scene: SimSceneConf = field(default_factory=SimSceneConf)
@@ -117,7 +119,7 @@ class SimConf:
 
 @dataclass
 class RigConf:
-    backend: str = _f("sim", choices=BACKENDS)
+    backend: str = _f(MISSING, choices=BACKENDS)
     camera: CameraConf = field(default_factory=CameraConf)
     limits: LimitsConf = field(default_factory=LimitsConf)
     sim: SimConf = field(default_factory=SimConf)
@@ -125,90 +127,90 @@ class RigConf:
 
 @dataclass
 class CapConf:
-    name: str = "sim_8ch"
-    montage: str = "fsaverage_1020"
-    electrodes: list[str] = _f(["Fz", "F3", "F4", "Cz", "C3", "C4", "Pz", "Oz"], minlen=1)
-    electrode_radius_mm: float = _f(6.0, gt=0)
-    electrode_height_mm: float = _f(3.0, gt=0)
-    cap_margin_mm: float = _f(15.0, ge=0)
+    name: str = MISSING
+    montage: str = MISSING
+    electrodes: list[str] = _f(MISSING, minlen=1)
+    electrode_radius_mm: float = _f(MISSING, gt=0)
+    electrode_height_mm: float = _f(MISSING, gt=0)
+    cap_margin_mm: float = _f(MISSING, ge=0)
 
 
 @dataclass
 class SessionConf:
-    n_frames: int = _f(10, ge=1)
-    target: str = _f("head", choices=TARGETS)
-    orientation_limits_deg: list[float] = _f([20.0, 20.0, 30.0], len=3, ge=0, le=90)
+    n_frames: int = _f(MISSING, ge=1)
+    target: str = _f(MISSING, choices=TARGETS)
+    orientation_limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
 
 
 @dataclass
 class CaptureConf:
     workspace: BoxConf = field(default_factory=BoxConf)
     sessions: dict[str, SessionConf] = field(default_factory=dict)
-    mode: str = _f("stop_and_go", choices=("stop_and_go",))
-    png_compression: int = _f(1, ge=0, le=9)
+    mode: str = _f(MISSING, choices=("stop_and_go",))
+    png_compression: int = _f(MISSING, ge=0, le=9)
     plan_file: Optional[str] = None
 
 
 @dataclass
 class CheckerboardConf:
-    inner_corners: list[int] = _f([7, 5], len=2, ge=2)
-    square_mm: float = _f(40.0, gt=0)
+    inner_corners: list[int] = _f(MISSING, len=2, ge=2)
+    square_mm: float = _f(MISSING, gt=0)
 
 
 @dataclass
 class CalibrationConf:
     checkerboard: CheckerboardConf = field(default_factory=CheckerboardConf)
-    n_solve: int = _f(40, ge=3)
-    n_eval: int = _f(10, ge=1)
-    max_reprojection_px: float = _f(1.0, gt=0)
-    refine: bool = True
-    methods: list[str] = _f(["qr24", "shah", "li"])
+    n_solve: int = _f(MISSING, ge=3)
+    n_eval: int = _f(MISSING, ge=1)
+    max_reprojection_px: float = _f(MISSING, gt=0)
+    refine: bool = MISSING
+    methods: list[str] = _f(MISSING)
 
 
 @dataclass
 class LabelsConf:
-    visible_max_distance_mm: float = _f(5.0, gt=0)
-    annotation_noise_px: float = _f(1.0, ge=0)
-    manual_noise_px: float = _f(0.5, ge=0)
+    visible_max_distance_mm: float = _f(MISSING, gt=0)
+    annotation_noise_px: float = _f(MISSING, ge=0)
+    manual_noise_px: float = _f(MISSING, ge=0)
 
 
 @dataclass
 class ModelConf:
-    name: str = "densenet121"
-    short: str = "DN"
+    name: str = MISSING
+    short: str = MISSING
     pretrained_file: Optional[str] = None
 
 
 @dataclass
 class ModalityConf:
-    name: str = _f("rgbd", choices=("rgb", "d", "rgbd"))
-    channels: int = _f(4, ge=1, le=4)
+    name: str = _f(MISSING, choices=("rgb", "d", "rgbd"))
+    channels: int = _f(MISSING, ge=1, le=4)
 
 
 @dataclass
 class TargetConf:
-    name: str = _f("3d", choices=("2d", "3d"))
-    dims: int = _f(3, ge=2, le=3)
+    name: str = _f(MISSING, choices=("2d", "3d"))
+    dims: int = _f(MISSING, ge=2, le=3)
 
 
 @dataclass
 class TrainConf:
-    epochs: int = _f(300, ge=1)
-    batch_size: int = _f(10, ge=1)
-    lr: float = _f(1e-5, gt=0)
-    lr_step_epochs: int = _f(50, ge=1)
-    lr_gamma: float = _f(0.5, gt=0, le=1)
-    loss: str = _f("mse", choices=("mse",))
-    val_fraction: float = _f(0.1, gt=0, lt=1)
-    crop_margin_px: int = _f(20, ge=0)
-    device: str = "auto"
+    epochs: int = _f(MISSING, ge=1)
+    batch_size: int = _f(MISSING, ge=1)
+    lr: float = _f(MISSING, gt=0)
+    lr_step_epochs: int = _f(MISSING, ge=1)
+    lr_gamma: float = _f(MISSING, gt=0, le=1)
+    loss: str = _f(MISSING, choices=("mse",))
+    val_fraction: float = _f(MISSING, gt=0, lt=1)
+    crop_margin_px: int = _f(MISSING, ge=0)
+    device: str = MISSING
 
 
 @dataclass
 class Config:
-    experiment_name: str = "default"
-    seed: int = _f(0, ge=0)
-    session: str = _f("train", choices=SESSIONS)
+    experiment_name: str = MISSING
+    seed: int = _f(MISSING, ge=0)
+    session: str = _f(MISSING, choices=SESSIONS)
     out_dir: str = MISSING
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
@@ -254,7 +256,9 @@ def _walk(schema: type, node: DictConfig, prefix: str) -> None:
     for f in dataclasses.fields(schema):
         key = f"{prefix}{f.name}"
         if OmegaConf.is_missing(node, f.name):
-            continue
+            if key in OPTIONAL_MISSING:
+                continue
+            raise ConfigError(f"{key}: no value given")
         value = node[f.name]
         if dataclasses.is_dataclass(f.type) or (isinstance(f.type, type) and dataclasses.is_dataclass(f.type)):
             _walk(f.type, value, key + ".")

@@ -24,7 +24,7 @@ sim:
     depth_noise_mm_at_1m: 1.0  # axial noise grows with z^2
     depth_bias_mm: 1.0
     grazing_cos: 0.2
-    dropout_fraction: 0.002
+    dropout_fraction: 0.0005
     edge_threshold_mm: 25.0
     flying_pixel_fraction: 0.3
     min_range_mm: 500.0

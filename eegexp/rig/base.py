@@ -55,6 +55,7 @@ class Rig:
     """A robot and a camera used together for one capture session."""
 
     backend = "abstract"
+    reproducible = False  # True where a frame can be re-made exactly (the simulator)
 
     def __init__(self, robot: Robot, camera: Camera):
         self.robot = robot
@@ -70,6 +71,10 @@ class Rig:
 
     def truth_static(self) -> dict | None:
         """Ground truth that holds for the whole session (simulator only), else None."""
+        return None
+
+    def code_fingerprint(self) -> str | None:
+        """A hash of the code that makes the frames, where it decides them (the simulator)."""
         return None
 
     def info(self) -> dict:

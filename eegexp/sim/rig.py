@@ -9,7 +9,9 @@ hand-eye calibration is not trivially exact. All noise is seeded per frame.
 
 from __future__ import annotations
 
+import hashlib
 import zlib
+from pathlib import Path
 
 import numpy as np
 
@@ -136,6 +138,7 @@ class SimCamera(Camera):
 
 class SimRig(Rig):
     backend = "sim"
+    reproducible = True
 
     def __init__(self, world: SimWorld):
         super().__init__(SimRobot(world), SimCamera(world))
@@ -174,6 +177,13 @@ class SimRig(Rig):
             d["T_EF_CB"] = w.T_EF_O.tolist()
             d["corners_CB"] = np.asarray(w.mesh.meta["corners_CB"]).tolist()
         return d
+
+    def code_fingerprint(self) -> str:
+        pkg = Path(__file__).resolve().parent.parent
+        h = hashlib.sha256()
+        for p in sorted([*pkg.joinpath("sim").glob("*.py"), pkg / "camera.py", pkg / "geometry.py"]):
+            h.update(p.read_bytes())
+        return h.hexdigest()[:16]
 
     def info(self) -> dict:
         return {"backend": self.backend, "camera": self.camera.model.name, "target": self.world.target}

@@ -1,0 +1,49 @@
+# Two commands on a fresh machine:
+#   make demo   set up .venv and run the tiny study on the simulated rig through snakemake
+#   make test   set up .venv and run the test suite (what .ci/run calls)
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+CORES  ?= 2
+PYTEST_ARGS ?= -m "not slow"
+
+.PHONY: setup demo test test-all lint dry-run bench constraints clean-results
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
+	bash scripts/system-deps.sh
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	# torch first and pinned: these builds lie on the reference machine's disk; others download gigabytes
+	$(BIN)/python -m pip install -q torch==2.14.1 torchvision==0.29.1
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+demo: setup
+	$(BIN)/snakemake --cores $(CORES) --config experiment=tiny
+	@echo
+	@echo "Done. Artifacts of the tiny study are in results/tiny/ (captures in results/tiny/capture/)."
+
+test: setup
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+test-all: PYTEST_ARGS =
+test-all: test
+
+lint: setup
+	$(BIN)/snakemake --lint
+
+dry-run: setup
+	$(BIN)/snakemake -n
+
+bench: setup
+	$(BIN)/python bench/bench_sim.py
+
+# after a green test run: record the exact stack so a study can be re-run on it later
+constraints:
+	$(BIN)/python -m pip freeze --exclude-editable | grep -v '^eegexp' > constraints.txt
+
+clean-results:
+	rm -rf results/tiny

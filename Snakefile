@@ -1,0 +1,22 @@
+# eegexp: the whole study as one DAG. The grid and every setting come from conf/ (Hydra);
+# pass Hydra overrides as --config key=value, e.g.
+#   snakemake --cores 2 --config experiment=paper
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+include: "workflow/rules/common.smk"
+
+
+wildcard_constraints:
+    session="|".join(SESSIONS),
+
+
+include: "workflow/rules/capture.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        capture_outputs(),

@@ -1,0 +1,78 @@
+"""The config tree composes for both experiments, and bad values fail before any work, naming the key."""
+
+import subprocess
+import sys
+
+import pytest
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
+
+from eegexp.config import compose
+from eegexp.errors import ConfigError
+
+from .conftest import ROOT
+
+
+def test_tiny_and_paper_compose():
+    tiny = compose([])
+    assert tiny.experiment_name == "tiny"
+    assert tiny.paths.root == "results/tiny"
+    assert tiny.capture.sessions.train.n_frames < 100
+    paper = compose(["experiment=paper"])
+    assert paper.experiment_name == "paper"
+    s = paper.capture.sessions
+    assert (s.calib.n_frames, s.train.n_frames, s.test.n_frames) == (50, 3000, 150)
+    assert (paper.calibration.n_solve, paper.calibration.n_eval) == (40, 10)
+    assert len(paper.cap.electrodes) == 8
+    assert list(paper.capture.workspace.size) == [500, 500, 300]
+    t = paper.train
+    assert (t.epochs, t.batch_size, t.lr, t.lr_step_epochs, t.lr_gamma) == (300, 10, 1e-5, 50, 0.5)
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("capture.sessions.train.n_frames=-3", "capture.sessions.train.n_frames"),
+        ("capture.workspace.size=[500,0,300]", "capture.workspace.size[1]"),
+        ("rig.backend=warp_drive", "rig.backend"),
+        ("rig.limits.orientation.limits_deg=[10,10,120]", "rig.limits.orientation.limits_deg[2]"),
+        ("capture.png_compression=12", "capture.png_compression"),
+        ("calibration.n_solve=60", "calibration.n_solve"),
+        ("modality.channels=3", "modality.channels"),
+        ("cap.electrodes=[]", "cap.electrodes"),
+        ("capture.workspace.center=[1,2]", "capture.workspace.center"),
+    ],
+)
+def test_range_errors_name_the_key(override, key):
+    with pytest.raises(ConfigError) as e:
+        compose([override])
+    assert str(e.value).startswith(key)
+
+
+def test_type_errors_and_unknown_groups_fail_at_composition():
+    with pytest.raises((HydraException, OmegaConfBaseException)) as e:
+        compose(["capture.sessions.train.n_frames=many"])
+    assert "n_frames" in str(e.value) or "n_frames" in str(e.value.__cause__)
+    with pytest.raises(HydraException, match="rig/mars"):
+        compose(["rig=mars"])
+    with pytest.raises((HydraException, OmegaConfBaseException)):
+        compose(["capture.no_such_key=1"])
+
+
+def test_cli_reports_one_line_and_exit_1(tmp_path, env):
+    out = tmp_path / "cap"
+    r = subprocess.run(
+        [sys.executable, "-m", "eegexp.capture", f"out_dir={out}", "capture.sessions.train.n_frames=0"],
+        capture_output=True, text=True, cwd=ROOT, env=env,
+    )
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines == ["eegexp capture: error: capture.sessions.train.n_frames: 0 must be >= 1"]
+    assert not (out / "frames.csv").exists()
+
+
+def test_eegexp_console_script_dispatches(tmp_path, env):
+    r = subprocess.run([sys.executable, "-m", "eegexp.cli", "--help"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "capture" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "eegexp.cli", "teleport"], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "unknown stage" in r.stderr

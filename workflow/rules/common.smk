@@ -1,0 +1,45 @@
+# Helpers of the workflow: the Hydra-composed config, the grid, input functions.
+import hashlib
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from eegexp.config import SESSIONS, compose
+
+# every --config key=value is a Hydra override, so Snakemake and the stage apps see one tree
+OVERRIDES = [f"{k}={v}" for k, v in config.items()]
+CFG = compose(OVERRIDES, config_dir=Path(workflow.basedir) / "conf")
+ROOT = CFG.paths.root
+PYTHON = shlex.quote(sys.executable)
+HYDRA_ARGS = " ".join(shlex.quote(o) for o in OVERRIDES)
+PKG = Path(workflow.basedir) / "eegexp"
+
+CONDA_ENV = "../envs/eegexp.yaml"
+
+
+def stage(name):
+    """Command line of a stage's Hydra app with this run's overrides."""
+    return f"{PYTHON} -m eegexp.{name} {HYDRA_ARGS}"
+
+
+def config_hash(*keys):
+    """Hash of config sections, used as a param so that a change there reruns the job."""
+    parts = {}
+    for k in keys:
+        node = OmegaConf.select(CFG, k)
+        parts[k] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def sources(*names):
+    """Package files a rule's results depend on (a code change reruns the rule)."""
+    return sorted(str(p) for n in names for p in (PKG / n).glob("*.py") if p.is_file()) + sorted(
+        str(PKG / n) for n in names if (PKG / n).is_file()
+    )
+
+
+def capture_outputs(sessions=SESSIONS):
+    return expand(f"{ROOT}/capture/{{session}}/frames.csv", session=sessions)
