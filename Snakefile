@@ -1,6 +1,7 @@
 # eegexp: the whole study as one DAG. The grid and every setting come from conf/ (Hydra);
 # pass Hydra overrides as --config key=value, e.g.
 #   snakemake --cores 2 --config experiment=paper
+#   snakemake --cores 2 --config paths="{results: /data/eegexp}" capture="{sessions: {train: {n_frames: 500}}}"
 from snakemake.utils import min_version
 
 min_version("9.0")

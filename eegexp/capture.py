@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import platform
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import hydra
@@ -189,8 +190,14 @@ def capture_frames(
     rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, png_compression: int = 1,
     progress: bool = True,
 ) -> list[dict]:
-    """Drive the rig through the plan, resuming after the frames already in the journal."""
+    """Drive the rig through the plan, resuming after the frames already in the journal.
+
+    PNG encoding runs in a writer thread while the robot moves to the next pose and the
+    camera grabs it; a frame enters the journal only once both its images are on disk.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in (out_dir / "frames").glob(".*.tmp"):
+        stale.unlink()  # a write the last run did not finish; its frame is not in the journal
     rows = read_journal(out_dir, fingerprint, rig.reproducible)
     n = len(T_R_EF_plan)
     if rows:
@@ -198,26 +205,49 @@ def capture_frames(
     _start_journal(out_dir, fingerprint, rows)
     if len(rows) >= n:
         return rows[:n]
-    with open(out_dir / JOURNAL, "a") as journal, tqdm(
+
+    pending: tuple[dict, list[Future]] | None = None
+    with open(out_dir / JOURNAL, "a") as journal, ThreadPoolExecutor(max_workers=2) as pool, tqdm(
         total=n, initial=len(rows), desc=f"capture {out_dir.name}", unit="frame", disable=not progress
     ) as bar:
-        for i in range(len(rows), n):
-            rig.prepare(i)
-            rig.robot.move_to(T_R_EF_plan[i])
-            T_R_EF, t_pose = rig.robot.get_pose()
-            frame = rig.camera.grab()
-            color_path, depth_path = frame_paths(out_dir, i)
-            write_png(color_path, frame.color, png_compression)
-            write_png(depth_path, frame.depth, png_compression)
-            row = {
-                "frame": i, "t_color": frame.t_color, "t_depth": frame.t_depth, "t_pose": float(t_pose),
-                "pose": geo.T_to_pose(T_R_EF).tolist(), "truth": _truth_record(rig.truth()),
-            }
+
+        def commit() -> None:
+            nonlocal pending
+            if pending is None:
+                return
+            row, futures = pending
+            pending = None
+            for f in futures:
+                f.result()  # re-raises a failed write: that frame is not journaled
             journal.write(json.dumps(row) + "\n")
             journal.flush()
             os.fsync(journal.fileno())
             rows.append(row)
             bar.update(1)
+
+        try:
+            for i in range(len(rows), n):
+                rig.prepare(i)
+                rig.robot.move_to(T_R_EF_plan[i])
+                T_R_EF, t_pose = rig.robot.get_pose()
+                frame = rig.camera.grab()
+                row = {
+                    "frame": i, "t_color": frame.t_color, "t_depth": frame.t_depth, "t_pose": float(t_pose),
+                    "pose": geo.T_to_pose(T_R_EF).tolist(), "truth": _truth_record(rig.truth()),
+                }
+                commit()  # the previous frame, whose images were written meanwhile
+                color_path, depth_path = frame_paths(out_dir, i)
+                pending = (row, [pool.submit(write_png, color_path, frame.color, png_compression),
+                                 pool.submit(write_png, depth_path, frame.depth, png_compression)])
+            commit()
+        finally:
+            # interrupted: keep the frame whose images are already being written
+            if pending is not None:
+                last = pending[0]["frame"]
+                try:
+                    commit()
+                except Exception:
+                    log.exception("frame %d could not be written; it will be captured again", last)
     return rows
 
 

@@ -325,3 +325,38 @@ def compose(overrides: list[str] | None = None, config_dir: str | Path | None = 
     with initialize_config_dir(config_dir=str(Path(config_dir or CONF_DIR).resolve()), version_base="1.3"):
         cfg = h_compose(config_name="config", overrides=list(overrides or []))
     return validate(cfg)
+
+
+def _override_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if v is None:
+        return "null"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(_override_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ",".join(f"{k}:{_override_value(x)}" for k, x in v.items()) + "}"
+    s = str(v)
+    # Hydra's grammar treats these characters specially; quote such strings
+    if any(c in s for c in " ,=[]{}()'\"\\:%@$") or s == "":
+        return "'" + s.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return s
+
+
+def overrides_from_mapping(mapping: dict, prefix: str = "") -> list[str]:
+    """Hydra override strings from a nested mapping (Snakemake's ``--config``).
+
+    ``{"experiment": "paper", "paths": {"results": "/data"}}`` gives
+    ``["experiment=paper", "paths.results=/data"]``: nested dicts become dotted keys, so
+    ``snakemake --config experiment=paper paths='{results: /data}'`` reaches every stage.
+    """
+    out: list[str] = []
+    for k, v in mapping.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v and key.split(".")[0] != "hydra":
+            out.extend(overrides_from_mapping(v, key + "."))
+        else:
+            out.append(f"{key}={_override_value(v)}")
+    return out

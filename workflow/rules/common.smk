@@ -7,10 +7,11 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from eegexp.config import SESSIONS, compose
+from eegexp.config import SESSIONS, compose, overrides_from_mapping
 
-# every --config key=value is a Hydra override, so Snakemake and the stage apps see one tree
-OVERRIDES = [f"{k}={v}" for k, v in config.items()]
+# every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
+# stage apps compose one tree: --config experiment=paper paths='{results: /data}'
+OVERRIDES = overrides_from_mapping(config)
 CFG = compose(OVERRIDES, config_dir=Path(workflow.basedir) / "conf")
 ROOT = CFG.paths.root
 PYTHON = shlex.quote(sys.executable)

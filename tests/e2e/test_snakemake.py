@@ -1,0 +1,56 @@
+"""The tiny experiment through snakemake itself, plus the workflow's dry run and lint."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ..conftest import ROOT
+
+SNAKEMAKE = [sys.executable, "-m", "snakemake"]
+
+
+def run(args, **kw):
+    return subprocess.run([*SNAKEMAKE, *args], cwd=ROOT, capture_output=True, text=True, **kw)
+
+
+def test_dry_run_prints_the_dag(tmp_path):
+    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr
+    assert "capture" in r.stdout and "total" in r.stdout
+
+
+def test_dry_run_plans_the_paper_experiment(tmp_path):
+    r = run(["-n", "--config", "experiment=paper", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr
+    assert f"{tmp_path}/paper/capture/train/frames.csv" in r.stdout
+
+
+def test_lint_is_clean():
+    r = run(["--lint"])
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_bad_override_fails_before_any_job(tmp_path):
+    r = run(["-n", "--config", "capture={sessions: {test: {n_frames: -1}}}", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode != 0
+    assert "capture.sessions.test.n_frames: -1 must be >= 1" in r.stdout + r.stderr
+
+
+@pytest.mark.e2e
+def test_tiny_experiment_runs_through_snakemake(tmp_path):
+    r = run(["--cores", "2", "--config", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    root = tmp_path / "tiny"
+    for session, n in (("calib", 14), ("train", 24), ("test", 8)):
+        frames = pd.read_csv(root / "capture" / session / "frames.csv")
+        assert len(frames) == n
+        assert (root / "capture" / session / "frames" / f"{n - 1:06d}_depth.png").exists()
+        bench = pd.read_csv(root / "benchmarks" / f"capture.{session}.tsv", sep="\t")
+        assert bench["s"].iloc[0] > 0
+        assert (root / "logs" / f"capture.{session}.log").exists()
+    # nothing left to do: a second run is a no-op
+    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
+    assert "Nothing to be done" in r.stdout + r.stderr
