@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import platform
+import sys
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -208,7 +209,8 @@ def capture_frames(
 
     pending: tuple[dict, list[Future]] | None = None
     with open(out_dir / JOURNAL, "a") as journal, ThreadPoolExecutor(max_workers=2) as pool, tqdm(
-        total=n, initial=len(rows), desc=f"capture {out_dir.name}", unit="frame", disable=not progress
+        total=n, initial=len(rows), desc=f"capture {out_dir.name}", unit="frame", disable=not progress,
+        mininterval=0.2 if sys.stderr.isatty() else 10.0,  # a log file gets a line every 10 s, not a flood
     ) as bar:
 
         def commit() -> None:
