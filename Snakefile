@@ -7,6 +7,9 @@ from snakemake.utils import min_version
 min_version("9.0")
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 
 
@@ -15,9 +18,11 @@ wildcard_constraints:
 
 
 include: "workflow/rules/capture.smk"
+include: "workflow/rules/calibrate.smk"
 
 
 rule all:
     default_target: True
     input:
         capture_outputs(),
+        f"{ROOT}/calibration/handeye.json",

@@ -7,6 +7,7 @@ import sys
 
 STAGES = {
     "capture": "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
+    "calibrate": "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's methods (paper 2.1).",
 }
 
 USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(

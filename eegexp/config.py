@@ -73,6 +73,7 @@ class SimRobotConf:
     settle_error_mm: float = _f(MISSING, ge=0)
     scale_error: list[float] = _f(MISSING, len=3, gt=-0.1, lt=0.1)
     tilt_error_deg_per_m: float = _f(MISSING, ge=0)
+    rotation_scale_error: float = _f(MISSING, gt=-0.2, lt=0.2)
 
 
 @dataclass
@@ -92,6 +93,8 @@ class SimCameraConf:
     color_blur_px: float = _f(MISSING, ge=0)
     extrinsic_error_mm: float = _f(MISSING, ge=0)
     extrinsic_error_deg: float = _f(MISSING, ge=0)
+    focal_error: float = _f(MISSING, gt=-0.1, lt=0.1)
+    principal_point_error_px: float = _f(MISSING, ge=0)
 
 
 @dataclass
@@ -159,12 +162,13 @@ class CheckerboardConf:
 
 @dataclass
 class CalibrationConf:
+    capture_dir: str = MISSING
     checkerboard: CheckerboardConf = field(default_factory=CheckerboardConf)
     n_solve: int = _f(MISSING, ge=3)
     n_eval: int = _f(MISSING, ge=1)
     max_reprojection_px: float = _f(MISSING, gt=0)
-    refine: bool = MISSING
-    methods: list[str] = _f(MISSING)
+    methods: list[str] = _f(MISSING, minlen=1, choices=("qr24", "qr24_refine", "shah", "li"))
+    select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
 
 
 @dataclass
@@ -304,6 +308,12 @@ def validate(cfg: DictConfig) -> DictConfig:
         raise ConfigError(
             f"calibration.n_solve + calibration.n_eval = {cal.n_solve + cal.n_eval} exceeds "
             f"capture.sessions.calib.n_frames = {sessions.calib.n_frames}"
+        )
+    cols, rows = cal.checkerboard.inner_corners
+    if (cols + rows) % 2 == 0:
+        raise ConfigError(
+            f"calibration.checkerboard.inner_corners: {cols}x{rows} is symmetric under a half turn, so the "
+            "corner order is ambiguous; use one odd and one even count (e.g. 8x5)"
         )
     cam = cfg.rig.sim.camera
     if cam.min_range_mm >= cam.max_range_mm:

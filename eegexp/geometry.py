@@ -59,14 +59,14 @@ def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3), radians, to rotation matrices (..., 3, 3)."""
-    rv = np.asarray(rotvec, dtype=float)
+    rv = np.array(rotvec, dtype=float)  # a copy: scipy refuses read-only buffers
     flat = rv.reshape(-1, 3)
     return Rotation.from_rotvec(flat).as_matrix().reshape(rv.shape[:-1] + (3, 3))
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) to rotation vectors (..., 3) with angle in [0, pi] (UR convention)."""
-    R = np.asarray(R, dtype=float)
+    R = np.array(R, dtype=float)
     flat = R.reshape(-1, 3, 3)
     return Rotation.from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
 

@@ -96,7 +96,7 @@ def test_checkerboard_corners_where_the_truth_says():
     for i in range(3):
         f, truth = grab(rig, plan, i)
         reg = register_color_to_depth(f.color, f.depth, rig.camera.model)
-        ok, found = cv2.findChessboardCornersSB(cv2.cvtColor(reg, cv2.COLOR_RGB2GRAY), (7, 5))
+        ok, found = cv2.findChessboardCornersSB(cv2.cvtColor(reg, cv2.COLOR_RGB2GRAY), (8, 5))
         assert ok, f"board not found in frame {i}"
         expected = rig.camera.model.depth.project(geo.transform_points(truth["T_K_O"], corners_CB))
         found = found.reshape(-1, 2)

@@ -11,3 +11,4 @@ capture:
 calibration:
   n_solve: 40
   n_eval: 10
+  select: qr24               # the paper's method

@@ -17,8 +17,10 @@ sim:
     repeatability_mm: 0.03   # UR3: +-0.1 mm
     repeatability_deg: 0.005
     settle_error_mm: 0.01
-    scale_error: [0.004, -0.003, 0.002]   # unmodelled kinematic error, per base axis
-    tilt_error_deg_per_m: 0.6             # grows with distance from the workspace centre
+    # unmodelled kinematics (a UR's absolute accuracy is millimetres, far worse than its repeatability)
+    scale_error: [0.006, -0.005, 0.004]   # position error per base axis, relative
+    tilt_error_deg_per_m: 1.5             # tilt growing with distance from the workspace centre
+    rotation_scale_error: 0.02            # orientation deviations from nominal come out 2 % larger
   camera:
     depth_noise_base_mm: 0.5
     depth_noise_mm_at_1m: 1.0  # axial noise grows with z^2
@@ -33,15 +35,18 @@ sim:
     diffuse: 0.65
     color_noise: 2.0
     color_blur_px: 0.7
-    extrinsic_error_mm: 0.5    # true T_K_C differs from the factory calibration
+    # the factory calibration in camera.json is not exactly the true one
+    extrinsic_error_mm: 0.5    # T_K_C
     extrinsic_error_deg: 0.1
+    focal_error: 0.003         # true depth focal length = factory x (1 + this)
+    principal_point_error_px: 1.0
   scene:
     camera_eye_R: [-392.8, 0.0, 1086.0]   # 1.0 m from the head, 40 deg above horizontal, facing the face
     camera_target_R: [250.0, 0.0, 320.0]
     camera_up_R: [0.0, 0.0, 1.0]
     wall_distance_mm: 2200.0
     T_EF_H: [0.0, 0.0, 170.0, 0.0, 0.0, 1.5707963]        # head on the flange, face towards -x_R
-    T_EF_CB: [61.2965, 120.0, 201.4076, -1.8169534, 1.8169534, -0.6610584]  # board faces the camera at the nominal pose
+    T_EF_CB: [61.2816, 140.0, 201.4253, -1.8167669, 1.8167669, -0.6612882]  # board faces the camera at the nominal pose
     head_subdivisions: 2
     skin_color: [226, 192, 166]
     cap_color: [46, 56, 112]

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import geometry as geo
-from ..camera import CAMERA_PRESETS, RGBDCamera
+from ..camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
 from ..errors import ConfigError
 from ..rig.base import Camera, Frame, Rig, Robot
 from .phantom import PART_ELECTRODE0, checkerboard, head_phantom
@@ -65,9 +65,18 @@ class SimWorld:
             cam.extrinsic_error_mm * _unit(rig_rng),
         )
         self.T_K_C_true = self.factory_camera.T_K_C @ dT
+        # the true depth intrinsics differ from the factory ones by a small focal and centre error
+        f = self.factory_camera.depth
+        dc = cam.principal_point_error_px * _unit(rig_rng)[:2]
+        self.true_camera = RGBDCamera(
+            depth=PinholeCamera(f.width, f.height, f.fx * (1 + cam.focal_error), f.fy * (1 + cam.focal_error),
+                                f.cx + dc[0], f.cy + dc[1], f.dist),
+            color=self.factory_camera.color, T_K_C=self.T_K_C_true, name=self.factory_camera.name,
+        )
         self.T_R_K = sim_T_R_K(sim.scene)
         self.caster = RayCaster(self.mesh, sim.scene.wall_distance_mm, np.asarray(sim.scene.wall_color) / 255.0)
         self.center_R = np.asarray(cfg.rig.limits.workspace.center, dtype=float)
+        self.R_nominal = geo.rotvec_to_matrix(np.asarray(cfg.rig.limits.orientation.nominal_rotvec, dtype=float))
         self.rng = np.random.default_rng([self.seed, self.session_code, 0])
         self.frame_index = 0
         self.T_R_EF_reported: np.ndarray | None = None
@@ -88,7 +97,10 @@ class SimWorld:
         d = (p - self.center_R) / 1000.0
         p_act = p * (1.0 + np.asarray(r.scale_error, dtype=float))
         tilt = np.radians(r.tilt_error_deg_per_m) * np.array([d[1], -d[0], 0.0])
-        R_act = geo.rotvec_to_matrix(tilt) @ T_R_EF_reported[:3, :3]
+        # the wrist turns a little more than commanded: deviations from nominal scale up
+        dev = geo.matrix_to_rotvec(self.R_nominal.T @ T_R_EF_reported[:3, :3])
+        R_rep = self.R_nominal @ geo.rotvec_to_matrix((1.0 + r.rotation_scale_error) * dev)
+        R_act = geo.rotvec_to_matrix(tilt) @ R_rep
         noise_R = geo.rotvec_to_matrix(np.radians(r.repeatability_deg) * self.rng.standard_normal(3))
         p_act = p_act + r.repeatability_mm * self.rng.standard_normal(3)
         return geo.make_T(noise_R @ R_act, p_act)
@@ -126,10 +138,11 @@ class SimCamera(Camera):
             raise RuntimeError("simulated camera: grab before the first move")
         cfg = w.cfg.rig.sim.camera
         T_O_K = geo.inv(w.T_K_O())
-        hits_d = w.caster.cast(self.model.depth, T_O_K, np.eye(4))
-        depth = depth_sensor(hits_d, self.model.depth, cfg, w.rng)
-        hits_c = w.caster.cast(self.model.color, T_O_K @ w.T_K_C_true, w.T_K_C_true)
-        color = color_sensor(hits_c, self.model.color, cfg, w.rng)
+        true = w.true_camera  # what the sensor really is; camera.json carries the factory model
+        hits_d = w.caster.cast(true.depth, T_O_K, np.eye(4))
+        depth = depth_sensor(hits_d, true.depth, cfg, w.rng)
+        hits_c = w.caster.cast(true.color, T_O_K @ true.T_K_C, true.T_K_C)
+        color = color_sensor(hits_c, true.color, cfg, w.rng)
         # the two streams are not synchronized: a few ms apart, after the pose sample
         t_depth = w.clock + 0.010 + 0.004 * w.rng.random()
         t_color = t_depth + 0.003 + 0.004 * w.rng.random()
@@ -155,7 +168,7 @@ class SimRig(Rig):
             n = len(m["electrode_names"])
             out.update(
                 electrode_truth(
-                    w.caster, self.camera.model.depth, out["T_K_O"], m["electrodes_H"], m["electrode_normals_H"],
+                    w.caster, w.true_camera.depth, out["T_K_O"], m["electrodes_H"], m["electrode_normals_H"],
                     PART_ELECTRODE0 + np.arange(n),
                 )
             )
@@ -167,6 +180,7 @@ class SimRig(Rig):
             "target": w.target,
             "T_R_K": w.T_R_K.tolist(),
             "T_K_C": w.T_K_C_true.tolist(),
+            "depth_camera": w.true_camera.depth.to_dict(),
             "units": "mm",
         }
         if w.target == "head":
