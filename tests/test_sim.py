@@ -11,6 +11,13 @@ from eegexp.capture import plan_session
 from eegexp.sim.rig import make_sim_rig
 
 
+# the simulator hides a factory-calibration error on purpose; the geometry checks switch it off
+EXACT_FACTORY_CALIBRATION = [
+    "rig.sim.camera.extrinsic_error_mm=0", "rig.sim.camera.extrinsic_error_deg=0",
+    "rig.sim.camera.focal_error=0", "rig.sim.camera.principal_point_error_px=0",
+]
+
+
 def grab(rig, plan, i):
     rig.prepare(i)
     rig.robot.move_to(plan[i])
@@ -52,7 +59,7 @@ def test_electrodes_appear_where_the_truth_says():
     from eegexp.config import compose
 
     # without the hidden factory-calibration error, which shifts the registration on purpose
-    cfg = compose(["rig.sim.camera.extrinsic_error_mm=0", "rig.sim.camera.extrinsic_error_deg=0"])
+    cfg = compose(EXACT_FACTORY_CALIBRATION)
     rig = make_sim_rig(cfg, "train")
     plan = plan_session(cfg, "train")
     cam = rig.camera.model
@@ -80,15 +87,15 @@ def test_electrodes_appear_where_the_truth_says():
     # (the blob of a 3 mm dome seen obliquely is centred between its apex and its base)
     assert np.median(offsets) < 1.2 and np.max(offsets) < 2.5
     assert np.median(np.abs(depth_err)) < 4.0
-    # 2D truth is the projection of 3D truth
-    np.testing.assert_allclose(cam.depth.project(truth["points_K"]), truth["pixels"])
+    # 2D truth is the projection of 3D truth through the camera as it really is
+    np.testing.assert_allclose(rig.world.true_camera.depth.project(truth["points_K"]), truth["pixels"])
 
 
 def test_checkerboard_corners_where_the_truth_says():
     from eegexp.config import compose
 
     # without the hidden factory-calibration error, corners must land within a fraction of a pixel
-    cfg = compose(["rig.sim.camera.extrinsic_error_mm=0", "rig.sim.camera.extrinsic_error_deg=0"])
+    cfg = compose(EXACT_FACTORY_CALIBRATION)
     rig = make_sim_rig(cfg, "calib")
     plan = plan_session(cfg, "calib")
     corners_CB = rig.world.mesh.meta["corners_CB"]

@@ -19,7 +19,7 @@ def run(args, **kw):
 def test_dry_run_prints_the_dag(tmp_path):
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
     assert r.returncode == 0, r.stderr
-    assert "capture" in r.stdout and "total" in r.stdout
+    assert "capture" in r.stdout and "calibrate" in r.stdout and "total" in r.stdout
 
 
 def test_dry_run_plans_the_paper_experiment(tmp_path):
@@ -51,6 +51,11 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
         bench = pd.read_csv(root / "benchmarks" / f"capture.{session}.tsv", sep="\t")
         assert bench["s"].iloc[0] > 0
         assert (root / "logs" / f"capture.{session}.log").exists()
+    handeye = root / "calibration" / "handeye.json"
+    assert handeye.exists()
+    rep = pd.read_csv(root / "calibration" / "report.csv")
+    assert set(rep["method"]) == {"qr24", "qr24_refine", "shah", "li"}
+    assert (root / "benchmarks" / "calibrate.tsv").exists()
     # nothing left to do: a second run is a no-op
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
     assert "Nothing to be done" in r.stdout + r.stderr
