@@ -40,6 +40,8 @@ dry-run: setup
 
 bench: setup
 	$(BIN)/python bench/bench_sim.py
+	$(BIN)/snakemake --cores $(CORES) -q results/tiny/capture/train/frames.csv
+	$(BIN)/python bench/bench_labels.py results/tiny/capture/train
 
 # after a green test run: record the exact stack so a study can be re-run on it later
 constraints:

@@ -19,6 +19,7 @@ wildcard_constraints:
 
 include: "workflow/rules/capture.smk"
 include: "workflow/rules/calibrate.smk"
+include: "workflow/rules/labels.smk"
 
 
 rule all:
@@ -26,3 +27,5 @@ rule all:
     input:
         capture_outputs(),
         f"{ROOT}/calibration/handeye.json",
+        expand(f"{ROOT}/labels/{{session}}.parquet", session=["train", "test"]),
+        f"{ROOT}/labels/quality.csv",

@@ -26,8 +26,8 @@ paths:
 
 cap:
   name: sim_8ch
-  montage: fsaverage_1020  # MNE standard montage that places the electrodes
-  electrodes: [Fz, F3, F4, Cz, C3, C4, Pz, Oz]
+  montage: fsaverage_1010  # MNE standard montage that places the electrodes (10-10 system)
+  electrodes: [Fz, FC1, FC2, C3, Cz, C4, CPz, Pz]   # the lateral C3, C4 are often seen edge-on or hidden
   electrode_radius_mm: 6.0
   electrode_height_mm: 3.0
   cap_margin_mm: 15.0
@@ -37,7 +37,7 @@ hydra:
     chdir: false
   run:
     dir: ${out_dir}
-  output_subdir: .hydra    # the composed config lands beside the stage's artifacts
+  output_subdir: .hydra/${hydra.job.name}.${session}   # the composed config, beside the stage's artifacts
   sweep:
     dir: ${out_dir}
     subdir: ${hydra.job.num}

@@ -67,7 +67,10 @@ def plan_session(cfg: DictConfig, session: str) -> np.ndarray:
     rng = np.random.default_rng([int(cfg.seed), int.from_bytes(session.encode(), "little"), 7])
     R_nominal = geo.rotvec_to_matrix(np.asarray(cfg.rig.limits.orientation.nominal_rotvec, dtype=float))
     ws = cfg.capture.workspace
-    return geo.sample_poses(rng, int(sess.n_frames), ws.center, ws.size, R_nominal, sess.orientation_limits_deg)
+    T = geo.sample_poses(rng, int(sess.n_frames), ws.center, ws.size, R_nominal, sess.orientation_limits_deg)
+    if sess.start_at_home:  # the home pose first: all electrodes in clear view, the frame to annotate
+        T[0] = geo.make_T(R_nominal, ws.center)
+    return T
 
 
 def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan") -> None:
@@ -181,8 +184,8 @@ def _truth_record(truth: dict | None) -> dict | None:
     rec = {"T_R_EF": geo.T_to_pose(truth["T_R_EF"]).tolist(), "T_K_O": geo.T_to_pose(truth["T_K_O"]).tolist()}
     if "points_K" in truth:
         rec["electrodes"] = [
-            [*map(float, p), float(uv[0]), float(uv[1]), bool(v)]
-            for p, uv, v in zip(truth["points_K"], truth["pixels"], truth["visible"])
+            [*map(float, p), float(uv[0]), float(uv[1]), bool(v), float(c)]
+            for p, uv, v, c in zip(truth["points_K"], truth["pixels"], truth["visible"], truth["cos_view"])
         ]
     return rec
 
@@ -295,7 +298,7 @@ def write_session(out_dir: Path, rows: list[dict], rig: Rig, cfg: DictConfig, se
             names = static["electrode_names"]
             recs = [
                 {"frame": r["frame"], "electrode": names[j], "x": e[0], "y": e[1], "z": e[2],
-                 "u": e[3], "v": e[4], "visible": e[5]}
+                 "u": e[3], "v": e[4], "visible": e[5], "cos_view": e[6]}
                 for r in rows for j, e in enumerate(r["truth"]["electrodes"])
             ]
             write_csv(truth_dir / "electrodes.csv", pd.DataFrame(recs))

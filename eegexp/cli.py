@@ -8,6 +8,10 @@ import sys
 STAGES = {
     "capture": "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
     "calibrate": "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's methods (paper 2.1).",
+    "annotate": "The reference annotation: the electrodes of one train frame, clicks to 3D (paper 2.2).",
+    "manual": "The manual labels of the test frames (paper 2.2).",
+    "labels": "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
+    "label_quality": "Generated labels against the manual ones (and the simulator's truth).",
 }
 
 USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(

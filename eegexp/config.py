@@ -143,6 +143,7 @@ class SessionConf:
     n_frames: int = _f(MISSING, ge=1)
     target: str = _f(MISSING, choices=TARGETS)
     orientation_limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
+    start_at_home: bool = False
 
 
 @dataclass
@@ -173,9 +174,19 @@ class CalibrationConf:
 
 @dataclass
 class LabelsConf:
+    reference_capture_dir: str = MISSING
+    reference_frame: Optional[int] = _f(None, ge=0)
+    reference: str = MISSING
+    handeye: str = MISSING
+    capture_dir: str = MISSING
+    manual_capture_dir: str = MISSING
+    manual: str = MISSING
+    depth_search_px: int = _f(MISSING, ge=0, le=20)
     visible_max_distance_mm: float = _f(MISSING, gt=0)
+    search_radius_px: int = _f(MISSING, ge=1)
     annotation_noise_px: float = _f(MISSING, ge=0)
     manual_noise_px: float = _f(MISSING, ge=0)
+    manual_min_cos: float = _f(MISSING, ge=0, le=1)
 
 
 @dataclass

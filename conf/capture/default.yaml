@@ -12,6 +12,7 @@ sessions:
     n_frames: 3000
     target: head
     orientation_limits_deg: [20.0, 20.0, 30.0]
+    start_at_home: true    # frame 0 at the workspace centre, nominal orientation: the frame to annotate
   test:
     n_frames: 150
     target: head

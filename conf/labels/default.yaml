@@ -1,4 +1,14 @@
 # Label transfer (paper 2.2) and the simulated annotators.
-visible_max_distance_mm: 5.0
-annotation_noise_px: 1.0   # simulated reference clicks
-manual_noise_px: 0.5       # simulated manual test labels
+reference_capture_dir: ${paths.root}/capture/train   # the session whose frame is annotated once
+reference_frame: null        # null: the simulated annotator takes the first frame showing every electrode
+reference: ${paths.root}/annotations/reference.json
+handeye: ${paths.root}/calibration/handeye.json
+capture_dir: ${paths.root}/capture/${session}         # the session to label
+manual_capture_dir: ${paths.root}/capture/test        # the session annotated by hand
+manual: ${paths.root}/annotations/manual.csv
+depth_search_px: 3           # a click on a depth hole takes the depth within this many pixels
+visible_max_distance_mm: 5.0 # visible: the nearest cloud point is this close (and the electrode faces the camera)
+search_radius_px: 6          # first window of the nearest-point search (grown until provably exact)
+annotation_noise_px: 1.0     # simulated reference clicks
+manual_noise_px: 0.5         # simulated manual test labels
+manual_min_cos: 0.5          # the simulated person marks electrodes seen within 60 deg of face-on

@@ -41,11 +41,12 @@ sim:
     focal_error: 0.003         # true depth focal length = factory x (1 + this)
     principal_point_error_px: 1.0
   scene:
-    camera_eye_R: [-392.8, 0.0, 1086.0]   # 1.0 m from the head, 40 deg above horizontal, facing the face
-    camera_target_R: [250.0, 0.0, 320.0]
+    camera_eye_R: [-646.27, 0.0, 902.06]  # 1.0 m from the head centre, 40 deg above horizontal
+    camera_target_R: [119.77, 0.0, 259.27]  # the head centre at the nominal pose
     camera_up_R: [0.0, 0.0, 1.0]
     wall_distance_mm: 2200.0
-    T_EF_H: [0.0, 0.0, 170.0, 0.0, 0.0, 1.5707963]        # head on the flange, face towards -x_R
+    # head on a bracket: centre 170 mm out, the top of the head (between Cz and Pz) towards the camera
+    T_EF_H: [-130.228, 0.0, 109.274, -0.7887559, -0.7887559, 1.4229533]
     T_EF_CB: [61.2816, 140.0, 201.4253, -1.8167669, 1.8167669, -0.6612882]  # board faces the camera at the nominal pose
     head_subdivisions: 2
     skin_color: [226, 192, 166]

@@ -195,7 +195,8 @@ def electrode_truth(
     """True electrode positions in K (mm), their depth-image pixels, and visibility.
 
     Visible: inside the image, facing the camera, and the first surface along the line of
-    sight is the electrode itself (within ``tolerance_mm`` of its apex).
+    sight is the electrode itself (within ``tolerance_mm`` of its apex). ``cos_view``: cosine
+    of the angle between the scalp normal under the electrode and the line of sight.
     """
     p_K = geo.transform_points(T_K_O, electrodes_O)
     uv = camera.project(p_K)
@@ -204,7 +205,8 @@ def electrode_truth(
     dist, part = caster.first_hit(origin_O, electrodes_O)
     expected = np.linalg.norm(electrodes_O - origin_O, axis=1)
     n_K = normals_O @ T_K_O[:3, :3].T
-    facing = np.sum(n_K * -p_K, axis=1) > 0
+    cos_view = np.sum(n_K * -p_K, axis=1) / np.linalg.norm(p_K, axis=1)
+    facing = cos_view > 0
     in_img = (uv[:, 0] >= -0.5) & (uv[:, 0] < camera.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < camera.height - 0.5)
     unoccluded = (part == part_ids) | (np.abs(dist - expected) < tolerance_mm)
-    return {"points_K": p_K, "pixels": uv, "visible": in_img & facing & unoccluded}
+    return {"points_K": p_K, "pixels": uv, "visible": in_img & facing & unoccluded, "cos_view": cos_view}

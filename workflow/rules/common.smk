@@ -37,9 +37,11 @@ def config_hash(*keys):
 
 def sources(*names):
     """Package files a rule's results depend on (a code change reruns the rule)."""
-    return sorted(str(p) for n in names for p in (PKG / n).glob("*.py") if p.is_file()) + sorted(
-        str(PKG / n) for n in names if (PKG / n).is_file()
-    )
+    files = set()
+    for n in names:
+        path = PKG / n
+        files.update(str(p) for p in path.glob("*.py")) if path.is_dir() else files.add(str(path))
+    return sorted(files)
 
 
 def capture_outputs(sessions=SESSIONS):

@@ -1,4 +1,4 @@
-# Stage logs: one line per event to stderr and to <out_dir>/.hydra/<stage>.log
+# Stage logs: one line per event to stderr and to <out_dir>/.hydra/<stage>.<session>/<stage>.log
 version: 1
 formatters:
   simple:
@@ -11,7 +11,7 @@ handlers:
   file:
     class: logging.FileHandler
     formatter: simple
-    filename: ${hydra.runtime.output_dir}/.hydra/${hydra.job.name}.log
+    filename: ${hydra.runtime.output_dir}/.hydra/${hydra.job.name}.${session}/${hydra.job.name}.log
     delay: true
 root:
   level: INFO

@@ -1,0 +1,62 @@
+"""Benchmark the label stage's hot path against the PNG-decode-bound limit, in one run.
+
+    python bench/bench_labels.py [SESSION_DIR] [--repeat 3]
+
+SESSION_DIR is a capture session of the simulator (default: results/tiny/capture/train;
+made there by `snakemake` first). Decode-bound limit: frames per second of just reading the
+depth PNGs. Labels: reading them and finding the nearest cloud point of every electrode
+(the window search), as the stage does. Goal (issue 4): labels >= 50 % of the limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from eegexp.camera import RGBDCamera
+from eegexp.capture import frame_paths
+from eegexp.io import read_png
+from eegexp.labels import nearest_points
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("session", nargs="?", default="results/tiny/capture/train", type=Path)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=Path("results/bench/labels.json"))
+    args = ap.parse_args()
+    frames = pd.read_csv(args.session / "frames.csv")["frame"].to_numpy()
+    cam = RGBDCamera.load(args.session / "camera.json").depth
+    truth = pd.read_csv(args.session / "truth" / "electrodes.csv")
+    points = {f: g[["x", "y", "z"]].to_numpy() for f, g in truth.groupby("frame")}
+    paths = [frame_paths(args.session, int(f))[1] for f in frames]
+    _ = cam.pixel_rays  # cached once per run, as in the stage
+    decode, label = [], []
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        for p in paths:
+            read_png(p, color=False)
+        decode.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        for f, p in zip(frames, paths):
+            nearest_points(read_png(p, color=False), cam, points[f])
+        label.append(time.perf_counter() - t)
+    n = len(paths)
+    res = {
+        "frames": n, "electrodes": len(next(iter(points.values()))),
+        "decode_fps": round(n / min(decode), 1), "labels_fps": round(n / min(label), 1),
+    }
+    res["labels_vs_decode"] = round(res["labels_fps"] / res["decode_fps"], 3)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
+    print("\t".join(res))
+    print("\t".join(str(v) for v in res.values()))
+
+
+if __name__ == "__main__":
+    main()

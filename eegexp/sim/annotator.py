@@ -1,0 +1,85 @@
+"""Simulated annotators: a person's clicks, made from the simulator's truth with pixel noise.
+
+They are the only code, besides tests, that reads ``capture/*/truth/``. What they write is
+exactly what a person's annotation (the annotation tool) writes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ArtifactError, ConfigError
+from ..io import read_csv
+
+
+def read_truth(capture_dir: Path) -> pd.DataFrame:
+    path = Path(capture_dir) / "truth" / "electrodes.csv"
+    if not path.exists():
+        raise ArtifactError(
+            f"{path}: no simulator truth here, so no simulated annotation can be made; annotate "
+            "this session by hand (the annotation tool writes annotations/*.{json,csv})"
+        )
+    return read_csv(path, ["frame", "electrode", "z", "u", "v", "visible", "cos_view"])
+
+
+def clearly_visible(truth: pd.DataFrame, min_cos: float) -> pd.Series:
+    """Electrodes a person can mark: unoccluded and seen face-on enough (``cos_view >= min_cos``;
+    the centre of an electrode seen edge-on cannot be found)."""
+    return truth["visible"].astype(bool) & (truth["cos_view"] >= min_cos)
+
+
+def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noise_px: float,
+                     seed: int) -> tuple[int, np.ndarray]:
+    """The reference frame and one click (u, v) per electrode, in ``names``' order.
+
+    With ``frame`` None the annotator picks the frame a careful person would: every
+    electrode visible with the depth under it agreeing with its true depth (no silhouette
+    edge, no hole), and among those the one whose most oblique electrode is seen the most
+    face-on.
+    """
+    from ..capture import frame_paths
+    from ..io import read_png
+
+    truth = read_truth(capture_dir)
+    truth = truth[truth["electrode"].isin(names)]
+    if frame is None:
+        best, best_cos = None, -np.inf
+        for f, rows in truth.groupby("frame"):
+            if len(rows) < len(names) or not rows["visible"].astype(bool).all():
+                continue
+            worst = rows["cos_view"].min()
+            if worst <= best_cos:
+                continue
+            depth = read_png(frame_paths(capture_dir, int(f))[1], color=False)
+            u = np.rint(rows["u"].to_numpy()).astype(int)
+            v = np.rint(rows["v"].to_numpy()).astype(int)
+            inside = (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+            if inside.all() and np.all(np.abs(depth[v, u] - rows["z"].to_numpy()) < 10.0):
+                best, best_cos = int(f), worst
+        if best is None:
+            raise ConfigError(
+                f"labels.reference_frame: no frame of {capture_dir} gives a clear view of all of {names}; "
+                "pick one by hand"
+            )
+        frame = best
+    rows = truth[truth["frame"] == frame].set_index("electrode")
+    if rows.empty:
+        raise ConfigError(f"labels.reference_frame: frame {frame} is not in {capture_dir}")
+    hidden = [n for n in names if n not in rows.index or not bool(rows.loc[n, "visible"])]
+    if hidden:
+        raise ConfigError(f"labels.reference_frame: electrode(s) {hidden} are not visible in frame {frame}")
+    rng = np.random.default_rng([seed, 41, frame])
+    uv = rows.loc[names, ["u", "v"]].to_numpy(dtype=float)
+    return frame, uv + noise_px * rng.standard_normal(uv.shape)
+
+
+def manual_clicks(capture_dir: Path, names: list[str], noise_px: float, seed: int, min_cos: float) -> pd.DataFrame:
+    """One click per clearly visible electrode in every frame of a session: frame, electrode, u, v."""
+    truth = read_truth(capture_dir)
+    vis = truth[clearly_visible(truth, min_cos) & truth["electrode"].isin(names)].copy()
+    rng = np.random.default_rng([seed, 43])
+    vis[["u", "v"]] = vis[["u", "v"]].to_numpy(dtype=float) + noise_px * rng.standard_normal((len(vis), 2))
+    return vis[["frame", "electrode", "u", "v"]].reset_index(drop=True)

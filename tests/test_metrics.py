@@ -1,0 +1,41 @@
+"""The paper's metrics against computations written out independently (pandas, loops)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.metrics import regression_metrics
+
+
+def test_against_an_independent_computation(rng):
+    F, N, k = 60, 8, 3
+    target = rng.normal(0, 50, (F, N, k)) + rng.normal(0, 200, (1, N, k))
+    pred = target + rng.normal(0, 4, (F, N, k))
+    m = regression_metrics(pred, target)
+    long = pd.DataFrame({
+        "f": np.repeat(np.arange(F), N * k), "n": np.tile(np.repeat(np.arange(N), k), F),
+        "c": np.tile(np.arange(k), F * N), "p": pred.ravel(), "t": target.ravel(),
+    })
+    long["ae"] = (long.p - long.t).abs()
+    assert np.isclose(m["mae"], long.ae.mean()) and np.isclose(m["mae_std"], long.ae.std(ddof=0))
+    per = long.groupby(["n", "c"]).apply(lambda g: g.ae.mean() / g.t.std(ddof=0), include_groups=False)
+    assert np.isclose(m["rmae"], per.mean()) and np.isclose(m["rmae_std"], per.std(ddof=0))
+    cc = long.groupby(["n", "c"]).apply(lambda g: g.p.corr(g.t), include_groups=False)
+    assert np.isclose(m["acc"], cc.mean())
+    dist = np.sqrt(((pred - target) ** 2).sum(-1))
+    assert np.isclose(m["dist_mean"], dist.mean()) and np.isclose(m["dist_p95"], np.percentile(dist, 95))
+    assert np.isclose(m["per_electrode"]["3"], dist[:, 3].mean())
+
+
+def test_perfect_and_missing():
+    t = np.arange(2 * 3 * 2, dtype=float).reshape(2, 3, 2) ** 1.5
+    m = regression_metrics(t, t, ["a", "b", "c"])
+    assert m["mae"] == 0 and m["rmae"] == 0 and np.isclose(m["acc"], 1.0)
+    rng = np.random.default_rng(0)
+    target = rng.normal(size=(20, 2, 2))
+    pred = target + 0.1
+    target[3, 1] = np.nan  # a missing manual label
+    m = regression_metrics(pred, target)
+    assert np.isclose(m["mae"], 0.1) and m["n_values"] == 20 * 4 - 2
+    with pytest.raises(ValueError, match="frames, N, k"):
+        regression_metrics(pred[0], target[0])
