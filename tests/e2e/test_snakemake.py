@@ -56,6 +56,10 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     rep = pd.read_csv(root / "calibration" / "report.csv")
     assert set(rep["method"]) == {"qr24", "qr24_refine", "shah", "li"}
     assert (root / "benchmarks" / "calibrate.tsv").exists()
+    for session, n in (("train", 24), ("test", 8)):
+        assert pd.read_parquet(root / "labels" / f"{session}.parquet")["frame"].nunique() == n
+    q = pd.read_csv(root / "labels" / "quality.csv")
+    assert set(q["reference"]) >= {"manual", "truth"}
     # nothing left to do: a second run is a no-op
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
     assert "Nothing to be done" in r.stdout + r.stderr
