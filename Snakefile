@@ -15,11 +15,15 @@ include: "workflow/rules/common.smk"
 
 wildcard_constraints:
     session="|".join(SESSIONS),
+    arch="|".join(CFG.grid.archs),
+    modality="|".join(CFG.grid.modalities),
+    target="|".join(CFG.grid.targets),
 
 
 include: "workflow/rules/capture.smk"
 include: "workflow/rules/calibrate.smk"
 include: "workflow/rules/labels.smk"
+include: "workflow/rules/train.smk"
 
 
 rule all:
@@ -29,3 +33,5 @@ rule all:
         f"{ROOT}/calibration/handeye.json",
         expand(f"{ROOT}/labels/{{session}}.parquet", session=["train", "test"]),
         f"{ROOT}/labels/quality.csv",
+        f"{ROOT}/dataset/test/meta.json",
+        run_outputs("model.pt"),

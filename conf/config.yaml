@@ -18,7 +18,21 @@ defaults:
 experiment_name: default
 seed: 0
 session: train             # capture session a stage works on: calib, train or test
-out_dir: ???               # the stage's output folder; Snakemake passes it
+out_dir: ${eegexp_out_dir:${hydra:job.name}}   # the stage's output folder (Snakemake passes it)
+run_name: ${model.arch}-${modality.name}-${target.name}   # a training run of the grid
+
+# the paper's grid: 2 architectures x 3 modalities x 2 targets = 12 runs
+grid:
+  archs: [densenet121, seresnext50]
+  modalities: [rgb, d, rgbd]
+  targets: [2d, 3d]
+
+dataset:
+  capture_dir: ${paths.root}/capture/${session}
+  labels: ${paths.root}/labels/${session}.parquet
+  train_labels: ${paths.root}/labels/train.parquet   # fixes the crop for every session
+  margin_px: 20            # around the training labels' extent (the paper gets 270 x 254)
+  scale: 1.0               # input resolution relative to the crop (small experiments: < 1)
 
 paths:
   results: results
@@ -38,6 +52,6 @@ hydra:
   run:
     dir: ${out_dir}
   output_subdir: .hydra/${hydra.job.name}.${session}   # the composed config, beside the stage's artifacts
-  sweep:
-    dir: ${out_dir}
+  sweep:                   # multirun: Hydra's own logs here; artifacts still go to out_dir
+    dir: ${paths.root}/multirun/${hydra.job.name}
     subdir: ${hydra.job.num}

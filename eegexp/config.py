@@ -22,7 +22,7 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 SESSIONS = ("calib", "train", "test")
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim",)
-OPTIONAL_MISSING = {"out_dir"}  # given per stage call; composing without it is fine
+SKIP_KEYS = {"out_dir"}  # resolved per stage call (it names the stage); composing without it is fine
 
 
 def _f(default: Any = MISSING, **checks: Any):
@@ -191,6 +191,7 @@ class LabelsConf:
 
 @dataclass
 class ModelConf:
+    arch: str = MISSING
     name: str = MISSING
     short: str = MISSING
     pretrained_file: Optional[str] = None
@@ -217,8 +218,28 @@ class TrainConf:
     lr_gamma: float = _f(MISSING, gt=0, le=1)
     loss: str = _f(MISSING, choices=("mse",))
     val_fraction: float = _f(MISSING, gt=0, lt=1)
-    crop_margin_px: int = _f(MISSING, ge=0)
     device: str = MISSING
+    amp: bool = MISSING
+    channels_last: bool = MISSING
+    max_steps_per_epoch: Optional[int] = _f(None, ge=1)
+    dataset_dir: str = MISSING
+    seed: int = _f(MISSING, ge=0)
+
+
+@dataclass
+class GridConf:
+    archs: list[str] = _f(MISSING, minlen=1)
+    modalities: list[str] = _f(MISSING, minlen=1, choices=("rgb", "d", "rgbd"))
+    targets: list[str] = _f(MISSING, minlen=1, choices=("2d", "3d"))
+
+
+@dataclass
+class DatasetConf:
+    capture_dir: str = MISSING
+    labels: str = MISSING
+    train_labels: str = MISSING
+    margin_px: int = _f(MISSING, ge=0)
+    scale: float = _f(MISSING, gt=0, le=4)
 
 
 @dataclass
@@ -227,6 +248,9 @@ class Config:
     seed: int = _f(MISSING, ge=0)
     session: str = _f(MISSING, choices=SESSIONS)
     out_dir: str = MISSING
+    run_name: str = MISSING
+    grid: GridConf = field(default_factory=GridConf)
+    dataset: DatasetConf = field(default_factory=DatasetConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     cap: CapConf = field(default_factory=CapConf)
@@ -239,9 +263,27 @@ class Config:
     train: TrainConf = field(default_factory=TrainConf)
 
 
+def default_out_dir(job: str, *, _root_: DictConfig) -> str:
+    """Where a stage writes when no ``out_dir`` is given (DESIGN.md's layout), by the stage's name."""
+    root, session = _root_.paths.root, _root_.session
+    table = {
+        "capture": f"{root}/capture/{session}", "calibrate": f"{root}/calibration",
+        "annotate": f"{root}/annotations", "manual": f"{root}/annotations",
+        "labels": f"{root}/labels", "label_quality": f"{root}/labels",
+        "dataset": f"{root}/dataset/{session}", "train": f"{root}/runs/{_root_.run_name}",
+        "evaluate": f"{root}/runs/{_root_.run_name}", "report": f"{root}/report",
+    }
+    if job not in table:
+        raise ConfigError(f"out_dir: no default for {job!r}; pass out_dir=...")
+    return table[job]
+
+
 def register() -> None:
-    """Register the schema as ``eegexp_schema`` (the first entry of conf/config.yaml's defaults)."""
+    """Register the schema as ``eegexp_schema`` (the first entry of conf/config.yaml's defaults)
+    and the ``eegexp_out_dir`` resolver."""
     ConfigStore.instance().store(name="eegexp_schema", node=Config)
+    if not OmegaConf.has_resolver("eegexp_out_dir"):
+        OmegaConf.register_new_resolver("eegexp_out_dir", default_out_dir)
 
 
 register()
@@ -270,9 +312,9 @@ def _check_value(key: str, value: Any, meta: dict) -> None:
 def _walk(schema: type, node: DictConfig, prefix: str) -> None:
     for f in dataclasses.fields(schema):
         key = f"{prefix}{f.name}"
+        if key in SKIP_KEYS:
+            continue
         if OmegaConf.is_missing(node, f.name):
-            if key in OPTIONAL_MISSING:
-                continue
             raise ConfigError(f"{key}: no value given")
         value = node[f.name]
         if dataclasses.is_dataclass(f.type) or (isinstance(f.type, type) and dataclasses.is_dataclass(f.type)):

@@ -11,3 +11,6 @@ capture:
 calibration:
   n_solve: 10
   n_eval: 4
+dataset:
+  margin_px: 10
+  scale: 0.5               # half-resolution inputs: CPU training steps stay well under a second

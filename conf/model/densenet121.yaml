@@ -1,3 +1,4 @@
-name: densenet121
+arch: densenet121             # the grid's name for it (run folders)
+name: densenet121        # any timm model name works
 short: DN
 pretrained_file: null      # local ImageNet weights; none -> random init with a warning

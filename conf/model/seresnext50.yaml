@@ -1,3 +1,4 @@
-name: seresnext50_32x4d
+arch: seresnext50             # the grid's name for it (run folders)
+name: seresnext50_32x4d  # timm's SE-ResNeXt50
 short: SR
 pretrained_file: null

@@ -6,5 +6,9 @@ lr_step_epochs: 50
 lr_gamma: 0.5
 loss: mse
 val_fraction: 0.1
-crop_margin_px: 20
-device: auto
+device: auto             # cuda when there is one (mixed precision, channels_last), else cpu
+amp: true
+channels_last: true
+max_steps_per_epoch: null
+dataset_dir: ${paths.root}/dataset/train
+seed: ${seed}

@@ -44,5 +44,11 @@ def sources(*names):
     return sorted(files)
 
 
+def run_outputs(name):
+    """A file of every run of the grid (arch x modality x target from the config)."""
+    return expand(f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/{name}", arch=CFG.grid.archs,
+                  modality=CFG.grid.modalities, target=CFG.grid.targets)
+
+
 def capture_outputs(sessions=SESSIONS):
     return expand(f"{ROOT}/capture/{{session}}/frames.csv", session=sessions)
