@@ -62,6 +62,8 @@ def make_model(model_cfg, in_chans: int, n_outputs: int) -> torch.nn.Module:
     else random initialization with one warning."""
     import timm
 
+    if not timm.is_model(model_cfg.name):
+        raise ConfigError(f"model.name: {model_cfg.name!r} is not a timm model (timm.list_models() lists them)")
     file = model_cfg.pretrained_file
     kwargs = dict(in_chans=in_chans, num_classes=n_outputs)
     if file and Path(file).is_file():
@@ -72,10 +74,7 @@ def make_model(model_cfg, in_chans: int, n_outputs: int) -> torch.nn.Module:
         f"{model_cfg.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
         "weights (README: 'Pretrained weights').", stacklevel=2,
     )
-    try:
-        return timm.create_model(model_cfg.name, pretrained=False, **kwargs)
-    except RuntimeError as e:  # unknown model name
-        raise ConfigError(f"model.name: {e}") from None
+    return timm.create_model(model_cfg.name, pretrained=False, **kwargs)
 
 
 def input_stats(model: torch.nn.Module, depth: np.ndarray, train_idx: np.ndarray, modality: str) -> tuple[list, list]:
@@ -245,13 +244,14 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
                 "arch": cfg.model.arch, "timm_name": cfg.model.name, "modality": modality, "target": target,
                 "in_chans": CHANNELS[modality], "n_outputs": n_el * cfg.target.dims,
             })
-        write_csv(out / "history.csv", pd.DataFrame(history, columns=HISTORY_COLUMNS))
+        # the checkpoint first: history.csv never runs ahead of what a resumed run continues from
         _save(ckpt_path, {
             "fingerprint": fingerprint, "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
             "numpy_rng": json.dumps(rng.bit_generator.state), "history": history,
             "best_val": best_val, "best_epoch": best_epoch,
         })
+        write_csv(out / "history.csv", pd.DataFrame(history, columns=HISTORY_COLUMNS))
     bar.close()
     hist = pd.DataFrame(history, columns=HISTORY_COLUMNS)
     summary = {

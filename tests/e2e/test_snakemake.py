@@ -60,6 +60,10 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
         assert pd.read_parquet(root / "labels" / f"{session}.parquet")["frame"].nunique() == n
     q = pd.read_csv(root / "labels" / "quality.csv")
     assert set(q["reference"]) >= {"manual", "truth"}
+    runs = sorted(p.name for p in (root / "runs").iterdir() if (p / "model.pt").exists())
+    assert len(runs) == 12 and "seresnext50-rgbd-3d" in runs
+    hist = pd.read_csv(root / "runs" / "densenet121-rgb-2d" / "history.csv")
+    assert len(hist) == 2 and hist["val_loss"].notna().all()
     # nothing left to do: a second run is a no-op
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
     assert "Nothing to be done" in r.stdout + r.stderr

@@ -1,0 +1,176 @@
+"""Dataset crops and targets, model shapes for every modality and target, training, resume
+after a kill, and the Hydra sweep's layout."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from eegexp.dataset import crop_box, from_crop, load_dataset, to_crop
+from eegexp.train import CHANNELS, make_inputs, make_model
+
+from .conftest import ROOT
+
+
+def test_crop_round_trip_lands_on_the_label(rng):
+    labels = pd.DataFrame({"u": rng.uniform(100, 300, 50), "v": rng.uniform(80, 260, 50)})
+    box = crop_box(labels, margin_px=12, image_shape=(424, 512))
+    u0, v0, w, h = box
+    uv = labels[["u", "v"]].to_numpy()
+    inside = to_crop(uv, box)
+    assert inside.min() >= 12 - 1 and (inside[:, 0].max() < w - 11) and (inside[:, 1].max() < h - 11)
+    np.testing.assert_allclose(from_crop(inside, box), uv)
+    # the margin is clipped at the image border
+    edge = pd.DataFrame({"u": [2.0, 500.0], "v": [3.0, 420.0]})
+    assert crop_box(edge, 20, (424, 512)) == (0, 0, 512, 424)
+
+
+@pytest.mark.parametrize("modality", ["rgb", "d", "rgbd"])
+@pytest.mark.parametrize("target", ["2d", "3d"])
+@pytest.mark.parametrize("name", ["densenet121", "seresnext50_32x4d"])
+def test_model_output_shapes(modality, target, name, recwarn):
+    from omegaconf import OmegaConf
+
+    dims = 2 if target == "2d" else 3
+    model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), CHANNELS[modality], 8 * dims)
+    assert any("random weights" in str(w.message) for w in recwarn)
+    rgb = np.random.default_rng(0).integers(0, 255, (2, 64, 72, 3), dtype=np.uint8)
+    depth = np.full((2, 64, 72), 900, np.uint16)
+    depth[:, :5] = 0
+    x = make_inputs(rgb if modality != "d" else None, depth if modality != "rgb" else None, modality,
+                    [0.5] * CHANNELS[modality], [0.2] * CHANNELS[modality], torch.device("cpu"))
+    assert x.shape == (2, CHANNELS[modality], 64, 72)
+    if modality != "rgb":
+        assert torch.all(x[:, -1, :5] == 0)  # missing depth: the normalized mean
+    model.eval()
+    with torch.no_grad():
+        assert model(x).shape == (2, 8 * dims)
+
+
+def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
+    from omegaconf import OmegaConf
+
+    from eegexp.errors import ConfigError
+
+    with pytest.warns(UserWarning, match="does not exist"):
+        make_model(OmegaConf.create({"name": "densenet121", "pretrained_file": str(tmp_path / "no.pth")}), 4, 24)
+    with pytest.raises(ConfigError, match="model.name"):
+        make_model(OmegaConf.create({"name": "no_such_net_42", "pretrained_file": None}), 3, 16)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    """A small simulated study up to the datasets (train 12 frames, test 4)."""
+    from eegexp.annotate import annotate
+    from eegexp.calibrate import calibrate
+    from eegexp.capture import capture
+    from eegexp.config import compose
+    from eegexp.dataset import dataset
+    from eegexp.labels import labels
+
+    root = tmp_path_factory.mktemp("trainstudy")
+    base = [f"paths.results={root}", "capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=4",
+            "dataset.scale=0.25"]
+    r = root / "tiny"
+    for s in ("calib", "train", "test"):
+        capture(compose(base + [f"session={s}", f"out_dir={r / 'capture' / s}"]), progress=False)
+    calibrate(compose(base + [f"out_dir={r / 'calibration'}"]), progress=False)
+    annotate(compose(base + [f"out_dir={r / 'annotations'}"]), progress=False)
+    for s in ("train", "test"):
+        labels(compose(base + [f"session={s}", f"out_dir={r / 'labels'}"]), progress=False)
+        dataset(compose(base + [f"session={s}", f"out_dir={r / 'dataset' / s}"]), progress=False)
+    return r, base
+
+
+def test_dataset_arrays_and_targets(study):
+    r, _ = study
+    ds = load_dataset(r / "dataset" / "train")
+    meta = ds["meta"]
+    F = len(meta["frames"])
+    h, w = meta["input_size"]
+    assert ds["rgb"].shape == (F, h, w, 3) and ds["depth"].shape == (F, h, w)
+    assert isinstance(ds["rgb"], np.memmap)
+    assert ds["targets_2d"].shape == (F, 8, 2) and ds["targets_3d"].shape == (F, 8, 3)
+    # a target moved back out of the crop lands on the label it came from
+    lab = pd.read_parquet(r / "labels" / "train.parquet")
+    b = meta["crop_box"]
+    box = (b["u0"], b["v0"], b["width"], b["height"])
+    f0 = meta["frames"][3]
+    want = lab[lab.frame == f0].set_index("electrode").loc[meta["electrodes"], ["u", "v"]].to_numpy()
+    np.testing.assert_allclose(from_crop(ds["targets_2d"][3], box), want)
+    # the test session shares the training crop
+    assert load_dataset(r / "dataset" / "test")["meta"]["crop_box"] == b
+
+
+def _train_cfg(r, base, out, *extra):
+    from eegexp.config import compose
+
+    return compose(base + ["model=densenet121", "modality=rgbd", "target=2d", f"out_dir={out}",
+                           f"train.dataset_dir={r / 'dataset' / 'train'}", *extra])
+
+
+def test_training_writes_history_and_a_weights_only_model(study, tmp_path):
+    from eegexp.train import train
+
+    r, base = study
+    out = tmp_path / "run"
+    with pytest.warns(UserWarning, match="random weights"):
+        summary = train(_train_cfg(r, base, out, "train.epochs=2"), progress=False)
+    hist = pd.read_csv(out / "history.csv")
+    assert list(hist.columns) == ["epoch", "lr", "train_loss", "val_loss", "val_mae", "seconds"]
+    assert hist["epoch"].tolist() == [1, 2] and np.isfinite(hist["val_loss"]).all()
+    assert hist["lr"].iloc[1] == pytest.approx(hist["lr"].iloc[0] * 0.5)  # tiny: halved every epoch
+    ck = torch.load(out / "model.pt", weights_only=True)
+    assert ck["modality"] == "rgbd" and ck["target"] == "2d" and len(ck["norm"]["input_mean"]) == 4
+    assert summary["best_epoch"] in (1, 2) and summary["mean_predictor_val_loss"] > 0
+
+
+def test_nan_loss_stops_with_a_clear_error(study, tmp_path):
+    from eegexp.train import TrainingError, train
+
+    r, base = study
+    with pytest.raises(TrainingError, match=r"nan: epoch 1 step \d+: the loss is (nan|inf)"):
+        train(_train_cfg(r, base, tmp_path / "nan", "train.lr=1e30", "train.epochs=2"), progress=False)
+
+
+def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
+    r, base = study
+    out = tmp_path / "resume"
+    args = [sys.executable, "-m", "eegexp.train", *base, "model=densenet121", "modality=d", "target=3d",
+            f"out_dir={out}", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=6"]
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    hist = out / "history.csv"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if hist.exists() and len(pd.read_csv(hist)) >= 2:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = torch.load(out / "last.pt", weights_only=True)["epoch"]
+    before = pd.read_csv(hist)
+    assert 2 <= done < 6, "the run was not interrupted mid-way"
+    r2 = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    assert f"after epoch {done}" in r2.stderr
+    h = pd.read_csv(hist)
+    assert h["epoch"].tolist() == [1, 2, 3, 4, 5, 6]
+    # the epochs before the kill are kept as they were, not re-run
+    pd.testing.assert_frame_equal(h.iloc[: len(before)], before)
+    assert json.loads((out / "train.json").read_text())["epochs"] == 6
+
+
+def test_hydra_sweep_writes_the_run_layout(study, env):
+    r, base = study
+    args = [sys.executable, "-m", "eegexp.train", "-m", *base, "model=densenet121", "modality=rgb,d",
+            "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
+    res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    for run in ("densenet121-rgb-2d", "densenet121-d-2d"):
+        assert (r / "runs" / run / "model.pt").exists() and (r / "runs" / run / "history.csv").exists()
