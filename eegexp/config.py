@@ -249,6 +249,7 @@ class Config:
     session: str = _f(MISSING, choices=SESSIONS)
     out_dir: str = MISSING
     run_name: str = MISSING
+    weights_dir: Optional[str] = None
     grid: GridConf = field(default_factory=GridConf)
     dataset: DatasetConf = field(default_factory=DatasetConf)
     paths: PathsConf = field(default_factory=PathsConf)

@@ -57,19 +57,32 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def make_model(model_cfg, in_chans: int, n_outputs: int) -> torch.nn.Module:
+def weights_file(model_cfg, weights_dir: str | None) -> str | None:
+    """The local ImageNet weights of a model: ``model.pretrained_file``, else ``{weights_dir}/{name}.pth``."""
+    if model_cfg.pretrained_file:
+        return str(model_cfg.pretrained_file)
+    if weights_dir:
+        for ext in (".pth", ".safetensors", ".bin"):
+            p = Path(weights_dir) / f"{model_cfg.name}{ext}"
+            if p.is_file():
+                return str(p)
+        return str(Path(weights_dir) / f"{model_cfg.name}.pth")
+    return None
+
+
+def make_model(model_cfg, in_chans: int, n_outputs: int, weights_dir: str | None = None) -> torch.nn.Module:
     """``timm.create_model`` with ImageNet weights from a local file when one is given and exists,
     else random initialization with one warning."""
     import timm
 
     if not timm.is_model(model_cfg.name):
         raise ConfigError(f"model.name: {model_cfg.name!r} is not a timm model (timm.list_models() lists them)")
-    file = model_cfg.pretrained_file
+    file = weights_file(model_cfg, weights_dir)
     kwargs = dict(in_chans=in_chans, num_classes=n_outputs)
     if file and Path(file).is_file():
         # timm adapts the first convolution to 1 or 4 input channels
         return timm.create_model(model_cfg.name, pretrained=True, pretrained_cfg_overlay=dict(file=str(file)), **kwargs)
-    reason = f"model.pretrained_file {file!r} does not exist" if file else "no model.pretrained_file given"
+    reason = f"the weights file {file!r} does not exist" if file else "no model.pretrained_file or weights_dir given"
     warnings.warn(
         f"{model_cfg.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
         "weights (README: 'Pretrained weights').", stacklevel=2,
@@ -163,7 +176,7 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
     Y = targets_of(ds, target)
     train_idx, val_idx = split(len(Y), float(tc.val_fraction), int(tc.seed))
     y_mean, y_std = Y[train_idx].mean(0), Y[train_idx].std(0) + 1e-6
-    model = make_model(cfg.model, CHANNELS[modality], n_el * cfg.target.dims).to(device)
+    model = make_model(cfg.model, CHANNELS[modality], n_el * cfg.target.dims, cfg.weights_dir).to(device)
     mean, std = input_stats(model, ds["depth"], train_idx, modality)
     channels_last = bool(tc.channels_last) and device.type == "cuda"
     if channels_last:
@@ -260,7 +273,7 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
         "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
         "seconds": float(hist["seconds"].sum()) if len(hist) else 0.0,
         "unit": "px" if target == "2d" else "mm",
-        "pretrained": bool(cfg.model.pretrained_file and Path(cfg.model.pretrained_file).is_file()),
+        "pretrained": bool((f := weights_file(cfg.model, cfg.weights_dir)) and Path(f).is_file()),
     }
     write_json(out / "train.json", summary)
     log.info("%s: best val loss %.4f at epoch %d (mean predictor %.4f), %.0f s", out.name, best_val, best_epoch,

@@ -53,6 +53,19 @@ def test_model_output_shapes(modality, target, name, recwarn):
         assert model(x).shape == (2, 8 * dims)
 
 
+def test_local_imagenet_weights_load_and_adapt_the_first_conv(tmp_path):
+    import timm
+    from omegaconf import OmegaConf
+
+    ref = timm.create_model("densenet121", pretrained=False)
+    torch.save(ref.state_dict(), tmp_path / "densenet121.pth")
+    cfg = OmegaConf.create({"name": "densenet121", "pretrained_file": None})
+    m = make_model(cfg, 4, 24, weights_dir=str(tmp_path))
+    assert m.features.conv0.weight.shape[1] == 4
+    w = ref.features.denseblock1.denselayer1.conv1.weight
+    assert torch.equal(m.features.denseblock1.denselayer1.conv1.weight, w)
+
+
 def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
     from omegaconf import OmegaConf
 
