@@ -11,17 +11,17 @@ depth PNGs. Labels: reading them and finding the nearest cloud point of every el
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from eegexp.camera import RGBDCamera
 from eegexp.capture import frame_paths
 from eegexp.io import read_png
 from eegexp.labels import nearest_points
+
+from common import report  # bench/common.py (the scripts run from bench/)
 
 
 def main() -> None:
@@ -52,10 +52,7 @@ def main() -> None:
         "decode_fps": round(n / min(decode), 1), "labels_fps": round(n / min(label), 1),
     }
     res["labels_vs_decode"] = round(res["labels_fps"] / res["decode_fps"], 3)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2) + "\n")
-    print("\t".join(res))
-    print("\t".join(str(v) for v in res.values()))
+    report(res, args.out)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ writes overlap the next frame's render), and the time of one color-to-depth regi
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +21,8 @@ from eegexp.capture import capture_frames, plan_session
 from eegexp.config import compose
 from eegexp.io import write_png
 from eegexp.sim.rig import make_sim_rig
+
+from common import report  # bench/common.py (the scripts run from bench/)
 
 
 def bench_session(session: str, n: int, tmp: Path) -> dict:
@@ -75,13 +76,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         rows = [bench_session(s, args.frames, Path(tmp)) for s in ("train", "calib")]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(rows, indent=2) + "\n")
-    keys = list(rows[0])
-    print("\t".join(keys))
-    for row in rows:
-        print("\t".join(str(row[k]) for k in keys))
-    print(f"written to {args.out}")
+    report(rows, args.out)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from omegaconf import OmegaConf
 from eegexp.dataset import ARRAYS, load_dataset
 from eegexp.train import _arrays, make_inputs, make_model
 
+from common import report  # bench/common.py (the scripts run from bench/)
+
 
 def fake_dataset(folder: Path, n: int, h: int, w: int) -> None:
     rng = np.random.default_rng(0)
@@ -87,10 +89,7 @@ def main() -> None:
         "data_path_ms": round(1000 * np.median(times["data_only"]), 2),
         "data_path_share": round(float(np.median(times["data_only"]) / pipe), 4),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2) + "\n")
-    print("\t".join(res))
-    print("\t".join(str(v) for v in res.values()))
+    report(res, args.out)
 
 
 if __name__ == "__main__":

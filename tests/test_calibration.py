@@ -3,7 +3,6 @@ agreement with cv2.calibrateRobotWorldHandEye, degenerate input, and the stage o
 
 import json
 
-import cv2
 import numpy as np
 import pandas as pd
 import pytest

@@ -1,7 +1,6 @@
 """The capture stage: artifacts as DESIGN.md fixes them, determinism, resume, refusal of bad plans."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

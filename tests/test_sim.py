@@ -118,7 +118,6 @@ def test_depth_noise_grows_with_distance_as_configured():
 
     cfg = compose(["rig.sim.camera.depth_bias_mm=0"])
     rig = make_sim_rig(cfg, "train")
-    cam = rig.camera.model.depth
     plan = plan_session(cfg, "train")
     # the wall (z = 2200 mm) fills the image corners; its noise is base + k (z/1m)^2
     samples = []
