@@ -24,7 +24,8 @@ $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 demo: setup
 	$(BIN)/snakemake --cores $(CORES) --config experiment=tiny
 	@echo
-	@echo "Done. Artifacts of the tiny study are in results/tiny/ (captures in results/tiny/capture/)."
+	@echo "Done. Artifacts of the tiny study are in results/tiny/: capture/, calibration/report.csv,"
+	@echo "labels/quality.csv, and the 12 trained runs of the grid in runs/ (history.csv, model.pt each)."
 
 test: setup
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
@@ -42,6 +43,7 @@ bench: setup
 	$(BIN)/python bench/bench_sim.py
 	$(BIN)/snakemake --cores $(CORES) -q results/tiny/capture/train/frames.csv
 	$(BIN)/python bench/bench_labels.py results/tiny/capture/train
+	$(BIN)/python bench/bench_train.py
 
 # after a green test run: record the exact stack so a study can be re-run on it later
 constraints:

@@ -19,7 +19,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .camera import RGBDCamera
 from .capture import frame_paths
 from .errors import ArtifactError
@@ -82,7 +82,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
     return out
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("annotate", annotate, cfg)
 

@@ -8,8 +8,11 @@ from typing import Any, Callable
 
 from omegaconf import DictConfig
 
-from .config import validate
+from .config import CONF_DIR, validate
 from .errors import EegexpError
+
+# absolute: the stage apps find conf/ whether run as `python -m eegexp.<stage>` or `eegexp <stage>`
+CONF_PATH = str(CONF_DIR)
 
 
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:

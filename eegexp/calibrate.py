@@ -22,7 +22,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from . import geometry as geo
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .camera import RGBDCamera, register_color_to_depth
 from .calibration import (
     METHODS, CalibrationError, board_corners, board_pose, detect_corners, held_out_errors, solve,
@@ -169,7 +169,7 @@ def load_handeye(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ArtifactError(f"{path}: missing key {e}") from None
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("calibrate", calibrate, cfg)
 

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from . import __version__
 from . import geometry as geo
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .errors import ArtifactError, ConfigError, PlanError
 from .io import read_csv, write_csv, write_json, write_png
 from .rig import Rig, make_rig
@@ -343,7 +343,7 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path:
     return out_dir
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("capture", capture, cfg)
 

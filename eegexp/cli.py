@@ -12,6 +12,8 @@ STAGES = {
     "manual": "The manual labels of the test frames (paper 2.2).",
     "labels": "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
     "label_quality": "Generated labels against the manual ones (and the simulator's truth).",
+    "dataset": "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
+    "train": "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
 }
 
 USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(

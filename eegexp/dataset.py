@@ -25,7 +25,7 @@ import pandas as pd
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .camera import RGBDCamera, register_color_to_depth
 from .capture import frame_paths
 from .errors import ArtifactError
@@ -146,7 +146,7 @@ def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     return Path(cfg.out_dir)
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("dataset", dataset, cfg)
 

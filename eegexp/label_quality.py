@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .errors import ArtifactError
 from .io import read_csv, write_csv
 from .metrics import regression_metrics
@@ -77,7 +77,7 @@ def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
     return out
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("label_quality", label_quality, cfg)
 

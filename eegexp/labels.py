@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from . import geometry as geo
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .camera import PinholeCamera, RGBDCamera
 from .errors import ArtifactError
 from .io import atomic_write_bytes, read_csv, read_json, read_png
@@ -228,7 +228,7 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
     return out
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("labels", labels, cfg)
 

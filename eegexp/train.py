@@ -30,7 +30,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from .app import run_stage
+from .app import CONF_PATH, run_stage
 from .dataset import load_dataset
 from .errors import ConfigError, EegexpError
 from .io import atomic_write_bytes, write_csv, write_json
@@ -298,7 +298,7 @@ def evaluate_loss(model, ds, idx, yt, y_std, modality, mean, std, device, channe
     return se / n, ae / n
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def main(cfg: DictConfig) -> None:
     run_stage("train", train, cfg)
 

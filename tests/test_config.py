@@ -76,3 +76,8 @@ def test_eegexp_console_script_dispatches(tmp_path, env):
     assert r.returncode == 0 and "capture" in r.stdout
     r = subprocess.run([sys.executable, "-m", "eegexp.cli", "teleport"], capture_output=True, text=True, env=env)
     assert r.returncode == 2 and "unknown stage" in r.stderr
+    # a stage through the dispatcher finds conf/ as `python -m eegexp.<stage>` does
+    r = subprocess.run([sys.executable, "-m", "eegexp.cli", "capture", "session=test", "--cfg", "job", "--resolve"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "out_dir: results/tiny/capture/test" in r.stdout
