@@ -24,8 +24,8 @@ $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 demo: setup
 	$(BIN)/snakemake --cores $(CORES) --config experiment=tiny
 	@echo
-	@echo "Done. Artifacts of the tiny study are in results/tiny/: capture/, calibration/report.csv,"
-	@echo "labels/quality.csv, and the 12 trained runs of the grid in runs/ (history.csv, model.pt each)."
+	@echo "Done. Table 1 of the tiny study: results/tiny/report/table1.md (also .tex, .csv; figures in"
+	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/."
 
 test: setup
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

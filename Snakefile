@@ -24,6 +24,7 @@ include: "workflow/rules/capture.smk"
 include: "workflow/rules/calibrate.smk"
 include: "workflow/rules/labels.smk"
 include: "workflow/rules/train.smk"
+include: "workflow/rules/report.smk"
 
 
 rule all:
@@ -33,5 +34,4 @@ rule all:
         f"{ROOT}/calibration/handeye.json",
         expand(f"{ROOT}/labels/{{session}}.parquet", session=["train", "test"]),
         f"{ROOT}/labels/quality.csv",
-        f"{ROOT}/dataset/test/meta.json",
-        run_outputs("model.pt"),
+        f"{ROOT}/report/table1.md",

@@ -35,6 +35,17 @@ dataset:
   margin_px: 20            # around the training labels' extent (the paper gets 270 x 254)
   scale: 1.0               # input resolution relative to the crop (small experiments: < 1)
 
+evaluate:
+  model: null              # default: model.pt of the run folder (out_dir)
+  dataset_dir: ${paths.root}/dataset/test
+  manual: ${paths.root}/annotations/manual.csv
+  latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
+
+report:
+  runs_dir: ${paths.root}/runs
+  calibration: ${paths.root}/calibration/report.csv
+  label_quality: ${paths.root}/labels/quality.csv
+
 paths:
   results: results
   root: ${paths.results}/${experiment_name}

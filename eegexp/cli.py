@@ -14,6 +14,8 @@ STAGES = {
     "label_quality": "Generated labels against the manual ones (and the simulator's truth).",
     "dataset": "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
     "train": "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
+    "evaluate": "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
+    "report": "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
 }
 
 USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(

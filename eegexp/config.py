@@ -243,6 +243,21 @@ class DatasetConf:
 
 
 @dataclass
+class EvaluateConf:
+    model: Optional[str] = None
+    dataset_dir: str = MISSING
+    manual: str = MISSING
+    latency_runs: int = _f(MISSING, ge=1)
+
+
+@dataclass
+class ReportConf:
+    runs_dir: str = MISSING
+    calibration: str = MISSING
+    label_quality: str = MISSING
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -252,6 +267,8 @@ class Config:
     weights_dir: Optional[str] = None
     grid: GridConf = field(default_factory=GridConf)
     dataset: DatasetConf = field(default_factory=DatasetConf)
+    evaluate: EvaluateConf = field(default_factory=EvaluateConf)
+    report: ReportConf = field(default_factory=ReportConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     cap: CapConf = field(default_factory=CapConf)

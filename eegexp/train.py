@@ -8,8 +8,9 @@ positions from the cropped frame: MSE on standardized targets, Adam, the learnin
 stepped down every ``train.lr_step_epochs``. Writes, in ``runs/{arch}-{modality}-{target}/``:
 ``model.pt`` (the best-validation weights, the config and the normalization statistics;
 ``torch.load(weights_only=True)`` reads it), ``history.csv`` (epoch, lr, train_loss,
-val_loss, val_mae, seconds), ``train.json`` (summary) and ``last.pt``, the checkpoint a killed
-run resumes from.
+val_loss, val_mae, seconds), ``train.json`` (summary), and ``last.pt`` and ``best.pt``: the
+checkpoint a killed run resumes from and the best weights, kept so that a rerun loses
+nothing already trained.
 """
 
 from __future__ import annotations
@@ -249,7 +250,7 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
                         "val_mae": val_mae, "seconds": time.perf_counter() - t0})
         if val_loss < best_val:
             best_val, best_epoch = val_loss, epoch
-            _save(out / "model.pt", {
+            _save(out / "best.pt", {
                 "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                 "config": OmegaConf.to_container(cfg, resolve=True),
                 "norm": norm, "electrodes": ds["meta"]["electrodes"], "crop_box": ds["meta"]["crop_box"],
@@ -266,7 +267,14 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
         })
         write_csv(out / "history.csv", pd.DataFrame(history, columns=HISTORY_COLUMNS))
     bar.close()
+    # model.pt and history.csv are the declared outputs, which Snakemake removes before a rerun;
+    # best.pt and last.pt are not, so a rerun of a finished run restores them without training
+    best_path = out / "best.pt"
+    if not best_path.exists():
+        raise TrainingError(f"{best_path}: missing; delete {ckpt_path} to train {out.name} again")
+    atomic_write_bytes(out / "model.pt", best_path.read_bytes())
     hist = pd.DataFrame(history, columns=HISTORY_COLUMNS)
+    write_csv(out / "history.csv", hist)
     summary = {
         "run": out.name, "device": str(device), "epochs": int(tc.epochs), "best_epoch": best_epoch,
         "best_val_loss": best_val, "mean_predictor_val_loss": baseline,

@@ -1,5 +1,7 @@
 """The tiny experiment through snakemake itself, plus the workflow's dry run and lint."""
 
+import json
+import shutil
 import subprocess
 import sys
 
@@ -63,6 +65,18 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     assert len(runs) == 12 and "seresnext50-rgbd-3d" in runs
     hist = pd.read_csv(root / "runs" / "densenet121-rgb-2d" / "history.csv")
     assert len(hist) == 2 and hist["val_loss"].notna().all()
+    metrics = json.loads((root / "runs" / "seresnext50-d-3d" / "metrics.json").read_text())
+    assert metrics["generated"]["mae"] > 0 and metrics["manual"]["mae"] > 0 and metrics["latency_ms"]["cpu"] > 0
+    md = (root / "report" / "table1.md").read_text()
+    assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + 14
+    assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours
+    for fig in ("qualitative.png", "training_curves.png", "per_electrode.png"):
+        assert (root / "report" / "figures" / fig).stat().st_size > 1000
     # nothing left to do: a second run is a no-op
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
     assert "Nothing to be done" in r.stdout + r.stderr
+    # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
+    shutil.rmtree(root / "report")
+    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
+    jobs = [ln.split()[0] for ln in r.stdout.split("Job stats:")[1].splitlines()[3:] if ln.strip() and ln.split()[0] != "total"]
+    assert set(jobs) == {"report", "all"}, r.stdout

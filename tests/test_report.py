@@ -1,0 +1,50 @@
+"""Table 1 from metrics.json files: layout, bold best, the paper's numbers beside ours."""
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from eegexp.report import collect, paper_table, render
+
+
+def _metrics(mae):
+    return {"mae": mae, "mae_std": mae / 2, "rmae": mae / 40, "rmae_std": 0.002, "acc": 0.99, "per_electrode": {}}
+
+
+def test_paper_table_is_shipped():
+    p = paper_table()
+    assert len(p) == 14 and set(p["target"]) == {"2d", "3d"}
+    assert p.set_index(["target", "row"]).loc[("3d", "SR RGBD"), "man_mae"] == 5.69
+
+
+def test_table1_from_metrics(tmp_path):
+    rng = np.random.default_rng(0)
+    maes = {}
+    for arch in ("densenet121", "seresnext50"):
+        for mod in ("rgb", "d", "rgbd"):
+            for target in ("2d", "3d"):
+                run = tmp_path / f"{arch}-{mod}-{target}"
+                run.mkdir()
+                mae = float(rng.uniform(1, 9))
+                maes[(target, arch, mod)] = mae
+                (run / "metrics.json").write_text(json.dumps({
+                    "arch": arch, "modality": mod, "target": target, "generated": _metrics(mae),
+                    "manual": _metrics(mae + 1), "latency_ms": {"cpu": 80.0}}))
+    quality = pd.DataFrame([{"target": t, "reference": "manual", "mae": 1.2, "mae_std": 0.9, "rmae": 0.03,
+                             "rmae_std": 0.005, "acc": 0.999} for t in ("2d", "3d")])
+    table = collect(tmp_path, quality)
+    assert table["row"].tolist()[:7] == ["Gen. Labels", "DN RGB", "DN RGBD", "DN D", "SR RGB", "SR RGBD", "SR D"]
+    assert len(table) == 14
+    md = render(table, paper_table(), tex=False)
+    lines = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert len(lines) == 1 + 14
+    best2d = min((v, k) for k, v in maes.items() if k[0] == "2d")[1]
+    row = {"densenet121": "DN", "seresnext50": "SR"}[best2d[1]] + " " + best2d[2].upper()
+    line = next(ln for ln in lines if f"| {row} |" in ln and "2D" in md.split(ln)[0].split("3D (mm)")[0])
+    assert line.count("**") == 4  # generated and manual MAE of the best row, in bold
+    # the paper's number in parentheses beside ours
+    dn_rgb = next(ln for ln in lines if "| DN RGB |" in ln)
+    assert "(0.71 ± 0.59)" in dn_rgb and "(1.30 ± 1.50)" in dn_rgb
+    tex = render(table, paper_table(), tex=True)
+    assert "\\multirow{7}{*}{2D (px)}" in tex and "\\bm{" in tex and tex.strip().endswith("\\end{tabular}")
