@@ -45,6 +45,7 @@ report:
   runs_dir: ${paths.root}/runs
   calibration: ${paths.root}/calibration/report.csv
   label_quality: ${paths.root}/labels/quality.csv
+  allow_missing: false     # true: a run of the grid without metrics.json is an empty row (with a warning)
 
 paths:
   results: results

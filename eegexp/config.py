@@ -255,6 +255,7 @@ class ReportConf:
     runs_dir: str = MISSING
     calibration: str = MISSING
     label_quality: str = MISSING
+    allow_missing: bool = False
 
 
 @dataclass

@@ -48,12 +48,32 @@ def _metrics_row(m: dict | None) -> dict:
             "rmae_e3_std": 1e3 * m["rmae_std"] if m["rmae_std"] is not None else np.nan, "acc": m["acc"]}
 
 
-def collect(runs_dir: Path, quality: pd.DataFrame | None) -> pd.DataFrame:
-    """Our Table 1 as data: a row per (target, row) with gen_* and man_* metrics."""
+def check_grid(runs_dir: Path, grid, allow_missing: bool) -> None:
+    """Every run of the configured grid must have its metrics.json: a missing one is an error
+    naming it, or with ``report.allow_missing`` a warning and an empty row."""
+    missing = [f"{a}-{m}-{t}" for a in grid.archs for m in grid.modalities for t in grid.targets
+               if not (runs_dir / f"{a}-{m}-{t}" / "metrics.json").exists()]
+    if missing and not allow_missing:
+        raise ArtifactError(
+            f"{runs_dir}: no metrics.json for run(s) {missing}; evaluate them, or set report.allow_missing=true "
+            "to show them as empty rows"
+        )
+    for name in missing:
+        log.warning("run %s has no metrics.json: its row of Table 1 stays empty", name)
+
+
+def collect(runs_dir: Path, quality: pd.DataFrame | None, grid=None) -> pd.DataFrame:
+    """Our Table 1 as data: a row per (target, row) with gen_* and man_* metrics; runs of the
+    grid without metrics get an empty row."""
     runs = {}
     for p in sorted(runs_dir.glob("*/metrics.json")):
         m = json.loads(p.read_text())
         runs[(m["target"], m["arch"], m["modality"])] = m
+    if grid is not None:
+        for a in grid.archs:
+            for mod in grid.modalities:
+                for t in grid.targets:
+                    runs.setdefault((t, a, mod), {"arch": a, "modality": mod, "target": t})
     rows = []
     for target in ("2d", "3d"):
         if quality is not None:
@@ -287,8 +307,9 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     runs_dir = Path(rc.runs_dir)
     if not any(runs_dir.glob("*/metrics.json")):
         raise ArtifactError(f"{runs_dir}: no */metrics.json (run the evaluate stage)")
+    check_grid(runs_dir, cfg.grid, bool(rc.allow_missing))
     quality = read_csv(rc.label_quality) if Path(rc.label_quality).exists() else None
-    table = collect(runs_dir, quality)
+    table = collect(runs_dir, quality, cfg.grid)
     paper = paper_table()
     merged = table.merge(paper.drop(columns=["arch", "modality"]), on=["target", "row"], how="left",
                          suffixes=("", "_paper"))
@@ -300,7 +321,7 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     atomic_write_text(out / "table1.tex", render(table, paper, tex=True))
     if Path(rc.calibration).exists():
         atomic_write_text(out / "calibration.md", calibration_md(read_csv(rc.calibration)))
-    lat = [{"run": p.parent.name, **{f"ms_{d}": v for d, v in json.loads(p.read_text())["latency_ms"].items()}}
+    lat = [{"run": p.parent.name, **{f"ms_{d}": v for d, v in json.loads(p.read_text()).get("latency_ms", {}).items()}}
            for p in sorted(runs_dir.glob("*/metrics.json"))]
     write_csv(out / "latency.csv", pd.DataFrame(lat))
     made = figures(runs_dir, out / "figures", cfg)

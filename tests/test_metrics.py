@@ -39,3 +39,20 @@ def test_perfect_and_missing():
     assert np.isclose(m["mae"], 0.1) and m["n_values"] == 20 * 4 - 2
     with pytest.raises(ValueError, match="frames, N, k"):
         regression_metrics(pred[0], target[0])
+
+
+def test_a_hand_computed_example():
+    # 3 frames, 1 electrode, 2 coordinates; targets u = 0, 2, 4 and v = 1, 1, 4
+    target = np.array([[[0.0, 1.0]], [[2.0, 1.0]], [[4.0, 4.0]]])
+    pred = np.array([[[1.0, 1.0]], [[2.0, 3.0]], [[3.0, 4.0]]])
+    m = regression_metrics(pred, target)
+    # |errors| = 1, 0, 1 (u) and 0, 2, 0 (v): mean 4/6, std sqrt(mean(e^2) - mean^2) = sqrt(1 - 4/9)
+    assert np.isclose(m["mae"], 4 / 6) and np.isclose(m["mae_std"], np.sqrt(1 - 4 / 9))
+    # per output: u MAE 2/3 over std(0, 2, 4) = sqrt(8/3); v MAE 2/3 over std(1, 1, 4) = sqrt(2)
+    ru, rv = (2 / 3) / np.sqrt(8 / 3), (2 / 3) / np.sqrt(2)
+    assert np.isclose(m["rmae"], (ru + rv) / 2) and np.isclose(m["rmae_std"], abs(ru - rv) / 2)
+    # Pearson: u (1, 2, 3) vs (0, 2, 4) = 1; v (1, 3, 4) vs (1, 1, 4) = 0.6547 (scipy.stats.pearsonr)
+    from scipy.stats import pearsonr
+
+    assert np.isclose(m["acc"], (1.0 + pearsonr([1, 3, 4], [1, 1, 4])[0]) / 2)
+    assert np.isclose(m["dist_mean"], (1 + 2 + 1) / 3)

@@ -48,3 +48,24 @@ def test_table1_from_metrics(tmp_path):
     assert "(0.71 ± 0.59)" in dn_rgb and "(1.30 ± 1.50)" in dn_rgb
     tex = render(table, paper_table(), tex=True)
     assert "\\multirow{7}{*}{2D (px)}" in tex and "\\bm{" in tex and tex.strip().endswith("\\end{tabular}")
+
+
+def test_a_missing_run_is_named_or_an_empty_row(tmp_path, caplog):
+    import pytest
+    from omegaconf import OmegaConf
+
+    from eegexp.errors import ArtifactError
+    from eegexp.report import check_grid
+
+    grid = OmegaConf.create({"archs": ["densenet121"], "modalities": ["rgb", "d"], "targets": ["2d"]})
+    run = tmp_path / "densenet121-rgb-2d"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps({"arch": "densenet121", "modality": "rgb", "target": "2d",
+                                                  "generated": _metrics(1.0), "manual": _metrics(2.0)}))
+    with pytest.raises(ArtifactError, match=r"\['densenet121-d-2d'\]"):
+        check_grid(tmp_path, grid, allow_missing=False)
+    check_grid(tmp_path, grid, allow_missing=True)
+    assert "densenet121-d-2d has no metrics.json" in caplog.text
+    table = collect(tmp_path, None, grid)
+    assert table["row"].tolist() == ["DN RGB", "DN D"] and np.isnan(table.loc[1, "gen_mae"])
+    assert "| DN D | - (1.50 ± 1.30)" in render(table, paper_table(), tex=False)
