@@ -1,6 +1,7 @@
 """The tiny experiment through snakemake itself, plus the workflow's dry run and lint."""
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -78,5 +79,6 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
-    jobs = [ln.split()[0] for ln in r.stdout.split("Job stats:")[1].splitlines()[3:] if ln.strip() and ln.split()[0] != "total"]
-    assert set(jobs) == {"report", "all"}, r.stdout
+    stats = r.stdout.split("Job stats:")[1].split("total")[0]
+    jobs = set(re.findall(r"^(\w+)\s+\d+\s*$", stats, flags=re.M))
+    assert jobs == {"report", "all"}, r.stdout
