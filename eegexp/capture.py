@@ -32,7 +32,7 @@ from . import __version__
 from . import geometry as geo
 from .app import CONF_PATH, run_stage
 from .errors import ArtifactError, ConfigError, PlanError
-from .io import read_csv, write_csv, write_json, write_png
+from .io import atomic_write_text, read_csv, write_csv, write_json, write_png
 from .rig import Rig, make_rig
 
 log = logging.getLogger("eegexp.capture")
@@ -169,9 +169,7 @@ def read_journal(out_dir: Path, fingerprint: str, reproducible: bool = False) ->
     return rows
 
 
-def _start_journal(out_dir: Path, fingerprint: str, rows: list[dict]) -> "os.PathLike":
-    from .io import atomic_write_text
-
+def _start_journal(out_dir: Path, fingerprint: str, rows: list[dict]) -> Path:
     text = json.dumps({"plan": fingerprint}) + "\n" + "".join(json.dumps(r) + "\n" for r in rows)
     return atomic_write_text(out_dir / JOURNAL, text)
 

@@ -29,7 +29,7 @@ from .io import read_csv, write_json
 from .label_quality import to_array
 from .labels import write_parquet
 from .metrics import regression_metrics
-from .train import CHANNELS, _arrays, _batches, make_inputs, resolve_device
+from .train import _arrays, _batches, make_inputs, resolve_device
 
 log = logging.getLogger("eegexp.evaluate")
 

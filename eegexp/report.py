@@ -236,7 +236,7 @@ def qualitative(runs_dir: Path, out: Path, metrics: dict, cfg: DictConfig) -> li
     import matplotlib.pyplot as plt
 
     from .camera import RGBDCamera
-    from .dataset import from_crop, load_dataset
+    from .dataset import load_dataset
 
     best = {}
     for t in ("2d", "3d"):
