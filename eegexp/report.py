@@ -103,28 +103,16 @@ def _fmt(v, digits=2) -> str:
     return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
 
 
-def _cell(df_row, paper_row, group: str, kind: str, bold: bool, tex: bool) -> str:
-    def pm(a, b, d):
-        return f"{_fmt(a, d)} ± {_fmt(b, d)}" if not tex else f"{_fmt(a, d)} \\pm {_fmt(b, d)}"
-
-    if kind == "mae":
-        ours = pm(df_row[f"{group}_mae"], df_row[f"{group}_mae_std"], 2)
-        theirs = pm(paper_row.get(f"{group}_mae"), paper_row.get(f"{group}_mae_std"), 2) if paper_row is not None else "-"
-    elif kind == "rmae":
-        ours = pm(df_row[f"{group}_rmae_e3"], df_row[f"{group}_rmae_e3_std"], 0)
-        theirs = pm(paper_row.get(f"{group}_rmae_e3"), paper_row.get(f"{group}_rmae_e3_std"), 0) if paper_row is not None else "-"
-    else:
-        ours = _fmt(df_row[f"{group}_acc"], 3)
-        theirs = _fmt(paper_row.get(f"{group}_acc"), 3) if paper_row is not None else "-"
-    if "nan" in ours or ours.startswith("-"):
-        ours = "-"
-    if "nan" in theirs:
-        theirs = "-"
-    if bold and ours != "-":
-        ours = f"$\\bm{{{ours}}}$" if tex else f"**{ours}**"
-    elif tex and ours != "-":
-        ours = f"${ours}$"
-    return f"{ours} ({theirs})"
+def _value(row, group: str, kind: str) -> str | None:
+    """One metric of a row as text (``"1.06 ± 0.76"``), None where it is missing."""
+    if row is None:
+        return None
+    get = row.get if isinstance(row, dict) else row.__getitem__
+    if kind == "acc":
+        return None if _fmt(get(f"{group}_acc"), 3) == "-" else _fmt(get(f"{group}_acc"), 3)
+    key, digits = ("mae", 2) if kind == "mae" else ("rmae_e3", 0)
+    a, b = _fmt(get(f"{group}_{key}"), digits), _fmt(get(f"{group}_{key}_std"), digits)
+    return None if a == "-" else f"{a} ± {b}"
 
 
 def _best(block: pd.DataFrame, group: str) -> int | None:
@@ -133,53 +121,130 @@ def _best(block: pd.DataFrame, group: str) -> int | None:
     return None if vals.empty else int(vals.astype(float).idxmin())
 
 
-def render(table: pd.DataFrame, paper: pd.DataFrame, tex: bool) -> str:
-    """Table 1 as Markdown or LaTeX; each cell 'ours (paper)'."""
+KINDS = ("mae", "rmae", "acc")
+GROUPS = ("gen", "man")
+
+
+def table_cells(table: pd.DataFrame, paper: pd.DataFrame) -> list[dict]:
+    """Table 1 as a list of rows: block label (first row of a block), row name, and for each
+    (group, metric) ours, the paper's, and whether it is the best MAE of its block."""
     pidx = paper.set_index(["target", "row"])
-    kinds = ["mae", "rmae", "acc"]
-    lines = []
-    if tex:
-        lines += ["% eegexp: Table 1 regenerated from metrics.json; each cell: ours (paper)",
-                  "\\begin{tabular}{l l l l l l l l}",
-                  " & & \\multicolumn{3}{c}{Generated Labels} & \\multicolumn{3}{c}{Manual Labels} \\\\",
-                  " & & MAE & rMAE $(10^{-3})$ & aCC & MAE & rMAE $(10^{-3})$ & aCC \\\\ \\hline"]
-    else:
-        lines += ["| | | Generated: MAE | rMAE (e-3) | aCC | Manual: MAE | rMAE (e-3) | aCC |",
-                  "|---|---|---|---|---|---|---|---|"]
+    out = []
     for target, block in table.groupby("target", sort=True):
-        best = {g: _best(block, g) for g in ("gen", "man")}
-        label = "2D (px)" if target == "2d" else "3D (mm)"
+        best = {g: _best(block, g) for g in GROUPS}
         for i, (idx, r) in enumerate(block.iterrows()):
             prow = pidx.loc[(target, r["row"])].to_dict() if (target, r["row"]) in pidx.index else None
-            cells = [_cell(r, prow, g, k, best[g] == idx and k == "mae", tex) for g in ("gen", "man") for k in kinds]
-            if r["row"] == "Gen. Labels":
-                cells[:3] = ["-"] * 3
-            head = (f"\\multirow{{{len(block)}}}{{*}}{{{label}}}" if tex else f"**{label}**") if i == 0 else ""
-            lines.append((" & ".join([head, r["row"], *cells]) + " \\\\") if tex else ("| " + " | ".join([head, r["row"], *cells]) + " |"))
-        if tex:
-            lines.append("\\hline")
-    if tex:
+            cells = []
+            for g in GROUPS:
+                for k in KINDS:
+                    skip = r["row"] == "Gen. Labels" and g == "gen"  # the labels against themselves
+                    cells.append({"ours": None if skip else _value(r, g, k),
+                                  "paper": None if skip else _value(prow, g, k),
+                                  "bold": best[g] == idx and k == "mae", "skip": skip})
+            out.append({"target": target, "block": ("2D (px)" if target == "2d" else "3D (mm)") if i == 0 else "",
+                        "block_size": len(block), "row": r["row"], "cells": cells})
+    return out
+
+
+def _cell_text(c: dict, fmt: str) -> str:
+    if c["skip"]:
+        return "-"
+    ours, theirs = c["ours"] or "-", c["paper"] or "-"
+    if fmt == "tex":
+        ours, theirs = ours.replace("±", "\\pm"), theirs.replace("±", "\\pm")
+        if ours != "-":
+            ours = f"$\\bm{{{ours}}}$" if c["bold"] else f"${ours}$"
+    elif fmt == "html":
+        ours = f"<b>{ours}</b>" if c["bold"] and ours != "-" else ours
+        return f'{ours} <span class="paper">({theirs})</span>'
+    elif c["bold"] and ours != "-":
+        ours = f"**{ours}**"
+    return f"{ours} ({theirs})"
+
+
+TABLE_NOTE = ("Each cell: ours (the paper's). MAE in px (2D) or mm (3D); rMAE x 1e-3; the best MAE of each "
+              "block in bold. Gen. Labels: the generated labels against the manual ones.")
+HTML_STYLE = ("body{font-family:sans-serif;font-size:13px;margin:12px}table{border-collapse:collapse}"
+              "th,td{border-bottom:1px solid #ccc;padding:3px 8px;text-align:right;white-space:nowrap}"
+              "th{background:#f3f3f3;text-align:center}td.l,th.l{text-align:left}.paper{color:#888}caption{text-align:left;"
+              "padding:6px 0;color:#444}tr.first td{border-top:2px solid #666}")
+
+
+def render(table: pd.DataFrame, paper: pd.DataFrame, fmt: str = "md") -> str:
+    """Table 1 as Markdown (``md``), LaTeX (``tex``) or a standalone HTML page (``html``)."""
+    rows = table_cells(table, paper)
+    if fmt == "tex":
+        lines = ["% eegexp: Table 1 regenerated from metrics.json; each cell: ours (paper)",
+                 "\\begin{tabular}{l l l l l l l l}",
+                 " & & \\multicolumn{3}{c}{Generated Labels} & \\multicolumn{3}{c}{Manual Labels} \\\\",
+                 " & & MAE & rMAE $(10^{-3})$ & aCC & MAE & rMAE $(10^{-3})$ & aCC \\\\ \\hline"]
+        for j, r in enumerate(rows):
+            head = f"\\multirow{{{r['block_size']}}}{{*}}{{{r['block']}}}" if r["block"] else ""
+            lines.append(" & ".join([head, r["row"], *(_cell_text(c, fmt) for c in r["cells"])]) + " \\\\")
+            if j + 1 == len(rows) or rows[j + 1]["block"]:
+                lines.append("\\hline")
         lines.append("\\end{tabular}")
+    elif fmt == "html":
+        lines = ["<!doctype html><html><head><meta charset='utf-8'><title>eegexp Table 1</title>",
+                 f"<style>{HTML_STYLE}</style></head><body><table>", f"<caption>{TABLE_NOTE}</caption>",
+                 "<tr><th></th><th></th><th colspan=3>Generated labels</th><th colspan=3>Manual labels</th></tr>",
+                 "<tr><th></th><th></th>" + "<th>MAE</th><th>rMAE (e-3)</th><th>aCC</th>" * 2 + "</tr>"]
+        for r in rows:
+            cls = ' class="first"' if r["block"] else ""
+            lines.append(f"<tr{cls}><td class='l'><b>{r['block']}</b></td><td class='l'>{r['row']}</td>"
+                         + "".join(f"<td>{_cell_text(c, fmt)}</td>" for c in r["cells"]) + "</tr>")
+        lines.append("</table></body></html>")
+    elif fmt == "md":
+        lines = ["| | | Generated: MAE | rMAE (e-3) | aCC | Manual: MAE | rMAE (e-3) | aCC |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            head = f"**{r['block']}**" if r["block"] else ""
+            lines.append("| " + " | ".join([head, r["row"], *(_cell_text(c, fmt) for c in r["cells"])]) + " |")
+        lines += ["", TABLE_NOTE]
     else:
-        lines += ["", "Each cell: ours (the paper's). MAE in px (2D) or mm (3D); rMAE x 1e-3; the best MAE of each "
-                  "block in bold. Gen. Labels: the generated labels against the manual ones."]
+        raise ValueError(f"render: unknown format {fmt!r} (md, tex, html)")
     return "\n".join(lines) + "\n"
+
+
+def calibration_rows(rep: pd.DataFrame) -> list[list[str]]:
+    rows = []
+    for r in rep.itertuples():
+        truth = (f"{r.truth_T_R_K_mm:.1f} / {r.truth_T_R_K_deg:.2f}" if hasattr(r, "truth_T_R_K_mm") else "-")
+        rows.append([r.method, f"{r.position_mm_mean:.2f} ± {r.position_mm_std:.2f}",
+                     f"{r.rotation_deg_mean:.2f} ± {r.rotation_deg_std:.2f}", f"{r.corner_px_mean:.2f}", truth,
+                     "yes" if r.selected else ""])
+    rows.append(["paper (QR24, real rig)", "3.91 ± 0.007", "0.78 ± 0.004", "", "", ""])
+    return rows
+
+
+CALIBRATION_HEAD = ["method", "held-out position (mm)", "held-out rotation (deg)", "corners (px)",
+                    "T_R_K vs truth (mm / deg)", "selected"]
 
 
 def calibration_md(rep: pd.DataFrame) -> str:
-    lines = ["| method | held-out position (mm) | held-out rotation (deg) | corners (px) | T_R_K vs truth (mm / deg) | selected |",
-             "|---|---|---|---|---|---|"]
-    for r in rep.itertuples():
-        truth = (f"{r.truth_T_R_K_mm:.1f} / {r.truth_T_R_K_deg:.2f}" if hasattr(r, "truth_T_R_K_mm") else "-")
-        lines.append(f"| {r.method} | {r.position_mm_mean:.2f} ± {r.position_mm_std:.2f} | {r.rotation_deg_mean:.2f} ± "
-                     f"{r.rotation_deg_std:.2f} | {r.corner_px_mean:.2f} | {truth} | {'yes' if r.selected else ''} |")
-    lines.append("| paper (QR24, real rig) | 3.91 ± 0.007 | 0.78 ± 0.004 | | | |")
+    lines = ["| " + " | ".join(CALIBRATION_HEAD) + " |", "|" + "---|" * len(CALIBRATION_HEAD)]
+    lines += ["| " + " | ".join(r) + " |" for r in calibration_rows(rep)]
     return "\n".join(lines) + "\n"
+
+
+def calibration_html(rep: pd.DataFrame) -> str:
+    head = "".join(f"<th>{h}</th>" for h in CALIBRATION_HEAD)
+    body = "".join("<tr>" + "".join(f"<td{' class=l' if i == 0 else ''}>{v}</td>" for i, v in enumerate(r))
+                   + "</tr>" for r in calibration_rows(rep))
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>eegexp calibration</title><style>{HTML_STYLE}"
+            f"</style></head><body><table><caption>Hand-eye calibration on the held-out pairs</caption><tr>{head}</tr>"
+            f"{body}</table></body></html>\n")
+
+
+def _reference(runs: dict) -> str:
+    """The labels the figures compare against: the manual ones where any run has them."""
+    return "manual" if any(m.get("manual") for m in runs.values()) else "generated"
 
 
 def figures(runs_dir: Path, out: Path, cfg: DictConfig) -> list[Path]:
     """Training curves, per-electrode errors and the qualitative frame (paper Fig. 2)."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -197,31 +262,38 @@ def figures(runs_dir: Path, out: Path, cfg: DictConfig) -> list[Path]:
             ax.plot(h["epoch"], h["train_loss"], "-", label="train")
             ax.plot(h["epoch"], h["val_loss"], "-", label="val")
             ax.set_yscale("log")
+            ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
             ax.set_title(name, fontsize=8)
             ax.tick_params(labelsize=7)
         for ax in axes.ravel()[n:]:
             ax.axis("off")
+        for ax in axes[-1]:
+            ax.set_xlabel("epoch", fontsize=7)
+        for ax in axes[:, 0]:
+            ax.set_ylabel("MSE (standardized)", fontsize=7)
         axes[0, 0].legend(fontsize=7)
         fig.tight_layout()
         made.append(out / "training_curves.png")
         fig.savefig(made[-1], dpi=100)
         plt.close(fig)
-    with_manual = {k: m for k, m in metrics.items() if m.get("manual")}
-    if with_manual:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 3.4))
+    if metrics:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.0))
         for ax, target in zip(axes, ("2d", "3d")):
-            sel = {k: m for k, m in with_manual.items() if m["target"] == target}
+            sel = {k: m for k, m in metrics.items() if m["target"] == target}
             if not sel:
                 ax.axis("off")
                 continue
-            names = list(next(iter(sel.values()))["manual"]["per_electrode"])
+            ref = _reference(sel)
+            names = list(next(iter(sel.values()))[ref]["per_electrode"])
             w = 0.8 / len(sel)
             for i, (k, m) in enumerate(sel.items()):
-                ax.bar(np.arange(len(names)) + i * w, [m["manual"]["per_electrode"][e] or 0 for e in names], w, label=k)
+                vals = [(m.get(ref) or {}).get("per_electrode", {}).get(e) or 0 for e in names]
+                ax.bar(np.arange(len(names)) + i * w, vals, w, label=k)
             ax.set_xticks(np.arange(len(names)) + 0.4 - w / 2, names)
-            ax.set_ylabel("mean distance to manual (" + ("px" if target == "2d" else "mm") + ")")
+            ax.set_ylabel(f"mean distance to {ref} (" + ("px" if target == "2d" else "mm") + ")")
             ax.set_title(f"per-electrode error, {target.upper()}")
-            ax.legend(fontsize=6)
+            ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
         fig.tight_layout()
         made.append(out / "per_electrode.png")
         fig.savefig(made[-1], dpi=100)
@@ -240,9 +312,10 @@ def qualitative(runs_dir: Path, out: Path, metrics: dict, cfg: DictConfig) -> li
 
     best = {}
     for t in ("2d", "3d"):
-        cand = {k: m for k, m in metrics.items() if m["target"] == t and m.get("manual")}
+        cand = {k: m for k, m in metrics.items() if m["target"] == t}
         if cand:
-            best[t] = min(cand, key=lambda k: cand[k]["manual"]["mae"])
+            ref = _reference(cand)
+            best[t] = min(cand, key=lambda k: (cand[k].get(ref) or {}).get("mae", np.inf))
     if not best:
         return []
     ds = load_dataset(cfg.evaluate.dataset_dir)
@@ -285,10 +358,15 @@ def qualitative(runs_dir: Path, out: Path, metrics: dict, cfg: DictConfig) -> li
         ax.scatter(near[:, 0], near[:, 2], -near[:, 1], s=0.3, c="grey", alpha=0.4)
         pred3 = pd.read_parquet(runs_dir / best["3d"] / "predictions.parquet")
         p3 = pred3[pred3["frame"] == fr].set_index("electrode").loc[names, ["x", "y", "z"]].to_numpy()
+        shown = [near]
         for pts, c, lab in ((man[["x", "y", "z"]].to_numpy() if len(man) else np.zeros((0, 3)), "lime", "manual"),
                             (gen3, "red", "generated"), (p3, "blue", f"predicted ({best['3d']})")):
             if len(pts):
                 ax.scatter(pts[:, 0], pts[:, 2], -pts[:, 1], s=30, c=c, label=lab, depthshade=False)
+                shown.append(pts)
+        # millimetres at the same scale on all three axes, so the scalp keeps its shape
+        allp = np.concatenate(shown)
+        ax.set_box_aspect(np.maximum(np.ptp(allp[:, [0, 2, 1]], axis=0), 1.0))
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("z (mm)")
         ax.set_zlabel("-y (mm)")
@@ -317,10 +395,12 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     merged = merged.rename(columns={f"{c}_paper": v for c, v in paper_cols.items()})
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_csv(out / "table1.csv", merged)
-    atomic_write_text(out / "table1.md", render(table, paper, tex=False))
-    atomic_write_text(out / "table1.tex", render(table, paper, tex=True))
+    for fmt in ("md", "tex", "html"):
+        atomic_write_text(out / f"table1.{fmt}", render(table, paper, fmt))
     if Path(rc.calibration).exists():
-        atomic_write_text(out / "calibration.md", calibration_md(read_csv(rc.calibration)))
+        rep = read_csv(rc.calibration)
+        atomic_write_text(out / "calibration.md", calibration_md(rep))
+        atomic_write_text(out / "calibration.html", calibration_html(rep))
     lat = [{"run": p.parent.name, **{f"ms_{d}": v for d, v in json.loads(p.read_text()).get("latency_ms", {}).items()}}
            for p in sorted(runs_dir.glob("*/metrics.json"))]
     write_csv(out / "latency.csv", pd.DataFrame(lat))

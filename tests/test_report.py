@@ -36,7 +36,7 @@ def test_table1_from_metrics(tmp_path):
     table = collect(tmp_path, quality)
     assert table["row"].tolist()[:7] == ["Gen. Labels", "DN RGB", "DN RGBD", "DN D", "SR RGB", "SR RGBD", "SR D"]
     assert len(table) == 14
-    md = render(table, paper_table(), tex=False)
+    md = render(table, paper_table(), "md")
     lines = [ln for ln in md.splitlines() if ln.startswith("| ")]
     assert len(lines) == 1 + 14
     best2d = min((v, k) for k, v in maes.items() if k[0] == "2d")[1]
@@ -46,7 +46,7 @@ def test_table1_from_metrics(tmp_path):
     # the paper's number in parentheses beside ours
     dn_rgb = next(ln for ln in lines if "| DN RGB |" in ln)
     assert "(0.71 ± 0.59)" in dn_rgb and "(1.30 ± 1.50)" in dn_rgb
-    tex = render(table, paper_table(), tex=True)
+    tex = render(table, paper_table(), "tex")
     assert "\\multirow{7}{*}{2D (px)}" in tex and "\\bm{" in tex and tex.strip().endswith("\\end{tabular}")
 
 
@@ -68,4 +68,25 @@ def test_a_missing_run_is_named_or_an_empty_row(tmp_path, caplog):
     assert "densenet121-d-2d has no metrics.json" in caplog.text
     table = collect(tmp_path, None, grid)
     assert table["row"].tolist() == ["DN RGB", "DN D"] and np.isnan(table.loc[1, "gen_mae"])
-    assert "| DN D | - (1.50 ± 1.30)" in render(table, paper_table(), tex=False)
+    assert "| DN D | - (1.50 ± 1.30)" in render(table, paper_table(), "md")
+
+
+def test_html_table_and_negative_correlations(tmp_path):
+    """The HTML page (for Snakemake's report) has the same rows and bold cells; a negative aCC
+    (an untrained model) is printed, not mistaken for a missing value."""
+    for arch, mod, target, mae, acc in (("densenet121", "rgb", "2d", 3.0, -0.25), ("densenet121", "d", "2d", 2.0, 0.5)):
+        run = tmp_path / f"{arch}-{mod}-{target}"
+        run.mkdir()
+        m = {**_metrics(mae), "acc": acc}
+        (run / "metrics.json").write_text(json.dumps({"arch": arch, "modality": mod, "target": target,
+                                                      "generated": m, "manual": m}))
+    table = collect(tmp_path, None)
+    md = render(table, paper_table(), "md")
+    assert "| DN RGB | 3.00 ± 1.50 (0.71 ± 0.59) | 75 ± 2 (25 ± 2) | -0.250 (0.999) |" in md
+    html = render(table, paper_table(), "html")
+    assert html.count("<tr") == 2 + 2 and html.count("<b>2.00 ± 1.00</b>") == 2
+    assert "-0.250 <span class=\"paper\">(0.999)</span>" in html
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown format 'rst'"):
+        render(table, paper_table(), "rst")

@@ -5,11 +5,13 @@ import re
 import shutil
 import subprocess
 import sys
+import time
+import warnings
 
 import pandas as pd
 import pytest
 
-from ..conftest import ROOT
+from ..conftest import ROOT, browser_unavailable, launch_chromium
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
@@ -82,3 +84,40 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     stats = r.stdout.split("Job stats:")[1].split("total")[0]
     jobs = set(re.findall(r"^(\w+)\s+\d+\s*$", stats, flags=re.M))
     assert jobs == {"report", "all"}, r.stdout
+    t0 = time.perf_counter()
+    r = run(["--cores", "2", "--config", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    print(f"report rebuilt from cached artifacts in {time.perf_counter() - t0:.1f} s (snakemake included)")
+    assert len([ln for ln in (root / "report" / "table1.md").read_text().splitlines() if ln.startswith("| ")]) == 15
+    check_html_report(tmp_path)
+
+
+def check_html_report(results):
+    """``snakemake --report`` builds the results page; in a real browser, Table 1 shows its 14 rows
+    and every figure is an image that loaded."""
+    page_file = results / "report.html"
+    r = run(["--report", str(page_file), "--config", f"paths={{results: {results}}}"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert page_file.stat().st_size > 100_000
+    why = browser_unavailable()
+    if why:
+        warnings.warn(f"HTML report not opened in a browser: {why}")
+        return
+    with launch_chromium() as b:
+        page = b.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(page_file.as_uri())
+        page.get_by_text("Table 1", exact=True).first.click()
+        page.locator("tbody tr", has_text="table1.html").locator("a").first.click()
+        frame = page.frame_locator("iframe")
+        assert frame.locator("tr").count() == 2 + 14
+        assert "(5.69 ± 6.10)" in frame.locator("body").inner_text()
+        page.get_by_text("Results", exact=True).first.click()
+        page.get_by_text("Figures", exact=True).first.click()
+        names = page.locator("tbody tr td:first-child").all_inner_texts()
+        assert sorted(n.rsplit("/", 1)[-1] for n in names) == ["per_electrode.png", "qualitative.png",
+                                                                "training_curves.png"]
+        for name in names:
+            page.locator("tbody tr", has_text=name).locator("a").first.click()
+            img = page.locator("img[src^='data:image/png']").last
+            img.wait_for()
+            assert img.evaluate("i => i.complete && i.naturalWidth") > 500, name

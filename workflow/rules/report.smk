@@ -36,14 +36,19 @@ rule report:
         dataset=f"{ROOT}/dataset/test/meta.json",
         code=sources("report.py", "figures.py"),
     output:
-        md=report(f"{ROOT}/report/table1.md", caption="../report/table1.rst", category="Table 1"),
+        md=f"{ROOT}/report/table1.md",
+        html=report(f"{ROOT}/report/table1.html", caption="../report/table1.rst", category="Table 1"),
         tex=f"{ROOT}/report/table1.tex",
-        csv=f"{ROOT}/report/table1.csv",
+        csv=report(f"{ROOT}/report/table1.csv", caption="../report/table1_csv.rst", category="Table 1"),
         calibration=f"{ROOT}/report/calibration.md",
+        calibration_html=report(f"{ROOT}/report/calibration.html", caption="../report/calibration.rst",
+                                category="Calibration"),
         qualitative=report(f"{ROOT}/report/figures/qualitative.png", caption="../report/qualitative.rst",
                            category="Figures"),
         curves=report(f"{ROOT}/report/figures/training_curves.png", caption="../report/curves.rst",
                       category="Figures"),
+        per_electrode=report(f"{ROOT}/report/figures/per_electrode.png", caption="../report/per_electrode.rst",
+                             category="Figures"),
     log:
         f"{ROOT}/logs/report.log",
     benchmark:
@@ -52,6 +57,10 @@ rule report:
         runs=lambda wc, input: Path(input.metrics[0]).parent.parent,
         out=lambda wc, output: Path(output.md).parent,
         cmd=stage("report"),
+        # for the captions of Snakemake's HTML report
+        experiment=CFG.experiment_name,
+        frames={s: CFG.capture.sessions[s].n_frames for s in ("train", "test")},
+        epochs=CFG.train.epochs,
     conda:
         CONDA_ENV
     resources:
