@@ -28,6 +28,7 @@ demo: setup
 	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/."
 
 test: setup
+	bash scripts/system-deps.sh browser
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-all: PYTEST_ARGS =

@@ -47,6 +47,14 @@ report:
   label_quality: ${paths.root}/labels/quality.csv
   allow_missing: false     # true: a run of the grid without metrics.json is an empty row (with a warning)
 
+# the annotation tool (eegexp annotate-ui results/E/capture/test): a page on 127.0.0.1
+annotate_ui:
+  capture_dir: null        # the session to annotate; null: labels.manual_capture_dir or reference_capture_dir
+  mode: auto               # manual (labels of every frame), reference (one frame, all electrodes); auto: test -> manual
+  port: 0                  # 0: a free port (printed)
+  open_browser: false      # open the page in the default browser
+  hints: null              # generated labels shown on request; null: labels/{session}.parquet of the experiment
+
 paths:
   results: results
   root: ${paths.results}/${experiment_name}

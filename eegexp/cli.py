@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
 
 STAGES = {
     "capture": "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
@@ -16,10 +17,11 @@ STAGES = {
     "train": "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
     "evaluate": "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
     "report": "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
+    "annotate-ui": "The annotation tool: a local web page to mark the reference frame or the manual labels.",
 }
 
-USAGE = "usage: eegexp <stage> [key=value ...]\n\nstages:\n" + "\n".join(
-    f"  {k:<10} {v}" for k, v in STAGES.items()
+USAGE = "usage: eegexp <stage> [key=value ...]\n       eegexp annotate-ui <capture session folder> [key=value ...]\n\nstages:\n" + "\n".join(
+    f"  {k:<14} {v}" for k, v in STAGES.items()
 ) + "\n\nHydra options work as usual, e.g. `eegexp capture --cfg job` prints the composed config.\n"
 
 
@@ -32,7 +34,11 @@ def main(argv: list[str] | None = None) -> None:
     if stage not in STAGES:
         sys.stderr.write(f"eegexp: error: unknown stage {stage!r} (known: {', '.join(STAGES)})\n")
         sys.exit(2)
-    module = importlib.import_module(f"eegexp.{stage}")
+    if stage == "annotate-ui" and rest and "=" not in rest[0] and not rest[0].startswith("-"):
+        # eegexp annotate-ui results/E/capture/test: that session, into results/E/annotations
+        cap = Path(rest[0])
+        rest = [f"annotate_ui.capture_dir={cap}", f"out_dir={cap.resolve().parent.parent / 'annotations'}", *rest[1:]]
+    module = importlib.import_module(f"eegexp.{stage.replace('-', '_')}")
     sys.argv = [f"eegexp {stage}", *rest]
     module.main()
 

@@ -259,6 +259,15 @@ class ReportConf:
 
 
 @dataclass
+class AnnotateUIConf:
+    capture_dir: Optional[str] = None
+    mode: str = _f("auto", choices=("auto", "manual", "reference"))
+    port: int = _f(0, ge=0, le=65535)
+    open_browser: bool = False
+    hints: Optional[str] = None
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -270,6 +279,7 @@ class Config:
     dataset: DatasetConf = field(default_factory=DatasetConf)
     evaluate: EvaluateConf = field(default_factory=EvaluateConf)
     report: ReportConf = field(default_factory=ReportConf)
+    annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     cap: CapConf = field(default_factory=CapConf)
@@ -291,6 +301,7 @@ def default_out_dir(job: str, *, _root_: DictConfig) -> str:
         "labels": f"{root}/labels", "label_quality": f"{root}/labels",
         "dataset": f"{root}/dataset/{session}", "train": f"{root}/runs/{_root_.run_name}",
         "evaluate": f"{root}/runs/{_root_.run_name}", "report": f"{root}/report",
+        "annotate_ui": f"{root}/annotations",
     }
     if job not in table:
         raise ConfigError(f"out_dir: no default for {job!r}; pass out_dir=...")

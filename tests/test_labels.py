@@ -105,31 +105,6 @@ def test_depth_lookup_at_holes():
     assert n[2] < -0.99
 
 
-@pytest.fixture(scope="module")
-def pipeline(tmp_path_factory):
-    """A small simulated study through calibration, annotation, labels and their quality."""
-    from eegexp.annotate import annotate
-    from eegexp.calibrate import calibrate
-    from eegexp.capture import capture
-    from eegexp.config import compose
-    from eegexp.label_quality import label_quality
-    from eegexp.labels import labels
-    from eegexp.manual import manual
-
-    root = tmp_path_factory.mktemp("study")
-    base = [f"paths.results={root}", "capture.sessions.train.n_frames=6", "capture.sessions.test.n_frames=5"]
-    r = root / "tiny"
-    for s in ("calib", "train", "test"):
-        capture(compose(base + [f"session={s}", f"out_dir={r / 'capture' / s}"]), progress=False)
-    calibrate(compose(base + [f"out_dir={r / 'calibration'}"]), progress=False)
-    annotate(compose(base + [f"out_dir={r / 'annotations'}"]), progress=False)
-    manual(compose(base + [f"out_dir={r / 'annotations'}"]), progress=False)
-    for s in ("train", "test"):
-        labels(compose(base + [f"session={s}", f"out_dir={r / 'labels'}"]), progress=False)
-    label_quality(compose(base + [f"out_dir={r / 'labels'}"]), progress=False)
-    return r, base
-
-
 def test_reference_annotation_file(pipeline):
     r, _ = pipeline
     ref = json.loads((r / "annotations" / "reference.json").read_text())
