@@ -21,6 +21,7 @@ session: train             # capture session a stage works on: calib, train or t
 out_dir: ${eegexp_out_dir:${hydra:job.name}}   # the stage's output folder (Snakemake passes it)
 run_name: ${model.arch}-${modality.name}-${target.name}   # a training run of the grid
 weights_dir: null          # folder of local ImageNet weights, {timm name}.pth (README: Pretrained weights)
+replay_dir: null           # rig=replay: the recorded sessions ({calib,train,test}/ in the artifact layout)
 
 # the paper's grid: 2 architectures x 3 modalities x 2 targets = 12 runs
 grid:

@@ -29,6 +29,12 @@ from .labels import depth_at_click, surface_normal
 log = logging.getLogger("eegexp.annotate")
 
 
+def has_truth(capture_dir: Path) -> bool:
+    """A session with the simulator's truth (simulated, or replayed from a simulated one), which
+    the simulated annotators can click from; any other session needs a person."""
+    return (Path(capture_dir) / "truth" / "electrodes.csv").exists()
+
+
 def clicks_to_reference(capture_dir: Path, frame: int, names: list[str], clicks: np.ndarray, search_px: int,
                         annotator: str) -> dict:
     """The reference annotation from clicks: 3D (K, mm) via the frame's depth, normals, provenance."""
@@ -59,8 +65,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
     capture_dir = Path(lc.reference_capture_dir)
     out = Path(cfg.out_dir) / "reference.json"
     names = list(cfg.cap.electrodes)
-    backend = read_json(capture_dir / "rig.json").get("backend")
-    if backend != "sim":
+    if not has_truth(capture_dir):  # a real session: a person's annotation (the annotation tool)
         if not out.exists():
             raise ArtifactError(
                 f"{out}: no reference annotation; mark the electrodes of one frame of {capture_dir} with "

@@ -243,6 +243,9 @@ def capture_frames(
                 pending = (row, [pool.submit(write_png, color_path, frame.color, png_compression),
                                  pool.submit(write_png, depth_path, frame.depth, png_compression)])
             commit()
+        except BaseException:
+            rig.robot.stop()  # first: whatever else happens, the robot must not keep moving
+            raise
         finally:
             # interrupted: keep the frame whose images are already being written
             if pending is not None:
@@ -252,6 +255,96 @@ def capture_frames(
                 except Exception:
                     log.exception("frame %d could not be written; it will be captured again", last)
     return rows
+
+
+def capture_continuous(
+    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, cont, attempts: int,
+    png_compression: int = 1, progress: bool = True,
+) -> tuple[list[dict], bool]:
+    """Frames stream while the robot moves along the plan without stopping; each frame's pose is
+    interpolated from the logged pose stream at the frame's time (translation linear, rotation
+    slerp). Frames farther than ``cont.max_pose_gap_s`` from any pose sample are dropped and
+    counted. Returns the rows and whether the capture was interrupted (its frames are kept).
+    """
+    from .rig.ur import PoseLog, interpolate_poses
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / JOURNAL
+    if path.exists():
+        lines = path.read_text().splitlines()
+        head = json.loads(lines[0]) if lines else {}
+        if head.get("plan") == fingerprint and head.get("complete"):
+            return [json.loads(x) for x in lines[1:]], False
+        raise ArtifactError(f"{path}: an unfinished or different capture is here; a continuous capture cannot resume "
+                            f"mid-path. Move {out_dir} away to capture anew. Nothing was overwritten.")
+    robot = rig.robot
+    robot.move_to(T_R_EF_plan[0])  # to the start, stop-and-go
+    poses = PoseLog(robot, attempts).start()
+    grabbed: list[tuple[float, float, list[Future]]] = []
+    interrupted = False
+    with ThreadPoolExecutor(max_workers=2) as pool, tqdm(desc=f"capture {out_dir.name} (continuous)", unit="frame",
+                                                          disable=not progress) as bar:
+        try:
+            robot.move_path(T_R_EF_plan[1:])
+            last = -np.inf
+            while robot.moving() and poses.error is None:
+                frame = rig.camera.grab()
+                if frame.t_depth - last < cont.frame_period_s:
+                    continue
+                last = frame.t_depth
+                cpath, dpath = frame_paths(out_dir, len(grabbed))
+                grabbed.append((frame.t_color, frame.t_depth, [pool.submit(write_png, cpath, frame.color, png_compression),
+                                                               pool.submit(write_png, dpath, frame.depth, png_compression)]))
+                bar.update(1)
+        except KeyboardInterrupt:
+            robot.stop()
+            interrupted = True
+            log.warning("interrupted: the robot is stopped; saving the %d frames so far", len(grabbed))
+        except BaseException:
+            robot.stop()
+            raise
+        finally:
+            poses.stop()
+        for *_, futures in grabbed:
+            for f in futures:
+                f.result()
+    if poses.error:
+        log.error("%s: the capture stopped early; the frames so far are kept", poses.error)
+        interrupted = True
+    t_depth = np.array([g[1] for g in grabbed])
+    T, ok = interpolate_poses(np.array(poses.t), np.array(poses.T).reshape(-1, 4, 4), t_depth, cont.max_pose_gap_s)
+    rows = []
+    for j, (t_c, t_d, _) in enumerate(grabbed):
+        src = frame_paths(out_dir, j)
+        if not ok[j]:
+            for p in src:
+                p.unlink()
+            continue
+        dst = frame_paths(out_dir, len(rows))
+        for a, b in zip(src, dst):
+            if a != b:
+                os.replace(a, b)
+        rows.append({"frame": len(rows), "t_color": float(t_c), "t_depth": float(t_d), "t_pose": float(t_d),
+                     "pose": geo.T_to_pose(T[j]).tolist(), "truth": None})
+    if len(grabbed) - len(rows):
+        log.warning("dropped %d of %d frames: no logged pose within capture.continuous.max_pose_gap_s = %g s",
+                    len(grabbed) - len(rows), len(grabbed), cont.max_pose_gap_s)
+    text = json.dumps({"plan": fingerprint, "complete": True, "interrupted": interrupted,
+                       "dropped": len(grabbed) - len(rows), "reconnects": poses.reconnects}) + "\n"
+    atomic_write_text(path, text + "".join(json.dumps(r) + "\n" for r in rows))
+    return rows, interrupted
+
+
+def print_plan(T_R_EF: np.ndarray, session: str, cfg: DictConfig) -> None:
+    """The dry run: the checked plan, one line a pose, and what would drive it."""
+    p = geo.T_to_pose(T_R_EF)
+    steps = np.r_[0.0, np.linalg.norm(np.diff(T_R_EF[:, :3, 3], axis=0), axis=1)]
+    where = cfg.rig.robot.host if cfg.rig.backend == "ur" else cfg.rig.backend
+    print(f"dry run: {len(p)} poses of session {session} passed the safety checks (rig.limits); {cfg.capture.mode} "
+          f"on {where}; nothing connected, nothing moved")
+    print(f"{'pose':>5} {'x':>8} {'y':>8} {'z':>8} {'rx':>7} {'ry':>7} {'rz':>7} {'step':>7}   (mm, rad)")
+    for i, (row, st) in enumerate(zip(p, steps)):
+        print(f"{i:5d} {row[0]:8.1f} {row[1]:8.1f} {row[2]:8.1f} {row[3]:7.3f} {row[4]:7.3f} {row[5]:7.3f} {st:7.1f}")
 
 
 def _versions() -> dict:
@@ -320,16 +413,31 @@ def write_session(out_dir: Path, rows: list[dict], rig: Rig, cfg: DictConfig, se
     write_csv(out_dir / "frames.csv", frames[FRAME_COLUMNS])
 
 
-def capture(cfg: DictConfig, progress: bool = True) -> Path:
-    """Plan, check and capture one session (``cfg.session``) into ``cfg.out_dir``; returns the folder."""
+def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
+    """Plan, check and capture one session (``cfg.session``) into ``cfg.out_dir``; returns the folder
+    (None for a dry run, which prints the checked plan and touches nothing)."""
     session = cfg.session
     out_dir = Path(cfg.out_dir)
-    T_R_EF = plan_session(cfg, session)
+    if cfg.rig.backend == "replay":  # the plan is what was recorded
+        from .rig.hardware import Recording, replay_session_dir
+
+        T_R_EF = Recording(replay_session_dir(cfg.rig.camera.replay_dir, session)).plan()
+    else:
+        T_R_EF = plan_session(cfg, session)
     check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
+    if cfg.capture.dry_run:
+        print_plan(T_R_EF, session, cfg)
+        return None
     rig = make_rig(cfg, session)
     fingerprint = plan_fingerprint(cfg, session, T_R_EF, rig)
+    interrupted = False
     try:
-        rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
+        if cfg.capture.mode == "continuous":
+            rows, interrupted = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cfg.capture.continuous,
+                                                   int(cfg.rig.robot.reconnect_attempts),
+                                                   int(cfg.capture.png_compression), progress)
+        else:
+            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
     except KeyboardInterrupt:
         n = len(read_journal(out_dir, fingerprint, rig.reproducible))
         log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)
@@ -338,6 +446,8 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path:
         rig.close()
     write_session(out_dir, rows, rig, cfg, session, fingerprint)
     log.info("captured %d frames into %s", len(rows), out_dir)
+    if interrupted:
+        raise KeyboardInterrupt
     return out_dir
 
 

@@ -21,7 +21,8 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 SESSIONS = ("calib", "train", "test")
 TARGETS = ("head", "checkerboard")
-BACKENDS = ("sim",)
+BACKENDS = ("sim", "ur", "replay")
+CAMERA_DEVICES = ("sim", "kinect_v2", "realsense", "replay")
 SKIP_KEYS = {"out_dir"}  # resolved per stage call (it names the stage); composing without it is fine
 
 
@@ -64,6 +65,27 @@ class LimitsConf:
 class CameraConf:
     preset: str = _f(MISSING, choices=("kinect_v2",))
     filter_occlusions: bool = MISSING
+    device: str = _f("sim", choices=CAMERA_DEVICES)   # what grabs the frames
+    serial: Optional[str] = None                      # a camera's serial number (null: the first found)
+    replay_dir: Optional[str] = None                  # device=replay: a capture session folder to replay
+    timeout_s: float = _f(5.0, gt=0)                  # waiting for a frame from a device
+
+
+@dataclass
+class URConf:
+    """A UR robot over ur-rtde (rig.backend=ur). SI units are converted in eegexp/rig/ur.py only."""
+
+    host: str = MISSING
+    connect_timeout_s: float = _f(MISSING, gt=0)
+    frequency_hz: float = _f(MISSING)                 # RTDE rate; -1: the controller's (125 Hz CB3, 500 Hz e-Series)
+    speed_mm_s: float = _f(MISSING, gt=0)
+    acceleration_mm_s2: float = _f(MISSING, gt=0)
+    max_speed_mm_s: float = _f(MISSING, gt=0)          # caps: a configured speed above them is refused
+    max_acceleration_mm_s2: float = _f(MISSING, gt=0)
+    settle_s: float = _f(MISSING, ge=0)               # stop-and-go: wait after a move before the frame
+    settle_tolerance_mm: float = _f(MISSING, gt=0)    # ... until the reported pose is this close to the target
+    settle_timeout_s: float = _f(MISSING, gt=0)
+    reconnect_attempts: int = _f(MISSING, ge=0)       # a lost RTDE connection while logging poses
 
 
 @dataclass
@@ -125,7 +147,8 @@ class RigConf:
     backend: str = _f(MISSING, choices=BACKENDS)
     camera: CameraConf = field(default_factory=CameraConf)
     limits: LimitsConf = field(default_factory=LimitsConf)
-    sim: SimConf = field(default_factory=SimConf)
+    sim: Optional[SimConf] = None
+    robot: Optional[URConf] = None
 
 
 @dataclass
@@ -147,10 +170,18 @@ class SessionConf:
 
 
 @dataclass
+class ContinuousConf:
+    max_pose_gap_s: float = _f(MISSING, gt=0)   # a frame farther than this from any pose sample is dropped
+    frame_period_s: float = _f(MISSING, ge=0)   # grab a frame at most this often while the robot moves
+
+
+@dataclass
 class CaptureConf:
     workspace: BoxConf = field(default_factory=BoxConf)
     sessions: dict[str, SessionConf] = field(default_factory=dict)
-    mode: str = _f(MISSING, choices=("stop_and_go",))
+    mode: str = _f(MISSING, choices=("stop_and_go", "continuous"))
+    continuous: ContinuousConf = field(default_factory=ContinuousConf)
+    dry_run: bool = False                       # print the checked plan and move nothing
     png_compression: int = _f(MISSING, ge=0, le=9)
     plan_file: Optional[str] = None
 
@@ -275,6 +306,7 @@ class Config:
     out_dir: str = MISSING
     run_name: str = MISSING
     weights_dir: Optional[str] = None
+    replay_dir: Optional[str] = None
     grid: GridConf = field(default_factory=GridConf)
     dataset: DatasetConf = field(default_factory=DatasetConf)
     evaluate: EvaluateConf = field(default_factory=EvaluateConf)
@@ -347,14 +379,26 @@ def _walk(schema: type, node: DictConfig, prefix: str) -> None:
         if OmegaConf.is_missing(node, f.name):
             raise ConfigError(f"{key}: no value given")
         value = node[f.name]
-        if dataclasses.is_dataclass(f.type) or (isinstance(f.type, type) and dataclasses.is_dataclass(f.type)):
-            _walk(f.type, value, key + ".")
+        inner = _optional_dataclass(f.type)
+        if inner is not None:
+            if value is not None:
+                _walk(inner, value, key + ".")
             continue
         if f.name == "sessions" and schema is CaptureConf:
             for name, sess in value.items():
                 _walk(SessionConf, sess, f"{key}.{name}.")
             continue
         _check_value(key, value, dict(f.metadata))
+
+
+def _optional_dataclass(tp) -> type | None:
+    """The dataclass of a field typed ``X`` or ``Optional[X]`` with X a dataclass, else None."""
+    import typing
+
+    if dataclasses.is_dataclass(tp):
+        return tp
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    return args[0] if len(args) == 1 and dataclasses.is_dataclass(args[0]) else None
 
 
 def _resolve_types(schema: type) -> None:
@@ -364,8 +408,9 @@ def _resolve_types(schema: type) -> None:
     hints = typing.get_type_hints(schema)
     for f in dataclasses.fields(schema):
         f.type = hints[f.name]
-        if dataclasses.is_dataclass(f.type):
-            _resolve_types(f.type)
+        inner = _optional_dataclass(f.type)
+        if inner is not None:
+            _resolve_types(inner)
 
 
 _resolve_types(Config)
@@ -398,14 +443,41 @@ def validate(cfg: DictConfig) -> DictConfig:
             f"calibration.checkerboard.inner_corners: {cols}x{rows} is symmetric under a half turn, so the "
             "corner order is ambiguous; use one odd and one even count (e.g. 8x5)"
         )
-    cam = cfg.rig.sim.camera
-    if cam.min_range_mm >= cam.max_range_mm:
-        raise ConfigError(f"rig.sim.camera.min_range_mm: {cam.min_range_mm} must be < max_range_mm {cam.max_range_mm}")
+    _validate_rig(cfg)
     if cfg.modality.channels != {"rgb": 3, "d": 1, "rgbd": 4}[cfg.modality.name]:
         raise ConfigError(f"modality.channels: {cfg.modality.channels} does not fit modality {cfg.modality.name!r}")
     if cfg.target.dims != {"2d": 2, "3d": 3}[cfg.target.name]:
         raise ConfigError(f"target.dims: {cfg.target.dims} does not fit target {cfg.target.name!r}")
     return cfg
+
+
+def _validate_rig(cfg: DictConfig) -> None:
+    rig = cfg.rig
+    if rig.backend == "sim":
+        if rig.sim is None:
+            raise ConfigError("rig.sim: no value given (the simulator's settings; rig=sim has them)")
+        cam = rig.sim.camera
+        if cam.min_range_mm >= cam.max_range_mm:
+            raise ConfigError(f"rig.sim.camera.min_range_mm: {cam.min_range_mm} must be < max_range_mm {cam.max_range_mm}")
+    if rig.backend == "ur":
+        if rig.robot is None:
+            raise ConfigError("rig.robot: no value given (the UR robot's host and motion caps; rig=ur_kinect has them)")
+        r = rig.robot
+        if r.speed_mm_s > r.max_speed_mm_s:
+            raise ConfigError(f"rig.robot.speed_mm_s: {r.speed_mm_s:g} is above the cap rig.robot.max_speed_mm_s = "
+                              f"{r.max_speed_mm_s:g}")
+        if r.acceleration_mm_s2 > r.max_acceleration_mm_s2:
+            raise ConfigError(f"rig.robot.acceleration_mm_s2: {r.acceleration_mm_s2:g} is above the cap "
+                              f"rig.robot.max_acceleration_mm_s2 = {r.max_acceleration_mm_s2:g}")
+        if rig.camera.device == "sim":
+            raise ConfigError("rig.camera.device: a real robot needs a real camera (kinect_v2, realsense) or replay")
+    if rig.backend == "replay" or rig.camera.device == "replay":
+        if not rig.camera.replay_dir:
+            raise ConfigError("replay_dir: the folder of the recorded sessions to replay is not set (replay_dir=/path, "
+                              "in snakemake --config replay_dir=/path)")
+    if cfg.capture.mode == "continuous" and rig.backend != "ur":
+        raise ConfigError(f"capture.mode: continuous needs a robot that moves while the camera streams (rig.backend=ur), "
+                          f"not {rig.backend!r}; use stop_and_go")
 
 
 def compose(overrides: list[str] | None = None, config_dir: str | Path | None = None) -> DictConfig:

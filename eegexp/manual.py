@@ -22,7 +22,8 @@ from .app import CONF_PATH, run_stage
 from .camera import RGBDCamera
 from .capture import frame_paths
 from .errors import ArtifactError
-from .io import read_csv, read_json, read_png, write_csv
+from .io import read_csv, read_png, write_csv
+from .annotate import has_truth
 from .labels import depth_at_click
 
 log = logging.getLogger("eegexp.manual")
@@ -52,7 +53,7 @@ def manual(cfg: DictConfig, progress: bool = True) -> Path:
     capture_dir = Path(lc.manual_capture_dir)
     out = Path(cfg.out_dir) / "manual.csv"
     names = list(cfg.cap.electrodes)
-    if read_json(capture_dir / "rig.json").get("backend") != "sim":
+    if not has_truth(capture_dir):
         if not out.exists():
             raise ArtifactError(f"{out}: no manual labels; annotate {capture_dir} with the annotation tool")
         read_csv(out, MANUAL_COLUMNS)

@@ -124,13 +124,15 @@ def test_ctrl_c_stops_the_robot_and_keeps_what_was_captured(tmp_path, monkeypatc
             return grab()
 
         rig.camera.grab = interrupting_grab
-        rig.robot.stop = lambda: stopped.append(True)
+        # how many frames were saved when the robot was told to stop
+        rig.robot.stop = lambda: stopped.append(len((out / "journal.jsonl").read_text().splitlines()) - 1)
         return rig
 
     monkeypatch.setattr(cap_mod, "make_rig", make_rig)
     with pytest.raises(KeyboardInterrupt):
         capture(cfg, progress=False)
-    assert stopped == [True]
+    assert stopped[0] == 0  # the robot stopped first, then frame 0 (being written) was saved
+    assert len((out / "journal.jsonl").read_text().splitlines()) - 1 == 1
     assert (out / "frames" / "000000_depth.png").exists() and not (out / "frames.csv").exists()
     monkeypatch.setattr(cap_mod, "make_rig", real_make_rig)
     capture(cfg, progress=False)
