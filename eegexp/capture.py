@@ -19,6 +19,7 @@ import logging
 import os
 import platform
 import sys
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -304,6 +305,11 @@ def capture_continuous(
             robot.stop()
             raise
         finally:
+            # a pose sample after the last frame, so that it can be interpolated too
+            deadline = time.monotonic() + 2 * cont.max_pose_gap_s
+            while grabbed and poses.error is None and time.monotonic() < deadline and \
+                    (not poses.t or poses.t[-1] < grabbed[-1][1]):
+                time.sleep(0.001)
             poses.stop()
         for *_, futures in grabbed:
             for f in futures:

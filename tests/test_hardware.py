@@ -198,15 +198,17 @@ class FakeReceive:
 
 
 class FakeCamera(Camera):
-    def __init__(self, cfg, session, clock_t0, fail_at=None, period_s=0.0):
+    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0):
         cam = PinholeCamera(32, 24, 30.0, 30.0, 15.5, 11.5)
         self.model = RGBDCamera(cam, cam, np.eye(4), name="fake")
-        self.clock_t0, self.fail_at, self.period_s, self.n = clock_t0, fail_at, period_s, 0
+        self.clock_t0, self.fail_at, self.interrupt_at, self.period_s, self.n = clock_t0, fail_at, interrupt_at, period_s, 0
 
     def grab(self):
         self.n += 1
         if self.n == self.fail_at:
             raise RuntimeError("camera unplugged")
+        if self.n == self.interrupt_at:
+            raise KeyboardInterrupt
         time.sleep(self.period_s)
         t = time.monotonic() - self.clock_t0
         return Frame(np.full((24, 32, 3), self.n % 255, np.uint8), np.full((24, 32), 900, np.uint16), t, t)
@@ -302,7 +304,7 @@ def test_continuous_capture_interpolates_the_served_pose_stream(tmp_path, fake_u
     _, server_t0 = rtde_server("--mode", "circle")
     fake_ur(receive=None, probe=False, period_s=0.02)
     cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
-                        "capture.mode=continuous", "capture.continuous.frame_period_s=0.03",
+                        "capture.mode=continuous", "capture.continuous.frame_period_s=0.03", "capture.continuous.max_pose_gap_s=0.1",
                         "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])  # the circle never stops
     capture(cfg, progress=False)
     frames = pd.read_csv(tmp_path / "frames.csv")
@@ -318,6 +320,28 @@ def test_continuous_capture_interpolates_the_served_pose_stream(tmp_path, fake_u
     assert head["complete"] and head["dropped"] == 0 and not head["interrupted"]
     with pytest.raises(ConfigError, match="capture.mode: continuous needs a robot"):
         compose(["capture.mode=continuous"])
+
+
+def test_ctrl_c_in_continuous_capture_stops_first_then_saves(tmp_path, fake_ur, rtde_server):
+    import json
+
+    from eegexp.capture import capture
+
+    rtde_server("--mode", "circle")
+    calls = fake_ur(receive=None, probe=False, period_s=0.02, interrupt_at=8)
+    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
+                        "capture.mode=continuous", "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=0.1",
+                        "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])
+    with pytest.raises(KeyboardInterrupt):
+        capture(cfg, progress=False)
+    names = [c[0] for c in calls]
+    assert names[names.index("moveL", names.index("moveL") + 1) + 1] == "stopL"  # the path, then at once the stop
+    assert len(pd.read_csv(tmp_path / "frames.csv")) == 7  # the frames before Ctrl-C
+    assert json.loads((tmp_path / "journal.jsonl").read_text().splitlines()[0])["interrupted"]
+    calls.clear()
+    fake_ur(receive=None, probe=False)
+    capture(cfg, progress=False)  # a rerun keeps the saved session, moves nothing
+    assert [c[0] for c in calls if c[0] == "moveL"] == []
 
 
 # --- replay ----------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ limits:                      # the safety envelope: every planned pose is checke
   orientation:
     nominal_rotvec: [0.0, 0.0, 0.0]
     limits_deg: [30.0, 30.0, 40.0]
-  max_step_mm: 400.0         # the longest straight move allowed between consecutive poses
+  max_step_mm: 800.0         # the longest move between consecutive poses (the workspace diagonal is 768 mm)
 robot:
   host: 192.168.1.10         # the controller's IP (Settings > System > Network)
   connect_timeout_s: 5.0     # no RTDE answer within this: a clear error, nothing moves
