@@ -27,6 +27,16 @@ include: "workflow/rules/train.smk"
 include: "workflow/rules/report.smk"
 
 
+# light jobs run where snakemake runs (a cluster's login node), not as cluster jobs
+localrules:
+    all,
+    annotate,
+    manual,
+    calibrate,
+    label_quality,
+    report,
+
+
 rule all:
     default_target: True
     input:

@@ -81,3 +81,22 @@ def test_eegexp_console_script_dispatches(tmp_path, env):
                        capture_output=True, text=True, env=env, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "out_dir: results/tiny/capture/test" in r.stdout
+
+
+def test_submitit_launcher_composes_for_the_training_sweep():
+    """hydra/launcher=eegexp_slurm: the training sweep as a SLURM array (hydra-submitit-launcher)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="pip install -e '.[cluster]'")
+    from hydra import compose as h_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from eegexp.config import CONF_DIR
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = h_compose(config_name="config", return_hydra_config=True,
+                        overrides=["hydra/launcher=eegexp_slurm", "experiment=paper"])
+    launcher = cfg.hydra.launcher
+    assert launcher._target_ == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
+    assert launcher.gpus_per_node == 1 and launcher.array_parallelism == 12 and launcher.timeout_min == 720
+    assert launcher.submitit_folder.endswith("/.submitit/%j")

@@ -121,3 +121,21 @@ def check_html_report(results):
             img = page.locator("img[src^='data:image/png']").last
             img.wait_for()
             assert img.evaluate("i => i.complete && i.naturalWidth") > 500, name
+
+
+def test_slurm_profile_plans_the_grid(tmp_path):
+    """The SLURM profile (Snakemake's slurm executor plugin) plans the paper's grid; no cluster needed
+    for a dry run. Each training job asks for one GPU and the profile's memory and time."""
+    pytest.importorskip("snakemake_executor_plugin_slurm", reason="pip install -e '.[cluster]'")
+    r = run(["-n", "--profile", "workflow/profiles/slurm", "--config", "experiment=paper",
+             f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "Using profile workflow/profiles/slurm" in r.stdout + r.stderr
+    stats = r.stdout.split("Job stats:")[1].split("total")[0]
+    counts = dict(re.findall(r"^(\w+)\s+(\d+)\s*$", stats, flags=re.M))
+    assert counts["train"] == "12" and counts["evaluate"] == "12" and counts["capture"] == "3"
+    train_jobs = [blk for blk in r.stdout.split("rule train:")[1:]]
+    assert len(train_jobs) == 12
+    for blk in train_jobs:
+        res = blk.split("resources:")[1].splitlines()[0]
+        assert "gpu=1" in res and "mem_mb=32000" in res and "runtime=720" in res and "cpus_per_task=8" in res
