@@ -56,6 +56,17 @@ annotate_ui:
   open_browser: false      # open the page in the default browser
   hints: null              # generated labels shown on request; null: labels/{session}.parquet of the experiment
 
+# prediction on new frames (eegexp predict): a trained model.pt -> electrode positions
+predict:
+  model: null              # results/E/runs/<run>/model.pt
+  input: null              # a capture session folder, a color PNG (depth PNG and camera.json beside), or camera
+  depth: null              # the depth PNG of a color PNG input (null: *_depth.png beside it)
+  camera: null             # camera.json of a PNG input (null: ../camera.json)
+  frames: null             # frames of a session folder (null: all)
+  n_frames: 1              # input=camera: frames to grab
+  out: null                # the CSV written (null: out_dir/predictions.csv)
+  onnx: null               # also export the network to this .onnx file and check ONNX Runtime against PyTorch
+
 paths:
   results: results
   root: ${paths.results}/${experiment_name}

@@ -17,6 +17,7 @@ STAGES = {
     "train": "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
     "evaluate": "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
     "report": "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
+    "predict": "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
     "annotate-ui": "The annotation tool: a local web page to mark the reference frame or the manual labels.",
 }
 

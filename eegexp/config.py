@@ -299,6 +299,18 @@ class AnnotateUIConf:
 
 
 @dataclass
+class PredictConf:
+    model: Optional[str] = None
+    input: Optional[str] = None
+    depth: Optional[str] = None
+    camera: Optional[str] = None
+    frames: Optional[list[int]] = None
+    n_frames: int = _f(1, ge=1)
+    out: Optional[str] = None
+    onnx: Optional[str] = None
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -312,6 +324,7 @@ class Config:
     evaluate: EvaluateConf = field(default_factory=EvaluateConf)
     report: ReportConf = field(default_factory=ReportConf)
     annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
+    predict: PredictConf = field(default_factory=PredictConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     cap: CapConf = field(default_factory=CapConf)
@@ -333,7 +346,7 @@ def default_out_dir(job: str, *, _root_: DictConfig) -> str:
         "labels": f"{root}/labels", "label_quality": f"{root}/labels",
         "dataset": f"{root}/dataset/{session}", "train": f"{root}/runs/{_root_.run_name}",
         "evaluate": f"{root}/runs/{_root_.run_name}", "report": f"{root}/report",
-        "annotate_ui": f"{root}/annotations",
+        "annotate_ui": f"{root}/annotations", "predict": f"{root}/predict",
     }
     if job not in table:
         raise ConfigError(f"out_dir: no default for {job!r}; pass out_dir=...")

@@ -73,6 +73,20 @@ def label_arrays(labels: pd.DataFrame, names: list[str]) -> tuple[np.ndarray, np
             wide["visible"].fillna(False).to_numpy(bool).reshape(F, N))
 
 
+def crop_frame(color: np.ndarray, depth: np.ndarray, camera: RGBDCamera, box: tuple[int, int, int, int],
+               size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A frame as the networks see it: color registered into K, both cropped to ``box`` (u0, v0,
+    w, h) and resized to ``size`` (h, w): area for color, nearest for depth (no mixing across holes)."""
+    u0, v0, w, h = box
+    reg = register_color_to_depth(color, depth, camera)
+    c, dd = reg[v0 : v0 + h, u0 : u0 + w], depth[v0 : v0 + h, u0 : u0 + w]
+    sh, sw = size
+    if (sw, sh) != (w, h):
+        c = cv2.resize(c, (sw, sh), interpolation=cv2.INTER_AREA)
+        dd = cv2.resize(dd, (sw, sh), interpolation=cv2.INTER_NEAREST)
+    return c, dd
+
+
 def _save_npy(path: Path, arr: np.ndarray) -> None:
     import io
 
@@ -97,13 +111,7 @@ def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.Data
     for k, fr in enumerate(tqdm(frames, desc=f"dataset {capture_dir.name}", unit="frame", disable=not progress,
                                 mininterval=1.0)):
         cpath, dpath = frame_paths(capture_dir, int(fr))
-        d = read_png(dpath, color=False)
-        reg = register_color_to_depth(read_png(cpath, color=True), d, camera)
-        c, dd = reg[v0 : v0 + h, u0 : u0 + w], d[v0 : v0 + h, u0 : u0 + w]
-        if (sw, sh) != (w, h):  # area for color, nearest for depth (no mixing across holes)
-            c = cv2.resize(c, (sw, sh), interpolation=cv2.INTER_AREA)
-            dd = cv2.resize(dd, (sw, sh), interpolation=cv2.INTER_NEAREST)
-        rgb[k], depth[k] = c, dd
+        rgb[k], depth[k] = crop_frame(read_png(cpath, color=True), read_png(dpath, color=False), camera, box, (sh, sw))
     out_dir.mkdir(parents=True, exist_ok=True)
     arrays = {"rgb": rgb, "depth": depth, "targets_2d": to_crop(uv, box), "targets_3d": xyz, "visible": visible}
     for name in ARRAYS:

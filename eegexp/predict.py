@@ -1,0 +1,180 @@
+"""Predict: a trained ``model.pt`` on new frames -> electrode positions (mm in K and pixels).
+
+``eegexp predict predict.model=results/tiny/runs/densenet121-rgbd-3d/model.pt predict.input=results/tiny/capture/test``
+``eegexp predict predict.model=... predict.input=frames/000000_color.png``  (the depth PNG and camera.json beside it)
+``eegexp predict predict.model=... predict.input=camera rig=ur_kinect``  (frames from the rig's camera)
+
+Each frame goes through exactly what the training data went through (color registered into
+the depth frame K, the model's crop and input size, its normalization). A 3D model's
+positions are projected to pixels with the depth camera's intrinsics; a 2D model's pixels get
+their 3D point from the depth there (the label stage's lookup, NaN where there is no depth).
+Writes a CSV (frame, electrode, u, v in px, x, y, z in mm in K) and prints the model's
+latency (batch 1, median after a warm-up) on the device used. ``predict.onnx=PATH`` also exports
+the network to ONNX and checks ONNX Runtime against PyTorch on these frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+import torch
+from omegaconf import DictConfig
+
+from .app import CONF_PATH, run_stage
+from .camera import RGBDCamera
+from .capture import frame_paths
+from .dataset import crop_frame, from_crop
+from .errors import ArtifactError, ConfigError
+from .evaluate import load_model
+from .io import atomic_write_bytes, read_csv, read_png, write_csv
+from .labels import depth_at_click
+from .train import make_inputs, resolve_device
+
+log = logging.getLogger("eegexp.predict")
+
+COLUMNS = ["frame", "electrode", "u", "v", "x", "y", "z"]
+
+
+def frames_from(pc: DictConfig, cfg: DictConfig) -> tuple[RGBDCamera, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """(camera model, [(frame id, color, depth), ...]) from ``predict.input``."""
+    src = str(pc.input)
+    if src == "camera":
+        from .rig.hardware import make_camera
+
+        if cfg.rig.camera.device == "sim":
+            raise ConfigError("predict.input=camera: the simulator's camera needs its robot; predict on a captured "
+                              "session folder instead, or use rig=ur_kinect / rig=replay")
+        cam = make_camera(cfg, cfg.session, time.monotonic())
+        try:
+            grabbed = [cam.grab() for _ in range(int(pc.n_frames))]
+        finally:
+            cam.close()
+        return cam.model, [(i, f.color, f.depth) for i, f in enumerate(grabbed)]
+    path = Path(src)
+    if path.is_dir():
+        if not (path / "frames.csv").exists():
+            raise ArtifactError(f"predict.input: {path} is not a capture session folder (no frames.csv)")
+        ids = read_csv(path / "frames.csv", ["frame"])["frame"].astype(int).tolist()
+        if pc.frames is not None:
+            missing = sorted(set(pc.frames) - set(ids))
+            if missing:
+                raise ConfigError(f"predict.frames: {missing} are not frames of {path}")
+            ids = [int(i) for i in pc.frames]
+        camera = RGBDCamera.load(path / "camera.json")
+        return camera, [(i, read_png(frame_paths(path, i)[0], True), read_png(frame_paths(path, i)[1], False))
+                        for i in ids]
+    if path.suffix.lower() == ".png":
+        depth_path = Path(pc.depth) if pc.depth else path.with_name(path.name.replace("_color", "_depth"))
+        cam_path = Path(pc.camera) if pc.camera else path.parent.parent / "camera.json"
+        for p, key in ((path, "predict.input"), (depth_path, "predict.depth"), (cam_path, "predict.camera")):
+            if not p.exists():
+                raise ArtifactError(f"{key}: {p} does not exist")
+        try:
+            fid = int(path.name.split("_")[0])
+        except ValueError:
+            fid = 0
+        return RGBDCamera.load(cam_path), [(fid, read_png(path, True), read_png(depth_path, False))]
+    raise ConfigError(f"predict.input: {src!r} is neither a session folder, a color PNG nor 'camera'")
+
+
+def export_onnx(model: torch.nn.Module, x: torch.Tensor, path: Path) -> Path:
+    """The network as ONNX (opset 17, dynamic batch), written atomically."""
+    import io
+
+    buf = io.BytesIO()
+    torch.onnx.export(model.cpu().eval(), (x.cpu(),), buf, input_names=["input"], output_names=["output"],
+                      dynamic_axes={"input": {0: "batch"}, "output": {0: "batch"}}, opset_version=17, dynamo=False)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return sess.run(["output"], {"input": x.astype(np.float32)})[0]
+
+
+def predict(cfg: DictConfig, progress: bool = True) -> Path:
+    pc = cfg.predict
+    if not pc.model:
+        raise ConfigError("predict.model: the model.pt of a trained run is needed (results/E/runs/<run>/model.pt)")
+    device = resolve_device(cfg.train.device)
+    model, ck = load_model(pc.model, device)
+    camera, frames = frames_from(pc, cfg)
+    b = ck["crop_box"]
+    box = (b["u0"], b["v0"], b["width"], b["height"])
+    H, W = camera.depth.shape
+    if box[0] + box[2] > W or box[1] + box[3] > H:
+        raise ArtifactError(f"predict.input: {W}x{H} frames are smaller than the model's crop {box} (another camera?)")
+    size = tuple(ck["input_size"])
+    norm, modality, target = ck["norm"], ck["modality"], ck["target"]
+    names = ck["electrodes"]
+    crops = [crop_frame(c, d, camera, box, size) for _, c, d in frames]
+    rgb = np.stack([c for c, _ in crops])
+    dep = np.stack([d for _, d in crops])
+    mean, std = np.asarray(norm["target_mean"], np.float32), np.asarray(norm["target_std"], np.float32)
+    k = 2 if target == "2d" else 3
+    outs, times = [], []
+    with torch.no_grad():
+        for j in range(len(frames)):
+            x = make_inputs(rgb[j : j + 1], dep[j : j + 1], modality, norm["input_mean"], norm["input_std"], device)
+            if j == 0:
+                for _ in range(2):
+                    model(x)  # warm-up
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            y = model(x)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - t)
+            outs.append(y.float().cpu().numpy() * std + mean)
+    pred = np.concatenate(outs).reshape(len(frames), len(names), k)
+    rows = []
+    for (fid, _, depth), p in zip(frames, pred):
+        if target == "2d":
+            uv = from_crop(p, box)
+            xyz = []
+            for q in uv:
+                try:
+                    xyz.append(depth_at_click(depth, camera.depth, q, int(cfg.labels.depth_search_px))[0])
+                except ValueError:
+                    xyz.append(np.full(3, np.nan))
+            xyz = np.array(xyz)
+        else:
+            xyz, uv = p, camera.depth.project(p)
+        rows += [{"frame": fid, "electrode": n, "u": uv[i, 0], "v": uv[i, 1], "x": xyz[i, 0], "y": xyz[i, 1],
+                  "z": xyz[i, 2]} for i, n in enumerate(names)]
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    out = Path(pc.out) if pc.out else Path(cfg.out_dir) / "predictions.csv"
+    write_csv(out, df)
+    ms = 1000 * float(np.median(times))
+    print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
+          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame on {device} (batch 1, median) -> {out}")
+    with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):
+        print(df[df["frame"] == df["frame"].iloc[0]].to_string(index=False))
+    if pc.onnx:
+        x = make_inputs(rgb[:1], dep[:1], modality, norm["input_mean"], norm["input_std"], torch.device("cpu"))
+        path = export_onnx(model, x, Path(pc.onnx))
+        xs = make_inputs(rgb, dep, modality, norm["input_mean"], norm["input_std"], torch.device("cpu")).numpy()
+        with torch.no_grad():
+            ref = model.cpu()(torch.from_numpy(xs)).numpy()
+        diff = float(np.abs(onnx_outputs(path, xs) - ref).max())
+        print(f"eegexp predict: ONNX model -> {path}; ONNX Runtime vs PyTorch: max |difference| {diff:.2e} "
+              "(standardized outputs)")
+    return out
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("predict", predict, cfg)
+
+
+if __name__ == "__main__":
+    main()
