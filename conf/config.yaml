@@ -67,6 +67,17 @@ predict:
   out: null                # the CSV written (null: out_dir/predictions.csv)
   onnx: null               # also export the network to this .onnx file and check ONNX Runtime against PyTorch
 
+# electrode positions for EEG software (eegexp export): BIDS electrodes.tsv, ASA .elc, MNE -dig.fif
+export:
+  source: null             # annotations/reference.json, labels/{session}.parquet, runs/<run>/predictions.parquet, predict CSV
+  frame: null              # the frame of a table (null: its first)
+  frame_of_reference: K    # K (depth camera) or head (MNE/CapTrak head frame from NAS, LPA, RPA)
+  formats: [bids, elc, fif]
+  reference: ${labels.reference}                        # its fiducials define the head frame
+  reference_capture_dir: ${labels.reference_capture_dir}
+  handeye: ${labels.handeye}                            # carries the fiducials to other frames
+  capture_dir: null        # the session of a table (null: from its name; predictions: the test session)
+
 paths:
   results: results
   root: ${paths.results}/${experiment_name}

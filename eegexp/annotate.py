@@ -77,11 +77,14 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
             raise ArtifactError(f"{out}: electrode(s) {missing} of cap.electrodes are not annotated")
         log.info("reference annotation by %s, frame %s: %s", ref.get("annotator"), ref.get("frame"), out)
         return out
-    from .sim.annotator import reference_clicks
+    from .sim.annotator import reference_clicks, reference_fiducials
 
     frame, clicks = reference_clicks(capture_dir, names, lc.reference_frame, lc.annotation_noise_px, int(cfg.seed))
     ref = clicks_to_reference(capture_dir, frame, names, clicks, int(lc.depth_search_px),
                               f"simulated (truth + {lc.annotation_noise_px} px noise)")
+    fid = reference_fiducials(capture_dir, frame)
+    if fid:
+        ref["fiducials"] = fid
     write_json(out, ref)
     log.info("reference annotation of frame %d (%d electrodes) -> %s", frame, len(names), out)
     return out

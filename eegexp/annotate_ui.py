@@ -51,6 +51,7 @@ from .app import CONF_PATH, run_stage
 from .camera import RGBDCamera, register_color_to_depth
 from .capture import frame_paths
 from .errors import ArtifactError, ConfigError
+from .export import FIDUCIALS
 from .io import read_csv, read_json, read_png, write_csv, write_json
 from .labels import depth_at_click
 from .manual import MANUAL_COLUMNS
@@ -79,6 +80,9 @@ class AnnotationSession:
         self.out = Path(out)
         self.mode = mode
         self.electrodes = list(electrodes)
+        # the reference frame may also carry the fiducials (optional: they define the head frame for export)
+        self.optional = list(FIDUCIALS) if mode == "reference" else []
+        self.names = self.electrodes + self.optional
         self.search_px = int(search_px)
         self.progress_path = self.out.with_name(self.out.name + ".progress.json")
         self.lock = threading.Lock()
@@ -107,7 +111,7 @@ class AnnotationSession:
                                     f"{state.get('session')!r}, not {self.mode} of {self.capture_dir.name!r}")
             for f, acts in state.get("marks", {}).items():
                 if int(f) in self.marks:
-                    self.marks[int(f)] = [a for a in acts if a.get("electrode") in self.electrodes]
+                    self.marks[int(f)] = [a for a in acts if a.get("electrode") in self.names]
             log.info("continuing %s: %d of %d frames done", self.progress_path, self.n_done(), len(self.frames))
         elif self.out.exists():  # an annotation made elsewhere (or earlier): edit it, never wipe it
             self._import_output()
@@ -126,11 +130,12 @@ class AnnotationSession:
             if f in self.marks:
                 self.marks[f] = [{"electrode": e["name"], "u": float(e["u"]), "v": float(e["v"]),
                                   **_xyz((e["x"], e["y"], e["z"]))}
-                                 for e in ref.get("electrodes", []) if e.get("name") in self.electrodes]
+                                 for e in ref.get("electrodes", []) + ref.get("fiducials", [])
+                                 if e.get("name") in self.names and "u" in e]
 
     def _save(self, frame: int) -> None:
         write_json(self.progress_path, {"mode": self.mode, "session": self.capture_dir.name,
-                                        "electrodes": self.electrodes,
+                                        "electrodes": self.names,
                                         "marks": {str(f): a for f, a in self.marks.items() if a}})
         if self.mode == "manual":
             rows = [{"frame": f, "electrode": a["electrode"], "u": a["u"], "v": a["v"],
@@ -141,6 +146,11 @@ class AnnotationSession:
             clicks = np.array([[self._mark(frame, n)["u"], self._mark(frame, n)["v"]] for n in self.electrodes])
             ref = clicks_to_reference(self.capture_dir, frame, self.electrodes, clicks, self.search_px,
                                       "annotation tool (eegexp annotate-ui)")
+            fid = [{"name": n, "u": m["u"], "v": m["v"], "x": m["x"], "y": m["y"], "z": m["z"],
+                    "source": "annotation tool (eegexp annotate-ui)"}
+                   for n in self.optional if (m := self._mark(frame, n)) is not None and not m.get("skipped")]
+            if fid:
+                ref["fiducials"] = fid
             write_json(self.out, ref)
             log.info("reference annotation of frame %d complete -> %s", frame, self.out)
 
@@ -152,21 +162,25 @@ class AnnotationSession:
     def _complete(self, frame: int) -> bool:
         return all(self._mark(frame, n) is not None for n in self.electrodes)
 
+    def _handled(self, frame: int) -> bool:
+        """Every name of the frame marked or skipped (the fiducials too, in the reference mode)."""
+        return all(self._mark(frame, n) is not None for n in self.names)
+
     def n_done(self) -> int:
-        return sum(self._complete(f) for f in self.frames)
+        return sum(self._handled(f) for f in self.frames)
 
     def frame_state(self, frame: int) -> dict:
         frame = self.check_frame(frame)
-        nxt = next((n for n in self.electrodes if self._mark(frame, n) is None), None)
+        nxt = next((n for n in self.names if self._mark(frame, n) is None), None)
         return {"frame": frame, "marks": self.marks[frame], "current": nxt, "done": nxt is None}
 
     def summary(self) -> dict:
-        first_open = next((f for f in self.frames if not self._complete(f)), self.frames[0])
+        first_open = next((f for f in self.frames if not self._handled(f)), self.frames[0])
         if self.mode == "reference":  # continue on the frame being annotated
             first_open = next((f for f in self.frames if self.marks[f]), first_open)
         return {"mode": self.mode, "session": self.capture_dir.name, "capture_dir": str(self.capture_dir),
-                "output": str(self.out), "electrodes": self.electrodes, "width": self.width, "height": self.height,
-                "frames": [{"frame": f, "done": self._complete(f), "n": sum(not a.get("skipped") for a in self.marks[f])}
+                "output": str(self.out), "electrodes": self.names, "optional": self.optional, "width": self.width, "height": self.height,
+                "frames": [{"frame": f, "done": self._handled(f), "n": sum(not a.get("skipped") for a in self.marks[f])}
                            for f in self.frames],
                 "start": first_open, "has_hints": bool(self.hints), "search_px": self.search_px}
 
@@ -180,8 +194,8 @@ class AnnotationSession:
         return f
 
     def check_electrode(self, name) -> str:
-        if name not in self.electrodes:
-            raise BadRequest(f"electrode {name!r} is not on the cap ({', '.join(self.electrodes)})")
+        if name not in self.names:
+            raise BadRequest(f"electrode {name!r} is not on the cap ({', '.join(self.names)})")
         return name
 
     # --- images -----------------------------------------------------------------------------
@@ -224,8 +238,9 @@ class AnnotationSession:
 
     def skip(self, frame, electrode) -> dict:
         frame, electrode = self.check_frame(frame), self.check_electrode(electrode)
-        if self.mode == "reference":
-            raise BadRequest("the reference frame needs every electrode: pick a frame where all are visible")
+        if self.mode == "reference" and electrode not in self.optional:
+            raise BadRequest("the reference frame needs every electrode: pick a frame where all are visible "
+                             f"(only the fiducials {', '.join(self.optional)} may be skipped)")
         with self.lock:
             self.marks[frame] = [a for a in self.marks[frame] if a["electrode"] != electrode]
             self.marks[frame].append({"electrode": electrode, "skipped": True})

@@ -18,6 +18,7 @@ STAGES = {
     "evaluate": "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
     "report": "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
     "predict": "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
+    "export": "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif (K or head frame).",
     "annotate-ui": "The annotation tool: a local web page to mark the reference frame or the manual labels.",
 }
 

@@ -311,6 +311,18 @@ class PredictConf:
 
 
 @dataclass
+class ExportConf:
+    source: Optional[str] = None
+    frame: Optional[int] = _f(None, ge=0)
+    frame_of_reference: str = _f("K", choices=("K", "head"))
+    formats: list[str] = _f(["bids", "elc", "fif"], minlen=1)
+    reference: str = MISSING
+    reference_capture_dir: str = MISSING
+    handeye: str = MISSING
+    capture_dir: Optional[str] = None
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -325,6 +337,7 @@ class Config:
     report: ReportConf = field(default_factory=ReportConf)
     annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
     predict: PredictConf = field(default_factory=PredictConf)
+    export: ExportConf = field(default_factory=ExportConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     cap: CapConf = field(default_factory=CapConf)
@@ -347,6 +360,7 @@ def default_out_dir(job: str, *, _root_: DictConfig) -> str:
         "dataset": f"{root}/dataset/{session}", "train": f"{root}/runs/{_root_.run_name}",
         "evaluate": f"{root}/runs/{_root_.run_name}", "report": f"{root}/report",
         "annotate_ui": f"{root}/annotations", "predict": f"{root}/predict",
+        "export": f"{root}/export",
     }
     if job not in table:
         raise ConfigError(f"out_dir: no default for {job!r}; pass out_dir=...")

@@ -109,6 +109,8 @@ def test_bad_values_are_refused_with_a_message(pipeline, tmp_path):
             s.mark(*args)
     with pytest.raises(BadRequest, match="needs every electrode"):
         s.skip(0, "Fz")
+    s.skip(0, "NAS")  # a fiducial may be skipped
+    assert s.frame_state(0)["marks"][-1] == {"electrode": "NAS", "skipped": True}
     # the reference needs 3D: a click on a depth hole (wider than the search) is refused, not stored
     import shutil
 
@@ -197,7 +199,14 @@ def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(pipeli
     _wait_current(page, "Fz")
     for i, name in enumerate(NAMES):
         _click(page, float(t.loc[name, "u"]), float(t.loc[name, "v"]))
-        _wait_current(page, NAMES[i + 1] if i + 1 < len(NAMES) else "")
+        _wait_current(page, NAMES[i + 1] if i + 1 < len(NAMES) else "NAS")
+    assert out.exists()  # complete once every electrode is marked; the fiducials are optional
+    page.keyboard.press("s")  # the nasion is not in view
+    _wait_current(page, "LPA")
+    _click(page, float(t.loc["Cz", "u"]) + 6, float(t.loc["Cz", "v"]))  # stands in for LPA (any point with depth)
+    _wait_current(page, "RPA")
+    page.keyboard.press("s")
+    _wait_current(page, "")
     page.reload()  # a closed tab or a restarted page loses nothing
     page.wait_for_selector("canvas[data-frame]")
     assert page.locator("canvas").get_attribute("data-frame") == str(frame)
@@ -206,6 +215,7 @@ def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(pipeli
     page.close()
     ref = json.loads(out.read_text())
     assert ref["frame"] == frame and [e["name"] for e in ref["electrodes"]] == NAMES
+    assert [f["name"] for f in ref["fiducials"]] == ["LPA"] and ref["fiducials"][0]["z"] > 0
     for e in ref["electrodes"]:  # the clicks landed on the pixels asked for (mouse positions are whole px)
         assert abs(e["u"] - t.loc[e["name"], "u"]) < 0.6 and abs(e["v"] - t.loc[e["name"], "v"]) < 0.6
     # the label stage takes the tool's file as it takes the simulated annotator's

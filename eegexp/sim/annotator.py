@@ -83,3 +83,23 @@ def manual_clicks(capture_dir: Path, names: list[str], noise_px: float, seed: in
     rng = np.random.default_rng([seed, 43])
     vis[["u", "v"]] = vis[["u", "v"]].to_numpy(dtype=float) + noise_px * rng.standard_normal((len(vis), 2))
     return vis[["frame", "electrode", "u", "v"]].reset_index(drop=True)
+
+
+def reference_fiducials(capture_dir: Path, frame: int) -> list[dict]:
+    """The nasion and preauricular points of the phantom in K at ``frame``, as a person would
+    digitize them (a stylus on the phantom, in 3D; they need not be in view), with the pixel
+    they project to. Empty where the truth has none."""
+    from .. import geometry as geo
+    from ..camera import RGBDCamera
+    from ..io import read_json
+
+    static_path = Path(capture_dir) / "truth" / "static.json"
+    static = read_json(static_path) if static_path.exists() else {}
+    if "fiducials_H" not in static:
+        return []
+    poses = read_csv(Path(capture_dir) / "truth" / "poses.csv").set_index("frame")
+    T_K_H = geo.pose_to_T(poses.loc[frame, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    pts = geo.transform_points(T_K_H, np.asarray(static["fiducials_H"], dtype=float))
+    uv = RGBDCamera.load(Path(capture_dir) / "camera.json").depth.project(pts)
+    return [{"name": n, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "u": float(q[0]), "v": float(q[1]),
+             "source": "simulated digitizer (truth)"} for n, p, q in zip(static["fiducial_names"], pts, uv)]

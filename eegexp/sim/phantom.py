@@ -192,8 +192,22 @@ def head_phantom(cap_cfg, scene_cfg) -> SceneMesh:
         "electrode_names": names,
         "electrodes_H": np.asarray(apexes),
         "electrode_normals_H": normals,
+        "fiducial_names": list(FIDUCIALS),
+        "fiducials_H": montage_fiducials(cap_cfg.montage, v, t, n, center),
     }
     return mesh
+
+
+FIDUCIALS = ("NAS", "LPA", "RPA")
+
+
+def montage_fiducials(montage: str, v, t, n, center) -> np.ndarray:
+    """The montage's nasion, left and right preauricular points (mm, frame H), on the scalp."""
+    import mne
+
+    pos = mne.channels.make_standard_montage(montage).get_positions()
+    fid = np.array([pos["nasion"], pos["lpa"], pos["rpa"]], dtype=float) * 1000.0
+    return _project_onto_surface(v, t, n, center, fid)[0]
 
 
 def checkerboard(inner_corners: tuple[int, int], square_mm: float, margin_squares: float = 1.0) -> SceneMesh:

@@ -187,6 +187,8 @@ class SimRig(Rig):
             d["T_EF_H"] = w.T_EF_O.tolist()
             d["electrode_names"] = list(w.mesh.meta["electrode_names"])
             d["electrodes_H"] = np.asarray(w.mesh.meta["electrodes_H"]).tolist()
+            d["fiducial_names"] = list(w.mesh.meta["fiducial_names"])
+            d["fiducials_H"] = np.asarray(w.mesh.meta["fiducials_H"]).tolist()
         else:
             d["T_EF_CB"] = w.T_EF_O.tolist()
             d["corners_CB"] = np.asarray(w.mesh.meta["corners_CB"]).tolist()
