@@ -1,5 +1,6 @@
-# Local runs (snakemake picks this profile up by default from workflow/profiles/default).
-# Everything here can be given on the command line instead; the values are Snakemake's options.
+# Local runs: snakemake --profile workflow/profiles/default [--config experiment=...]
+# (Snakemake loads a profile by itself only from profiles/default beside the Snakefile; this one is
+# asked for, so a plain `snakemake` keeps Snakemake's own defaults.) The keys are Snakemake's options.
 cores: 2                    # CPU cores for all jobs together; `--cores all` uses every core
 # resources:                # what this machine has: jobs asking for more wait (see the rules' resources:)
 #   gpu: 1                  # one GPU: the 12 trainings of the grid then run one after the other
