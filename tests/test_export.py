@@ -46,6 +46,9 @@ def test_reference_annotation_round_trips_through_mne(pipeline, tmp_path):
     np.testing.assert_allclose(np.array([pos[n] for n in NAMES]) * 1000, want, atol=1e-3)
     dig = mne.channels.read_dig_fif(tmp_path / "electrodes-dig.fif").get_positions()
     np.testing.assert_allclose(np.array([dig["ch_pos"][n] for n in NAMES]) * 1000, want, atol=1e-3)
+    # MNE reads the BIDS table too, numbers as written (their unit, mm, is in coordsystem.json)
+    bids = mne.channels.read_custom_montage(tmp_path / "electrodes.tsv", head_size=None).get_positions()["ch_pos"]
+    np.testing.assert_allclose(np.array([bids[n] for n in NAMES]), want, atol=1e-3)
     tsv = pd.read_csv(tmp_path / "electrodes.tsv", sep="\t")
     assert tsv["name"].tolist() == NAMES and list(tsv.columns[:4]) == ["name", "x", "y", "z"]
     np.testing.assert_allclose(tsv[["x", "y", "z"]].to_numpy(), want, atol=1e-3)
