@@ -113,7 +113,9 @@ def make_inputs(rgb: np.ndarray, depth: np.ndarray, modality: str, mean: list, s
     Missing depth (0) becomes 0 after normalization, the mean of the valid depths."""
     parts = []
     if modality in ("rgb", "rgbd"):
-        parts.append(torch.from_numpy(np.ascontiguousarray(rgb)).to(device).permute(0, 3, 1, 2).float() / 255.0)
+        # a writable contiguous copy only where needed (memory-mapped datasets are read-only)
+        parts.append(torch.from_numpy(np.require(rgb, requirements=["C", "W"])).to(device).permute(0, 3, 1, 2).float()
+                     / 255.0)
     if modality in ("d", "rgbd"):
         d = torch.from_numpy(np.ascontiguousarray(depth).astype(np.float32)).to(device)[:, None]
         parts.append(d)

@@ -230,6 +230,11 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(study, tmp_path):
     a = pd.read_csv(one)
     b = pd.read_csv(tmp_path / "2d" / "p.csv")
     pd.testing.assert_frame_equal(a, b[b.frame == 2].reset_index(drop=True))
+    # frames from a camera (here the replay device, which plays the test session back) give the same too
+    cam = predict(compose(base + ["rig=replay", f"replay_dir={r / 'capture'}", "session=test", "predict.input=camera",
+                                  "predict.n_frames=2", f"predict.model={run / 'model.pt'}",
+                                  f"predict.out={tmp_path / 'cam.csv'}"]), progress=False)
+    pd.testing.assert_frame_equal(pd.read_csv(cam), b[b.frame < 2].reset_index(drop=True))
     # ONNX: the exported network gives PyTorch's outputs
     model_ck = torch.load(run / "model.pt", weights_only=True)
     from eegexp.evaluate import load_model
