@@ -71,7 +71,40 @@ def plan_session(cfg: DictConfig, session: str) -> np.ndarray:
     T = geo.sample_poses(rng, int(sess.n_frames), ws.center, ws.size, R_nominal, sess.orientation_limits_deg)
     if sess.start_at_home:  # the home pose first: all electrodes in clear view, the frame to annotate
         T[0] = geo.make_T(R_nominal, ws.center)
+    if cfg.capture.order == "short_path":
+        T = T[short_path_order(T[:, :3, 3])]
     return T
+
+
+def short_path_order(p: np.ndarray) -> np.ndarray:
+    """An order of the poses with short moves between consecutive ones, starting at the first:
+    nearest neighbour, then 2-opt until no reversal of a stretch shortens the path. A real robot
+    then travels a fraction of a random order's distance (and the largest single step shrinks)."""
+    n = len(p)
+    if n < 3:
+        return np.arange(n)
+    d = np.linalg.norm(p[:, None] - p[None], axis=2)
+    order, left = [0], set(range(1, n))
+    while left:
+        last = order[-1]
+        nxt = min(left, key=lambda j: d[last, j])
+        order.append(nxt)
+        left.remove(nxt)
+    order = np.array(order)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, n - 1):
+            a, b = order[i - 1], order[i]
+            # reversing order[i..k] replaces edges (a,b) and (c,e) by (a,c) and (b,e); the path end is free
+            c = order[i + 1 :]
+            e = np.r_[order[i + 2 :], -1]
+            gain = d[a, b] + np.where(e >= 0, d[c, np.maximum(e, 0)], 0.0) - d[a, c] - np.where(e >= 0, d[b, np.maximum(e, 0)], 0.0)
+            k = int(np.argmax(gain))
+            if gain[k] > 1e-9:
+                order[i : i + 2 + k] = order[i : i + 2 + k][::-1]
+                improved = True
+    return order
 
 
 def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan") -> None:

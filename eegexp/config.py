@@ -182,6 +182,7 @@ class CaptureConf:
     mode: str = _f(MISSING, choices=("stop_and_go", "continuous"))
     continuous: ContinuousConf = field(default_factory=ContinuousConf)
     dry_run: bool = False                       # print the checked plan and move nothing
+    order: str = _f("sampled", choices=("sampled", "short_path"))
     png_compression: int = _f(MISSING, ge=0, le=9)
     plan_file: Optional[str] = None
 

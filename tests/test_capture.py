@@ -189,3 +189,28 @@ def test_journal_of_another_plan_is_never_overwritten_on_hardware(reference):
     with pytest.raises(ArtifactError, match="different plan"):
         read_journal(reference, "0123456789abcdef", reproducible=False)
     assert read_journal(reference, "0123456789abcdef", reproducible=True) == []
+
+
+def test_short_path_order_keeps_the_poses_and_shortens_the_moves(rng):
+    from eegexp.capture import plan_session, short_path_order
+
+    p = rng.uniform(-250, 250, (60, 3))
+    o = short_path_order(p)
+    assert o[0] == 0 and sorted(o) == list(range(60))
+
+    def length(order):
+        return float(np.linalg.norm(np.diff(p[order], axis=0), axis=1).sum())
+
+    assert length(o) < 0.5 * length(np.arange(60))
+    # a 2-opt local optimum: no reversal of a stretch (the start fixed, the end free) is shorter
+    best = length(o)
+    for i in range(1, 60):
+        for k in range(i + 1, 60):
+            q = o.copy()
+            q[i : k + 1] = q[i : k + 1][::-1]
+            assert length(q) >= best - 1e-6
+    cfg = compose(["capture.order=short_path", "capture.sessions.train.n_frames=30"])
+    T = plan_session(cfg, "train")
+    T0 = plan_session(compose(["capture.sessions.train.n_frames=30"]), "train")
+    np.testing.assert_allclose(T[0], T0[0])  # the home pose stays first (the frame to annotate)
+    assert sorted(map(tuple, np.round(T[:, :3, 3], 6))) == sorted(map(tuple, np.round(T0[:, :3, 3], 6)))

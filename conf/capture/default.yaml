@@ -21,6 +21,7 @@ mode: stop_and_go          # stop_and_go: move, settle, grab; continuous: frames
 continuous:
   max_pose_gap_s: 0.02     # a frame farther than this from any logged pose is dropped (and counted)
   frame_period_s: 0.1      # at most one frame this often
+order: sampled             # short_path: reorder the sampled poses for short robot moves (real rigs: faster, safer)
 dry_run: false             # true: print the checked plan, connect to nothing, move nothing
 png_compression: 1         # 0-9; 1 is fast and still lossless
 plan_file: null            # optional CSV of poses (x,y,z,rx,ry,rz; mm, rad) to use instead of sampling
