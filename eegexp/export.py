@@ -115,8 +115,8 @@ def source_session_dir(source: Path, cfg: DictConfig) -> Path:
 
 def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path) -> dict:
     """The reference annotation's fiducials carried to ``frame`` of ``capture_dir``."""
-    from . import geometry as geo
-    from .labels import transfer_labels
+    from .calibrate import load_handeye
+    from .labels import frame_pose, transfer_labels
 
     ref = read_json(ec.reference) if Path(ec.reference).exists() else None
     fid = {f["name"]: f for f in (ref or {}).get("fiducials", [])}
@@ -124,17 +124,9 @@ def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path) -> dict:
         raise ArtifactError(f"{ec.reference}: no fiducials (NAS, LPA, RPA) in the reference annotation; mark them "
                             "with the annotation tool (eegexp annotate-ui, reference mode) for the head frame")
     pts = np.array([[fid[n]["x"], fid[n]["y"], fid[n]["z"]] for n in FIDUCIALS], dtype=float)
-    he = read_json(ec.handeye)
-    T_R_K = np.asarray(he["T_R_K"], dtype=float)
-
-    def flange(capture_dir: Path, f: int) -> np.ndarray:
-        rows = read_csv(Path(capture_dir) / "frames.csv").set_index("frame")
-        if f not in rows.index:
-            raise ArtifactError(f"{capture_dir}/frames.csv: no frame {f}")
-        return geo.pose_to_T(rows.loc[f, ["x", "y", "z", "rx", "ry", "rz"]].to_numpy(float))
-
-    T_ref = flange(Path(ec.reference_capture_dir), int(ref["frame"]))
-    T_j = flange(Path(capture_dir), frame)
+    T_R_K, _ = load_handeye(ec.handeye)
+    T_ref = frame_pose(read_csv(Path(ec.reference_capture_dir) / "frames.csv"), int(ref["frame"]), str(ec.reference))
+    T_j = frame_pose(read_csv(Path(capture_dir) / "frames.csv"), frame, f"{capture_dir}/frames.csv")
     moved = transfer_labels(T_ref, T_R_K, pts, T_j[None])[0]
     return dict(zip(FIDUCIALS, moved))
 

@@ -30,7 +30,8 @@ from .camera import RGBDCamera
 from .capture import frame_paths
 from .dataset import crop_frame, from_crop
 from .errors import ArtifactError, ConfigError
-from .evaluate import load_model
+from .evaluate import latency_ms, load_model
+from .evaluate import predict as predict_arrays
 from .io import atomic_write_bytes, read_csv, read_png, write_csv
 from .labels import depth_at_click
 from .train import make_inputs, resolve_device
@@ -118,24 +119,9 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     crops = [crop_frame(c, d, camera, box, size) for _, c, d in frames]
     rgb = np.stack([c for c, _ in crops])
     dep = np.stack([d for _, d in crops])
-    mean, std = np.asarray(norm["target_mean"], np.float32), np.asarray(norm["target_std"], np.float32)
-    k = 2 if target == "2d" else 3
-    outs, times = [], []
-    with torch.no_grad():
-        for j in range(len(frames)):
-            x = make_inputs(rgb[j : j + 1], dep[j : j + 1], modality, norm["input_mean"], norm["input_std"], device)
-            if j == 0:
-                for _ in range(2):
-                    model(x)  # warm-up
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            t = time.perf_counter()
-            y = model(x)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            times.append(time.perf_counter() - t)
-            outs.append(y.float().cpu().numpy() * std + mean)
-    pred = np.concatenate(outs).reshape(len(frames), len(names), k)
+    ds = {"rgb": rgb, "depth": dep}
+    pred = predict_arrays(model, ck, ds, device)  # the evaluate stage's own inference and de-standardization
+    ms = latency_ms(model, ck, ds, device, int(cfg.evaluate.latency_runs))
     rows = []
     for (fid, _, depth), p in zip(frames, pred):
         if target == "2d":
@@ -154,7 +140,6 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     df = pd.DataFrame(rows, columns=COLUMNS)
     out = Path(pc.out) if pc.out else Path(cfg.out_dir) / "predictions.csv"
     write_csv(out, df)
-    ms = 1000 * float(np.median(times))
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
           f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame on {device} (batch 1, median) -> {out}")
     with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):

@@ -107,11 +107,11 @@ def _value(row, group: str, kind: str) -> str | None:
     """One metric of a row as text (``"1.06 ± 0.76"``), None where it is missing."""
     if row is None:
         return None
-    get = row.get if isinstance(row, dict) else row.__getitem__
     if kind == "acc":
-        return None if _fmt(get(f"{group}_acc"), 3) == "-" else _fmt(get(f"{group}_acc"), 3)
+        a = _fmt(row.get(f"{group}_acc"), 3)
+        return None if a == "-" else a
     key, digits = ("mae", 2) if kind == "mae" else ("rmae_e3", 0)
-    a, b = _fmt(get(f"{group}_{key}"), digits), _fmt(get(f"{group}_{key}_std"), digits)
+    a, b = _fmt(row.get(f"{group}_{key}"), digits), _fmt(row.get(f"{group}_{key}_std"), digits)
     return None if a == "-" else f"{a} ± {b}"
 
 

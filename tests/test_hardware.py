@@ -384,3 +384,26 @@ def test_missing_optional_camera_library_gives_the_install_command():
     with pytest.raises(RigError, match=r"pip install -e '\.\[realsense\]'"):
         make_camera(cfg, "test", time.monotonic())
     assert math.isfinite(cfg.rig.robot.connect_timeout_s)
+
+
+def test_an_interrupted_replay_resumes_where_it_stopped(pipeline, tmp_path, monkeypatch):
+    import eegexp.rig.hardware as hw
+    from eegexp.capture import capture
+
+    r, _ = pipeline
+    cfg = compose(["rig=replay", f"replay_dir={r / 'capture'}", "session=test", f"out_dir={tmp_path}"])
+    grab = hw.ReplayCamera.grab
+    calls = {"n": 0}
+
+    def interrupting(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return grab(self)
+
+    monkeypatch.setattr(hw.ReplayCamera, "grab", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        capture(cfg, progress=False)
+    monkeypatch.setattr(hw.ReplayCamera, "grab", grab)
+    capture(cfg, progress=False)  # resumes at frame 2: the robot and the camera replay from there
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "frames.csv"), pd.read_csv(r / "capture" / "test" / "frames.csv"))

@@ -92,13 +92,13 @@ class Recording:
 
 
 class ReplayRobot(Robot):
-    """Reports the recorded flange poses; a move must go where the recording went."""
+    """Reports the recorded flange poses; a move must go where the recording went (the rig's
+    ``prepare`` sets the frame, so a resumed capture replays from where it stopped)."""
 
     def __init__(self, rec: Recording):
         self.rec = rec
 
     def move_to(self, T_R_EF: np.ndarray) -> None:
-        self.rec.i += 1
         rec = geo.pose_to_T(self.rec.row(self.rec.i)[POSE_COLUMNS].to_numpy(float))
         if np.linalg.norm(rec[:3, 3] - T_R_EF[:3, 3]) > 1e-3:
             raise RigError(f"{self.rec.folder}: frame {self.rec.i} was recorded at "
@@ -140,8 +140,8 @@ class ReplayRig(Rig):
         super().__init__(ReplayRobot(rec), ReplayCamera(rec))
         self.rec = rec
 
-    def recorded_plan(self) -> np.ndarray:
-        return self.rec.plan()
+    def prepare(self, frame_index: int) -> None:
+        self.rec.i = frame_index
 
     def truth(self) -> dict | None:
         return self.rec.truth_of(self.rec.i)
@@ -150,10 +150,7 @@ class ReplayRig(Rig):
         return None if self.rec.truth is None else self.rec.truth["static"]
 
     def info(self) -> dict:
-        return {"backend": self.backend, "replayed": str(self.rec.folder), "camera": self.model_name()}
-
-    def model_name(self) -> str:
-        return self.camera.model.name
+        return {"backend": self.backend, "replayed": str(self.rec.folder), "camera": self.camera.model.name}
 
 
 # --- cameras -----------------------------------------------------------------------------------

@@ -200,10 +200,7 @@ class URRobot(Robot):
     interfaces (tests pass recording fakes with the same method names)."""
 
     def __init__(self, rc, clock_t0: float, move: bool = True, receive_cls=None, control_cls=None):
-        if rc.speed_mm_s > rc.max_speed_mm_s or rc.acceleration_mm_s2 > rc.max_acceleration_mm_s2:
-            raise RigError(f"rig.robot: speed {rc.speed_mm_s:g} mm/s / acceleration {rc.acceleration_mm_s2:g} mm/s^2 "
-                           f"above the caps {rc.max_speed_mm_s:g} / {rc.max_acceleration_mm_s2:g}")
-        self.rc = rc
+        self.rc = rc  # validated: speed and acceleration within their caps (eegexp/config.py)
         self.where = f"{rc.host}:{RTDE_PORT}"
         self.t0 = clock_t0
         self._offset = np.inf  # host monotonic - controller time, smallest seen

@@ -17,6 +17,7 @@ import numpy as np
 import open3d as o3d
 
 from ..errors import ConfigError
+from ..export import FIDUCIALS
 
 PART_SCALP, PART_CAP, PART_BOARD_BLACK, PART_BOARD_WHITE = 0, 1, 2, 3
 PART_ELECTRODE0 = 10  # electrode i has part id PART_ELECTRODE0 + i
@@ -192,13 +193,10 @@ def head_phantom(cap_cfg, scene_cfg) -> SceneMesh:
         "electrode_names": names,
         "electrodes_H": np.asarray(apexes),
         "electrode_normals_H": normals,
-        "fiducial_names": list(FIDUCIALS),
+        "fiducial_names": list(FIDUCIALS),  # the names the export's head frame is built from
         "fiducials_H": montage_fiducials(cap_cfg.montage, v, t, n, center),
     }
     return mesh
-
-
-FIDUCIALS = ("NAS", "LPA", "RPA")
 
 
 def montage_fiducials(montage: str, v, t, n, center) -> np.ndarray:
