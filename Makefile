@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 CORES  ?= 2
 PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: setup demo test test-all lint dry-run bench constraints clean-results
+.PHONY: setup demo test test-all lint docs dry-run bench constraints clean-results
 
 setup: $(STAMP)
 
@@ -29,13 +29,21 @@ demo: setup
 
 test: setup
 	bash scripts/system-deps.sh browser
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-all: PYTEST_ARGS =
 test-all: test
 
 lint: setup
+	$(BIN)/ruff check eegexp tests bench scripts
+	$(BIN)/lint-imports --no-cache
+	$(BIN)/python -m eegexp.artifacts.docs --check
 	$(BIN)/snakemake --lint
+
+# docs/artifacts.md's tables are written from eegexp/artifacts/
+docs: setup
+	$(BIN)/python -m eegexp.artifacts.docs
 
 dry-run: setup
 	$(BIN)/snakemake -n

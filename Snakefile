@@ -41,7 +41,7 @@ rule all:
     default_target: True
     input:
         capture_outputs(),
-        f"{ROOT}/calibration/handeye.json",
-        expand(f"{ROOT}/labels/{{session}}.parquet", session=["train", "test"]),
-        f"{ROOT}/labels/quality.csv",
-        f"{ROOT}/report/table1.md",
+        L.handeye,
+        [L.labels(s) for s in ("train", "test")],
+        L.label_quality,
+        L.report.file("table1.md"),

@@ -15,13 +15,11 @@ import time
 from pathlib import Path
 
 import pandas as pd
-
-from eegexp.camera import RGBDCamera
-from eegexp.capture import frame_paths
-from eegexp.io import read_png
-from eegexp.labels import nearest_points
-
 from common import report  # bench/common.py (the scripts run from bench/)
+
+from eegexp.artifacts import capture as cap
+from eegexp.io import read_png
+from eegexp.transfer import nearest_points
 
 
 def main() -> None:
@@ -30,11 +28,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("results/bench/labels.json"))
     args = ap.parse_args()
-    frames = pd.read_csv(args.session / "frames.csv")["frame"].to_numpy()
-    cam = RGBDCamera.load(args.session / "camera.json").depth
+    frames = cap.read_frames(args.session)["frame"].to_numpy()
+    cam = cap.read_camera(args.session).depth
     truth = pd.read_csv(args.session / "truth" / "electrodes.csv")
     points = {f: g[["x", "y", "z"]].to_numpy() for f, g in truth.groupby("frame")}
-    paths = [frame_paths(args.session, int(f))[1] for f in frames]
+    paths = [cap.session(args.session).depth_png(int(f)) for f in frames]
     _ = cam.pixel_rays  # cached once per run, as in the stage
     decode, label = [], []
     for _ in range(args.repeat):

@@ -15,14 +15,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from eegexp.camera import register_color_to_depth
-from eegexp.capture import capture_frames, plan_session
-from eegexp.config import compose
-from eegexp.io import write_png
-from eegexp.sim.rig import make_sim_rig
-
 from common import report  # bench/common.py (the scripts run from bench/)
+
+from eegexp.acquisition import capture_frames
+from eegexp.artifacts.capture import write_image as write_png
+from eegexp.camera import register_color_to_depth
+from eegexp.config import compose
+from eegexp.planning import plan_session
+from eegexp.sim.rig import make_sim_rig
 
 
 def bench_session(session: str, n: int, tmp: Path) -> dict:

@@ -4,7 +4,7 @@
 
 Both time Adam steps of the same model on the same batch size at the paper's crop
 (270 x 254, RGBD). "pipeline": batches read from memory-mapped dataset arrays and
-normalized as the train stage does (eegexp.train._arrays + make_inputs). "pure": one
+normalized as the train stage does (eegexp.learn.data.planes + make_inputs). "pure": one
 in-memory tensor, forward + backward + step only. Goal (issue 5): the data path costs < 10 %.
 """
 
@@ -18,12 +18,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import report  # bench/common.py (the scripts run from bench/)
 from omegaconf import OmegaConf
 
-from eegexp.dataset import ARRAYS, load_dataset
-from eegexp.train import _arrays, make_inputs, make_model
-
-from common import report  # bench/common.py (the scripts run from bench/)
+from eegexp.artifacts.dataset import read_dataset as load_dataset
+from eegexp.artifacts.layout import DATASET_ARRAYS as ARRAYS
+from eegexp.learn.data import planes as _arrays
+from eegexp.learn.inputs import make_inputs
+from eegexp.learn.models import make_model
 
 
 def fake_dataset(folder: Path, n: int, h: int, w: int) -> None:
@@ -71,7 +73,7 @@ def main() -> None:
         step(x_mem)  # warm-up
         rng = np.random.default_rng(1)
         times = {"pure": [], "pipeline": [], "data_only": []}
-        for i in range(args.steps):  # interleaved, so drifts in machine load hit both alike
+        for _ in range(args.steps):  # interleaved, so drifts in machine load hit both alike
             t = time.perf_counter()
             step(x_mem)
             times["pure"].append(time.perf_counter() - t)

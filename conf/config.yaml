@@ -26,26 +26,26 @@ replay_dir: null           # rig=replay: the recorded sessions ({calib,train,tes
 # the paper's grid: 2 architectures x 3 modalities x 2 targets = 12 runs
 grid:
   archs: [densenet121, seresnext50]
-  modalities: [rgb, d, rgbd]
+  modalities: [rgb, rgbd, d]   # Table 1's row order
   targets: [2d, 3d]
 
 dataset:
-  capture_dir: ${paths.root}/capture/${session}
-  labels: ${paths.root}/labels/${session}.parquet
-  train_labels: ${paths.root}/labels/train.parquet   # fixes the crop for every session
+  capture_dir: ${layout:capture,${session}}
+  labels: ${layout:labels,${session}}
+  train_labels: ${layout:labels,train}   # fixes the crop for every session
   margin_px: 20            # around the training labels' extent (the paper gets 270 x 254)
   scale: 1.0               # input resolution relative to the crop (small experiments: < 1)
 
 evaluate:
   model: null              # default: model.pt of the run folder (out_dir)
-  dataset_dir: ${paths.root}/dataset/test
-  manual: ${paths.root}/annotations/manual.csv
+  dataset_dir: ${layout:dataset,test}
+  manual: ${layout:manual}
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
 
 report:
-  runs_dir: ${paths.root}/runs
-  calibration: ${paths.root}/calibration/report.csv
-  label_quality: ${paths.root}/labels/quality.csv
+  runs_dir: ${layout:runs_dir}
+  calibration: ${layout:calibration_report}
+  label_quality: ${layout:label_quality}
   allow_missing: false     # true: a run of the grid without metrics.json is an empty row (with a warning)
 
 # the annotation tool (eegexp annotate-ui results/E/capture/test): a page on 127.0.0.1
@@ -82,7 +82,7 @@ paths:
   results: results
   root: ${paths.results}/${experiment_name}
 
-cap:
+eeg_cap:
   name: sim_8ch
   montage: fsaverage_1010  # MNE standard montage that places the electrodes (10-10 system)
   electrodes: [Fz, FC1, FC2, C3, Cz, C4, CPz, Pz]   # the lateral C3, C4 are often seen edge-on or hidden
@@ -97,5 +97,5 @@ hydra:
     dir: ${out_dir}
   output_subdir: .hydra/${hydra.job.name}.${session}   # the composed config, beside the stage's artifacts
   sweep:                   # multirun: Hydra's own logs here; artifacts still go to out_dir
-    dir: ${paths.root}/multirun/${hydra.job.name}
+    dir: ${layout:multirun_dir,${hydra.job.name}}
     subdir: ${hydra.job.num}

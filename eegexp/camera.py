@@ -8,10 +8,8 @@ frame is ``K``, the color camera's ``C``; ``T_K_C`` maps color-camera points int
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -109,7 +107,7 @@ class PinholeCamera:
         }
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "camera") -> "PinholeCamera":
+    def from_dict(cls, d: dict, where: str = "camera") -> PinholeCamera:
         try:
             return cls(
                 width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]), fy=float(d["fy"]),
@@ -142,7 +140,7 @@ class RGBDCamera:
         }
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "camera.json") -> "RGBDCamera":
+    def from_dict(cls, d: dict, where: str = "camera.json") -> RGBDCamera:
         try:
             T = np.asarray(d["T_K_C"], dtype=float)
             geo.check_transform(T, f"{where}: T_K_C")
@@ -156,17 +154,6 @@ class RGBDCamera:
             raise ArtifactError(f"{where}: missing key {e}") from None
         except geo.GeometryError as e:
             raise ArtifactError(str(e)) from None
-
-    @classmethod
-    def load(cls, path: str | Path) -> "RGBDCamera":
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ArtifactError(f"{path}: camera file not found") from None
-        except json.JSONDecodeError as e:
-            raise ArtifactError(f"{path}: not valid JSON ({e})") from None
-        return cls.from_dict(d, str(path))
 
 
 # Kinect V2 factory values (DESIGN.md, "Facts for the simulator"); libfreenect2's color defaults.

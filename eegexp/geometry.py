@@ -179,3 +179,22 @@ def sample_poses(
     ang = (rng.random((n, 3)) * 2.0 - 1.0) * limits
     R = np.asarray(R_nominal, dtype=float) @ euler_xyz_to_matrix(ang)
     return make_T(R, pos)
+
+
+def head_transform(nas: np.ndarray, lpa: np.ndarray, rpa: np.ndarray) -> np.ndarray:
+    """``T_head_K``: MNE's head frame from three fiducials given in K (mm)."""
+    nas, lpa, rpa = (np.asarray(p, dtype=float) for p in (nas, lpa, rpa))
+    x = rpa - lpa
+    if np.linalg.norm(x) < 1e-6:
+        raise GeometryError("fiducials: LPA and RPA coincide")
+    x /= np.linalg.norm(x)
+    origin = lpa + ((nas - lpa) @ x) * x
+    y = nas - origin
+    if np.linalg.norm(y) < 1e-6:
+        raise GeometryError("fiducials: the nasion lies on the LPA-RPA line")
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z])
+    T[:3, 3] = -T[:3, :3] @ origin
+    return T

@@ -14,7 +14,6 @@ import pandas as pd
 
 from .errors import ArtifactError
 
-
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 

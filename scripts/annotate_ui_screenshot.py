@@ -14,7 +14,8 @@ from pathlib import Path
 import pandas as pd
 from playwright.sync_api import sync_playwright
 
-from eegexp.annotate_ui import AnnotationSession, serve
+from eegexp.annotation_tool.server import serve
+from eegexp.annotation_tool.session import AnnotationSession
 from eegexp.config import compose
 
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
@@ -23,7 +24,7 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--
 
 def main(session_dir: str, out: str, frame: int = 0, n_marked: int = 5) -> None:
     cap = Path(session_dir)
-    names = list(compose([]).cap.electrodes)
+    names = list(compose([]).eeg_cap.electrodes)
     truth = pd.read_csv(cap / "truth" / "electrodes.csv")
     t = truth[truth.frame == frame].set_index("electrode")
     with tempfile.TemporaryDirectory() as tmp:

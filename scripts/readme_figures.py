@@ -13,16 +13,16 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from eegexp.camera import RGBDCamera, register_color_to_depth
-from eegexp.capture import frame_paths
+from eegexp.artifacts import capture as cap
+from eegexp.camera import register_color_to_depth
 from eegexp.io import read_png
 
 
 def main(session: str, frame: int, out: str) -> None:
     session_dir, out_dir = Path(session), Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cam = RGBDCamera.load(session_dir / "camera.json")
-    cpath, dpath = frame_paths(session_dir, frame)
+    cam = cap.read_camera(session_dir)
+    cpath, dpath = cap.session(session_dir).frame_pngs(frame)
     color, depth = read_png(cpath, True), read_png(dpath, False)
     reg = register_color_to_depth(color, depth, cam)
     name = session_dir.name

@@ -1,13 +1,11 @@
-import contextlib
+"""Fixtures shared by the unit, integration and e2e tests; plain helpers are in tests/helpers/."""
+
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-PYTHON = sys.executable
+from tests.helpers import browser_unavailable, launch_chromium
 
 
 @pytest.fixture
@@ -26,11 +24,6 @@ def compose_cfg():
     return _compose
 
 
-def small_capture_overrides(out_dir, session="test", n=3):
-    """Overrides for a quick capture of one session into ``out_dir``."""
-    return [f"session={session}", f"out_dir={out_dir}", f"capture.sessions.{session}.n_frames={n}"]
-
-
 @pytest.fixture
 def env():
     e = dict(os.environ)
@@ -39,61 +32,34 @@ def env():
 
 
 @pytest.fixture(scope="session")
-def pipeline(tmp_path_factory):
-    """A small simulated study through calibration, annotation, labels and their quality."""
-    from eegexp.annotate import annotate
-    from eegexp.calibrate import calibrate
-    from eegexp.capture import capture
+def study(tmp_path_factory):
+    """The one small simulated study the integration tests share: every stage up to the datasets
+    (calib 14 frames, train 12, test 5; inputs at a quarter of the crop). Returns (root, overrides)."""
+    from eegexp.artifacts.layout import Layout
     from eegexp.config import compose
-    from eegexp.label_quality import label_quality
-    from eegexp.labels import labels
-    from eegexp.manual import manual
+    from eegexp.stages.annotate import annotate
+    from eegexp.stages.calibrate import calibrate
+    from eegexp.stages.capture import capture
+    from eegexp.stages.dataset import dataset
+    from eegexp.stages.label_quality import label_quality
+    from eegexp.stages.labels import labels
+    from eegexp.stages.manual import manual
 
-    root = tmp_path_factory.mktemp("study")
-    base = [f"paths.results={root}", "capture.sessions.train.n_frames=6", "capture.sessions.test.n_frames=5"]
-    r = root / "tiny"
+    results = tmp_path_factory.mktemp("study")
+    base = [f"paths.results={results}", "capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5",
+            "dataset.scale=0.25"]
+    L = Layout(results / "tiny")
     for s in ("calib", "train", "test"):
-        capture(compose(base + [f"session={s}", f"out_dir={r / 'capture' / s}"]), progress=False)
-    calibrate(compose(base + [f"out_dir={r / 'calibration'}"]), progress=False)
-    annotate(compose(base + [f"out_dir={r / 'annotations'}"]), progress=False)
-    manual(compose(base + [f"out_dir={r / 'annotations'}"]), progress=False)
+        capture(compose(base + [f"session={s}", f"out_dir={L.capture(s).path}"]), progress=False)
+    calibrate(compose(base + [f"out_dir={L.calibration.path}"]), progress=False)
+    annotate(compose(base + [f"out_dir={L.annotations.path}"]), progress=False)
+    manual(compose(base + [f"out_dir={L.annotations.path}"]), progress=False)
     for s in ("train", "test"):
-        labels(compose(base + [f"session={s}", f"out_dir={r / 'labels'}"]), progress=False)
-    label_quality(compose(base + [f"out_dir={r / 'labels'}"]), progress=False)
-    return r, base
-
-
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync"]
-
-
-def chromium_path() -> str | None:
-    import shutil
-
-    return os.environ.get("EEGEXP_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def browser_unavailable() -> str | None:
-    """Why no browser test can run here, or None."""
-    if chromium_path() is None:
-        return "no Chromium on this machine (Debian: apt-get install chromium; or set EEGEXP_CHROMIUM)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "playwright is not installed (pip install -e '.[test]')"
-    return None
-
-
-@contextlib.contextmanager
-def launch_chromium():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path(), headless=True, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+        labels(compose(base + [f"session={s}", f"out_dir={L.label_dir.path}"]), progress=False)
+    label_quality(compose(base + [f"out_dir={L.label_dir.path}"]), progress=False)
+    for s in ("train", "test"):
+        dataset(compose(base + [f"session={s}", f"out_dir={L.dataset(s).path}"]), progress=False)
+    return L.root, base
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,5 @@
 # Hand-eye calibration (paper 2.1, 3): 40 pairs solve, 10 evaluate.
-capture_dir: ${paths.root}/capture/calib
+capture_dir: ${layout:capture,calib}
 checkerboard:
   inner_corners: [8, 5]      # one odd, one even: the board has a defined origin (no 180 deg ambiguity)
   square_mm: 40.0

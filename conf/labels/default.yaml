@@ -1,11 +1,11 @@
 # Label transfer (paper 2.2) and the simulated annotators.
-reference_capture_dir: ${paths.root}/capture/train   # the session whose frame is annotated once
+reference_capture_dir: ${layout:capture,train}   # the session whose frame is annotated once
 reference_frame: null        # null: the simulated annotator takes the first frame showing every electrode
-reference: ${paths.root}/annotations/reference.json
-handeye: ${paths.root}/calibration/handeye.json
-capture_dir: ${paths.root}/capture/${session}         # the session to label
-manual_capture_dir: ${paths.root}/capture/test        # the session annotated by hand
-manual: ${paths.root}/annotations/manual.csv
+reference: ${layout:reference}
+handeye: ${layout:handeye}
+capture_dir: ${layout:capture,${session}}         # the session to label
+manual_capture_dir: ${layout:capture,test}        # the session annotated by hand
+manual: ${layout:manual}
 depth_search_px: 3           # a click on a depth hole takes the depth within this many pixels
 visible_max_distance_mm: 5.0 # visible: the nearest cloud point is this close (and the electrode faces the camera)
 search_radius_px: 6          # first window of the nearest-point search (grown until provably exact)

@@ -1,2 +1,1 @@
 name: d
-channels: 1

@@ -1,2 +1,1 @@
 name: rgb
-channels: 3

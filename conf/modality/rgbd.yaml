@@ -1,2 +1,1 @@
 name: rgbd
-channels: 4

@@ -1,2 +1,1 @@
 name: 2d
-dims: 2

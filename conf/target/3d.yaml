@@ -1,2 +1,1 @@
 name: 3d
-dims: 3

@@ -10,5 +10,5 @@ device: auto             # cuda when there is one (mixed precision, channels_las
 amp: true
 channels_last: true
 max_steps_per_epoch: null
-dataset_dir: ${paths.root}/dataset/train
+dataset_dir: ${layout:dataset,train}
 seed: ${seed}

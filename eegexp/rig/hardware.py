@@ -22,15 +22,15 @@ import numpy as np
 import pandas as pd
 
 from .. import geometry as geo
+from ..artifacts import capture as cap
+from ..artifacts.capture import POSE_COLUMNS
+from ..artifacts.layout import CaptureDir
 from ..camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
 from ..errors import ArtifactError
-from ..io import read_csv, read_json, read_png
 from .base import Camera, Frame, Rig, Robot
 from .ur import RigError, URRobot, import_optional
 
 log = logging.getLogger("eegexp.rig")
-
-POSE_COLUMNS = ["x", "y", "z", "rx", "ry", "rz"]
 
 
 # --- replay ------------------------------------------------------------------------------------
@@ -38,8 +38,8 @@ POSE_COLUMNS = ["x", "y", "z", "rx", "ry", "rz"]
 def replay_session_dir(root: str | Path, session: str) -> Path:
     """The recorded session: ``root/session`` (or ``root`` itself where it is a session folder)."""
     root = Path(root)
-    d = root if (root / "frames.csv").exists() else root / session
-    if not (d / "frames.csv").exists():
+    d = root if CaptureDir(root).frames_csv.exists() else root / session
+    if not CaptureDir(d).frames_csv.exists():
         raise ArtifactError(f"rig.camera.replay_dir: {d} has no frames.csv (expected {root}/{{calib,train,test}}/ "
                             "or one session folder)")
     return d
@@ -50,21 +50,20 @@ class Recording:
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
-        self.frames = read_csv(self.folder / "frames.csv", ["frame", *POSE_COLUMNS])
-        cam = self.folder / "camera.json"
-        if not cam.exists():
-            raise ArtifactError(f"{cam}: a replayed session needs its camera model (intrinsics, T_K_C)")
-        self.model = RGBDCamera.load(cam)
+        self.dir = CaptureDir(self.folder)
+        self.frames = cap.read_frames(self.dir, ["frame", *POSE_COLUMNS])
+        if not self.dir.camera_json.exists():
+            raise ArtifactError(f"{self.dir.camera_json}: a replayed session needs its camera model (intrinsics, T_K_C)")
+        self.model = cap.read_camera(self.dir)
         self.i = -1
         self.truth = self._truth()
 
     def _truth(self) -> dict | None:
-        t = self.folder / "truth"
-        if not (t / "static.json").exists():
+        static = cap.read_truth_static(self.dir)
+        if static is None:
             return None
-        static = read_json(t / "static.json")
-        poses = read_csv(t / "poses.csv").set_index("frame")
-        el = read_csv(t / "electrodes.csv").sort_values(["frame"]) if (t / "electrodes.csv").exists() else None
+        poses = cap.read_truth_poses(self.dir).set_index("frame")
+        el = cap.read_truth_electrodes(self.dir).sort_values(["frame"]) if self.dir.has_truth else None
         return {"static": static, "poses": poses, "electrodes": el}
 
     def row(self, i: int) -> pd.Series:
@@ -73,7 +72,7 @@ class Recording:
         return self.frames.iloc[i]
 
     def plan(self) -> np.ndarray:
-        return geo.pose_to_T(self.frames[POSE_COLUMNS].to_numpy(float))
+        return cap.poses(self.frames)
 
     def truth_of(self, i: int) -> dict | None:
         if self.truth is None:
@@ -120,12 +119,9 @@ class ReplayCamera(Camera):
         self.i = -1
 
     def grab(self) -> Frame:
-        from ..capture import frame_paths
-
         self.i = self.rec.i if self.clock_t0 is None else self.i + 1
         r = self.rec.row(self.i)
-        cpath, dpath = frame_paths(self.rec.folder, int(r["frame"]))
-        color, depth = read_png(cpath, color=True), read_png(dpath, color=False)
+        color, depth = cap.read_color(self.rec.dir, int(r["frame"])), cap.read_depth(self.rec.dir, int(r["frame"]))
         if self.clock_t0 is None:
             return Frame(color, depth, float(r.get("t_color", 0.0)), float(r.get("t_depth", 0.0)))
         t = time.monotonic() - self.clock_t0

@@ -11,18 +11,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import ArtifactError, ConfigError
-from ..io import read_csv
+from .. import geometry as geo
+from ..artifacts import capture as cap
+from ..errors import ConfigError
 
 
 def read_truth(capture_dir: Path) -> pd.DataFrame:
-    path = Path(capture_dir) / "truth" / "electrodes.csv"
-    if not path.exists():
-        raise ArtifactError(
-            f"{path}: no simulator truth here, so no simulated annotation can be made; annotate "
-            "this session by hand (the annotation tool writes annotations/*.{json,csv})"
-        )
-    return read_csv(path, ["frame", "electrode", "z", "u", "v", "visible", "cos_view"])
+    return cap.read_truth_electrodes(capture_dir, ["frame", "electrode", "z", "u", "v", "visible", "cos_view"])
 
 
 def clearly_visible(truth: pd.DataFrame, min_cos: float) -> pd.Series:
@@ -40,9 +35,6 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
     edge, no hole), and among those the one whose most oblique electrode is seen the most
     face-on.
     """
-    from ..capture import frame_paths
-    from ..io import read_png
-
     truth = read_truth(capture_dir)
     truth = truth[truth["electrode"].isin(names)]
     if frame is None:
@@ -53,7 +45,7 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
             worst = rows["cos_view"].min()
             if worst <= best_cos:
                 continue
-            depth = read_png(frame_paths(capture_dir, int(f))[1], color=False)
+            depth = cap.read_depth(capture_dir, int(f))
             u = np.rint(rows["u"].to_numpy()).astype(int)
             v = np.rint(rows["v"].to_numpy()).astype(int)
             inside = (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
@@ -89,17 +81,12 @@ def reference_fiducials(capture_dir: Path, frame: int) -> list[dict]:
     """The nasion and preauricular points of the phantom in K at ``frame``, as a person would
     digitize them (a stylus on the phantom, in 3D; they need not be in view), with the pixel
     they project to. Empty where the truth has none."""
-    from .. import geometry as geo
-    from ..camera import RGBDCamera
-    from ..io import read_json
-
-    static_path = Path(capture_dir) / "truth" / "static.json"
-    static = read_json(static_path) if static_path.exists() else {}
+    static = cap.read_truth_static(capture_dir) or {}
     if "fiducials_H" not in static:
         return []
-    poses = read_csv(Path(capture_dir) / "truth" / "poses.csv").set_index("frame")
+    poses = cap.read_truth_poses(capture_dir).set_index("frame")
     T_K_H = geo.pose_to_T(poses.loc[frame, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
     pts = geo.transform_points(T_K_H, np.asarray(static["fiducials_H"], dtype=float))
-    uv = RGBDCamera.load(Path(capture_dir) / "camera.json").depth.project(pts)
+    uv = cap.read_camera(capture_dir).depth.project(pts)
     return [{"name": n, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "u": float(q[0]), "v": float(q[1]),
              "source": "simulated digitizer (truth)"} for n, p, q in zip(static["fiducial_names"], pts, uv)]

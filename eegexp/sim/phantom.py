@@ -13,11 +13,12 @@ import os
 from dataclasses import dataclass, field
 from functools import lru_cache
 
+import mne
 import numpy as np
 import open3d as o3d
 
+from ..artifacts.annotations import FIDUCIALS
 from ..errors import ConfigError
-from ..export import FIDUCIALS
 
 PART_SCALP, PART_CAP, PART_BOARD_BLACK, PART_BOARD_WHITE = 0, 1, 2, 3
 PART_ELECTRODE0 = 10  # electrode i has part id PART_ELECTRODE0 + i
@@ -35,7 +36,7 @@ class SceneMesh:
     meta: dict = field(default_factory=dict)
 
     @staticmethod
-    def concat(meshes: list["SceneMesh"]) -> "SceneMesh":
+    def concat(meshes: list[SceneMesh]) -> SceneMesh:
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         return SceneMesh(
             vertices=np.concatenate([m.vertices for m in meshes]),
@@ -53,8 +54,6 @@ def _albedo(rgb: list[int] | tuple[int, ...], n: int) -> np.ndarray:
 @lru_cache(maxsize=4)
 def _fsaverage_scalp(subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """fsaverage scalp (mm), Loop-subdivided for a smooth render: vertices, triangles, vertex normals."""
-    import mne
-
     path = os.path.join(os.path.dirname(mne.__file__), "data", "fsaverage", "fsaverage-head.fif")
     surf = mne.read_bem_surfaces(path, verbose=False)[0]
     mesh = o3d.geometry.TriangleMesh(
@@ -75,16 +74,14 @@ def _fsaverage_scalp(subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def montage_positions(montage: str, names: list[str]) -> np.ndarray:
     """Positions (N, 3) in mm of the named channels of an MNE standard montage."""
-    import mne
-
     try:
         m = mne.channels.make_standard_montage(montage)
     except ValueError:
-        raise ConfigError(f"cap.montage: unknown MNE montage {montage!r}") from None
+        raise ConfigError(f"eeg_cap.montage: unknown MNE montage {montage!r}") from None
     pos = m.get_positions()["ch_pos"]
     missing = [n for n in names if n not in pos]
     if missing:
-        raise ConfigError(f"cap.electrodes: {missing} not in montage {montage!r}")
+        raise ConfigError(f"eeg_cap.electrodes: {missing} not in montage {montage!r}")
     return np.array([pos[n] for n in names]) * 1000.0
 
 
@@ -106,7 +103,7 @@ def _project_onto_surface(v, t, n, center, points):
     hit = scene.cast_rays(o3d.core.Tensor(rays))
     th = hit["t_hit"].numpy().astype(float)
     if not np.all(np.isfinite(th)):
-        raise ConfigError("cap.electrodes: a montage position does not project onto the scalp")
+        raise ConfigError("eeg_cap.electrodes: a montage position does not project onto the scalp")
     prim = hit["primitive_ids"].numpy()
     uv = hit["primitive_uvs"].numpy().astype(float)
     w = np.c_[1.0 - uv.sum(1), uv]
@@ -165,7 +162,7 @@ def head_phantom(cap_cfg, scene_cfg) -> SceneMesh:
     """
     names = list(cap_cfg.electrodes)
     if len(set(names)) != len(names):
-        raise ConfigError(f"cap.electrodes: duplicate names in {names}")
+        raise ConfigError(f"eeg_cap.electrodes: duplicate names in {names}")
     v, t, n = _fsaverage_scalp(int(scene_cfg.head_subdivisions))
     all_names = ["Fpz", "T7", "T8", "Oz", "Cz", "Fz", "Pz", "C3", "C4"]
     ref = montage_positions(cap_cfg.montage, all_names)
@@ -201,8 +198,6 @@ def head_phantom(cap_cfg, scene_cfg) -> SceneMesh:
 
 def montage_fiducials(montage: str, v, t, n, center) -> np.ndarray:
     """The montage's nasion, left and right preauricular points (mm, frame H), on the scalp."""
-    import mne
-
     pos = mne.channels.make_standard_montage(montage).get_positions()
     fid = np.array([pos["nasion"], pos["lpa"], pos["rpa"]], dtype=float) * 1000.0
     return _project_onto_surface(v, t, n, center, fid)[0]

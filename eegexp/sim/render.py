@@ -32,7 +32,7 @@ class Hits:
     albedo: np.ndarray
     cos: np.ndarray
 
-    def copy(self) -> "Hits":
+    def copy(self) -> Hits:
         return Hits(self.z.copy(), self.part.copy(), self.albedo.copy(), self.cos.copy())
 
 

@@ -45,7 +45,7 @@ class SimWorld:
         sess = cfg.capture.sessions[session]
         self.target = sess.target
         if self.target == "head":
-            self.mesh = head_phantom(cfg.cap, sim.scene)
+            self.mesh = head_phantom(cfg.eeg_cap, sim.scene)
             self.T_EF_O = geo.pose_to_T(sim.scene.T_EF_H)
         elif self.target == "checkerboard":
             cb = cfg.calibration.checkerboard

@@ -11,7 +11,7 @@ import warnings
 import pandas as pd
 import pytest
 
-from ..conftest import ROOT, browser_unavailable, launch_chromium
+from tests.helpers import ROOT, browser_unavailable, launch_chromium
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
@@ -101,7 +101,7 @@ def check_html_report(results):
     assert page_file.stat().st_size > 100_000
     why = browser_unavailable()
     if why:
-        warnings.warn(f"HTML report not opened in a browser: {why}")
+        warnings.warn(f"HTML report not opened in a browser: {why}", stacklevel=2)
         return
     with launch_chromium() as b:
         page = b.new_page(viewport={"width": 1400, "height": 1000})
@@ -139,3 +139,17 @@ def test_slurm_profile_plans_the_grid(tmp_path):
     for blk in train_jobs:
         res = blk.split("resources:")[1].splitlines()[0]
         assert "gpu=1" in res and "mem_mb=32000" in res and "runtime=720" in res and "cpus_per_task=8" in res
+
+
+def test_planned_outputs_are_exactly_the_layouts_paths(tmp_path):
+    """Every file the Snakefile plans for experiment=tiny is a path of ``Layout``, and every path of
+    the study's Layout is planned: the rules take their paths from one place."""
+    from eegexp.artifacts.layout import Layout
+    from eegexp.config import compose
+
+    r = run(["--summary", "--config", "experiment=tiny", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
+    g = compose(["experiment=tiny", f"paths.results={tmp_path}"]).grid
+    runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
+    assert planned == {str(p) for p in Layout(tmp_path / "tiny").study_outputs(runs)}

@@ -1,16 +1,16 @@
 rule calibrate:
     input:
-        frames=f"{ROOT}/capture/calib/frames.csv",
-        camera=f"{ROOT}/capture/calib/camera.json",
-        code=sources("calibrate.py", "calibration", "camera.py", "geometry.py"),
+        frames=L.capture("calib").frames_csv,
+        camera=L.capture("calib").camera_json,
+        code=stage_code("calibrate"),
     output:
-        handeye=f"{ROOT}/calibration/handeye.json",
-        report=report(f"{ROOT}/calibration/report.csv", caption="../report/calibration.rst", category="Calibration"),
-        detections=f"{ROOT}/calibration/detections.csv",
+        handeye=L.calibration.handeye,
+        report=report(L.calibration.report, caption="../report/calibration.rst", category="Calibration"),
+        detections=L.calibration.detections,
     log:
-        f"{ROOT}/logs/calibrate.log",
+        L.log("calibrate"),
     benchmark:
-        f"{ROOT}/benchmarks/calibrate.tsv"
+        L.benchmark("calibrate")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output.handeye).parent,

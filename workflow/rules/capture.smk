@@ -1,17 +1,17 @@
 rule capture:
     input:
-        code=sources("capture.py", "camera.py", "geometry.py", "rig", "sim"),
+        code=stage_code("capture"),
     output:
-        frames=f"{ROOT}/capture/{{session}}/frames.csv",
-        camera=f"{ROOT}/capture/{{session}}/camera.json",
-        rig=f"{ROOT}/capture/{{session}}/rig.json",
+        frames=L.capture("{session}").frames_csv,
+        camera=L.capture("{session}").camera_json,
+        rig=L.capture("{session}").rig_json,
     log:
-        f"{ROOT}/logs/capture.{{session}}.log",
+        L.log("capture", "{session}"),
     benchmark:
-        f"{ROOT}/benchmarks/capture.{{session}}.tsv"
+        L.benchmark("capture", "{session}")
     params:
         out=lambda wc, output: Path(output.frames).parent,
-        config=config_hash("seed", "rig", "cap", "capture", "calibration.checkerboard"),
+        config=config_hash("seed", "rig", "eeg_cap", "capture", "calibration.checkerboard"),
         cmd=stage("capture"),
     conda:
         CONDA_ENV

@@ -1,17 +1,17 @@
 rule annotate:
     input:
-        frames=f"{ROOT}/capture/train/frames.csv",
-        code=sources("annotate.py", "labels.py", "sim/annotator.py"),
+        frames=L.capture("train").frames_csv,
+        code=stage_code("annotate"),
     output:
-        f"{ROOT}/annotations/reference.json",
+        L.reference,
     log:
-        f"{ROOT}/logs/annotate.log",
+        L.log("annotate"),
     benchmark:
-        f"{ROOT}/benchmarks/annotate.tsv"
+        L.benchmark("annotate")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        config=config_hash("seed", "cap", "labels"),
+        config=config_hash("seed", "eeg_cap", "labels"),
         cmd=stage("annotate"),
     conda:
         CONDA_ENV
@@ -24,18 +24,18 @@ rule annotate:
 
 rule manual:
     input:
-        frames=f"{ROOT}/capture/test/frames.csv",
-        code=sources("manual.py", "labels.py", "sim/annotator.py"),
+        frames=L.capture("test").frames_csv,
+        code=stage_code("manual"),
     output:
-        f"{ROOT}/annotations/manual.csv",
+        L.manual,
     log:
-        f"{ROOT}/logs/manual.log",
+        L.log("manual"),
     benchmark:
-        f"{ROOT}/benchmarks/manual.tsv"
+        L.benchmark("manual")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        config=config_hash("seed", "cap", "labels"),
+        config=config_hash("seed", "eeg_cap", "labels"),
         cmd=stage("manual"),
     conda:
         CONDA_ENV
@@ -48,17 +48,17 @@ rule manual:
 
 rule labels:
     input:
-        frames=f"{ROOT}/capture/{{session}}/frames.csv",
-        reference_frames=f"{ROOT}/capture/train/frames.csv",
-        handeye=f"{ROOT}/calibration/handeye.json",
-        reference=f"{ROOT}/annotations/reference.json",
-        code=sources("labels.py"),
+        frames=L.capture("{session}").frames_csv,
+        reference_frames=L.capture("train").frames_csv,
+        handeye=L.handeye,
+        reference=L.reference,
+        code=stage_code("labels"),
     output:
-        f"{ROOT}/labels/{{session}}.parquet",
+        L.labels("{session}"),
     log:
-        f"{ROOT}/logs/labels.{{session}}.log",
+        L.log("labels", "{session}"),
     benchmark:
-        f"{ROOT}/benchmarks/labels.{{session}}.tsv"
+        L.benchmark("labels", "{session}")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         reference_capture=lambda wc, input: Path(input.reference_frames).parent,
@@ -78,16 +78,16 @@ rule labels:
 
 rule label_quality:
     input:
-        test=f"{ROOT}/labels/test.parquet",
-        manual=f"{ROOT}/annotations/manual.csv",
-        frames=f"{ROOT}/capture/test/frames.csv",
-        code=sources("label_quality.py", "metrics.py"),
+        test=L.labels("test"),
+        manual=L.manual,
+        frames=L.capture("test").frames_csv,
+        code=stage_code("label_quality"),
     output:
-        report(f"{ROOT}/labels/quality.csv", caption="../report/label_quality.rst", category="Labels"),
+        report(L.label_quality, caption="../report/label_quality.rst", category="Labels"),
     log:
-        f"{ROOT}/logs/label_quality.log",
+        L.log("label_quality"),
     benchmark:
-        f"{ROOT}/benchmarks/label_quality.tsv"
+        L.benchmark("label_quality")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,

@@ -1,16 +1,16 @@
 rule evaluate:
     input:
-        model=f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/model.pt",
-        dataset=f"{ROOT}/dataset/test/meta.json",
-        manual=f"{ROOT}/annotations/manual.csv",
-        code=sources("evaluate.py", "metrics.py"),
+        model=L.run(RUN).model,
+        dataset=L.dataset("test").meta,
+        manual=L.manual,
+        code=stage_code("evaluate"),
     output:
-        metrics=f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/metrics.json",
-        predictions=f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/predictions.parquet",
+        metrics=L.run(RUN).metrics,
+        predictions=L.run(RUN).predictions,
     log:
-        f"{ROOT}/logs/evaluate.{{arch}}-{{modality}}-{{target}}.log",
+        L.log("evaluate", RUN),
     benchmark:
-        f"{ROOT}/benchmarks/evaluate.{{arch}}-{{modality}}-{{target}}.tsv"
+        L.benchmark("evaluate", RUN)
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.metrics).parent,
@@ -30,31 +30,33 @@ rule evaluate:
 
 rule report:
     input:
-        metrics=run_outputs("metrics.json"),
-        quality=f"{ROOT}/labels/quality.csv",
-        calibration=f"{ROOT}/calibration/report.csv",
-        dataset=f"{ROOT}/dataset/test/meta.json",
-        code=sources("report.py", "figures.py"),
+        metrics=run_outputs("metrics"),
+        quality=L.label_quality,
+        calibration=L.calibration.report,
+        dataset=L.dataset("test").meta,
+        manual=L.manual,
+        code=stage_code("report"),
     output:
-        md=f"{ROOT}/report/table1.md",
-        html=report(f"{ROOT}/report/table1.html", caption="../report/table1.rst", category="Table 1"),
-        tex=f"{ROOT}/report/table1.tex",
-        csv=report(f"{ROOT}/report/table1.csv", caption="../report/table1_csv.rst", category="Table 1"),
-        calibration=f"{ROOT}/report/calibration.md",
-        calibration_html=report(f"{ROOT}/report/calibration.html", caption="../report/calibration.rst",
+        md=L.report.file("table1.md"),
+        html=report(L.report.file("table1.html"), caption="../report/table1.rst", category="Table 1"),
+        tex=L.report.file("table1.tex"),
+        csv=report(L.report.file("table1.csv"), caption="../report/table1_csv.rst", category="Table 1"),
+        calibration=L.report.file("calibration.md"),
+        calibration_html=report(L.report.file("calibration.html"), caption="../report/calibration.rst",
                                 category="Calibration"),
-        qualitative=report(f"{ROOT}/report/figures/qualitative.png", caption="../report/qualitative.rst",
+        latency=L.report.file("latency.csv"),
+        qualitative=report(L.report.figure("qualitative.png"), caption="../report/qualitative.rst",
                            category="Figures"),
-        curves=report(f"{ROOT}/report/figures/training_curves.png", caption="../report/curves.rst",
-                      category="Figures"),
-        per_electrode=report(f"{ROOT}/report/figures/per_electrode.png", caption="../report/per_electrode.rst",
+        curves=report(L.report.figure("training_curves.png"), caption="../report/curves.rst", category="Figures"),
+        per_electrode=report(L.report.figure("per_electrode.png"), caption="../report/per_electrode.rst",
                              category="Figures"),
     log:
-        f"{ROOT}/logs/report.log",
+        L.log("report"),
     benchmark:
-        f"{ROOT}/benchmarks/report.tsv"
+        L.benchmark("report")
     params:
         runs=lambda wc, input: Path(input.metrics[0]).parent.parent,
+        dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.md).parent,
         cmd=stage("report"),
         # for the captions of Snakemake's HTML report
@@ -68,5 +70,6 @@ rule report:
         runtime=10,
     shell:
         "{params.cmd} report.runs_dir={params.runs} report.label_quality={input.quality}"
-        " report.calibration={input.calibration} evaluate.dataset_dir={params.runs}/../dataset/test"
+        " report.calibration={input.calibration} evaluate.dataset_dir={params.dataset}"
+        " evaluate.manual={input.manual}"
         " out_dir={params.out} > {log} 2>&1"

@@ -1,19 +1,19 @@
 rule dataset:
     input:
-        frames=f"{ROOT}/capture/{{session}}/frames.csv",
-        labels=f"{ROOT}/labels/{{session}}.parquet",
-        train_labels=f"{ROOT}/labels/train.parquet",
-        code=sources("dataset.py", "camera.py"),
+        frames=L.capture("{session}").frames_csv,
+        labels=L.labels("{session}"),
+        train_labels=L.labels("train"),
+        code=stage_code("dataset"),
     output:
-        meta=f"{ROOT}/dataset/{{session}}/meta.json",
+        meta=L.dataset("{session}").meta,
     log:
-        f"{ROOT}/logs/dataset.{{session}}.log",
+        L.log("dataset", "{session}"),
     benchmark:
-        f"{ROOT}/benchmarks/dataset.{{session}}.tsv"
+        L.benchmark("dataset", "{session}")
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output.meta).parent,
-        config=config_hash("dataset", "cap"),
+        config=config_hash("dataset", "eeg_cap"),
         cmd=stage("dataset"),
     conda:
         CONDA_ENV
@@ -28,15 +28,15 @@ rule dataset:
 
 rule train:
     input:
-        dataset=f"{ROOT}/dataset/train/meta.json",
-        code=sources("train.py", "dataset.py"),
+        dataset=L.dataset("train").meta,
+        code=stage_code("train"),
     output:
-        model=f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/model.pt",
-        history=f"{ROOT}/runs/{{arch}}-{{modality}}-{{target}}/history.csv",
+        model=L.run(RUN).model,
+        history=L.run(RUN).history,
     log:
-        f"{ROOT}/logs/train.{{arch}}-{{modality}}-{{target}}.log",
+        L.log("train", RUN),
     benchmark:
-        f"{ROOT}/benchmarks/train.{{arch}}-{{modality}}-{{target}}.tsv"
+        L.benchmark("train", RUN)
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.model).parent,

@@ -1,0 +1,276 @@
+"""A capture session on disk (``capture/{session}/``): frames, poses, camera model, rig record,
+journal, and on the simulator its truth.
+
+Written by the capture stage (or recorded by any other tool in this layout and replayed);
+read by calibration, annotation, labels, dataset, predict, the replay rig and the simulated
+annotators.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import geometry as geo
+from ..camera import RGBDCamera
+from ..errors import ArtifactError
+from ..io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
+from .layout import CaptureDir
+from .spec import Column, FileSpec, Key, pose_columns
+
+POSE = pose_columns()
+POSE_COLUMNS = [c.name for c in POSE]
+
+FRAMES = FileSpec(
+    "capture/{session}/frames.csv",
+    "One row per captured frame, in capture order: the timestamps and the flange pose the robot reported.",
+    columns=(
+        Column("frame", "int", "", "frame number: 0, 1, 2, ... (names the PNGs)"),
+        Column("t_color", "float", "s", "color image time on the session clock"),
+        Column("t_depth", "float", "s", "depth image time on the session clock"),
+        Column("t_pose", "float", "s", "time of the pose sample"),
+        *POSE,
+    ),
+    writer="capture",
+)
+FRAME_COLUMNS = FRAMES.column_names
+
+FRAME_PNGS = FileSpec(
+    "capture/{session}/frames/{frame:06d}_{color,depth}.png",
+    "The images of a frame: `_color.png` 8-bit RGB as the color camera gives it; `_depth.png` "
+    "uint16 z-depth in mm in the depth camera K, 0 = no measurement.",
+    writer="capture",
+)
+
+CAMERA = FileSpec(
+    "capture/{session}/camera.json",
+    "The RGB-D camera model: intrinsics of the depth camera K and the color camera C, the extrinsic "
+    "`T_K_C` (color-camera points into K, mm).",
+    keys=(
+        Key("name", "str", "camera model or device"),
+        Key("depth", "object", "K: width, height (px), fx, fy, cx, cy (px), dist (OpenCV k1, k2, p1, p2, k3)"),
+        Key("color", "object", "C: the same fields"),
+        Key("T_K_C", "4x4 list", "color camera C in K (mm)"),
+        Key("units", "str", "\"mm\"", required=False),
+    ),
+    writer="capture",
+)
+
+RIG = FileSpec(
+    "capture/{session}/rig.json",
+    "What captured the session: the backend, software versions and the config that decided the frames.",
+    keys=(
+        Key("backend", "str", "sim, ur or replay"),
+        Key("session", "str", "calib, train or test"),
+        Key("n_frames", "int", "frames captured"),
+        Key("plan", "str", "fingerprint of the plan, rig config and (simulator) its code"),
+        Key("mode", "str", "stop_and_go or continuous"),
+        Key("versions", "object", "eegexp, python, numpy, opencv, open3d, mne"),
+        Key("config", "object", "seed, rig, eeg_cap, checkerboard, session, workspace as composed"),
+        Key("camera", "str", "the camera's name (hardware, replay)", required=False),
+        Key("clock", "object", "UR: controller-to-computer clock mapping", required=False),
+    ),
+    writer="capture",
+)
+
+JOURNAL = FileSpec(
+    "capture/{session}/journal.jsonl",
+    "Capture progress, one JSON line per frame after a header line `{\"plan\": fingerprint}`; a frame is "
+    "journaled only once its PNGs are on disk, so a rerun resumes after the last line.",
+    writer="capture",
+)
+
+TRUTH_POSES = FileSpec(
+    "capture/{session}/truth/poses.csv",
+    "Simulator only (read by the simulated annotators and tests): the true flange pose and object pose per frame.",
+    columns=(Column("frame", "int", "", "frame number"), *pose_columns("", "R", "EF (true)"),
+             *pose_columns("K_", "K", "H (head) or T_K_CB (checkerboard)")),
+    writer="capture",
+)
+TRUTH_ELECTRODES = FileSpec(
+    "capture/{session}/truth/electrodes.csv",
+    "Simulator only: the true electrode centres of every frame.",
+    columns=(
+        Column("frame", "int", "", "frame number"),
+        Column("electrode", "str", "", "electrode name"),
+        Column("x", "float", "mm", "centre in K"), Column("y", "float", "mm", "centre in K"),
+        Column("z", "float", "mm", "centre in K"),
+        Column("u", "float", "px", "projection (column) in the depth image"),
+        Column("v", "float", "px", "projection (row)"),
+        Column("visible", "bool", "", "unoccluded and facing the camera"),
+        Column("cos_view", "float", "", "cosine between the electrode's normal and the line of sight"),
+    ),
+    writer="capture",
+)
+TRUTH_STATIC = FileSpec(
+    "capture/{session}/truth/static.json",
+    "Simulator only: what holds for the whole session.",
+    keys=(
+        Key("target", "str", "head or checkerboard"),
+        Key("T_R_K", "4x4 list", "the true camera pose in the robot base (mm)"),
+        Key("T_K_C", "4x4 list", "the true color-camera extrinsic"),
+        Key("depth_camera", "object", "the true depth intrinsics"),
+        Key("units", "str", "\"mm\""),
+        Key("T_EF_H", "4x4 list", "head: the head in the flange frame", required=False),
+        Key("electrode_names", "list", "head: the cap's electrodes", required=False),
+        Key("electrodes_H", "list", "head: electrode centres in H (mm)", required=False),
+        Key("fiducial_names", "list", "head: NAS, LPA, RPA", required=False),
+        Key("fiducials_H", "list", "head: fiducials in H (mm)", required=False),
+        Key("T_EF_CB", "4x4 list", "checkerboard: the board in the flange frame", required=False),
+        Key("corners_CB", "list", "checkerboard: inner corners in CB (mm)", required=False),
+    ),
+    writer="capture",
+)
+
+PLAN = FileSpec(
+    "capture.plan_file (anywhere)",
+    "A plan of flange poses to capture instead of sampled ones: one row per pose, in order.",
+    columns=pose_columns(),
+)
+
+SPECS = (FRAMES, FRAME_PNGS, CAMERA, RIG, JOURNAL, TRUTH_POSES, TRUTH_ELECTRODES, TRUTH_STATIC, PLAN)
+
+
+def session(folder: str | Path | CaptureDir) -> CaptureDir:
+    return folder if isinstance(folder, CaptureDir) else CaptureDir(Path(folder))
+
+
+# --- frames -------------------------------------------------------------------------------------
+
+def read_frames(folder: str | Path | CaptureDir, columns: list[str] | None = None) -> pd.DataFrame:
+    """``frames.csv`` of a session, with the given columns (default: all of :data:`FRAMES`)."""
+    return read_csv(session(folder).frames_csv, FRAME_COLUMNS if columns is None else columns)
+
+
+def write_frames(folder: str | Path | CaptureDir, frames: pd.DataFrame) -> Path:
+    return write_csv(session(folder).frames_csv, frames[FRAME_COLUMNS])
+
+
+def frame_ids(folder: str | Path | CaptureDir) -> list[int]:
+    return [int(f) for f in read_frames(folder, ["frame"])["frame"]]
+
+
+def poses(frames: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    """The poses (F, 4, 4) of a table's pose columns (mm, rotation vectors on disk)."""
+    return geo.pose_to_T(frames[[prefix + c for c in POSE_COLUMNS]].to_numpy(dtype=float))
+
+
+def pose_of(frames: pd.DataFrame, frame: int, where: str) -> np.ndarray:
+    """``T_R_EF`` (4, 4) of one frame of a ``frames.csv`` table."""
+    row = frames.loc[frames["frame"] == frame]
+    if row.empty:
+        raise ArtifactError(f"{where}: frame {frame} is not in the session")
+    return poses(row)[0]
+
+
+def pose_table(T: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
+    """Pose columns (name -> values) of poses (F, 4, 4) or on-disk poses (F, 6)."""
+    T = np.asarray(T, dtype=float)
+    p = geo.T_to_pose(T) if T.shape[-2:] == (4, 4) else T.reshape(-1, 6)
+    return {prefix + c: p[:, k] for k, c in enumerate(POSE_COLUMNS)}
+
+
+def read_color(folder: str | Path | CaptureDir, frame: int) -> np.ndarray:
+    return read_png(session(folder).color_png(frame), color=True)
+
+
+def read_depth(folder: str | Path | CaptureDir, frame: int) -> np.ndarray:
+    return read_png(session(folder).depth_png(frame), color=False)
+
+
+def read_image(path: str | Path, color: bool) -> np.ndarray:
+    """A frame PNG anywhere (predict's input): RGB uint8 (``color``) or depth uint16 mm."""
+    return read_png(path, color=color)
+
+
+def write_image(path: Path, image: np.ndarray, compression: int) -> Path:
+    """A frame's color (H, W, 3) uint8 or depth (H, W) uint16 mm as PNG, atomically."""
+    return write_png(path, image, compression)
+
+
+def read_plan(path: str | Path) -> np.ndarray:
+    """The poses ``T_R_EF`` (F, 4, 4) of a plan file (:data:`PLAN`), all finite."""
+    df = read_csv(path, POSE_COLUMNS)
+    p = df[POSE_COLUMNS].to_numpy(dtype=float)
+    if not np.all(np.isfinite(p)):
+        bad = int(np.flatnonzero(~np.isfinite(p).all(1))[0])
+        raise ArtifactError(f"{path}: pose {bad} has non-finite values")
+    return geo.pose_to_T(p)
+
+
+# --- camera, rig ---------------------------------------------------------------------------------
+
+def read_camera(path: str | Path | CaptureDir) -> RGBDCamera:
+    """The camera model of a session folder (or of a ``camera.json`` path)."""
+    p = session(path).camera_json if not str(path).endswith(".json") else Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ArtifactError(f"{p}: camera file not found") from None
+    except json.JSONDecodeError as e:
+        raise ArtifactError(f"{p}: not valid JSON ({e})") from None
+    return RGBDCamera.from_dict(d, str(p))
+
+
+def write_camera(folder: str | Path | CaptureDir, camera: RGBDCamera) -> Path:
+    return write_json(session(folder).camera_json, camera.to_dict())
+
+
+def write_rig(folder: str | Path | CaptureDir, record: dict) -> Path:
+    missing = [k for k in RIG.required_keys if k not in record]
+    if missing:
+        raise ArtifactError(f"{session(folder).rig_json}: the rig record lacks {missing}")
+    return write_json(session(folder).rig_json, record)
+
+
+# --- journal ---------------------------------------------------------------------------------------
+
+def read_journal_lines(folder: str | Path | CaptureDir) -> tuple[dict, list[str]]:
+    """The journal's header (``{}`` where absent or torn) and its frame lines, unparsed."""
+    path = session(folder).journal
+    if not path.exists():
+        return {}, []
+    lines = path.read_text().splitlines()
+    try:
+        head = json.loads(lines[0]) if lines else {}
+    except json.JSONDecodeError:
+        head = {}
+    return head, lines[1:]
+
+
+def write_journal(folder: str | Path | CaptureDir, head: dict, rows: list[dict]) -> Path:
+    text = json.dumps(head) + "\n" + "".join(json.dumps(r) + "\n" for r in rows)
+    return atomic_write_text(session(folder).journal, text)
+
+
+# --- truth (simulator) ----------------------------------------------------------------------------
+
+def read_truth_static(folder: str | Path | CaptureDir) -> dict | None:
+    path = session(folder).truth_static
+    return read_json(path) if path.exists() else None
+
+
+def read_truth_poses(folder: str | Path | CaptureDir) -> pd.DataFrame:
+    return read_csv(session(folder).truth_poses, TRUTH_POSES.column_names)
+
+
+def read_truth_electrodes(folder: str | Path | CaptureDir, columns: list[str] | None = None) -> pd.DataFrame:
+    path = session(folder).truth_electrodes
+    if not path.exists():
+        raise ArtifactError(
+            f"{path}: no simulator truth here, so no simulated annotation can be made; annotate "
+            "this session by hand (the annotation tool writes annotations/*.{json,csv})"
+        )
+    return read_csv(path, TRUTH_ELECTRODES.column_names if columns is None else columns)
+
+
+def write_truth(folder: str | Path | CaptureDir, static: dict, poses_df: pd.DataFrame,
+                electrodes: pd.DataFrame | None) -> None:
+    cd = session(folder)
+    write_json(cd.truth_static, static)
+    write_csv(cd.truth_poses, poses_df[TRUTH_POSES.column_names])
+    if electrodes is not None:
+        write_csv(cd.truth_electrodes, electrodes[TRUTH_ELECTRODES.column_names])

@@ -1,0 +1,107 @@
+"""The generated labels (``labels/``): every frame's electrodes, and their quality."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ArtifactError
+from ..io import atomic_write_bytes, read_csv, write_csv
+from .spec import Column, FileSpec
+
+COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels or mm in K
+UNITS = {"2d": "px", "3d": "mm"}
+
+LABELS = FileSpec(
+    "labels/{session}.parquet",
+    "The reference annotation carried to every frame of a session by eq. (1) and (2): one row per frame "
+    "and electrode, hidden electrodes included (as in the paper).",
+    columns=(
+        Column("frame", "int", "", "frame number"),
+        Column("electrode", "str", "", "electrode name"),
+        Column("x", "float", "mm", "3D label in K"), Column("y", "float", "mm", "3D label in K"),
+        Column("z", "float", "mm", "3D label in K"),
+        Column("u", "float", "px", "pixel label: the nearest cloud point, projected (column)"),
+        Column("v", "float", "px", "pixel label (row)"),
+        Column("visible", "bool", "", "the nearest point within labels.visible_max_distance_mm and facing K"),
+        Column("distance_mm", "float", "mm", "3D label to its nearest cloud point"),
+    ),
+    writer="labels",
+)
+LABEL_COLUMNS = LABELS.column_names
+
+QUALITY = FileSpec(
+    "labels/quality.csv",
+    "The paper's \"Gen. Labels\" rows: the generated test labels against the manual ones (and, on the "
+    "simulator, the truth); one row per target and reference.",
+    columns=(
+        Column("target", "str", "", "2d (px) or 3d (mm)"),
+        Column("reference", "str", "", "manual, truth, or truth (manual labels)"),
+        Column("mae", "float", "px / mm", "mean absolute error over all values"),
+        Column("mae_std", "float", "px / mm", "its standard deviation"),
+        Column("rmae", "float", "", "relative MAE: each output's MAE over its targets' std, mean over outputs"),
+        Column("rmae_std", "float", "", "its standard deviation over outputs"),
+        Column("acc", "float", "", "average Pearson correlation over outputs"),
+        Column("dist_mean", "float", "px / mm", "mean Euclidean distance"),
+        Column("dist_p95", "float", "px / mm", "95th percentile of the Euclidean distance"),
+        Column("n_values", "int", "", "values compared"),
+        Column("n_outputs", "int", "", "outputs (electrodes x coordinates)"),
+    ),
+    writer="label_quality",
+    notes=("Then one column `dist_{electrode}` per electrode: its mean distance.",),
+)
+
+SPECS = (LABELS, QUALITY)
+
+
+def write_parquet(path: str | Path, df: pd.DataFrame) -> Path:
+    """A table as parquet, atomically."""
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def read_parquet(path: str | Path, columns: list[str]) -> pd.DataFrame:
+    path = Path(path)
+    if not path.exists():
+        raise ArtifactError(f"{path}: not found")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as e:  # pyarrow raises several types for a broken file
+        raise ArtifactError(f"{path}: not a readable parquet file ({e})") from None
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ArtifactError(f"{path}: missing column(s) {missing}")
+    return df
+
+
+def write_labels(path: str | Path, labels: pd.DataFrame) -> Path:
+    return write_parquet(path, labels[LABEL_COLUMNS])
+
+
+def read_labels(path: str | Path) -> pd.DataFrame:
+    path = Path(path)
+    if not path.exists():
+        raise ArtifactError(f"{path}: not found (run the labels stage)")
+    return read_parquet(path, LABEL_COLUMNS)
+
+
+def write_quality(path: str | Path, table: pd.DataFrame) -> Path:
+    return write_csv(path, table)
+
+
+def read_quality(path: str | Path) -> pd.DataFrame:
+    return read_csv(path, ["target", "reference", "mae", "mae_std", "rmae", "rmae_std", "acc"])
+
+
+def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:
+    """(frames, N, k) array from a long table (frame, electrode, cols...); NaN where a row is missing."""
+    out = np.full((len(frames), len(names), len(cols)), np.nan)
+    fi = {f: i for i, f in enumerate(frames)}
+    ei = {n: j for j, n in enumerate(names)}
+    sub = df[df["frame"].isin(fi) & df["electrode"].isin(ei)]
+    out[sub["frame"].map(fi).to_numpy(), sub["electrode"].map(ei).to_numpy()] = sub[cols].to_numpy(dtype=float)
+    return out

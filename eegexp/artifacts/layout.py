@@ -1,0 +1,337 @@
+"""Every path of a study: ``Layout(root)`` for the experiment root ``results/E``, and a class per
+folder (a capture session, a run, a dataset) for the files inside it.
+
+Stages, the rig backends, the simulator, the annotation tool, the Snakefile's rules and the
+config's default folders all take their paths from here (``conf/`` through the ``layout``
+resolver), so a file is named in one place.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+SESSIONS = ("calib", "train", "test")
+LABELLED_SESSIONS = ("train", "test")  # the head sessions: labels and datasets
+DATASET_ARRAYS = ("rgb", "depth", "targets_2d", "targets_3d", "visible")
+REPORT_FILES = ("table1.md", "table1.html", "table1.tex", "table1.csv", "calibration.md", "calibration.html",
+                "latency.csv")
+FIGURES = ("qualitative.png", "training_curves.png", "per_electrode.png")
+
+
+@dataclass(frozen=True)
+class CaptureDir:
+    """``capture/{session}/``: the frames of one session and what the rig reported."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def session(self) -> str:
+        return self.path.name
+
+    @property
+    def frames_csv(self) -> Path:
+        return self.path / "frames.csv"
+
+    @property
+    def camera_json(self) -> Path:
+        return self.path / "camera.json"
+
+    @property
+    def rig_json(self) -> Path:
+        return self.path / "rig.json"
+
+    @property
+    def journal(self) -> Path:
+        return self.path / "journal.jsonl"
+
+    @property
+    def frames_dir(self) -> Path:
+        return self.path / "frames"
+
+    def color_png(self, i: int) -> Path:
+        return self.frames_dir / f"{int(i):06d}_color.png"
+
+    def depth_png(self, i: int) -> Path:
+        return self.frames_dir / f"{int(i):06d}_depth.png"
+
+    def frame_pngs(self, i: int) -> tuple[Path, Path]:
+        """Color and depth PNG of frame ``i``."""
+        return self.color_png(i), self.depth_png(i)
+
+    @property
+    def truth_dir(self) -> Path:
+        return self.path / "truth"
+
+    @property
+    def truth_static(self) -> Path:
+        return self.truth_dir / "static.json"
+
+    @property
+    def truth_poses(self) -> Path:
+        return self.truth_dir / "poses.csv"
+
+    @property
+    def truth_electrodes(self) -> Path:
+        return self.truth_dir / "electrodes.csv"
+
+    @property
+    def has_truth(self) -> bool:
+        """A session with the simulator's truth (simulated, or replayed from a simulated one)."""
+        return self.truth_electrodes.exists()
+
+
+@dataclass(frozen=True)
+class DatasetDir:
+    """``dataset/{session}/``: the cropped arrays of a session and their meta."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def meta(self) -> Path:
+        return self.path / "meta.json"
+
+    def array(self, name: str) -> Path:
+        if name not in DATASET_ARRAYS:
+            raise KeyError(f"no dataset array {name!r} (known: {DATASET_ARRAYS})")
+        return self.path / f"{name}.npy"
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """``runs/{arch}-{modality}-{target}/``: one trained network and its evaluation."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def model(self) -> Path:
+        return self.path / "model.pt"
+
+    @property
+    def best(self) -> Path:
+        return self.path / "best.pt"
+
+    @property
+    def last(self) -> Path:
+        return self.path / "last.pt"
+
+    @property
+    def history(self) -> Path:
+        return self.path / "history.csv"
+
+    @property
+    def summary(self) -> Path:
+        return self.path / "train.json"
+
+    @property
+    def metrics(self) -> Path:
+        return self.path / "metrics.json"
+
+    @property
+    def predictions(self) -> Path:
+        return self.path / "predictions.parquet"
+
+
+@dataclass(frozen=True)
+class CalibrationDir:
+    """``calibration/``: the hand-eye result and its reports."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def handeye(self) -> Path:
+        return self.path / "handeye.json"
+
+    @property
+    def report(self) -> Path:
+        return self.path / "report.csv"
+
+    @property
+    def detections(self) -> Path:
+        return self.path / "detections.csv"
+
+
+@dataclass(frozen=True)
+class AnnotationsDir:
+    """``annotations/``: the reference frame marked once, and the manual labels."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def reference(self) -> Path:
+        return self.path / "reference.json"
+
+    @property
+    def manual(self) -> Path:
+        return self.path / "manual.csv"
+
+
+@dataclass(frozen=True)
+class LabelsDir:
+    """``labels/``: the generated labels of each session and their quality."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    def labels(self, session: str) -> Path:
+        return self.path / f"{session}.parquet"
+
+    @property
+    def quality(self) -> Path:
+        return self.path / "quality.csv"
+
+
+@dataclass(frozen=True)
+class ReportDir:
+    """``report/``: Table 1, the calibration table, latencies and figures."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    def file(self, name: str) -> Path:
+        if name not in REPORT_FILES:
+            raise KeyError(f"no report file {name!r} (known: {REPORT_FILES})")
+        return self.path / name
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.path / "figures"
+
+    def figure(self, name: str) -> Path:
+        if name not in FIGURES:
+            raise KeyError(f"no figure {name!r} (known: {FIGURES})")
+        return self.figures_dir / name
+
+
+def run_name(arch: str, modality: str, target: str) -> str:
+    """The grid's name of a run (its folder under ``runs/``)."""
+    return f"{arch}-{modality}-{target}"
+
+
+def progress_file(output: Path) -> Path:
+    """The annotation tool's progress beside the annotation it makes."""
+    output = Path(output)
+    return output.with_name(output.name + ".progress.json")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The folders and files of one experiment under ``root`` (``paths.root``, e.g. ``results/tiny``)."""
+
+    root: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "root", Path(self.root))
+
+    # --- capture ---------------------------------------------------------------------------
+    def capture(self, session: str) -> CaptureDir:
+        return CaptureDir(self.root / "capture" / session)
+
+    # --- calibration, annotations, labels ---------------------------------------------------
+    @property
+    def calibration(self) -> CalibrationDir:
+        return CalibrationDir(self.root / "calibration")
+
+    @property
+    def handeye(self) -> Path:
+        return self.calibration.handeye
+
+    @property
+    def calibration_report(self) -> Path:
+        return self.calibration.report
+
+    @property
+    def annotations(self) -> AnnotationsDir:
+        return AnnotationsDir(self.root / "annotations")
+
+    @property
+    def reference(self) -> Path:
+        return self.annotations.reference
+
+    @property
+    def manual(self) -> Path:
+        return self.annotations.manual
+
+    @property
+    def label_dir(self) -> LabelsDir:
+        return LabelsDir(self.root / "labels")
+
+    def labels(self, session: str) -> Path:
+        return self.label_dir.labels(session)
+
+    @property
+    def label_quality(self) -> Path:
+        return self.label_dir.quality
+
+    # --- dataset, runs, report -----------------------------------------------------------------
+    def dataset(self, session: str) -> DatasetDir:
+        return DatasetDir(self.root / "dataset" / session)
+
+    @property
+    def runs_dir(self) -> Path:
+        return self.root / "runs"
+
+    def run(self, name: str) -> RunDir:
+        return RunDir(self.runs_dir / name)
+
+    @property
+    def report(self) -> ReportDir:
+        return ReportDir(self.root / "report")
+
+    # --- the tools beside the DAG -------------------------------------------------------------------
+    @property
+    def predict_dir(self) -> Path:
+        return self.root / "predict"
+
+    @property
+    def export_dir(self) -> Path:
+        return self.root / "export"
+
+    def multirun_dir(self, job: str) -> Path:
+        return self.root / "multirun" / job
+
+    def log(self, rule: str, key: str | None = None) -> Path:
+        return self.root / "logs" / (f"{rule}.{key}.log" if key else f"{rule}.log")
+
+    def benchmark(self, rule: str, key: str | None = None) -> Path:
+        return self.root / "benchmarks" / (f"{rule}.{key}.tsv" if key else f"{rule}.tsv")
+
+    # --- the whole study -----------------------------------------------------------------------------
+    def study_outputs(self, runs: list[str]) -> list[Path]:
+        """Every file the DAG declares for a study with these runs (the Snakefile's outputs)."""
+        out: list[Path] = []
+        for s in SESSIONS:
+            c = self.capture(s)
+            out += [c.frames_csv, c.camera_json, c.rig_json]
+        cal = self.calibration
+        out += [cal.handeye, cal.report, cal.detections, self.reference, self.manual]
+        out += [self.labels(s) for s in LABELLED_SESSIONS] + [self.label_quality]
+        out += [self.dataset(s).meta for s in LABELLED_SESSIONS]
+        for r in runs:
+            rd = self.run(r)
+            out += [rd.model, rd.history, rd.metrics, rd.predictions]
+        out += [self.report.file(n) for n in REPORT_FILES] + [self.report.figure(n) for n in FIGURES]
+        return out

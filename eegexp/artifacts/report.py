@@ -1,0 +1,72 @@
+"""The report (``report/``), rebuilt from cached artifacts alone, and the files of the tools beside
+the DAG: ``predict/`` and ``export/``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from ..io import atomic_write_text, write_csv
+from .annotations import POINT
+from .spec import Column, FileSpec
+
+TABLE1 = FileSpec(
+    "report/table1.{md,tex,html,csv}",
+    "The paper's Table 1 regenerated: a 2D and a 3D block, the Gen. Labels row first, then one row per "
+    "architecture and modality of the grid (cfg.grid's order, model.short names); generated and manual "
+    "column groups; each cell ours with the paper's number beside it; the best MAE of a block in bold.",
+    columns=(
+        Column("target", "str", "", "2d or 3d"),
+        Column("row", "str", "", "Gen. Labels, or short name and modality (DN RGB, ...)"),
+        Column("arch", "str", "", "architecture (empty for Gen. Labels)"),
+        Column("modality", "str", "", "rgb, rgbd, d"),
+        Column("gen_mae", "float", "px / mm", "vs the generated labels: MAE (then gen_mae_std, gen_rmae_e3, "
+               "gen_rmae_e3_std, gen_acc)"),
+        Column("man_mae", "float", "px / mm", "vs the manual labels: the same five (man_*)"),
+        Column("paper_gen_mae", "float", "px / mm", "the paper's numbers: the same ten (paper_*)"),
+    ),
+    writer="report",
+    notes=("table1.csv holds these columns; md, tex and html are the same cells typeset.",),
+)
+CALIBRATION = FileSpec(
+    "report/calibration.{md,html}",
+    "The hand-eye methods on the held-out pairs, beside the paper's QR24 result.",
+    writer="report",
+)
+LATENCY = FileSpec(
+    "report/latency.csv",
+    "One row per run: `run`, then `ms_{device}` for each device timed (median batch-1 inference).",
+    writer="report",
+)
+FIGURE_FILES = FileSpec(
+    "report/figures/{qualitative,training_curves,per_electrode}.png",
+    "Fig. 2 of the paper (a test frame and its point cloud: manual green, generated red, predicted blue), "
+    "the grid's training curves, and per-electrode errors.",
+    writer="report",
+)
+PREDICT = FileSpec(
+    "predict/predictions.csv",
+    "`eegexp predict` on new frames: u, v (px) and x, y, z (mm in K) of each electrode "
+    "(a 3D model's points projected, a 2D model's pixels given their depth).",
+    columns=POINT,
+    writer="predict",
+)
+EXPORT = FileSpec(
+    "export/{electrodes.tsv,coordsystem.json,electrodes.elc,electrodes-dig.fif}",
+    "`eegexp export`: one frame's electrodes for EEG software: BIDS (electrodes.tsv: name, x, y, z, type, "
+    "material; coordsystem.json), ASA (.elc, mm), MNE DigMontage (-dig.fif, m); in K or MNE's head frame.",
+    writer="export",
+)
+
+SPECS = (TABLE1, CALIBRATION, LATENCY, FIGURE_FILES, PREDICT, EXPORT)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """A typeset table of the report (md, tex, html), atomically."""
+    return atomic_write_text(path, text)
+
+
+def write_table(path: str | Path, table: pd.DataFrame) -> Path:
+    """table1.csv or latency.csv."""
+    return write_csv(path, table)

@@ -1,0 +1,171 @@
+"""A run of the grid (``runs/{arch}-{modality}-{target}/``): the trained network, its training
+history, and its evaluation on the test frames.
+
+``model.pt`` is written by train and read by evaluate and predict; its keys are declared here
+once (:data:`MODEL`), so writer and readers agree.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pandas as pd
+import torch
+
+from ..errors import ArtifactError
+from ..io import atomic_write_bytes, read_csv, read_json, write_csv, write_json
+from .annotations import POINT
+from .labels import read_parquet, write_parquet
+from .layout import RunDir
+from .spec import Column, FileSpec, Key
+
+MODEL = FileSpec(
+    "runs/{run}/model.pt",
+    "The best-validation network with everything needed to use it (`torch.load(path, weights_only=True)`).",
+    keys=(
+        Key("state_dict", "dict[str, Tensor]", "the timm model's weights"),
+        Key("config", "object", "the composed config of the training run"),
+        Key("norm", "object", "input_mean, input_std (per channel), target_mean, target_std (per output)"),
+        Key("electrodes", "list[str]", "the order of the outputs"),
+        Key("crop_box", "object", "u0, v0, width, height: the dataset's window (px in K)"),
+        Key("input_size", "[h, w]", "the network's input size (px)"),
+        Key("epoch", "int", "the epoch of these weights"),
+        Key("val_loss", "float", "their validation MSE (standardized targets)"),
+        Key("arch", "str", "the grid's architecture name"),
+        Key("timm_name", "str", "the timm model name"),
+        Key("modality", "str", "rgb, d or rgbd"),
+        Key("target", "str", "2d or 3d"),
+        Key("in_chans", "int", "input channels"),
+        Key("n_outputs", "int", "outputs: electrodes x 2 or x 3"),
+    ),
+    writer="train",
+    notes=("`best.pt` (the same keys) and `last.pt` (the resumable checkpoint: fingerprint, epoch, model, "
+           "optimizer, scheduler, RNG states, history) lie beside it, so a killed or rerun training "
+           "loses nothing.",),
+)
+
+HISTORY = FileSpec(
+    "runs/{run}/history.csv",
+    "One row per epoch.",
+    columns=(
+        Column("epoch", "int", "", "1, 2, ..."),
+        Column("lr", "float", "", "learning rate of the epoch"),
+        Column("train_loss", "float", "", "mean training MSE (standardized targets, training mode)"),
+        Column("val_loss", "float", "", "validation MSE (standardized targets)"),
+        Column("val_mae", "float", "px / mm", "validation MAE in the targets' units"),
+        Column("seconds", "float", "s", "wall time of the epoch"),
+    ),
+    writer="train",
+)
+HISTORY_COLUMNS = HISTORY.column_names
+
+SUMMARY = FileSpec(
+    "runs/{run}/train.json",
+    "The training run in a few numbers.",
+    keys=(Key("run", "str", "run name"), Key("device", "str", "torch device"), Key("epochs", "int", "epochs"),
+          Key("best_epoch", "int", "epoch of model.pt"), Key("best_val_loss", "float", "its validation MSE"),
+          Key("mean_predictor_val_loss", "float", "what learning has to beat"),
+          Key("train_frames", "int", "training frames"), Key("val_frames", "int", "validation frames"),
+          Key("seconds", "float", "training time"), Key("unit", "str", "px or mm"),
+          Key("pretrained", "bool", "started from ImageNet weights")),
+    writer="train",
+)
+
+PREDICTIONS = FileSpec(
+    "runs/{run}/predictions.parquet",
+    "The network's output on every test frame: u, v (image px, 2D runs) or x, y, z (mm in K, 3D runs).",
+    columns=POINT,
+    writer="evaluate",
+    notes=("A 2D run has the columns frame, electrode, u, v; a 3D run frame, electrode, x, y, z.",),
+)
+
+METRICS = FileSpec(
+    "runs/{run}/metrics.json",
+    "The run on the test frames with the paper's metrics (eegexp/metrics.py).",
+    keys=(
+        Key("run", "str", "run name"), Key("arch", "str", "architecture"),
+        Key("short", "str", "its short name in Table 1 (model.short)"),
+        Key("modality", "str", "rgb, d or rgbd"), Key("target", "str", "2d or 3d"),
+        Key("unit", "str", "px or mm"), Key("test_frames", "int", "frames evaluated"),
+        Key("generated", "object", "vs the generated labels: mae, mae_std, rmae, rmae_std, acc, dist_mean, "
+            "dist_p95, per_electrode, n_values, n_outputs"),
+        Key("manual", "object", "vs the manual labels (the same fields)", required=False),
+        Key("latency_ms", "object", "device -> median batch-1 inference time (ms)"),
+        Key("device", "str", "the torch device used"), Key("torch_threads", "int", "CPU threads"),
+    ),
+    writer="evaluate",
+)
+
+SPECS = (MODEL, HISTORY, SUMMARY, PREDICTIONS, METRICS)
+
+
+def save_torch(path: str | Path, obj: dict) -> Path:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def write_model(path: str | Path, model: dict) -> Path:
+    missing = [k for k in MODEL.required_keys if k not in model]
+    if missing:
+        raise ArtifactError(f"{path}: the model file lacks {missing}")
+    return save_torch(path, model)
+
+
+def publish_model(run_dir: str | Path) -> Path:
+    """``model.pt`` := ``best.pt``, atomically: the declared output, restored from the kept best weights."""
+    run = RunDir(Path(run_dir))
+    if not run.best.exists():
+        raise ArtifactError(f"{run.best}: missing; delete {run.last} to train {run.name} again")
+    return atomic_write_bytes(run.model, run.best.read_bytes())
+
+
+def read_model(path: str | Path) -> dict:
+    """A ``model.pt`` (or ``best.pt``), weights-only, with its keys checked."""
+    path = Path(path)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found (run the train stage)") from None
+    except Exception as e:
+        raise ArtifactError(f"{path}: not a model file ({e})") from None
+    missing = [k for k in MODEL.required_keys if k not in ck]
+    if missing:
+        raise ArtifactError(f"{path}: not a model file of this project (no {missing})")
+    return ck
+
+
+def write_history(path: str | Path, history: list[dict]) -> Path:
+    return write_csv(path, pd.DataFrame(history, columns=HISTORY_COLUMNS))
+
+
+def read_history(path: str | Path) -> pd.DataFrame:
+    return read_csv(path, HISTORY_COLUMNS)
+
+
+def write_summary(path: str | Path, summary: dict) -> Path:
+    return write_json(path, summary)
+
+
+def write_predictions(path: str | Path, predictions: pd.DataFrame) -> Path:
+    return write_parquet(path, predictions)
+
+
+def read_predictions(path: str | Path, cols: list[str]) -> pd.DataFrame:
+    return read_parquet(path, ["frame", "electrode", *cols])
+
+
+def write_metrics(path: str | Path, metrics: dict) -> Path:
+    missing = [k for k in METRICS.required_keys if k not in metrics]
+    if missing:
+        raise ArtifactError(f"{path}: the metrics lack {missing}")
+    return write_json(path, metrics)
+
+
+def read_metrics(path: str | Path) -> dict:
+    d = read_json(path)
+    missing = [k for k in ("run", "arch", "modality", "target", "generated") if k not in d]
+    if missing:
+        raise ArtifactError(f"{path}: missing key(s) {missing}")
+    return d

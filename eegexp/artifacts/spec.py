@@ -1,0 +1,68 @@
+"""The vocabulary of the artifact contract: a table's columns, a JSON file's keys, a file's role.
+
+Each artifact module declares its files with these specs once; the readers and writers use
+their column and key lists, and ``docs/artifacts.md`` is rendered from them
+(:mod:`eegexp.artifacts.docs`), so the code and the document cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of a table: its name, type, unit (``""``: none) and meaning."""
+
+    name: str
+    dtype: str
+    unit: str
+    doc: str
+
+
+@dataclass(frozen=True)
+class Key:
+    """One top-level key of a JSON (or ``torch.save``) mapping."""
+
+    name: str
+    type: str
+    doc: str
+    required: bool = True
+
+
+@dataclass(frozen=True)
+class FileSpec:
+    """A file of the contract: where it lives (relative to the experiment root ``results/E``),
+    what it holds, and its columns or keys."""
+
+    path: str
+    doc: str
+    columns: tuple[Column, ...] = ()
+    keys: tuple[Key, ...] = ()
+    writer: str = ""  # the stage that writes it
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def column_names(self) -> list[str]:
+        return [c.name for c in self.columns]
+
+    @property
+    def key_names(self) -> list[str]:
+        return [k.name for k in self.keys]
+
+    @property
+    def required_keys(self) -> list[str]:
+        return [k.name for k in self.keys if k.required]
+
+
+def pose_columns(prefix: str = "", frame: str = "R", of: str = "EF") -> tuple[Column, ...]:
+    """The six columns of a pose ``T_{frame}_{of}`` on disk: position (mm) and rotation vector (rad)."""
+    what = f"T_{frame}_{of}"
+    return (
+        Column(f"{prefix}x", "float", "mm", f"{what}: position x"),
+        Column(f"{prefix}y", "float", "mm", f"{what}: position y"),
+        Column(f"{prefix}z", "float", "mm", f"{what}: position z"),
+        Column(f"{prefix}rx", "float", "rad", f"{what}: rotation vector x"),
+        Column(f"{prefix}ry", "float", "rad", f"{what}: rotation vector y"),
+        Column(f"{prefix}rz", "float", "rad", f"{what}: rotation vector z"),
+    )

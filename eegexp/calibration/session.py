@@ -1,0 +1,136 @@
+"""A calibration session end to end (paper 2.1, 3): the board in every frame, the seeded split
+into solving and held-out pairs, every method solved and measured, the selection.
+
+Poses: ``T_R_EF`` from frames.csv, ``T_K_CB`` from PnP in the depth camera K; all mm.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from .. import geometry as geo
+from ..artifacts import capture as cap
+from ..artifacts.capture import POSE_COLUMNS
+from ..camera import RGBDCamera, register_color_to_depth
+from ..errors import ConfigError
+from .board import board_corners, board_pose, detect_corners
+from .methods import METHODS, held_out_errors, solve
+from .qr24 import CalibrationError
+
+log = logging.getLogger("eegexp.calibrate")
+
+
+def detect_session(capture_dir: Path, camera: RGBDCamera, cfg_cal, progress: bool = True) -> pd.DataFrame:
+    """Board pose per calibration frame: a row per frame with ``found``, the reprojection RMS and
+    ``T_K_CB`` as a pose (K_x..K_rz), or the reason it was dropped."""
+    frames = cap.read_frames(capture_dir)
+    cb = cfg_cal.checkerboard
+    corners_CB = board_corners(tuple(cb.inner_corners), cb.square_mm)
+    rows = []
+    for r in tqdm(frames.itertuples(), total=len(frames), desc="detect board", unit="frame", disable=not progress):
+        i = int(r.frame)
+        color, depth = cap.read_color(capture_dir, i), cap.read_depth(capture_dir, i)
+        reg = register_color_to_depth(color, depth, camera)
+        row = {"frame": i, "found": False, "reprojection_px": np.nan, "reason": ""}
+        corners = detect_corners(reg, tuple(cb.inner_corners))
+        if corners is None:
+            row["reason"] = "board not found"
+            log.info("frame %d: board not found, dropped", i)
+        else:
+            pose = board_pose(corners, corners_CB, camera.depth)
+            row.update(found=True, reprojection_px=pose.reprojection_px)
+            row.update({f"K_{c}": v for c, v in zip(POSE_COLUMNS, geo.T_to_pose(pose.T_K_CB))})
+            row["corners"] = corners.round(4).ravel().tolist()
+            if pose.reprojection_px > cfg_cal.max_reprojection_px:
+                row["reason"] = f"reprojection {pose.reprojection_px:.2f} px > {cfg_cal.max_reprojection_px}"
+                log.info("frame %d: %s, dropped", i, row["reason"])
+        row.update({c: getattr(r, c) for c in POSE_COLUMNS})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def split_pairs(usable: np.ndarray, n_solve: int, n_eval: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded split of usable frame ids into held-out (``n_eval``) and solving (up to ``n_solve``) pairs."""
+    if len(usable) < n_eval + 3:
+        raise CalibrationError(
+            f"only {len(usable)} usable calibration frames; {n_eval} held out plus at least 3 to solve are needed"
+        )
+    perm = np.random.default_rng([seed, 31]).permutation(usable)
+    held_out = np.sort(perm[:n_eval])
+    solving = np.sort(perm[n_eval : n_eval + n_solve])
+    if len(solving) < n_solve:
+        log.warning("only %d solving pairs (calibration.n_solve = %d): too few frames were usable", len(solving), n_solve)
+    return solving, held_out
+
+
+def _corners(df: pd.DataFrame) -> list[np.ndarray]:
+    return [np.asarray(c, dtype=float).reshape(-1, 2) for c in df["corners"]]
+
+
+def _stats(x: np.ndarray) -> tuple[float, float]:
+    return float(np.mean(x)), float(np.std(x))
+
+
+def calibrate_session(capture_dir: Path, cal, seed: int, progress: bool = True) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
+    """Calibrate from one checkerboard session (``cal``: the calibration config). Returns the
+    hand-eye record (handeye.json), the per-method report and the per-frame detections."""
+    unknown = [m for m in cal.methods if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"calibration.methods: unknown {unknown} (known: {list(METHODS)})")
+    if cal.select not in ("best", *cal.methods):
+        raise ConfigError(f"calibration.select: {cal.select!r} is neither 'best' nor one of calibration.methods")
+    camera = cap.read_camera(capture_dir)
+    corners_CB = board_corners(tuple(cal.checkerboard.inner_corners), cal.checkerboard.square_mm)
+
+    det = detect_session(capture_dir, camera, cal, progress)
+    usable = det.loc[det["found"] & (det["reason"] == ""), "frame"].to_numpy()
+    solving, held_out = split_pairs(usable, int(cal.n_solve), int(cal.n_eval), int(seed))
+    det["use"] = np.where(det["frame"].isin(solving), "solve", np.where(det["frame"].isin(held_out), "eval", "dropped"))
+    det.loc[(det["use"] == "dropped") & (det["reason"] == ""), "reason"] = "spare"
+    S = det.set_index("frame").loc[solving]
+    E = det.set_index("frame").loc[held_out]
+
+    truth = None
+    static = cap.read_truth_static(capture_dir)
+    if static is not None:  # simulator: the true transforms, to report the calibration's own error
+        truth = {"T_R_K": np.array(static["T_R_K"]), "T_EF_CB": np.array(static["T_EF_CB"])}
+
+    results, report = {}, []
+    for m in cal.methods:
+        T_R_K, T_EF_CB = solve(m, cap.poses(S), cap.poses(S, "K_"), _corners(S), corners_CB, camera.depth)
+        err = held_out_errors(T_R_K, T_EF_CB, cap.poses(E), cap.poses(E, "K_"), _corners(E), corners_CB, camera.depth)
+        row = {"method": m, "n_solve": len(S), "n_eval": len(E)}
+        row["position_mm_mean"], row["position_mm_std"] = _stats(err["position_mm"])
+        row["rotation_deg_mean"], row["rotation_deg_std"] = _stats(err["rotation_deg"])
+        row["corner_px_mean"], row["corner_px_std"] = _stats(err["corner_px"])
+        if truth is not None:
+            row["truth_T_R_K_mm"], row["truth_T_R_K_deg"] = map(float, geo.pose_distance(T_R_K, truth["T_R_K"]))
+            row["truth_T_EF_CB_mm"], row["truth_T_EF_CB_deg"] = map(float, geo.pose_distance(T_EF_CB, truth["T_EF_CB"]))
+        results[m] = {"T_R_K": T_R_K, "T_EF_CB": T_EF_CB, "errors": row}
+        report.append(row)
+        log.info("%-12s held-out position %.2f +- %.2f mm, rotation %.2f +- %.2f deg", m,
+                 row["position_mm_mean"], row["position_mm_std"], row["rotation_deg_mean"], row["rotation_deg_std"])
+
+    chosen = min(results, key=lambda k: results[k]["errors"]["position_mm_mean"]) if cal.select == "best" else cal.select
+    rep = pd.DataFrame(report)
+    rep["selected"] = rep["method"] == chosen
+    handeye = {
+        "method": chosen,
+        "selected_by": "lowest held-out position error" if cal.select == "best" else "calibration.select",
+        "T_R_K": results[chosen]["T_R_K"].tolist(),
+        "T_EF_CB": results[chosen]["T_EF_CB"].tolist(),
+        "units": "mm",
+        "pairs": {
+            "solve": [int(i) for i in solving],
+            "eval": [int(i) for i in held_out],
+            "dropped": [{"frame": int(r.frame), "reason": r.reason} for r in det.itertuples() if r.use == "dropped"],
+        },
+        "errors": {m: results[m]["errors"] for m in results},
+        "methods": {m: {"T_R_K": results[m]["T_R_K"].tolist(), "T_EF_CB": results[m]["T_EF_CB"].tolist()} for m in results},
+    }
+    return handeye, rep, det.drop(columns=["corners"], errors="ignore")

@@ -1,0 +1,370 @@
+"""The schema of ``conf/``: one dataclass per section, registered with Hydra's ConfigStore as
+``eegexp_schema`` (the first entry of conf/config.yaml's defaults).
+
+OmegaConf checks the types when Hydra composes the tree; the ranges and choices in each field's
+metadata (``gt``, ``ge``, ``le``, ``lt``, ``len``, ``minlen``, ``choices``) are checked by
+:mod:`eegexp.config.validation`. Values live in conf/*.yaml (one source of truth), so most
+fields default to MISSING.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from ..artifacts.layout import SESSIONS
+
+TARGETS = ("head", "checkerboard")
+BACKENDS = ("sim", "ur", "replay")
+CAMERA_DEVICES = ("sim", "kinect_v2", "realsense", "replay")
+
+
+def _f(default: Any = MISSING, **checks: Any):
+    """A dataclass field with range metadata."""
+    if isinstance(default, list):
+        return field(default_factory=lambda d=default: list(d), metadata=checks)
+    return field(default=default, metadata=checks)
+
+
+@dataclass
+class PathsConf:
+    results: str = MISSING
+    root: str = MISSING
+
+
+@dataclass
+class BoxConf:
+    center: list[float] = _f(MISSING, len=3)
+    size: list[float] = _f(MISSING, len=3, gt=0)
+
+
+@dataclass
+class OrientationConf:
+    nominal_rotvec: list[float] = _f(MISSING, len=3)
+    limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
+
+
+@dataclass
+class LimitsConf:
+    """The rig's safety envelope: every planned pose must lie inside it."""
+
+    workspace: BoxConf = field(default_factory=BoxConf)
+    orientation: OrientationConf = field(default_factory=OrientationConf)
+    max_step_mm: Optional[float] = _f(None, gt=0)
+
+
+@dataclass
+class CameraConf:
+    preset: str = _f(MISSING, choices=("kinect_v2",))
+    filter_occlusions: bool = MISSING
+    device: str = _f("sim", choices=CAMERA_DEVICES)   # what grabs the frames
+    serial: Optional[str] = None                      # a camera's serial number (null: the first found)
+    replay_dir: Optional[str] = None                  # device=replay: a capture session folder to replay
+    timeout_s: float = _f(5.0, gt=0)                  # waiting for a frame from a device
+
+
+@dataclass
+class URConf:
+    """A UR robot over ur-rtde (rig.backend=ur). SI units are converted in eegexp/rig/ur.py only."""
+
+    host: str = MISSING
+    connect_timeout_s: float = _f(MISSING, gt=0)
+    frequency_hz: float = _f(MISSING)                 # RTDE rate; -1: the controller's (125 Hz CB3, 500 Hz e-Series)
+    speed_mm_s: float = _f(MISSING, gt=0)
+    acceleration_mm_s2: float = _f(MISSING, gt=0)
+    max_speed_mm_s: float = _f(MISSING, gt=0)          # caps: a configured speed above them is refused
+    max_acceleration_mm_s2: float = _f(MISSING, gt=0)
+    settle_s: float = _f(MISSING, ge=0)               # stop-and-go: wait after a move before the frame
+    settle_tolerance_mm: float = _f(MISSING, gt=0)    # ... until the reported pose is this close to the target
+    settle_timeout_s: float = _f(MISSING, gt=0)
+    reconnect_attempts: int = _f(MISSING, ge=0)       # a lost RTDE connection while logging poses
+
+
+@dataclass
+class SimRobotConf:
+    repeatability_mm: float = _f(MISSING, ge=0)
+    repeatability_deg: float = _f(MISSING, ge=0)
+    settle_error_mm: float = _f(MISSING, ge=0)
+    scale_error: list[float] = _f(MISSING, len=3, gt=-0.1, lt=0.1)
+    tilt_error_deg_per_m: float = _f(MISSING, ge=0)
+    rotation_scale_error: float = _f(MISSING, gt=-0.2, lt=0.2)
+
+
+@dataclass
+class SimCameraConf:
+    depth_noise_base_mm: float = _f(MISSING, ge=0)
+    depth_noise_mm_at_1m: float = _f(MISSING, ge=0)
+    depth_bias_mm: float = MISSING
+    grazing_cos: float = _f(MISSING, gt=0, lt=1)
+    dropout_fraction: float = _f(MISSING, ge=0, le=1)
+    edge_threshold_mm: float = _f(MISSING, gt=0)
+    flying_pixel_fraction: float = _f(MISSING, ge=0, le=1)
+    min_range_mm: float = _f(MISSING, ge=0)
+    max_range_mm: float = _f(MISSING, gt=0)
+    ambient: float = _f(MISSING, ge=0)
+    diffuse: float = _f(MISSING, ge=0)
+    color_noise: float = _f(MISSING, ge=0)
+    color_blur_px: float = _f(MISSING, ge=0)
+    extrinsic_error_mm: float = _f(MISSING, ge=0)
+    extrinsic_error_deg: float = _f(MISSING, ge=0)
+    focal_error: float = _f(MISSING, gt=-0.1, lt=0.1)
+    principal_point_error_px: float = _f(MISSING, ge=0)
+
+
+@dataclass
+class SimSceneConf:
+    camera_eye_R: list[float] = _f(MISSING, len=3)
+    camera_target_R: list[float] = _f(MISSING, len=3)
+    camera_up_R: list[float] = _f(MISSING, len=3)
+    wall_distance_mm: float = _f(MISSING, gt=0)
+    T_EF_H: list[float] = _f(MISSING, len=6)
+    T_EF_CB: list[float] = _f(MISSING, len=6)
+    head_subdivisions: int = _f(MISSING, ge=0, le=3)
+    skin_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    cap_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    electrode_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    wall_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+
+
+@dataclass
+class SimConf:
+    frame_period_s: float = _f(MISSING, gt=0)
+    robot: SimRobotConf = field(default_factory=SimRobotConf)
+    camera: SimCameraConf = field(default_factory=SimCameraConf)
+    scene: SimSceneConf = field(default_factory=SimSceneConf)
+
+
+@dataclass
+class RigConf:
+    backend: str = _f(MISSING, choices=BACKENDS)
+    camera: CameraConf = field(default_factory=CameraConf)
+    limits: LimitsConf = field(default_factory=LimitsConf)
+    sim: Optional[SimConf] = None
+    robot: Optional[URConf] = None
+
+
+@dataclass
+class EegCapConf:
+    """The EEG cap on the phantom: its electrodes by name (an MNE montage places them)."""
+
+    name: str = MISSING
+    montage: str = MISSING
+    electrodes: list[str] = _f(MISSING, minlen=1)
+    electrode_radius_mm: float = _f(MISSING, gt=0)
+    electrode_height_mm: float = _f(MISSING, gt=0)
+    cap_margin_mm: float = _f(MISSING, ge=0)
+
+
+@dataclass
+class SessionConf:
+    n_frames: int = _f(MISSING, ge=1)
+    target: str = _f(MISSING, choices=TARGETS)
+    orientation_limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
+    start_at_home: bool = False
+
+
+@dataclass
+class ContinuousConf:
+    max_pose_gap_s: float = _f(MISSING, gt=0)   # a frame farther than this from any pose sample is dropped
+    frame_period_s: float = _f(MISSING, ge=0)   # grab a frame at most this often while the robot moves
+
+
+@dataclass
+class CaptureConf:
+    workspace: BoxConf = field(default_factory=BoxConf)
+    sessions: dict[str, SessionConf] = field(default_factory=dict)
+    mode: str = _f(MISSING, choices=("stop_and_go", "continuous"))
+    continuous: ContinuousConf = field(default_factory=ContinuousConf)
+    dry_run: bool = False                       # print the checked plan and move nothing
+    order: str = _f("sampled", choices=("sampled", "short_path"))
+    png_compression: int = _f(MISSING, ge=0, le=9)
+    plan_file: Optional[str] = None
+
+
+@dataclass
+class CheckerboardConf:
+    inner_corners: list[int] = _f(MISSING, len=2, ge=2)
+    square_mm: float = _f(MISSING, gt=0)
+
+
+@dataclass
+class CalibrationConf:
+    capture_dir: str = MISSING
+    checkerboard: CheckerboardConf = field(default_factory=CheckerboardConf)
+    n_solve: int = _f(MISSING, ge=3)
+    n_eval: int = _f(MISSING, ge=1)
+    max_reprojection_px: float = _f(MISSING, gt=0)
+    methods: list[str] = _f(MISSING, minlen=1, choices=("qr24", "qr24_refine", "shah", "li"))
+    select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
+
+
+@dataclass
+class LabelsConf:
+    reference_capture_dir: str = MISSING
+    reference_frame: Optional[int] = _f(None, ge=0)
+    reference: str = MISSING
+    handeye: str = MISSING
+    capture_dir: str = MISSING
+    manual_capture_dir: str = MISSING
+    manual: str = MISSING
+    depth_search_px: int = _f(MISSING, ge=0, le=20)
+    visible_max_distance_mm: float = _f(MISSING, gt=0)
+    search_radius_px: int = _f(MISSING, ge=1)
+    annotation_noise_px: float = _f(MISSING, ge=0)
+    manual_noise_px: float = _f(MISSING, ge=0)
+    manual_min_cos: float = _f(MISSING, ge=0, le=1)
+
+
+@dataclass
+class ModelConf:
+    arch: str = MISSING
+    name: str = MISSING
+    short: str = MISSING
+    pretrained_file: Optional[str] = None
+
+
+@dataclass
+class ModalityConf:
+    name: str = _f(MISSING, choices=("rgb", "d", "rgbd"))   # its channels: eegexp.learn.inputs.in_chans
+
+
+@dataclass
+class TargetConf:
+    name: str = _f(MISSING, choices=("2d", "3d"))           # its coordinates: eegexp.artifacts.labels.COORDS
+
+
+@dataclass
+class TrainConf:
+    epochs: int = _f(MISSING, ge=1)
+    batch_size: int = _f(MISSING, ge=1)
+    lr: float = _f(MISSING, gt=0)
+    lr_step_epochs: int = _f(MISSING, ge=1)
+    lr_gamma: float = _f(MISSING, gt=0, le=1)
+    loss: str = _f(MISSING, choices=("mse",))
+    val_fraction: float = _f(MISSING, gt=0, lt=1)
+    device: str = MISSING
+    amp: bool = MISSING
+    channels_last: bool = MISSING
+    max_steps_per_epoch: Optional[int] = _f(None, ge=1)
+    dataset_dir: str = MISSING
+    seed: int = _f(MISSING, ge=0)
+
+
+@dataclass
+class GridConf:
+    archs: list[str] = _f(MISSING, minlen=1)
+    modalities: list[str] = _f(MISSING, minlen=1, choices=("rgb", "d", "rgbd"))
+    targets: list[str] = _f(MISSING, minlen=1, choices=("2d", "3d"))
+
+
+@dataclass
+class DatasetConf:
+    capture_dir: str = MISSING
+    labels: str = MISSING
+    train_labels: str = MISSING
+    margin_px: int = _f(MISSING, ge=0)
+    scale: float = _f(MISSING, gt=0, le=4)
+
+
+@dataclass
+class EvaluateConf:
+    model: Optional[str] = None
+    dataset_dir: str = MISSING
+    manual: str = MISSING
+    latency_runs: int = _f(MISSING, ge=1)
+
+
+@dataclass
+class ReportConf:
+    runs_dir: str = MISSING
+    calibration: str = MISSING
+    label_quality: str = MISSING
+    allow_missing: bool = False
+
+
+@dataclass
+class AnnotateUIConf:
+    capture_dir: Optional[str] = None
+    mode: str = _f("auto", choices=("auto", "manual", "reference"))
+    port: int = _f(0, ge=0, le=65535)
+    open_browser: bool = False
+    hints: Optional[str] = None
+
+
+@dataclass
+class PredictConf:
+    model: Optional[str] = None
+    input: Optional[str] = None
+    depth: Optional[str] = None
+    camera: Optional[str] = None
+    frames: Optional[list[int]] = None
+    n_frames: int = _f(1, ge=1)
+    out: Optional[str] = None
+    onnx: Optional[str] = None
+
+
+@dataclass
+class ExportConf:
+    source: Optional[str] = None
+    frame: Optional[int] = _f(None, ge=0)
+    frame_of_reference: str = _f("K", choices=("K", "head"))
+    formats: list[str] = _f(["bids", "elc", "fif"], minlen=1)
+    reference: str = MISSING
+    reference_capture_dir: str = MISSING
+    handeye: str = MISSING
+    capture_dir: Optional[str] = None
+
+
+@dataclass
+class Config:
+    experiment_name: str = MISSING
+    seed: int = _f(MISSING, ge=0)
+    session: str = _f(MISSING, choices=SESSIONS)
+    out_dir: str = MISSING
+    run_name: str = MISSING
+    weights_dir: Optional[str] = None
+    replay_dir: Optional[str] = None
+    grid: GridConf = field(default_factory=GridConf)
+    dataset: DatasetConf = field(default_factory=DatasetConf)
+    evaluate: EvaluateConf = field(default_factory=EvaluateConf)
+    report: ReportConf = field(default_factory=ReportConf)
+    annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
+    predict: PredictConf = field(default_factory=PredictConf)
+    export: ExportConf = field(default_factory=ExportConf)
+    paths: PathsConf = field(default_factory=PathsConf)
+    rig: RigConf = field(default_factory=RigConf)
+    eeg_cap: EegCapConf = field(default_factory=EegCapConf)
+    capture: CaptureConf = field(default_factory=CaptureConf)
+    calibration: CalibrationConf = field(default_factory=CalibrationConf)
+    labels: LabelsConf = field(default_factory=LabelsConf)
+    model: ModelConf = field(default_factory=ModelConf)
+    modality: ModalityConf = field(default_factory=ModalityConf)
+    target: TargetConf = field(default_factory=TargetConf)
+    train: TrainConf = field(default_factory=TrainConf)
+
+
+def optional_dataclass(tp) -> type | None:
+    """The dataclass of a field typed ``X`` or ``Optional[X]`` with X a dataclass, else None."""
+    if dataclasses.is_dataclass(tp):
+        return tp
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    return args[0] if len(args) == 1 and dataclasses.is_dataclass(args[0]) else None
+
+
+def _resolve_types(schema: type) -> None:
+    # dataclass field types are strings under `from __future__ import annotations`
+    hints = typing.get_type_hints(schema)
+    for f in dataclasses.fields(schema):
+        f.type = hints[f.name]
+        inner = optional_dataclass(f.type)
+        if inner is not None:
+            _resolve_types(inner)
+
+
+_resolve_types(Config)
+ConfigStore.instance().store(name="eegexp_schema", node=Config)

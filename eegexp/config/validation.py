@@ -1,0 +1,117 @@
+"""Validation of a composed config: the ranges and choices of the schema's field metadata and
+the rules that span keys, each failure a :class:`ConfigError` naming the full key."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from ..artifacts.layout import SESSIONS
+from ..errors import ConfigError
+from .schema import CaptureConf, Config, SessionConf, optional_dataclass
+
+SKIP_KEYS = {"out_dir"}  # resolved per stage call (it names the stage); composing without it is fine
+_BOUNDS = {"gt": (lambda v, b: v > b, ">"), "ge": (lambda v, b: v >= b, ">="),
+           "lt": (lambda v, b: v < b, "<"), "le": (lambda v, b: v <= b, "<=")}
+
+
+def _check_value(key: str, value: Any, meta: dict) -> None:
+    if value is None:
+        return
+    if isinstance(value, (list, ListConfig)):
+        if "len" in meta and len(value) != meta["len"]:
+            raise ConfigError(f"{key}: expected {meta['len']} values, got {len(value)} ({list(value)})")
+        if "minlen" in meta and len(value) < meta["minlen"]:
+            raise ConfigError(f"{key}: needs at least {meta['minlen']} entries")
+        for i, v in enumerate(value):
+            _check_value(f"{key}[{i}]", v, {k: m for k, m in meta.items() if k not in ("len", "minlen")})
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{key}: {value!r} is not one of {list(meta['choices'])}")
+    for name, (ok, sym) in _BOUNDS.items():
+        if name in meta and not ok(value, meta[name]):
+            raise ConfigError(f"{key}: {value!r} must be {sym} {meta[name]}")
+
+
+def _walk(schema: type, node: DictConfig, prefix: str) -> None:
+    for f in dataclasses.fields(schema):
+        key = f"{prefix}{f.name}"
+        if key in SKIP_KEYS:
+            continue
+        if OmegaConf.is_missing(node, f.name):
+            raise ConfigError(f"{key}: no value given")
+        value = node[f.name]
+        inner = optional_dataclass(f.type)
+        if inner is not None:
+            if value is not None:
+                _walk(inner, value, key + ".")
+            continue
+        if f.name == "sessions" and schema is CaptureConf:
+            for name, sess in value.items():
+                _walk(SessionConf, sess, f"{key}.{name}.")
+            continue
+        _check_value(key, value, dict(f.metadata))
+
+
+def validate(cfg: DictConfig) -> DictConfig:
+    """Check ranges, choices and cross-key rules; raise ConfigError naming the first bad key."""
+    _walk(Config, cfg, "")
+    sessions = cfg.capture.sessions
+    for s in SESSIONS:
+        if s not in sessions:
+            raise ConfigError(f"capture.sessions: session {s!r} is missing")
+    extra = set(sessions) - set(SESSIONS)
+    if extra:
+        raise ConfigError(f"capture.sessions: unknown session(s) {sorted(extra)} (known: {list(SESSIONS)})")
+    if sessions.calib.target != "checkerboard":
+        raise ConfigError("capture.sessions.calib.target: the calibration session must capture the checkerboard")
+    for s in ("train", "test"):
+        if sessions[s].target != "head":
+            raise ConfigError(f"capture.sessions.{s}.target: must be 'head'")
+    cal = cfg.calibration
+    if cal.n_solve + cal.n_eval > sessions.calib.n_frames:
+        raise ConfigError(
+            f"calibration.n_solve + calibration.n_eval = {cal.n_solve + cal.n_eval} exceeds "
+            f"capture.sessions.calib.n_frames = {sessions.calib.n_frames}"
+        )
+    cols, rows = cal.checkerboard.inner_corners
+    if (cols + rows) % 2 == 0:
+        raise ConfigError(
+            f"calibration.checkerboard.inner_corners: {cols}x{rows} is symmetric under a half turn, so the "
+            "corner order is ambiguous; use one odd and one even count (e.g. 8x5)"
+        )
+    _validate_rig(cfg)
+    return cfg
+
+
+def _validate_rig(cfg: DictConfig) -> None:
+    rig = cfg.rig
+    if rig.backend == "sim":
+        if rig.sim is None:
+            raise ConfigError("rig.sim: no value given (the simulator's settings; rig=sim has them)")
+        cam = rig.sim.camera
+        if cam.min_range_mm >= cam.max_range_mm:
+            raise ConfigError(f"rig.sim.camera.min_range_mm: {cam.min_range_mm} must be < max_range_mm {cam.max_range_mm}")
+    if rig.backend == "ur":
+        if rig.robot is None:
+            raise ConfigError("rig.robot: no value given (the UR robot's host and motion caps; rig=ur_kinect has them)")
+        r = rig.robot
+        if r.speed_mm_s > r.max_speed_mm_s:
+            raise ConfigError(f"rig.robot.speed_mm_s: {r.speed_mm_s:g} is above the cap rig.robot.max_speed_mm_s = "
+                              f"{r.max_speed_mm_s:g}")
+        if r.acceleration_mm_s2 > r.max_acceleration_mm_s2:
+            raise ConfigError(f"rig.robot.acceleration_mm_s2: {r.acceleration_mm_s2:g} is above the cap "
+                              f"rig.robot.max_acceleration_mm_s2 = {r.max_acceleration_mm_s2:g}")
+        if rig.camera.device == "sim":
+            raise ConfigError("rig.camera.device: a real robot needs a real camera (kinect_v2, realsense) or replay")
+    if rig.backend == "replay" or rig.camera.device == "replay":
+        if not rig.camera.replay_dir:
+            raise ConfigError("replay_dir: the folder of the recorded sessions to replay is not set (replay_dir=/path, "
+                              "in snakemake --config replay_dir=/path)")
+    if cfg.capture.mode == "continuous" and rig.backend != "ur":
+        raise ConfigError(f"capture.mode: continuous needs a robot that moves while the camera streams (rig.backend=ur), "
+                          f"not {rig.backend!r}; use stop_and_go")
+
+

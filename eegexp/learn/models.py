@@ -1,0 +1,62 @@
+"""The networks: timm models for the grid (any timm name works), local ImageNet weights, the
+torch device, and a network rebuilt from a ``model.pt``."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import timm
+import torch
+
+from ..errors import ConfigError
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"train.device: {name!r} is not a torch device") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("train.device: cuda requested but no CUDA device is available")
+    return dev
+
+
+def weights_file(model_cfg, weights_dir: str | None) -> str | None:
+    """The local ImageNet weights of a model: ``model.pretrained_file``, else ``{weights_dir}/{name}.pth``."""
+    if model_cfg.pretrained_file:
+        return str(model_cfg.pretrained_file)
+    if weights_dir:
+        for ext in (".pth", ".safetensors", ".bin"):
+            p = Path(weights_dir) / f"{model_cfg.name}{ext}"
+            if p.is_file():
+                return str(p)
+        return str(Path(weights_dir) / f"{model_cfg.name}.pth")
+    return None
+
+
+def make_model(model_cfg, in_chans: int, n_outputs: int, weights_dir: str | None = None) -> torch.nn.Module:
+    """``timm.create_model`` with ImageNet weights from a local file when one is given and exists,
+    else random initialization with one warning."""
+    if not timm.is_model(model_cfg.name):
+        raise ConfigError(f"model.name: {model_cfg.name!r} is not a timm model (timm.list_models() lists them)")
+    file = weights_file(model_cfg, weights_dir)
+    kwargs = dict(in_chans=in_chans, num_classes=n_outputs)
+    if file and Path(file).is_file():
+        # timm adapts the first convolution to 1 or 4 input channels
+        return timm.create_model(model_cfg.name, pretrained=True, pretrained_cfg_overlay=dict(file=str(file)), **kwargs)
+    reason = f"the weights file {file!r} does not exist" if file else "no model.pretrained_file or weights_dir given"
+    warnings.warn(
+        f"{model_cfg.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
+        "weights (README: 'Pretrained weights').", stacklevel=2,
+    )
+    return timm.create_model(model_cfg.name, pretrained=False, **kwargs)
+
+
+def model_from_checkpoint(ck: dict, device: torch.device) -> torch.nn.Module:
+    """The network of a ``model.pt`` mapping (:func:`eegexp.artifacts.runs.read_model`), in eval mode."""
+    model = timm.create_model(ck["timm_name"], pretrained=False, in_chans=ck["in_chans"], num_classes=ck["n_outputs"])
+    model.load_state_dict(ck["state_dict"])
+    return model.to(device).eval()

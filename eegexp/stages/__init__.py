@@ -1,0 +1,149 @@
+"""The stage apps: one thin Hydra app per DAG rule (config in, library calls, artifacts out), and
+:data:`STAGES`, the one registry of them that the CLI (``eegexp <stage>``), the default output
+folders (``out_dir``) and the workflow share.
+
+These are the only modules that know Hydra; everything they call is a library that never
+imports a stage (the import-linter contracts in pyproject.toml hold that).
+"""
+
+from __future__ import annotations
+
+import ast
+import logging
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from ..artifacts.layout import Layout
+from ..config import conf_dir, validate
+from ..errors import ConfigError, EegexpError
+
+
+@dataclass(frozen=True)
+class Stage:
+    module: str                                   # eegexp.stages.<module>; python -m eegexp.<module>
+    help: str
+    out_dir: Callable[[Layout, DictConfig], Path]  # where it writes when no out_dir is given
+
+
+STAGES: dict[str, Stage] = {
+    "capture": Stage("capture", "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
+                     lambda L, c: L.capture(c.session).path),
+    "calibrate": Stage("calibrate", "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's "
+                       "methods (paper 2.1).", lambda L, c: L.calibration.path),
+    "annotate": Stage("annotate", "The reference annotation: the electrodes of one train frame, clicks to 3D "
+                      "(paper 2.2).", lambda L, c: L.annotations.path),
+    "manual": Stage("manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path),
+    "labels": Stage("labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) "
+                    "(paper 2.2).", lambda L, c: L.label_dir.path),
+    "label_quality": Stage("label_quality", "Generated labels against the manual ones (and the simulator's "
+                           "truth).", lambda L, c: L.label_dir.path),
+    "dataset": Stage("dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped "
+                     "arrays (paper 2.3).", lambda L, c: L.dataset(c.session).path),
+    "train": Stage("train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
+                   lambda L, c: L.run(c.run_name).path),
+    "evaluate": Stage("evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; "
+                      "latency (Table 1).", lambda L, c: L.run(c.run_name).path),
+    "report": Stage("report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
+                    lambda L, c: L.report.path),
+    "predict": Stage("predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode "
+                     "positions, latency, ONNX.", lambda L, c: L.predict_dir),
+    "export": Stage("export", "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif "
+                    "(K or head frame).", lambda L, c: L.export_dir),
+    "annotate-ui": Stage("annotate_ui", "The annotation tool: a local web page to mark the reference frame or the "
+                         "manual labels.", lambda L, c: L.annotations.path),
+}
+BY_MODULE = {s.module: name for name, s in STAGES.items()}
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+
+
+def _module_file(module: str) -> Path | None:
+    """The source file of an ``eegexp.*`` module (a package's ``__init__.py``), None if there is none."""
+    parts = module.split(".")[1:]
+    if not parts:
+        return PACKAGE_DIR / "__init__.py"
+    rel = Path(*parts)
+    for p in (PACKAGE_DIR / rel.with_suffix(".py"), PACKAGE_DIR / rel / "__init__.py"):
+        if p.is_file():
+            return p
+    return None
+
+
+def _imports(module: str, path: Path) -> set[str]:
+    """The ``eegexp.*`` modules a source file imports (at any depth in the file)."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "eegexp")
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            if base.split(".")[0] != "eegexp":
+                continue
+            found.add(base)
+            found.update(f"{base}.{a.name}" for a in node.names)  # `from pkg import submodule`
+    return found
+
+
+def code_closure(module: str) -> list[Path]:
+    """The source files a module runs: its import closure inside eegexp, parent packages included.
+    A change to any of them can change what the module computes."""
+    seen: dict[str, Path] = {}
+    todo = [module]
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        parts = m.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # importing a.b.c runs a and a.b
+        path = _module_file(m)
+        if path is None:
+            continue  # a name imported from a module, not a module itself
+        seen[m] = path
+        todo += sorted(_imports(m, path) - seen.keys())
+    return sorted(set(seen.values()))
+
+
+def default_out_dir(job: str, *, _root_: DictConfig) -> str:
+    """``out_dir``'s default (conf/config.yaml): the folder of the stage named by Hydra's job name."""
+    if job not in BY_MODULE:
+        raise ConfigError(f"out_dir: no default for {job!r}; pass out_dir=...")
+    return str(STAGES[BY_MODULE[job]].out_dir(Layout(Path(_root_.paths.root)), _root_))
+
+
+if not OmegaConf.has_resolver("eegexp_out_dir"):
+    OmegaConf.register_new_resolver("eegexp_out_dir", default_out_dir)
+
+
+def _conf_path() -> str:
+    try:
+        return str(conf_dir())
+    except ConfigError as e:
+        print(f"eegexp: error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+# absolute: the stage apps find conf/ whether run as `python -m eegexp.<stage>` or `eegexp <stage>`
+CONF_PATH = _conf_path()
+
+
+def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:
+    """Validate ``cfg`` and run ``fn(cfg, **kwargs)``; a project error becomes one line and exit 1,
+    Ctrl-C exit 130 (after the stage has saved what it had)."""
+    try:
+        validate(cfg)
+        return fn(cfg, **kwargs)
+    except EegexpError as e:
+        logging.getLogger(f"eegexp.{name}").debug("error", exc_info=True)
+        print(f"eegexp {name}: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print(f"eegexp {name}: interrupted; rerun the same command to resume", file=sys.stderr)
+        sys.exit(130)

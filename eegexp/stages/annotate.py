@@ -1,0 +1,66 @@
+"""Annotate stage (paper 2.2): the electrodes marked once, in one reference frame.
+
+``python -m eegexp.annotate out_dir=results/tiny/annotations``
+
+Clicks (u, v) in the registered color image become 3D points in K through the depth image
+(a click on a depth hole takes the depth of the nearest valid pixels within
+``labels.depth_search_px``) with identity orientation, as in the paper, plus the surface
+normal there. On a session with the simulator's truth a simulated annotator clicks;
+otherwise the annotation tool writes the same ``annotations/reference.json``, and this stage
+only checks it.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from ..artifacts import annotations as art
+from ..artifacts.layout import AnnotationsDir, CaptureDir
+from ..errors import ArtifactError
+from ..sim.annotator import reference_clicks, reference_fiducials
+from ..transfer import clicks_to_reference
+from . import CONF_PATH, run_stage
+
+log = logging.getLogger("eegexp.annotate")
+
+
+def annotate(cfg: DictConfig, progress: bool = True) -> Path:
+    lc = cfg.labels
+    capture_dir = CaptureDir(lc.reference_capture_dir)
+    out = AnnotationsDir(cfg.out_dir).reference
+    names = list(cfg.eeg_cap.electrodes)
+    if not capture_dir.has_truth:  # a real session: a person's annotation (the annotation tool)
+        if not out.exists():
+            raise ArtifactError(
+                f"{out}: no reference annotation; mark the electrodes of one frame of {capture_dir.path} with "
+                "the annotation tool, which writes this file"
+            )
+        ref = art.read_reference_json(out)
+        missing = [n for n in names if n not in [e.get("name") for e in ref.get("electrodes", [])]]
+        if missing:
+            raise ArtifactError(f"{out}: electrode(s) {missing} of eeg_cap.electrodes are not annotated")
+        log.info("reference annotation by %s, frame %s: %s", ref.get("annotator"), ref.get("frame"), out)
+        return out
+    frame, clicks = reference_clicks(capture_dir.path, names, lc.reference_frame, lc.annotation_noise_px,
+                                     int(cfg.seed))
+    ref = clicks_to_reference(capture_dir.path, frame, names, clicks, int(lc.depth_search_px),
+                              f"simulated (truth + {lc.annotation_noise_px} px noise)")
+    fid = reference_fiducials(capture_dir.path, frame)
+    if fid:
+        ref["fiducials"] = fid
+    art.write_reference(out, ref)
+    log.info("reference annotation of frame %d (%d electrodes) -> %s", frame, len(names), out)
+    return out
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("annotate", annotate, cfg)
+
+
+if __name__ == "__main__":
+    main()

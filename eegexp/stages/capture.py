@@ -1,0 +1,84 @@
+"""Capture stage (paper 2.1): move the flange through planned poses and record RGB-D frames.
+
+``python -m eegexp.capture session=train out_dir=results/tiny/capture/train``
+
+Writes the session folder of :mod:`eegexp.artifacts.capture` (frames, frames.csv, camera.json,
+rig.json, journal.jsonl, and on the simulator truth/); an interrupted capture resumes.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from ..acquisition import (
+    capture_continuous,
+    capture_frames,
+    make_rig,
+    plan_fingerprint,
+    read_journal,
+    write_session,
+)
+from ..planning import check_plan, format_plan, plan_session
+from ..rig.hardware import Recording, replay_session_dir
+from . import CONF_PATH, run_stage
+
+log = logging.getLogger("eegexp.capture")
+
+
+def _sections(cfg: DictConfig, session: str) -> dict:
+    """The config sections that decide a session's frames, as plain data."""
+    c = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
+    return {"session_name": session, "seed": cfg.seed, "rig": c(cfg.rig), "eeg_cap": c(cfg.eeg_cap),
+            "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
+
+
+def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
+    """Plan, check and capture one session (``cfg.session``) into ``cfg.out_dir``; returns the folder
+    (None for a dry run, which prints the checked plan and touches nothing)."""
+    session = cfg.session
+    out_dir = Path(cfg.out_dir)
+    if cfg.rig.backend == "replay":  # the plan is what was recorded
+        T_R_EF = Recording(replay_session_dir(cfg.rig.camera.replay_dir, session)).plan()
+    else:
+        T_R_EF = plan_session(cfg, session)
+    check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
+    if cfg.capture.dry_run:
+        where = cfg.rig.robot.host if cfg.rig.backend == "ur" else cfg.rig.backend
+        print(format_plan(T_R_EF, session, cfg.capture.mode, where))
+        return None
+    rig = make_rig(cfg, session)
+    sections = _sections(cfg, session)
+    fingerprint = plan_fingerprint(sections, T_R_EF, rig.code_fingerprint())
+    interrupted = False
+    try:
+        if cfg.capture.mode == "continuous":
+            rows, interrupted = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cfg.capture.continuous,
+                                                   int(cfg.rig.robot.reconnect_attempts),
+                                                   int(cfg.capture.png_compression), progress)
+        else:
+            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
+    except KeyboardInterrupt:
+        n = len(read_journal(out_dir, fingerprint, rig.reproducible))
+        log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)
+        raise
+    finally:
+        rig.close()
+    snapshot = {**sections, "workspace": OmegaConf.to_container(cfg.capture.workspace, resolve=True)}
+    write_session(out_dir, rows, rig, session, fingerprint, cfg.capture.mode, snapshot)
+    log.info("captured %d frames into %s", len(rows), out_dir)
+    if interrupted:
+        raise KeyboardInterrupt
+    return out_dir
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("capture", capture, cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+"""Dataset stage (paper 2.3): registered color and depth cropped to the robot workspace, with
+2D and 3D targets, as memory-mapped arrays.
+
+``python -m eegexp.dataset session=train out_dir=results/tiny/dataset/train``
+
+One fixed window for every session: the extent of the *training* labels' pixels plus
+``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``.
+Writes the arrays and ``meta.json`` of :mod:`eegexp.artifacts.dataset`.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from ..artifacts.dataset import write_dataset
+from ..artifacts.labels import read_labels
+from ..learn.data import build_dataset
+from . import CONF_PATH, run_stage
+
+log = logging.getLogger("eegexp.dataset")
+
+
+def dataset(cfg: DictConfig, progress: bool = True) -> Path:
+    dc = cfg.dataset
+    arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels), read_labels(dc.train_labels),
+                                 list(cfg.eeg_cap.electrodes), int(dc.margin_px), float(dc.scale), progress)
+    write_dataset(cfg.out_dir, arrays, meta)
+    b = meta["crop_box"]
+    log.info("dataset %s: %d frames, crop %dx%d at (%d, %d), input %dx%d -> %s", meta["session"], len(meta["frames"]),
+             b["width"], b["height"], b["u0"], b["v0"], meta["input_size"][1], meta["input_size"][0], cfg.out_dir)
+    return Path(cfg.out_dir)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("dataset", dataset, cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""Evaluate stage (paper 2.3, Table 1): one trained run on the test session.
+
+``python -m eegexp.evaluate model=densenet121 modality=rgbd target=3d``
+
+Predicts every test frame, and measures the predictions against the generated labels (all
+electrodes, as the paper does) and against the manual labels (where an annotation exists)
+with the paper's metrics (MAE, rMAE, aCC) plus per-electrode Euclidean distances; times
+inference at batch 1 after a warm-up (median of ``evaluate.latency_runs``) on the device
+used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+import torch
+from omegaconf import DictConfig
+
+from ..artifacts import annotations, runs
+from ..artifacts.dataset import crop_box_of, read_dataset
+from ..artifacts.labels import COORDS, UNITS, to_array
+from ..artifacts.layout import RunDir
+from ..errors import ArtifactError
+from ..learn.data import from_crop
+from ..learn.inference import latency_ms, predict_arrays
+from ..learn.models import model_from_checkpoint, resolve_device
+from ..metrics import regression_metrics
+from . import CONF_PATH, run_stage
+
+log = logging.getLogger("eegexp.evaluate")
+
+
+def _clean(m: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in m.items()}
+
+
+def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
+    ec = cfg.evaluate
+    run = RunDir(cfg.out_dir)
+    device = resolve_device(cfg.train.device)
+    ck = runs.read_model(Path(ec.model) if ec.model else run.model)
+    model = model_from_checkpoint(ck, device)
+    ds = read_dataset(ec.dataset_dir)
+    meta = ds["meta"]
+    names, frames = meta["electrodes"], np.asarray(meta["frames"])
+    if names != ck["electrodes"]:
+        raise ArtifactError(f"{ec.dataset_dir}: electrodes {names} differ from the model's {ck['electrodes']}")
+    pred = predict_arrays(model, ck, ds, device)
+    target = ck["target"]
+    generated = np.asarray(ds[f"targets_{target}"], dtype=float)
+    res = {"run": run.name, "arch": ck["arch"], "short": cfg.model.short, "modality": ck["modality"],
+           "target": target, "unit": UNITS[target], "test_frames": int(len(frames)),
+           "generated": _clean(regression_metrics(pred, generated, names))}
+    pred_img = from_crop(pred, crop_box_of(meta)) if target == "2d" else pred  # image pixels, like the manual labels
+    cols = COORDS[target]
+    manual_path = Path(ec.manual)
+    if manual_path.exists():
+        manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols]), frames, names, cols)
+        res["manual"] = _clean(regression_metrics(pred_img, manual, names))
+    else:
+        log.warning("%s: no manual labels; only the generated ones are compared", manual_path)
+    res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
+    if device.type != "cpu":
+        res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
+    res["device"] = str(device)
+    res["torch_threads"] = torch.get_num_threads()
+    recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})
+    for j, c in enumerate(cols):
+        recs[c] = pred_img[..., j].ravel()
+    runs.write_predictions(run.predictions, recs)
+    runs.write_metrics(run.metrics, res)
+    g, m = res["generated"], res.get("manual", {})
+    log.info("%s: vs generated MAE %.2f %s, vs manual MAE %s, %.1f ms/frame on %s", run.name, g["mae"], res["unit"],
+             f"{m['mae']:.2f}" if m.get("mae") is not None else "-", res["latency_ms"][str(device)], device)
+    return res
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("evaluate", evaluate, cfg)
+
+
+if __name__ == "__main__":
+    main()

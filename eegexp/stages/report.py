@@ -1,0 +1,86 @@
+"""Report stage (paper Table 1, Fig. 2): built only from cached artifacts, in seconds.
+
+``python -m eegexp.report out_dir=results/tiny/report``
+
+Reads every ``runs/*/metrics.json``, ``labels/quality.csv`` (the "Gen. Labels" rows) and
+``calibration/report.csv``; writes ``table1.{md,tex,html,csv}`` (the paper's layout, rows in
+``grid``'s order with the model configs' short names, the paper's own numbers beside ours),
+``calibration.{md,html}``, ``latency.csv`` and the figures (:mod:`eegexp.reporting`).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import pandas as pd
+from omegaconf import DictConfig
+
+from ..artifacts.calibration import read_report
+from ..artifacts.labels import read_quality
+from ..artifacts.layout import ReportDir, RunDir, run_name
+from ..artifacts.report import write_table, write_text
+from ..artifacts.runs import read_metrics
+from ..config import group_option
+from ..errors import ArtifactError
+from ..reporting.figures import figures
+from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render
+from . import CONF_PATH, run_stage
+
+log = logging.getLogger("eegexp.report")
+
+
+def check_grid(runs_dir: Path, grid, allow_missing: bool) -> None:
+    """Every run of the configured grid must have its metrics.json: a missing one is an error
+    naming it, or with ``report.allow_missing`` a warning and an empty row."""
+    missing = [run_name(a, m, t) for a in grid.archs for m in grid.modalities for t in grid.targets
+               if not RunDir(runs_dir / run_name(a, m, t)).metrics.exists()]
+    if missing and not allow_missing:
+        raise ArtifactError(
+            f"{runs_dir}: no metrics.json for run(s) {missing}; evaluate them, or set report.allow_missing=true "
+            "to show them as empty rows"
+        )
+    for name in missing:
+        log.warning("run %s has no metrics.json: its row of Table 1 stays empty", name)
+
+
+def report(cfg: DictConfig, progress: bool = True) -> Path:
+    rc = cfg.report
+    out = ReportDir(cfg.out_dir)
+    runs_dir = Path(rc.runs_dir)
+    metrics = {p.parent.name: read_metrics(p) for p in sorted(runs_dir.glob("*/metrics.json"))}
+    if not metrics:
+        raise ArtifactError(f"{runs_dir}: no */metrics.json (run the evaluate stage)")
+    check_grid(runs_dir, cfg.grid, bool(rc.allow_missing))
+    quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
+    shorts = {a: group_option("model", a).short for a in cfg.grid.archs}
+    table = collect(metrics, quality, cfg.grid, shorts)
+    paper = paper_table()
+    merged = table.merge(paper.drop(columns=["arch", "modality"]), on=["target", "row"], how="left",
+                         suffixes=("", "_paper"))
+    paper_cols = {c: f"paper_{c}" for c in paper.columns if c.startswith(("gen_", "man_"))}
+    merged = merged.rename(columns={f"{c}_paper": v for c, v in paper_cols.items()})
+    out.figures_dir.mkdir(parents=True, exist_ok=True)
+    write_table(out.file("table1.csv"), merged)
+    for fmt in ("md", "tex", "html"):
+        write_text(out.file(f"table1.{fmt}"), render(table, paper, fmt))
+    if Path(rc.calibration).exists():
+        rep = read_report(rc.calibration)
+        write_text(out.file("calibration.md"), calibration_md(rep))
+        write_text(out.file("calibration.html"), calibration_html(rep))
+    lat = [{"run": name, **{f"ms_{d}": v for d, v in m.get("latency_ms", {}).items()}} for name, m in metrics.items()]
+    write_table(out.file("latency.csv"), pd.DataFrame(lat))
+    made = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
+                   Path(cfg.labels.manual_capture_dir))
+    log.info("report: Table 1 with %d rows, %d figures -> %s", len(table), len(made), out.path)
+    return out.path
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def main(cfg: DictConfig) -> None:
+    run_stage("report", report, cfg)
+
+
+if __name__ == "__main__":
+    main()

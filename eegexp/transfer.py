@@ -1,0 +1,223 @@
+"""The paper's label transfer (2.2): a reference annotation carried to every frame.
+
+Eq. (1): ``T_EF_EL_i = inv(T_R_EF_ref) T_R_K T_K_EL_i``, the electrodes fixed in the flange
+frame; eq. (2): ``T_K_EL_i^j = inv(T_R_K) T_R_EF^j T_EF_EL_i`` in every frame j. The position
+is the 3D label (K, mm). The pixel label is the nearest point of frame j's point cloud to it,
+projected into the (registered) image. Also here: the 3D point under a click (annotations)
+and the surface normal there.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from . import geometry as geo
+from .artifacts import capture as cap
+from .artifacts.annotations import POINT_COLUMNS
+from .artifacts.labels import LABEL_COLUMNS
+from .artifacts.layout import CaptureDir
+from .camera import PinholeCamera
+from .errors import ArtifactError
+
+
+def transfer_labels(T_R_EF_ref: np.ndarray, T_R_K: np.ndarray, electrodes_K_ref: np.ndarray,
+                    T_R_EF: np.ndarray) -> np.ndarray:
+    """Electrode positions in K for every frame (F, N, 3), mm, by the paper's eq. (1) and (2).
+
+    ``T_R_EF_ref`` (4, 4): the flange pose of the annotated frame; ``T_R_K`` (4, 4): the
+    calibration; ``electrodes_K_ref`` (N, 3): the annotated electrodes in K (identity
+    orientation, so only positions matter); ``T_R_EF`` (F, 4, 4): the flange poses.
+    """
+    T_EF_EL = geo.inv(T_R_EF_ref) @ T_R_K  # eq. (1) without the per-electrode T_K_EL_i
+    electrodes_EF = geo.transform_points(T_EF_EL, np.asarray(electrodes_K_ref, dtype=float))
+    T_K_EF = geo.inv(T_R_K)[None] @ np.asarray(T_R_EF, dtype=float)  # eq. (2)
+    return geo.transform_points(T_K_EF, np.broadcast_to(electrodes_EF, (len(T_K_EF),) + electrodes_EF.shape))
+
+
+def _ray_angles(camera: PinholeCamera, p_dir: np.ndarray, us: np.ndarray, vs: np.ndarray) -> np.ndarray:
+    rays = camera.pixel_rays[vs, us]
+    rays = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    return np.arccos(np.clip(rays @ p_dir, -1.0, 1.0))
+
+
+def nearest_points(depth_mm: np.ndarray, K_intrinsics: PinholeCamera, points_K: np.ndarray,
+                   radius: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest point of a depth frame's organized point cloud to each of ``points_K`` (N, 3), mm.
+
+    Returns the cloud points (N, 3) and their pixels (N, 2) (integer u, v; NaN where the
+    frame has no valid depth at all). Instead of a KD-tree per frame, each point is
+    projected and a pixel window around it searched. The window is large enough to be
+    exact once the best distance found, d, is at most ``|p| sin(theta)``, with theta the
+    smallest angle between p's line of sight and the rays just outside the window: any
+    cloud point outside lies on such a ray, at least that far from p. Otherwise the window
+    doubles until the bound holds (or it covers the image).
+    """
+    cam = K_intrinsics
+    depth = np.asarray(depth_mm)
+    H, W = cam.shape
+    pts = np.asarray(points_K, dtype=float).reshape(-1, 3)
+    out_p = np.full(pts.shape, np.nan)
+    out_uv = np.full((len(pts), 2), np.nan)
+    uv0 = cam.project(pts)
+    for k, p in enumerate(pts):
+        norm_p = np.linalg.norm(p)
+        if not np.isfinite(uv0[k]).all() or norm_p == 0:
+            u0, v0, r = W // 2, H // 2, max(H, W)  # behind the camera: search everything
+        else:
+            u0 = int(np.clip(np.rint(uv0[k, 0]), 0, W - 1))
+            v0 = int(np.clip(np.rint(uv0[k, 1]), 0, H - 1))
+            r = radius
+        p_dir = p / norm_p if norm_p > 0 else np.array([0.0, 0.0, 1.0])
+        while True:
+            v_lo, v_hi, u_lo, u_hi = max(v0 - r, 0), min(v0 + r + 1, H), max(u0 - r, 0), min(u0 + r + 1, W)
+            z = depth[v_lo:v_hi, u_lo:u_hi].astype(float)
+            cloud = cam.pixel_rays[v_lo:v_hi, u_lo:u_hi] * z[..., None]
+            d2 = np.sum((cloud - p) ** 2, axis=-1)
+            d2[z <= 0] = np.inf
+            i = int(np.argmin(d2))
+            best = d2.flat[i]
+            covers = v_lo == 0 and u_lo == 0 and v_hi == H and u_hi == W
+            if covers:
+                break
+            if np.isfinite(best):
+                # the ring of pixels just outside the window (those inside the image)
+                ring_u, ring_v = [], []
+                for vv in (v0 - r - 1, v0 + r + 1):
+                    if 0 <= vv < H:
+                        us = np.arange(max(u0 - r - 1, 0), min(u0 + r + 2, W))
+                        ring_u.append(us)
+                        ring_v.append(np.full(len(us), vv))
+                for uu in (u0 - r - 1, u0 + r + 1):
+                    if 0 <= uu < W:
+                        vs = np.arange(max(v0 - r, 0), min(v0 + r + 1, H))
+                        ring_u.append(np.full(len(vs), uu))
+                        ring_v.append(vs)
+                if not ring_u:
+                    break
+                theta = _ray_angles(cam, p_dir, np.concatenate(ring_u), np.concatenate(ring_v)).min()
+                if theta < np.pi / 2 and np.sqrt(best) <= norm_p * np.sin(theta):
+                    break
+            r *= 2
+        if np.isfinite(best):
+            vi, ui = np.unravel_index(i, d2.shape)
+            out_p[k] = cloud[vi, ui]
+            out_uv[k] = (u_lo + ui, v_lo + vi)
+    return out_p, out_uv
+
+
+def depth_at_click(depth_mm: np.ndarray, camera: PinholeCamera, uv: np.ndarray, search_px: int) -> tuple[np.ndarray, float]:
+    """3D point (K, mm) under a click (u, v) in the registered image, and the pixel distance
+    of the depth used. A click on a hole takes the median depth of the valid pixels nearest
+    to it within ``search_px``; raises ValueError when there are none."""
+    H, W = camera.shape
+    u, v = float(uv[0]), float(uv[1])
+    ui, vi = int(np.rint(u)), int(np.rint(v))
+    if not (0 <= ui < W and 0 <= vi < H):
+        raise ValueError(f"click ({u:.1f}, {v:.1f}) is outside the {W}x{H} image")
+    d = int(depth_mm[vi, ui])
+    if d > 0:
+        return camera.backproject_pixels(np.array([u, v]), d), 0.0
+    for r in range(1, search_px + 1):
+        win = depth_mm[max(vi - r, 0) : vi + r + 1, max(ui - r, 0) : ui + r + 1]
+        valid = win[win > 0]
+        if valid.size:
+            return camera.backproject_pixels(np.array([u, v]), float(np.median(valid))), float(r)
+    raise ValueError(f"no depth within {search_px} px of the click ({u:.1f}, {v:.1f})")
+
+
+def surface_normal(depth_mm: np.ndarray, camera: PinholeCamera, uv: np.ndarray, radius: int = 3) -> np.ndarray:
+    """Unit surface normal (K) at a pixel from a plane fit to the nearby cloud, facing the camera."""
+    H, W = camera.shape
+    ui, vi = int(np.rint(uv[0])), int(np.rint(uv[1]))
+    sl = (slice(max(vi - radius, 0), vi + radius + 1), slice(max(ui - radius, 0), ui + radius + 1))
+    z = depth_mm[sl].astype(float)
+    pts = (camera.pixel_rays[sl] * z[..., None])[z > 0]
+    if len(pts) < 3:
+        return np.full(3, np.nan)
+    c = pts.mean(0)
+    n = np.linalg.svd(pts - c)[2][2]
+    return -n if n @ c > 0 else n
+
+
+
+def points_at_pixels(depth_mm: np.ndarray, camera: PinholeCamera, uv: np.ndarray, search_px: int) -> np.ndarray:
+    """3D points (N, 3) (K, mm) under pixels (N, 2) by :func:`depth_at_click`; NaN where there is no depth."""
+    out = np.full((len(uv), 3), np.nan)
+    for k, q in enumerate(np.asarray(uv, dtype=float)):
+        try:
+            out[k] = depth_at_click(depth_mm, camera, q, search_px)[0]
+        except ValueError:
+            pass  # no depth near the pixel: a pixel label without a 3D one
+    return out
+
+
+# --- annotations: clicks to 3D ------------------------------------------------------------
+
+def clicks_to_reference(capture_dir: Path, frame: int, names: list[str], clicks: np.ndarray, search_px: int,
+                        annotator: str) -> dict:
+    """The reference annotation from clicks: 3D (K, mm) via the frame's depth, normals, provenance."""
+    camera = cap.read_camera(capture_dir).depth
+    depth_path = CaptureDir(capture_dir).depth_png(frame)
+    depth = cap.read_depth(capture_dir, frame)
+    electrodes = []
+    for name, uv in zip(names, clicks):
+        try:
+            p, searched = depth_at_click(depth, camera, uv, search_px)
+        except ValueError as e:
+            raise ArtifactError(f"{depth_path}: electrode {name}: {e}") from None
+        n = surface_normal(depth, camera, uv)
+        electrodes.append({
+            "name": name, "u": float(uv[0]), "v": float(uv[1]),
+            "x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
+            "normal": [float(x) for x in n], "depth_search_px": searched,
+        })
+    return {
+        "session": Path(capture_dir).name, "frame": int(frame), "annotator": annotator,
+        "units": "px (u, v in the registered image); mm (x, y, z in K)", "orientation": "identity",
+        "electrodes": electrodes,
+    }
+
+
+def clicks_to_3d(capture_dir: Path, clicks: pd.DataFrame, search_px: int) -> pd.DataFrame:
+    """Add x, y, z (K, mm) to manual clicks (frame, electrode, u, v) through each frame's depth."""
+    camera = cap.read_camera(capture_dir).depth
+    xyz = np.full((len(clicks), 3), np.nan)
+    for fr, idx in clicks.groupby("frame").groups.items():
+        rows = [clicks.index.get_loc(k) for k in idx]
+        xyz[rows] = points_at_pixels(cap.read_depth(capture_dir, int(fr)), camera,
+                                     clicks.loc[idx, ["u", "v"]].to_numpy(float), search_px)
+    out = clicks.copy()
+    out[["x", "y", "z"]] = xyz
+    return out[POINT_COLUMNS]
+
+
+# --- a session's labels ------------------------------------------------------------------
+
+def generate_labels(capture_dir: Path, T_R_K: np.ndarray, reference: dict, T_R_EF_ref: np.ndarray,
+                    visible_max_distance_mm: float, radius: int, progress: bool = True) -> pd.DataFrame:
+    """Labels of every frame of a capture session (a row per frame and electrode)."""
+    frames = cap.read_frames(capture_dir)
+    camera = cap.read_camera(capture_dir).depth
+    T_R_EF = cap.poses(frames)
+    labels_K = transfer_labels(T_R_EF_ref, T_R_K, reference["points_K"], T_R_EF)
+    # the electrodes' normals ride along: rotation of eq. (2) times eq. (1)
+    R = (geo.inv(T_R_K)[None] @ T_R_EF @ (geo.inv(T_R_EF_ref) @ T_R_K)[None])[:, :3, :3]
+    normals = np.einsum("fij,nj->fni", R, reference["normals_K"])
+    names = reference["names"]
+    recs = []
+    for j, fr in enumerate(tqdm(frames["frame"].to_numpy(), desc=f"labels {capture_dir.name}", unit="frame",
+                                disable=not progress, mininterval=1.0)):
+        depth = cap.read_depth(capture_dir, int(fr))
+        near, uv = nearest_points(depth, camera, labels_K[j], radius)
+        dist = np.linalg.norm(near - labels_K[j], axis=1)
+        facing = np.sum(normals[j] * -labels_K[j], axis=1) > 0
+        visible = (dist <= visible_max_distance_mm) & (facing | ~np.isfinite(normals[j]).all(1))
+        for i, name in enumerate(names):
+            recs.append((int(fr), name, *labels_K[j, i], *uv[i], bool(visible[i]), float(dist[i])))
+    return pd.DataFrame.from_records(recs, columns=LABEL_COLUMNS)
+
+

@@ -1,0 +1,56 @@
+"""What the tests share besides fixtures: the checkout's paths, a quick capture's overrides, the
+system Chromium (driven by Playwright), and the RTDE server (:mod:`.rtde_server`)."""
+
+import contextlib
+import os
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PYTHON = sys.executable
+NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]  # the electrodes of conf/config.yaml's eeg_cap
+
+
+def small_capture_overrides(out_dir, session="test", n=3):
+    """Overrides for a quick capture of one session into ``out_dir``."""
+    return [f"session={session}", f"out_dir={out_dir}", f"capture.sessions.{session}.n_frames={n}"]
+
+
+def train_cfg(root, base, out, *extra):
+    """A composed config for a quick training run on the shared study's train dataset."""
+    from eegexp.config import compose
+
+    return compose(base + ["model=densenet121", "modality=rgbd", "target=2d", f"out_dir={out}",
+                           f"train.dataset_dir={root / 'dataset' / 'train'}", *extra])
+
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+
+
+def chromium_path() -> str | None:
+    return os.environ.get("EEGEXP_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def browser_unavailable() -> str | None:
+    """Why no browser test can run here, or None."""
+    if chromium_path() is None:
+        return "no Chromium on this machine (Debian: apt-get install chromium; or set EEGEXP_CHROMIUM)"
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed (pip install -e '.[test]')"
+    return None
+
+
+@contextlib.contextmanager
+def launch_chromium():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path(), headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()

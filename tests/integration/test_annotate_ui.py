@@ -1,0 +1,284 @@
+"""The annotation tool: session state, server hygiene, and real Chromium sessions."""
+
+import http.client
+import json
+import re
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.annotation_tool.server import serve
+from eegexp.annotation_tool.session import AnnotationSession, BadRequest
+from eegexp.errors import ArtifactError
+from tests.helpers import ROOT
+
+NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
+
+
+def truth_uv(capture_dir, frame):
+    t = pd.read_csv(capture_dir / "truth" / "electrodes.csv")
+    return t[t.frame == frame].set_index("electrode")
+
+
+def reference_frame(capture_dir):
+    """The frame the simulated annotator would pick: every electrode clearly on the depth."""
+    from eegexp.sim.annotator import reference_clicks
+
+    return reference_clicks(capture_dir, NAMES, None, 0.0, 0)[0]
+
+
+@pytest.fixture
+def server():
+    """Start a server for a session on a free port; yields (host, port); stops it afterwards."""
+    started = []
+
+    def start(session):
+        srv = serve(session, 0)
+        threading.Thread(target=srv.serve_forever, daemon=True).start()
+        started.append(srv)
+        return srv.server_address
+
+    yield start
+    for srv in started:
+        srv.shutdown()
+        srv.server_close()
+
+
+def request(addr, method, path, body=None, raw=None):
+    c = http.client.HTTPConnection(*addr, timeout=10)
+    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
+    c.request(method, path, body=data, headers={"Content-Type": "application/json"} if data is not None else {})
+    r = c.getresponse()
+    out = r.status, r.read(), r.getheader("Content-Type")
+    c.close()
+    return out
+
+
+def test_marks_are_saved_at_once_and_reloaded(study, tmp_path):
+    r, _ = study
+    cap = r / "capture" / "test"
+    out = tmp_path / "manual.csv"
+    s = AnnotationSession(cap, out, "manual", NAMES, 3)
+    t = truth_uv(cap, 0)
+    s.mark(0, "Fz", float(t.loc["Fz", "u"]), float(t.loc["Fz", "v"]))
+    s.skip(0, "FC1")
+    s.mark(0, "FC2", 100.0, 50.0)
+    s.undo(0)  # takes back FC2
+    state = s.frame_state(0)
+    assert [a["electrode"] for a in state["marks"]] == ["Fz", "FC1"] and state["current"] == "FC2"
+    df = pd.read_csv(out)
+    assert list(df.columns) == ["frame", "electrode", "u", "v", "x", "y", "z"]
+    assert df[["frame", "electrode"]].values.tolist() == [[0, "Fz"]]  # skipped electrodes are not labels
+    # 3D through the depth with the label stage's lookup: the electrode's true position, within noise
+    assert np.linalg.norm(df.loc[0, ["x", "y", "z"]].to_numpy(float) - t.loc["Fz", ["x", "y", "z"]].to_numpy(float)) < 10
+    again = AnnotationSession(cap, out, "manual", NAMES, 3)  # a new server on the same files
+    assert again.frame_state(0)["marks"] == state["marks"]
+    with pytest.raises(ArtifactError, match="progress of a manual annotation of session 'test'"):
+        AnnotationSession(cap, out, "reference", NAMES, 3)
+
+
+def test_an_existing_annotation_is_continued_not_wiped(study, tmp_path):
+    import shutil
+
+    r, _ = study
+    cap = r / "capture" / "test"
+    out = tmp_path / "manual.csv"
+    shutil.copy(r / "annotations" / "manual.csv", out)  # the simulated annotator's file, no progress file
+    before = pd.read_csv(out)
+    s = AnnotationSession(cap, out, "manual", NAMES, 3)
+    assert sum(len(a) for a in s.marks.values()) == len(before)
+    s.undo(0)
+    assert len(pd.read_csv(out)) == len(before) - 1
+
+
+def test_bad_values_are_refused_with_a_message(study, tmp_path):
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "train", tmp_path / "reference.json", "reference", NAMES, 3)
+    for args, msg in ((("x", "Fz", 1, 1), "frame 'x' is not a frame number"),
+                      ((999, "Fz", 1, 1), "frame 999 is not in session train"),
+                      ((0, "T7", 1, 1), "electrode 'T7' is not on the cap"),
+                      ((0, "Fz", "1", 1), "u='1' is not a finite number"),
+                      ((0, "Fz", float("nan"), 1), "u=nan is not a finite number"),
+                      ((0, "Fz", 600.0, 10.0), r"pixel \(600.0, 10.0\) is outside the 512x424 frame")):
+        with pytest.raises(BadRequest, match=msg):
+            s.mark(*args)
+    with pytest.raises(BadRequest, match="needs every electrode"):
+        s.skip(0, "Fz")
+    s.skip(0, "NAS")  # a fiducial may be skipped
+    assert s.frame_state(0)["marks"][-1] == {"electrode": "NAS", "skipped": True}
+    # the reference needs 3D: a click on a depth hole (wider than the search) is refused, not stored
+    import shutil
+
+    import cv2
+
+    cap = tmp_path / "train"
+    shutil.copytree(r / "capture" / "train", cap)
+    path = cap / "frames" / "000000_depth.png"
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    depth[200:220, 250:270] = 0
+    cv2.imwrite(str(path), depth)
+    s = AnnotationSession(cap, tmp_path / "reference.json", "reference", NAMES, 3)
+    with pytest.raises(BadRequest, match=r"no depth within 3 px of the click \(260.0, 210.0\).*reference needs"):
+        s.mark(0, "Fz", 260.0, 210.0)
+    s.mark(0, "Fz", 260.0, 224.0)  # 4 px below the hole: depth again
+    assert not (tmp_path / "reference.json").exists()
+
+
+def test_server_serves_only_the_session(study, tmp_path, server):
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
+    addr = server(s)
+    status, body, ctype = request(addr, "GET", "/")
+    assert status == 200 and b"eegexp annotation" in body and ctype.startswith("text/html")
+    status, body, _ = request(addr, "GET", "/api/session")
+    info = json.loads(body)
+    assert status == 200 and info["mode"] == "manual" and info["electrodes"] == NAMES and len(info["frames"]) == 5
+    status, body, ctype = request(addr, "GET", "/frame/0/color.png")
+    assert status == 200 and ctype == "image/png" and body[:8] == b"\x89PNG\r\n\x1a\n"
+    status, body, _ = request(addr, "GET", "/frame/0/depth.u16")
+    assert status == 200 and len(body) == 512 * 424 * 2
+    np.testing.assert_array_equal(np.frombuffer(body, "<u2").reshape(424, 512), s.depth(0))
+    for path in ("/frame/../../etc/passwd", "/../../../etc/passwd", "/%2e%2e/%2e%2e/etc/passwd", "//etc/passwd",
+                 "/etc/passwd", f"/{r / 'capture' / 'test' / 'camera.json'}", "/frame/0/../../camera.json",
+                 "http://127.0.0.1/etc/passwd", "/api/../frames.csv"):
+        status, body, _ = request(addr, "GET", path)
+        assert status == 404 and b"root:" not in body and b"intrinsics" not in body, path
+    for path in ("/frame/..%2f..%2fcamera.json/color.png", "/frame/%2e%2e/color.png", "/api/frame/-1"):
+        status, body, _ = request(addr, "GET", path)
+        assert status == 400 and "error" in json.loads(body), path
+    for body, msg in (({"frame": 0, "electrode": "Fz", "u": "a", "v": 2}, "is not a finite number"),
+                      ({"frame": 7, "electrode": "Fz", "u": 1, "v": 2}, "frame 7 is not in session test"),
+                      ({"frame": 0, "electrode": "../x", "u": 1, "v": 2}, "is not on the cap")):
+        status, out, _ = request(addr, "POST", "/api/mark", body)
+        assert status == 400 and msg in json.loads(out)["error"]
+    for raw, msg in ((b"{not json", "not JSON"), (b"[1, 2]", "JSON object"), (b"x" * 5000, "1 to 4096 bytes")):
+        status, out, _ = request(addr, "POST", "/api/mark", raw=raw)
+        assert status == 400 and msg in json.loads(out)["error"]
+    status, _, _ = request(addr, "POST", "/api/delete", {"frame": 0})
+    assert status == 404
+    assert not (tmp_path / "manual.csv").exists()  # nothing was marked by any of that
+
+
+def _click(page, u, v):
+    """Click the pixel (u, v) of the frame as a person would: through the canvas's own scale."""
+    c = page.locator("canvas")
+    box = c.bounding_box()
+    d = c.evaluate("c => ({...c.dataset})")
+    s, ox, oy = float(d["scale"]), float(d["ox"]), float(d["oy"])
+    page.mouse.click(box["x"] + ox + (u + 0.5) * s, box["y"] + oy + (v + 0.5) * s)
+
+
+def _wait_current(page, name):
+    page.wait_for_function(f"document.querySelector('canvas').dataset.current === {json.dumps(name)}")
+
+
+def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(study, tmp_path, server, browser):
+    from eegexp.config import compose
+    from eegexp.stages.labels import labels
+
+    r, base = study
+    cap = r / "capture" / "train"
+    out = tmp_path / "annotations" / "reference.json"
+    s = AnnotationSession(cap, out, "reference", NAMES, 3)
+    host, port = server(s)
+    frame = reference_frame(cap)
+    t = truth_uv(cap, frame)
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    page.goto(f"http://{host}:{port}/")
+    page.wait_for_selector("canvas[data-frame]")
+    page.locator(f"#frames button[data-frame='{frame}']").click()
+    page.wait_for_function(f"document.querySelector('canvas').dataset.frame === '{frame}'")
+    _click(page, 400.0, 5.0)  # a wrong first click (far from the head) ...
+    _wait_current(page, "FC1")
+    page.keyboard.press("u")  # ... taken back
+    _wait_current(page, "Fz")
+    for i, name in enumerate(NAMES):
+        _click(page, float(t.loc[name, "u"]), float(t.loc[name, "v"]))
+        _wait_current(page, NAMES[i + 1] if i + 1 < len(NAMES) else "NAS")
+    assert out.exists()  # complete once every electrode is marked; the fiducials are optional
+    page.keyboard.press("s")  # the nasion is not in view
+    _wait_current(page, "LPA")
+    _click(page, float(t.loc["Cz", "u"]) + 6, float(t.loc["Cz", "v"]))  # stands in for LPA (any point with depth)
+    _wait_current(page, "RPA")
+    page.keyboard.press("s")
+    _wait_current(page, "")
+    page.reload()  # a closed tab or a restarted page loses nothing
+    page.wait_for_selector("canvas[data-frame]")
+    assert page.locator("canvas").get_attribute("data-frame") == str(frame)
+    assert page.locator("canvas").get_attribute("data-current") == ""
+    assert page.locator(f"#frames button[data-frame='{frame}']").get_attribute("class").startswith("done")
+    page.close()
+    ref = json.loads(out.read_text())
+    assert ref["frame"] == frame and [e["name"] for e in ref["electrodes"]] == NAMES
+    assert [f["name"] for f in ref["fiducials"]] == ["LPA"] and ref["fiducials"][0]["z"] > 0
+    for e in ref["electrodes"]:  # the clicks landed on the pixels asked for (mouse positions are whole px)
+        assert abs(e["u"] - t.loc[e["name"], "u"]) < 0.6 and abs(e["v"] - t.loc[e["name"], "v"]) < 0.6
+    # the label stage takes the tool's file as it takes the simulated annotator's
+    cfg = compose(base + ["session=train", f"labels.reference={out}", f"out_dir={tmp_path / 'labels'}"])
+    labels(cfg, progress=False)
+    lab = pd.read_parquet(tmp_path / "labels" / "train.parquet")
+    truth = pd.read_csv(cap / "truth" / "electrodes.csv")
+    m = lab.merge(truth[["frame", "electrode", "u", "v"]], on=["frame", "electrode"], suffixes=("", "_true"))
+    m = m[m["visible"]]
+    assert len(m) > 20 and np.hypot(m.u - m.u_true, m.v - m.v_true).mean() < 3.0
+
+
+def test_manual_labels_in_a_browser(study, tmp_path, server, browser):
+    r, _ = study
+    cap = r / "capture" / "test"
+    out = tmp_path / "manual.csv"
+    s = AnnotationSession(cap, out, "manual", NAMES, 3)
+    host, port = server(s)
+    t = truth_uv(cap, 0)
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    page.goto(f"http://{host}:{port}/")
+    page.wait_for_selector("canvas[data-frame='0']")
+    _click(page, float(t.loc["Fz", "u"]), float(t.loc["Fz", "v"]))
+    _wait_current(page, "FC1")
+    page.keyboard.press("s")  # FC1: not visible
+    _wait_current(page, "FC2")
+    _click(page, float(t.loc["FC2", "u"]), float(t.loc["FC2", "v"]))
+    _wait_current(page, "C3")
+    page.keyboard.press("n")
+    page.wait_for_selector("canvas[data-frame='1']")
+    page.reload()
+    page.wait_for_selector("canvas[data-frame='0']")  # back at the first frame not done
+    assert page.locator("canvas").get_attribute("data-current") == "C3"
+    page.close()
+    df = pd.read_csv(out)
+    assert df["electrode"].tolist() == ["Fz", "FC2"] and (df["frame"] == 0).all()
+    for e in ("Fz", "FC2"):
+        row = df[df.electrode == e].iloc[0]
+        assert abs(row.u - t.loc[e, "u"]) < 0.6 and abs(row.v - t.loc[e, "v"]) < 0.6
+
+
+def test_command_line_starts_the_server_for_a_session(study, tmp_path):
+    import shutil
+
+    r, _ = study
+    cap = tmp_path / "E" / "capture" / "test"
+    shutil.copytree(r / "capture" / "test", cap)
+    p = subprocess.Popen([sys.executable, "-m", "eegexp.cli", "annotate-ui", str(cap)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in p.stdout:
+            lines.append(line)
+            m = re.search(r"open http://127\.0\.0\.1:(\d+)/", line)
+            if m:
+                break
+        assert m, "".join(lines)
+        status, body, _ = request(("127.0.0.1", int(m[1])), "GET", "/api/session")
+        info = json.loads(body)
+        assert info["mode"] == "manual" and info["output"] == str(tmp_path / "E" / "annotations" / "manual.csv")
+    finally:
+        p.terminate()
+        p.wait(10)
+    bad = subprocess.run([sys.executable, "-m", "eegexp.cli", "annotate-ui", str(tmp_path / "nowhere")], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines()[-1].startswith("eegexp annotate-ui: error: annotate_ui.capture_dir:")

@@ -1,0 +1,82 @@
+"""The calibrate stage on a simulated checkerboard session."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial.transform import Rotation
+
+from eegexp import geometry as geo
+from eegexp.camera import PinholeCamera
+
+T_R_K_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [-392.8, 0.0, 1086.0])
+T_EF_CB_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [61.3, 140.0, 201.4])
+
+
+PINHOLE = PinholeCamera(512, 424, 365.5, 365.5, 254.9, 205.4)  # no distortion: rays are linear in (u, v)
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """The tiny calib session captured and calibrated on the simulator."""
+    from eegexp.config import compose
+    from eegexp.stages.calibrate import calibrate
+    from eegexp.stages.capture import capture
+
+    root = tmp_path_factory.mktemp("cal")
+    cap = root / "capture" / "calib"
+    capture(compose(["session=calib", f"out_dir={cap}"]), progress=False)
+    cfg = compose([f"calibration.capture_dir={cap}", f"out_dir={root / 'calibration'}"])
+    return root, calibrate(cfg, progress=False)
+
+
+def test_calibrate_stage_artifacts(calibrated):
+    from eegexp.artifacts.calibration import read_handeye as load_handeye
+
+    root, handeye = calibrated
+    out = root / "calibration"
+    rep = pd.read_csv(out / "report.csv")
+    assert rep["method"].tolist() == ["qr24", "qr24_refine", "shah", "li"]
+    assert rep["selected"].sum() == 1
+    assert rep.loc[rep.selected, "method"].item() == handeye["method"]
+    # best = the lowest held-out position error
+    assert rep.loc[rep.selected, "position_mm_mean"].item() == rep["position_mm_mean"].min()
+    det = pd.read_csv(out / "detections.csv")
+    assert len(det) == 14 and det["found"].all()
+    assert set(handeye["pairs"]["eval"]).isdisjoint(handeye["pairs"]["solve"])
+    assert len(handeye["pairs"]["eval"]) == 4 and len(handeye["pairs"]["solve"]) == 10
+    T_R_K, T_EF_CB = load_handeye(out / "handeye.json")
+    truth = json.loads((root / "capture" / "calib" / "truth" / "static.json").read_text())
+    # the simulator hides mm-level robot and camera errors: the calibration lands within a few mm
+    dt, dr = geo.pose_distance(T_R_K, np.array(truth["T_R_K"]))
+    assert dt < 15.0 and dr < 1.0
+    assert (rep["position_mm_mean"] < 10).all() and (rep["rotation_deg_mean"] < 2).all()
+
+
+def test_calibrate_select_a_method(calibrated):
+    from eegexp.config import compose
+    from eegexp.stages.calibrate import calibrate
+
+    root, _ = calibrated
+    cfg = compose([f"calibration.capture_dir={root / 'capture' / 'calib'}", f"out_dir={root / 'cal_qr24'}",
+                   "calibration.select=qr24", "calibration.methods=[qr24,shah]"])
+    handeye = calibrate(cfg, progress=False)
+    assert handeye["method"] == "qr24" and set(handeye["errors"]) == {"qr24", "shah"}
+
+
+def test_calibrate_fails_cleanly_on_a_missing_frame(calibrated, tmp_path):
+    import shutil
+
+    from eegexp.config import compose
+    from eegexp.errors import ArtifactError
+    from eegexp.stages.calibrate import calibrate
+
+    root, _ = calibrated
+    cap = tmp_path / "calib"
+    shutil.copytree(root / "capture" / "calib", cap)
+    (cap / "frames" / "000003_color.png").unlink()
+    cfg = compose([f"calibration.capture_dir={cap}", f"out_dir={tmp_path / 'out'}"])
+    with pytest.raises(ArtifactError, match="000003_color.png"):
+        calibrate(cfg, progress=False)
+    assert not (tmp_path / "out" / "handeye.json").exists()

@@ -1,0 +1,420 @@
+"""The real-rig backends against ur-rtde's client and an RTDE server; replay through Snakemake."""
+
+import functools
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp import geometry as geo
+from eegexp.camera import PinholeCamera, RGBDCamera
+from eegexp.config import compose
+from eegexp.errors import ConfigError, PlanError
+from eegexp.rig.base import Camera, Frame
+from eegexp.rig.ur import (
+    PoseLog,
+    RigError,
+    T_from_ur,
+    URRobot,
+    interpolate_poses,
+    probe_rtde,
+    ur_from_T,
+)
+from tests.helpers import ROOT
+from tests.helpers.rtde_server import circle
+
+pytest.importorskip("rtde_receive", reason="ur-rtde is not installed (pip install -e '.[robot]')")
+
+UR = ["rig=ur_kinect", "rig.robot.host=127.0.0.1", "rig.robot.connect_timeout_s=1.0"]
+
+
+@pytest.fixture
+def rtde_server():
+    """Start ``python -m tests.rtde_server`` with flags; returns its controller clock's zero (monotonic)."""
+    procs = []
+
+    def start(*flags):
+        p = subprocess.Popen([sys.executable, "-m", "tests.helpers.rtde_server", *flags], cwd=ROOT, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        procs.append(p)
+        line = p.stdout.readline()
+        assert line.startswith("ready"), line
+        return p, float(line.split()[1])
+
+    yield start
+    for p in procs:
+        p.stdin.close()
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def robot_cfg(*extra):
+    return compose(UR + list(extra)).rig.robot
+
+
+# --- units and interpolation ----------------------------------------------------------------
+
+
+def test_ur_units_convert_at_the_backend_only(rng):
+    pose_m = [0.31, -0.12, 0.205, 0.1, -2.9, 0.3]
+    T = T_from_ur(pose_m)
+    np.testing.assert_allclose(T[:3, 3], [310.0, -120.0, 205.0])
+    from scipy.spatial.transform import Rotation
+
+    np.testing.assert_allclose(T[:3, :3], Rotation.from_rotvec(pose_m[3:]).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(ur_from_T(T), pose_m, atol=1e-12)
+
+
+def test_pose_interpolation_linear_and_slerp():
+    from scipy.spatial.transform import Rotation
+
+    t = np.array([0.0, 0.1, 0.2])
+    R = Rotation.from_rotvec([[0, 0, 0], [0, 0, 0.4], [0, 0.2, 0.4]])
+    T = geo.make_T(R.as_matrix(), np.array([[0.0, 0, 0], [10, 0, 0], [10, 20, 0]]))
+    q = np.array([0.05, 0.15, 0.2, 0.26, -0.01])
+    out, ok = interpolate_poses(t, T, q, max_gap_s=0.1)
+    assert ok.tolist() == [True, True, True, False, False]
+    np.testing.assert_allclose(out[0, :3, 3], [5, 0, 0])
+    np.testing.assert_allclose(out[1, :3, 3], [10, 10, 0])
+    # rotation halfway along the geodesic between the two samples (independent: scipy's own slerp formula)
+    half = R[0] * Rotation.from_rotvec(0.5 * (R[0].inv() * R[1]).as_rotvec())
+    np.testing.assert_allclose(out[0, :3, :3], half.as_matrix(), atol=1e-12)
+    # a gap in the stream longer than allowed drops the frames inside it
+    _, ok = interpolate_poses(np.array([0.0, 0.5]), T[:2], np.array([0.25]), max_gap_s=0.1)
+    assert not ok[0]
+
+
+# --- connecting ------------------------------------------------------------------------------
+
+
+def test_a_silent_peer_times_out_with_host_and_port(rtde_server):
+    rtde_server("--silent")
+    t = time.monotonic()
+    with pytest.raises(RigError, match=r"127\.0\.0\.1:30004 accepted the connection but gave no RTDE answer within 0\.5 s"):
+        probe_rtde("127.0.0.1", 0.5)
+    assert time.monotonic() - t < 2.0
+
+    def never(*a, **k):
+        raise AssertionError("ur-rtde's constructor must not be reached on a silent peer")
+
+    with pytest.raises(RigError, match="gave no RTDE answer"):
+        URRobot(robot_cfg(), time.monotonic(), move=False, receive_cls=never)
+
+
+def test_no_controller_names_host_and_port():
+    with pytest.raises(RigError, match=r"cannot connect to 127\.0\.0\.1:30004: Connection refused"):
+        probe_rtde("127.0.0.1", 0.5)
+
+
+def test_receive_path_logs_the_served_poses_in_mm_at_their_times(rtde_server):
+    _, server_t0 = rtde_server("--mode", "circle")
+    t0 = time.monotonic()
+    robot = URRobot(robot_cfg(), t0, move=False)  # ur-rtde's real RTDEReceiveInterface
+    try:
+        assert robot.version[0] == 3
+        got = []
+        for _ in range(40):
+            got.append(robot.get_pose())
+            time.sleep(0.01)
+        shift = robot.clock()["controller_minus_session_s"]
+    finally:
+        robot.close()
+    # the session clock maps onto the controller's: controller time 0 is the server's start
+    assert abs((t0 - shift) - server_t0) < 0.02
+    for T, t in got:
+        np.testing.assert_allclose(T[:3, 3], 1000 * np.array(circle(t + shift)[:3]), atol=0.3)  # mm
+        np.testing.assert_allclose(geo.T_to_pose(T)[3:], circle(t + shift)[3:], atol=1e-3)
+    assert len({t for _, t in got}) > 20  # a stream, not one sample
+
+
+def test_a_dropped_connection_is_reconnected_or_stopped_cleanly(rtde_server):
+    p, _ = rtde_server("--drop-after", "0.3")
+    robot = URRobot(robot_cfg(), time.monotonic(), move=False)
+    log = PoseLog(robot, attempts=2).start()
+    time.sleep(1.2)
+    log.stop()
+    robot.close()
+    assert log.reconnects == 1 and log.error is None
+    assert log.t[-1] - log.t[0] > 1.0 and np.diff(log.t).max() < 0.2  # poses before and after the drop
+    p.stdin.close()
+    p.wait(5)
+    rtde_server("--drop-after", "0.2", "--drop-always")
+    robot = URRobot(robot_cfg(), time.monotonic(), move=False)
+    log = PoseLog(robot, attempts=1).start()
+    time.sleep(1.5)
+    log.stop()
+    robot.close()
+    assert log.error is not None and "lost (1 reconnects)" in log.error
+    assert len(log.t) > 20  # what was logged before is kept
+
+
+# --- the control path against a recording fake -------------------------------------------------
+
+
+class FakeControl:
+    """RTDEControlInterface's methods used by the backend; every call is recorded."""
+
+    calls: list = []
+    path_s = 1.0
+
+    def __init__(self, host, frequency=-1.0):
+        self.calls.append(("__init__", host))
+        self.async_until = 0.0
+
+    def __getattr__(self, name):
+        def record(*args):
+            self.calls.append((name, *args))
+            return True
+        return record
+
+    def moveL(self, *args):
+        self.calls.append(("moveL", *args))
+        if len(args) == 2 and args[1] is True:  # an asynchronous path
+            self.async_until = time.monotonic() + self.path_s
+        elif args and isinstance(args[0], list) and not isinstance(args[0][0], list):
+            FakeReceive.pose = list(args[0])  # the flange goes where it is sent
+        return True
+
+    def getAsyncOperationProgress(self):
+        return 0 if time.monotonic() < self.async_until else -1
+
+
+class FakeReceive:
+    pose = [0.25, 0.0, 0.15, 0.0, 0.0, 0.0]
+
+    def __init__(self, host, frequency=-1.0, variables=()):
+        self.t0 = time.monotonic()
+
+    def getTimestamp(self):
+        return time.monotonic() - self.t0
+
+    def getActualTCPPose(self):
+        return list(self.pose)
+
+    def isConnected(self):
+        return True
+
+    def disconnect(self):
+        FakeControl.calls.append(("receive.disconnect",))
+
+
+class FakeCamera(Camera):
+    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0):
+        cam = PinholeCamera(32, 24, 30.0, 30.0, 15.5, 11.5)
+        self.model = RGBDCamera(cam, cam, np.eye(4), name="fake")
+        self.clock_t0, self.fail_at, self.interrupt_at, self.period_s, self.n = clock_t0, fail_at, interrupt_at, period_s, 0
+
+    def grab(self):
+        self.n += 1
+        if self.n == self.fail_at:
+            raise RuntimeError("camera unplugged")
+        if self.n == self.interrupt_at:
+            raise KeyboardInterrupt
+        time.sleep(self.period_s)
+        t = time.monotonic() - self.clock_t0
+        return Frame(np.full((24, 32, 3), self.n % 255, np.uint8), np.full((24, 32), 900, np.uint16), t, t)
+
+
+@pytest.fixture
+def fake_ur(monkeypatch):
+    """rig=ur_kinect with the fakes: ``use(receive=None, **camera)`` (None: ur-rtde's real receive)."""
+    import eegexp.acquisition as acquisition
+    import eegexp.rig.hardware as hw
+    import eegexp.rig.ur as ur
+
+    FakeControl.calls = []
+    FakeReceive.pose = [0.25, 0.0, 0.15, 0.0, 0.0, 0.0]
+    real = hw.make_ur_rig
+
+    def use(receive=FakeReceive, probe=True, **camera):
+        if probe:
+            monkeypatch.setattr(ur, "probe_rtde", lambda host, timeout: (3, 15, 7, 0))
+        monkeypatch.setitem(acquisition.RIG_BACKENDS, "ur", functools.partial(
+            real, receive_cls=receive, control_cls=FakeControl,
+            camera_factory=functools.partial(FakeCamera, **camera)))
+        return FakeControl.calls
+
+    return use
+
+
+def test_stop_and_go_commands_the_plan_in_metres(tmp_path, fake_ur):
+    from eegexp.planning import plan_session
+    from eegexp.stages.capture import capture
+
+    calls = fake_ur()
+    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=4", f"out_dir={tmp_path}",
+                        "rig.robot.settle_s=0", "rig.robot.speed_mm_s=120", "rig.robot.acceleration_mm_s2=500"])
+    capture(cfg, progress=False)
+    plan = plan_session(cfg, "test")
+    moves = [c for c in calls if c[0] == "moveL"]
+    assert len(moves) == 4
+    for (_, pose, v, a), T in zip(moves, plan):
+        np.testing.assert_allclose(pose[:3], T[:3, 3] / 1000.0)  # metres
+        assert v == pytest.approx(0.12) and a == pytest.approx(0.5)
+    assert ("setTcp", [0.0] * 6) in calls  # the logged pose is the flange's
+    names = [c[0] for c in calls]
+    assert names.index("stopL") > names.index("moveL") and names[-3:] == ["stopScript", "disconnect", "receive.disconnect"]
+    frames = pd.read_csv(tmp_path / "frames.csv")
+    np.testing.assert_allclose(frames[["x", "y", "z"]].to_numpy(), plan[:, :3, 3], atol=1e-6)  # mm
+    rig = pd.read_json(tmp_path / "rig.json", typ="series")
+    assert rig["backend"] == "ur" and rig["robot"] == "127.0.0.1:30004"
+
+
+def test_safety_refuses_bad_plans_before_any_call(tmp_path, fake_ur, capsys):
+    from eegexp.stages.capture import capture
+
+    calls = fake_ur()
+    base = UR + ["session=test", "capture.sessions.test.n_frames=5", f"out_dir={tmp_path}"]
+    with pytest.raises(PlanError, match="leaves rig.limits.workspace"):
+        capture(compose(base + ["capture.workspace.size=[900,500,300]"]), progress=False)
+    with pytest.raises(PlanError, match="above rig.limits.max_step_mm = 50"):
+        capture(compose(base + ["rig.limits.max_step_mm=50"]), progress=False)
+    with pytest.raises(PlanError, match="beyond rig.limits.orientation.limits_deg"):
+        capture(compose(base + ["rig.limits.orientation.limits_deg=[5,5,5]"]), progress=False)
+    with pytest.raises(ConfigError, match="rig.robot.speed_mm_s: 300 is above the cap"):
+        compose(base + ["rig.robot.speed_mm_s=300"])
+    with pytest.raises(ConfigError, match="rig.robot.acceleration_mm_s2: 2000 is above the cap"):
+        compose(base + ["rig.robot.acceleration_mm_s2=2000"])
+    assert capture(compose(base + ["capture.dry_run=true"]), progress=False) is None
+    out = capsys.readouterr().out
+    assert "dry run: 5 poses of session test passed the safety checks" in out and "nothing moved" in out
+    assert calls == [] and not (tmp_path / "journal.jsonl").exists()
+
+
+def test_an_error_during_capture_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur):
+    from eegexp.stages.capture import capture
+
+    calls = fake_ur(fail_at=3)
+    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=5", f"out_dir={tmp_path}", "rig.robot.settle_s=0"])
+    with pytest.raises(RuntimeError, match="camera unplugged"):
+        capture(cfg, progress=False)
+    names = [c[0] for c in calls]
+    third_move = [i for i, n in enumerate(names) if n == "moveL"][2]
+    assert names.count("moveL") == 3 and names[third_move + 1] == "stopL"  # stopped at once
+    assert len((tmp_path / "journal.jsonl").read_text().splitlines()) == 1 + 2  # frames 0 and 1 kept
+    calls.clear()
+    fake_ur()  # the camera is back
+    capture(cfg, progress=False)  # a rerun resumes at frame 2
+    assert sum(c[0] == "moveL" for c in calls) == 3
+    assert pd.read_csv(tmp_path / "frames.csv")["frame"].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_continuous_capture_interpolates_the_served_pose_stream(tmp_path, fake_ur, rtde_server):
+    """Continuous mode with ur-rtde's real receive client: the robot moves (the RTDE server's scripted
+    circle), frames stream, and each frame's pose is the served pose at the frame's time, in mm."""
+    from eegexp.stages.capture import capture
+
+    _, server_t0 = rtde_server("--mode", "circle")
+    fake_ur(receive=None, probe=False, period_s=0.02)
+    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
+                        "capture.mode=continuous", "capture.continuous.frame_period_s=0.03", "capture.continuous.max_pose_gap_s=0.1",
+                        "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])  # the circle never stops
+    capture(cfg, progress=False)
+    frames = pd.read_csv(tmp_path / "frames.csv")
+    assert 15 < len(frames) < 40 and (tmp_path / "frames" / f"{len(frames) - 1:06d}_depth.png").exists()
+    import json
+
+    shift = json.loads((tmp_path / "rig.json").read_text())["clock"]["controller_minus_session_s"]
+    for r in frames.itertuples():
+        expect = np.array(circle(r.t_pose + shift))
+        np.testing.assert_allclose([r.x, r.y, r.z], 1000 * expect[:3], atol=0.5)
+        assert abs(r.rz - expect[5]) < 2e-3
+    head = json.loads((tmp_path / "journal.jsonl").read_text().splitlines()[0])
+    assert head["complete"] and head["dropped"] == 0 and not head["interrupted"]
+    with pytest.raises(ConfigError, match="capture.mode: continuous needs a robot"):
+        compose(["capture.mode=continuous"])
+
+
+def test_ctrl_c_in_continuous_capture_stops_first_then_saves(tmp_path, fake_ur, rtde_server):
+    import json
+
+    from eegexp.stages.capture import capture
+
+    rtde_server("--mode", "circle")
+    calls = fake_ur(receive=None, probe=False, period_s=0.02, interrupt_at=8)
+    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
+                        "capture.mode=continuous", "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=0.1",
+                        "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])
+    with pytest.raises(KeyboardInterrupt):
+        capture(cfg, progress=False)
+    names = [c[0] for c in calls]
+    assert names[names.index("moveL", names.index("moveL") + 1) + 1] == "stopL"  # the path, then at once the stop
+    assert len(pd.read_csv(tmp_path / "frames.csv")) == 7  # the frames before Ctrl-C
+    assert json.loads((tmp_path / "journal.jsonl").read_text().splitlines()[0])["interrupted"]
+    calls.clear()
+    fake_ur(receive=None, probe=False)
+    capture(cfg, progress=False)  # a rerun keeps the saved session, moves nothing
+    assert [c[0] for c in calls if c[0] == "moveL"] == []
+
+
+# --- replay ----------------------------------------------------------------------------------------
+
+
+def test_replay_of_a_simulated_study_runs_the_pipeline_unchanged(study, tmp_path):
+    """Sessions recorded by the simulator, replayed through snakemake up to the label quality: the
+    frames and poses come through exactly, and the labels match those of the original."""
+    r, _ = study
+    src = r / "capture"
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--config", "rig=replay", f"replay_dir={src}",
+           f"paths={{results: {tmp_path}}}", "--", f"{tmp_path}/tiny/labels/quality.csv"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    rep = tmp_path / "tiny"
+    for s in ("calib", "train", "test"):
+        a, b = pd.read_csv(src / s / "frames.csv"), pd.read_csv(rep / "capture" / s / "frames.csv")
+        pd.testing.assert_frame_equal(a, b)
+        assert pd.read_json(rep / "capture" / s / "rig.json", typ="series")["backend"] == "replay"
+    import cv2
+
+    for name in ("000003_color.png", "000003_depth.png"):
+        np.testing.assert_array_equal(cv2.imread(str(src / "train" / "frames" / name), cv2.IMREAD_UNCHANGED),
+                                      cv2.imread(str(rep / "capture" / "train" / "frames" / name), cv2.IMREAD_UNCHANGED))
+    la = pd.read_parquet(r / "labels" / "test.parquet")
+    lb = pd.read_parquet(rep / "labels" / "test.parquet")
+    np.testing.assert_allclose(la[["u", "v"]].to_numpy(), lb[["u", "v"]].to_numpy(), atol=1e-6)
+    q = pd.read_csv(rep / "labels" / "quality.csv").set_index(["target", "reference"])
+    assert q.loc[("2d", "manual"), "mae"] < 3.0
+
+
+def test_missing_optional_camera_library_gives_the_install_command():
+    from eegexp.rig.hardware import make_camera
+
+    cfg = compose(UR + ["rig.camera.device=realsense"])
+    try:
+        import pyrealsense2  # noqa: F401
+        pytest.skip("pyrealsense2 is installed here")
+    except ImportError:
+        pass
+    with pytest.raises(RigError, match=r"pip install -e '\.\[realsense\]'"):
+        make_camera(cfg, "test", time.monotonic())
+    assert math.isfinite(cfg.rig.robot.connect_timeout_s)
+
+
+def test_an_interrupted_replay_resumes_where_it_stopped(study, tmp_path, monkeypatch):
+    import eegexp.rig.hardware as hw
+    from eegexp.stages.capture import capture
+
+    r, _ = study
+    cfg = compose(["rig=replay", f"replay_dir={r / 'capture'}", "session=test", f"out_dir={tmp_path}"])
+    grab = hw.ReplayCamera.grab
+    calls = {"n": 0}
+
+    def interrupting(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return grab(self)
+
+    monkeypatch.setattr(hw.ReplayCamera, "grab", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        capture(cfg, progress=False)
+    monkeypatch.setattr(hw.ReplayCamera, "grab", grab)
+    capture(cfg, progress=False)  # resumes at frame 2: the robot and the camera replay from there
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "frames.csv"), pd.read_csv(r / "capture" / "test" / "frames.csv"))

@@ -1,0 +1,98 @@
+"""The dataset and train stages: arrays, history, resume after kill, the Hydra sweep."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from eegexp.artifacts.dataset import read_dataset as load_dataset
+from eegexp.learn.data import from_crop
+from tests.helpers import ROOT, train_cfg
+
+
+def test_dataset_arrays_and_targets(study):
+    r, _ = study
+    ds = load_dataset(r / "dataset" / "train")
+    meta = ds["meta"]
+    F = len(meta["frames"])
+    h, w = meta["input_size"]
+    assert ds["rgb"].shape == (F, h, w, 3) and ds["depth"].shape == (F, h, w)
+    assert isinstance(ds["rgb"], np.memmap)
+    assert ds["targets_2d"].shape == (F, 8, 2) and ds["targets_3d"].shape == (F, 8, 3)
+    # a target moved back out of the crop lands on the label it came from
+    lab = pd.read_parquet(r / "labels" / "train.parquet")
+    b = meta["crop_box"]
+    box = (b["u0"], b["v0"], b["width"], b["height"])
+    f0 = meta["frames"][3]
+    want = lab[lab.frame == f0].set_index("electrode").loc[meta["electrodes"], ["u", "v"]].to_numpy()
+    np.testing.assert_allclose(from_crop(ds["targets_2d"][3], box), want)
+    # the test session shares the training crop
+    assert load_dataset(r / "dataset" / "test")["meta"]["crop_box"] == b
+
+
+def test_training_writes_history_and_a_weights_only_model(study, tmp_path):
+    from eegexp.stages.train import train
+
+    r, base = study
+    out = tmp_path / "run"
+    with pytest.warns(UserWarning, match="random weights"):
+        summary = train(train_cfg(r, base, out, "train.epochs=2"), progress=False)
+    hist = pd.read_csv(out / "history.csv")
+    assert list(hist.columns) == ["epoch", "lr", "train_loss", "val_loss", "val_mae", "seconds"]
+    assert hist["epoch"].tolist() == [1, 2] and np.isfinite(hist["val_loss"]).all()
+    assert hist["lr"].iloc[1] == pytest.approx(hist["lr"].iloc[0] * 0.5)  # tiny: halved every epoch
+    ck = torch.load(out / "model.pt", weights_only=True)
+    assert ck["modality"] == "rgbd" and ck["target"] == "2d" and len(ck["norm"]["input_mean"]) == 4
+    assert summary["best_epoch"] in (1, 2) and summary["mean_predictor_val_loss"] > 0
+
+
+def test_nan_loss_stops_with_a_clear_error(study, tmp_path):
+    from eegexp.learn.loop import TrainingError
+    from eegexp.stages.train import train
+
+    r, base = study
+    with pytest.raises(TrainingError, match=r"nan: epoch 1 step \d+: the loss is (nan|inf)"):
+        train(train_cfg(r, base, tmp_path / "nan", "train.lr=1e30", "train.epochs=2"), progress=False)
+
+
+def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
+    r, base = study
+    out = tmp_path / "resume"
+    args = [sys.executable, "-m", "eegexp.train", *base, "model=densenet121", "modality=d", "target=3d",
+            f"out_dir={out}", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=6"]
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    hist = out / "history.csv"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if hist.exists() and len(pd.read_csv(hist)) >= 2:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = torch.load(out / "last.pt", weights_only=True)["epoch"]
+    before = pd.read_csv(hist)
+    assert 2 <= done < 6, "the run was not interrupted mid-way"
+    r2 = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r2.returncode == 0, r2.stderr[-2000:]
+    assert f"after epoch {done}" in r2.stderr
+    h = pd.read_csv(hist)
+    assert h["epoch"].tolist() == [1, 2, 3, 4, 5, 6]
+    # the epochs before the kill are kept as they were, not re-run
+    pd.testing.assert_frame_equal(h.iloc[: len(before)], before)
+    assert json.loads((out / "train.json").read_text())["epochs"] == 6
+
+
+def test_hydra_sweep_writes_the_run_layout(study, env):
+    r, base = study
+    args = [sys.executable, "-m", "eegexp.train", "-m", *base, "model=densenet121", "modality=rgb,d",
+            "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
+    res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    for run in ("densenet121-rgb-2d", "densenet121-d-2d"):
+        assert (r / "runs" / run / "model.pt").exists() and (r / "runs" / run / "history.csv").exists()

@@ -1,0 +1,89 @@
+"""The artifact contract (eegexp/artifacts/): the layout's paths, the readers' checks, and the
+document docs/artifacts.md that is written from the specs."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.artifacts import annotations, calibration, capture, dataset, docs, labels, runs
+from eegexp.artifacts.layout import SESSIONS, Layout, run_name
+from eegexp.errors import ArtifactError
+
+
+def test_docs_artifacts_md_is_written_from_the_code():
+    head, generated = docs.split(docs.DOC.read_text())
+    assert generated == docs.render(), "docs/artifacts.md is stale: run python -m eegexp.artifacts.docs"
+    assert "## Frames, units, conventions" in head
+    for family in (capture, calibration, annotations, labels, dataset, runs):
+        for spec in family.SPECS:
+            assert f"### `{spec.path}`" in generated
+
+
+def test_layout_is_the_documented_tree(tmp_path):
+    L = Layout(tmp_path / "tiny")
+    assert L.capture("train").color_png(7) == tmp_path / "tiny/capture/train/frames/000007_color.png"
+    assert L.capture("test").frames_csv.relative_to(L.root).as_posix() == "capture/test/frames.csv"
+    assert L.handeye.relative_to(L.root).as_posix() == "calibration/handeye.json"
+    assert L.labels("test").relative_to(L.root).as_posix() == "labels/test.parquet"
+    assert L.run(run_name("densenet121", "rgbd", "3d")).model.relative_to(L.root).as_posix() == \
+        "runs/densenet121-rgbd-3d/model.pt"
+    assert L.report.figure("qualitative.png").relative_to(L.root).as_posix() == "report/figures/qualitative.png"
+    assert L.log("train", "a-b-c").name == "train.a-b-c.log" and L.benchmark("report").name == "report.tsv"
+    with pytest.raises(KeyError, match="no report file"):
+        L.report.file("table2.md")
+    outs = L.study_outputs([run_name("densenet121", "rgb", "2d")])
+    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 3 + 2 + 4 + 7 + 3
+
+
+def test_one_column_list_for_manual_labels_and_predictions():
+    assert annotations.POINT_COLUMNS == ["frame", "electrode", "u", "v", "x", "y", "z"]
+    assert annotations.MANUAL.column_names == annotations.POINT_COLUMNS
+    assert runs.PREDICTIONS.column_names == annotations.POINT_COLUMNS
+
+
+def test_frames_round_trip_and_a_missing_column_names_the_file(tmp_path):
+    T = np.stack([np.eye(4)] * 3)
+    T[:, :3, 3] = [[1, 2, 3], [4, 5, 6], [7, 8, 9]]
+    frames = pd.DataFrame({"frame": [0, 1, 2], "t_color": 0.1, "t_depth": 0.2, "t_pose": 0.0, **capture.pose_table(T)})
+    capture.write_frames(tmp_path, frames)
+    back = capture.read_frames(tmp_path)
+    assert list(back.columns) == capture.FRAME_COLUMNS
+    np.testing.assert_allclose(capture.poses(back), T)
+    np.testing.assert_allclose(capture.pose_of(back, 1, "here"), T[1])
+    back.drop(columns=["rz"]).to_csv(tmp_path / "frames.csv", index=False)
+    with pytest.raises(ArtifactError, match=r"frames.csv: missing column\(s\) \['rz'\]"):
+        capture.read_frames(tmp_path)
+
+
+def test_model_file_keys_are_checked_on_both_sides(tmp_path):
+    with pytest.raises(ArtifactError, match="the model file lacks"):
+        runs.write_model(tmp_path / "model.pt", {"state_dict": {}})
+    runs.save_torch(tmp_path / "other.pt", {"weights": 1})
+    with pytest.raises(ArtifactError, match=r"other.pt: not a model file of this project"):
+        runs.read_model(tmp_path / "other.pt")
+
+
+def test_handeye_must_hold_rigid_transforms(tmp_path):
+    path = tmp_path / "handeye.json"
+    path.write_text(json.dumps({"T_R_K": (2 * np.eye(4)).tolist(), "T_EF_CB": np.eye(4).tolist()}))
+    with pytest.raises(Exception, match="T_R_K"):
+        calibration.read_handeye(path)
+    path.write_text(json.dumps({"T_EF_CB": np.eye(4).tolist()}))
+    with pytest.raises(ArtifactError, match="missing key 'T_R_K'"):
+        calibration.read_handeye(path)
+
+
+def test_dataset_meta_is_written_last_and_arrays_are_memory_mapped(tmp_path):
+    arrays = {"rgb": np.zeros((2, 4, 5, 3), np.uint8), "depth": np.ones((2, 4, 5), np.uint16),
+              "targets_2d": np.zeros((2, 3, 2)), "targets_3d": np.zeros((2, 3, 3)), "visible": np.ones((2, 3), bool)}
+    meta = {"session": "train", "frames": [0, 1], "electrodes": ["a", "b", "c"],
+            "crop_box": {"u0": 1, "v0": 2, "width": 5, "height": 4}, "scale": 1.0, "input_size": [4, 5], "units": {}}
+    dataset.write_dataset(tmp_path, arrays, meta)
+    ds = dataset.read_dataset(tmp_path)
+    assert isinstance(ds["depth"], np.memmap) and ds["meta"]["frames"] == [0, 1]
+    assert dataset.crop_box_of(ds["meta"]) == (1, 2, 5, 4)
+    (tmp_path / "meta.json").unlink()
+    with pytest.raises(ArtifactError, match="meta.json: not found"):
+        dataset.read_dataset(tmp_path)

@@ -1,0 +1,74 @@
+"""Composition and validation of the config tree (eegexp/config/)."""
+
+
+import pytest
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
+
+from eegexp.config import compose
+from eegexp.errors import ConfigError
+
+
+def test_tiny_and_paper_compose():
+    tiny = compose([])
+    assert tiny.experiment_name == "tiny"
+    assert tiny.paths.root == "results/tiny"
+    assert tiny.capture.sessions.train.n_frames < 100
+    paper = compose(["experiment=paper"])
+    assert paper.experiment_name == "paper"
+    s = paper.capture.sessions
+    assert (s.calib.n_frames, s.train.n_frames, s.test.n_frames) == (50, 3000, 150)
+    assert (paper.calibration.n_solve, paper.calibration.n_eval) == (40, 10)
+    assert len(paper.eeg_cap.electrodes) == 8
+    assert list(paper.capture.workspace.size) == [500, 500, 300]
+    t = paper.train
+    assert (t.epochs, t.batch_size, t.lr, t.lr_step_epochs, t.lr_gamma) == (300, 10, 1e-5, 50, 0.5)
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("capture.sessions.train.n_frames=-3", "capture.sessions.train.n_frames"),
+        ("capture.workspace.size=[500,0,300]", "capture.workspace.size[1]"),
+        ("rig.backend=warp_drive", "rig.backend"),
+        ("rig.limits.orientation.limits_deg=[10,10,120]", "rig.limits.orientation.limits_deg[2]"),
+        ("capture.png_compression=12", "capture.png_compression"),
+        ("calibration.n_solve=60", "calibration.n_solve"),
+        ("calibration.select=magic", "calibration.select"),
+        ("eeg_cap.electrodes=[]", "eeg_cap.electrodes"),
+        ("capture.workspace.center=[1,2]", "capture.workspace.center"),
+    ],
+)
+def test_range_errors_name_the_key(override, key):
+    with pytest.raises(ConfigError) as e:
+        compose([override])
+    assert str(e.value).startswith(key)
+
+
+def test_type_errors_and_unknown_groups_fail_at_composition():
+    with pytest.raises((HydraException, OmegaConfBaseException)) as e:
+        compose(["capture.sessions.train.n_frames=many"])
+    assert "n_frames" in str(e.value) or "n_frames" in str(e.value.__cause__)
+    with pytest.raises(HydraException, match="rig/mars"):
+        compose(["rig=mars"])
+    with pytest.raises((HydraException, OmegaConfBaseException)):
+        compose(["capture.no_such_key=1"])
+
+
+def test_submitit_launcher_composes_for_the_training_sweep():
+    """hydra/launcher=eegexp_slurm: the training sweep as a SLURM array (hydra-submitit-launcher)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="pip install -e '.[cluster]'")
+    from hydra import compose as h_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from eegexp.config import conf_dir
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = h_compose(config_name="config", return_hydra_config=True,
+                        overrides=["hydra/launcher=eegexp_slurm", "experiment=paper"])
+    launcher = cfg.hydra.launcher
+    assert launcher._target_ == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
+    assert launcher.gpus_per_node == 1 and launcher.array_parallelism == 12 and launcher.timeout_min == 720
+    assert launcher.submitit_folder.endswith("/.submitit/%j")

@@ -1,0 +1,70 @@
+"""The learning library (eegexp/learn/): crops, the timm models, local weights."""
+
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from eegexp.learn.data import crop_box, from_crop, in_chans, to_crop
+from eegexp.learn.inputs import make_inputs
+from eegexp.learn.models import make_model
+
+
+def test_crop_round_trip_lands_on_the_label(rng):
+    labels = pd.DataFrame({"u": rng.uniform(100, 300, 50), "v": rng.uniform(80, 260, 50)})
+    box = crop_box(labels, margin_px=12, image_shape=(424, 512))
+    u0, v0, w, h = box
+    uv = labels[["u", "v"]].to_numpy()
+    inside = to_crop(uv, box)
+    assert inside.min() >= 12 - 1 and (inside[:, 0].max() < w - 11) and (inside[:, 1].max() < h - 11)
+    np.testing.assert_allclose(from_crop(inside, box), uv)
+    # the margin is clipped at the image border
+    edge = pd.DataFrame({"u": [2.0, 500.0], "v": [3.0, 420.0]})
+    assert crop_box(edge, 20, (424, 512)) == (0, 0, 512, 424)
+
+
+@pytest.mark.parametrize("modality", ["rgb", "d", "rgbd"])
+@pytest.mark.parametrize("target", ["2d", "3d"])
+@pytest.mark.parametrize("name", ["densenet121", "seresnext50_32x4d"])
+def test_model_output_shapes(modality, target, name, recwarn):
+    from omegaconf import OmegaConf
+
+    dims = 2 if target == "2d" else 3
+    model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), in_chans(modality), 8 * dims)
+    assert any("random weights" in str(w.message) for w in recwarn)
+    rgb = np.random.default_rng(0).integers(0, 255, (2, 64, 72, 3), dtype=np.uint8)
+    depth = np.full((2, 64, 72), 900, np.uint16)
+    depth[:, :5] = 0
+    x = make_inputs(rgb if modality != "d" else None, depth if modality != "rgb" else None, modality,
+                    [0.5] * in_chans(modality), [0.2] * in_chans(modality), torch.device("cpu"))
+    assert x.shape == (2, in_chans(modality), 64, 72)
+    if modality != "rgb":
+        assert torch.all(x[:, -1, :5] == 0)  # missing depth: the normalized mean
+    model.eval()
+    with torch.no_grad():
+        assert model(x).shape == (2, 8 * dims)
+
+
+def test_local_imagenet_weights_load_and_adapt_the_first_conv(tmp_path):
+    import timm
+    from omegaconf import OmegaConf
+
+    ref = timm.create_model("densenet121", pretrained=False)
+    torch.save(ref.state_dict(), tmp_path / "densenet121.pth")
+    cfg = OmegaConf.create({"name": "densenet121", "pretrained_file": None})
+    m = make_model(cfg, 4, 24, weights_dir=str(tmp_path))
+    assert m.features.conv0.weight.shape[1] == 4
+    w = ref.features.denseblock1.denselayer1.conv1.weight
+    assert torch.equal(m.features.denseblock1.denselayer1.conv1.weight, w)
+
+
+def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
+    from omegaconf import OmegaConf
+
+    from eegexp.errors import ConfigError
+
+    with pytest.warns(UserWarning, match="does not exist"):
+        make_model(OmegaConf.create({"name": "densenet121", "pretrained_file": str(tmp_path / "no.pth")}), 4, 24)
+    with pytest.raises(ConfigError, match="model.name"):
+        make_model(OmegaConf.create({"name": "no_such_net_42", "pretrained_file": None}), 3, 16)

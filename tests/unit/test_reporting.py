@@ -1,0 +1,104 @@
+"""Table 1 from metrics (eegexp/reporting/tables.py) and the report stage's grid check."""
+
+import json
+
+import numpy as np
+import pandas as pd
+from omegaconf import OmegaConf
+
+from eegexp.artifacts.runs import read_metrics
+from eegexp.reporting.tables import collect, paper_table, render
+
+SHORTS = {"densenet121": "DN", "seresnext50": "SR"}  # conf/model/*.yaml's short names
+PAPER_GRID = OmegaConf.create({"archs": ["densenet121", "seresnext50"], "modalities": ["rgb", "rgbd", "d"],
+                               "targets": ["2d", "3d"]})
+
+
+def _collect(folder, quality, grid):
+    """Table 1 as the report stage builds it from a folder of runs."""
+    metrics = {p.parent.name: read_metrics(p) for p in sorted(folder.glob("*/metrics.json"))}
+    return collect(metrics, quality, grid, SHORTS)
+
+
+def _metrics(mae):
+    return {"mae": mae, "mae_std": mae / 2, "rmae": mae / 40, "rmae_std": 0.002, "acc": 0.99, "per_electrode": {}}
+
+
+def test_paper_table_is_shipped():
+    p = paper_table()
+    assert len(p) == 14 and set(p["target"]) == {"2d", "3d"}
+    assert p.set_index(["target", "row"]).loc[("3d", "SR RGBD"), "man_mae"] == 5.69
+
+
+def test_table1_from_metrics(tmp_path):
+    rng = np.random.default_rng(0)
+    maes = {}
+    for arch in ("densenet121", "seresnext50"):
+        for mod in ("rgb", "d", "rgbd"):
+            for target in ("2d", "3d"):
+                run = tmp_path / f"{arch}-{mod}-{target}"
+                run.mkdir()
+                mae = float(rng.uniform(1, 9))
+                maes[(target, arch, mod)] = mae
+                (run / "metrics.json").write_text(json.dumps({
+                    "run": run.name, "arch": arch, "modality": mod, "target": target, "generated": _metrics(mae),
+                    "manual": _metrics(mae + 1), "latency_ms": {"cpu": 80.0}}))
+    quality = pd.DataFrame([{"target": t, "reference": "manual", "mae": 1.2, "mae_std": 0.9, "rmae": 0.03,
+                             "rmae_std": 0.005, "acc": 0.999} for t in ("2d", "3d")])
+    table = _collect(tmp_path, quality, PAPER_GRID)
+    assert table["row"].tolist()[:7] == ["Gen. Labels", "DN RGB", "DN RGBD", "DN D", "SR RGB", "SR RGBD", "SR D"]
+    assert len(table) == 14
+    md = render(table, paper_table(), "md")
+    lines = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert len(lines) == 1 + 14
+    best2d = min((v, k) for k, v in maes.items() if k[0] == "2d")[1]
+    row = {"densenet121": "DN", "seresnext50": "SR"}[best2d[1]] + " " + best2d[2].upper()
+    line = next(ln for ln in lines if f"| {row} |" in ln and "2D" in md.split(ln)[0].split("3D (mm)")[0])
+    assert line.count("**") == 4  # generated and manual MAE of the best row, in bold
+    # the paper's number in parentheses beside ours
+    dn_rgb = next(ln for ln in lines if "| DN RGB |" in ln)
+    assert "(0.71 ± 0.59)" in dn_rgb and "(1.30 ± 1.50)" in dn_rgb
+    tex = render(table, paper_table(), "tex")
+    assert "\\multirow{7}{*}{2D (px)}" in tex and "\\bm{" in tex and tex.strip().endswith("\\end{tabular}")
+
+
+def test_a_missing_run_is_named_or_an_empty_row(tmp_path, caplog):
+    import pytest
+
+    from eegexp.errors import ArtifactError
+    from eegexp.stages.report import check_grid
+
+    grid = OmegaConf.create({"archs": ["densenet121"], "modalities": ["rgb", "d"], "targets": ["2d"]})
+    run = tmp_path / "densenet121-rgb-2d"
+    run.mkdir()
+    (run / "metrics.json").write_text(json.dumps({"run": run.name, "arch": "densenet121", "modality": "rgb", "target": "2d",
+                                                  "generated": _metrics(1.0), "manual": _metrics(2.0)}))
+    with pytest.raises(ArtifactError, match=r"\['densenet121-d-2d'\]"):
+        check_grid(tmp_path, grid, allow_missing=False)
+    check_grid(tmp_path, grid, allow_missing=True)
+    assert "densenet121-d-2d has no metrics.json" in caplog.text
+    table = _collect(tmp_path, None, grid)
+    assert table["row"].tolist() == ["DN RGB", "DN D"] and np.isnan(table.loc[1, "gen_mae"])
+    assert "| DN D | - (1.50 ± 1.30)" in render(table, paper_table(), "md")
+
+
+def test_html_table_and_negative_correlations(tmp_path):
+    """The HTML page (for Snakemake's report) has the same rows and bold cells; a negative aCC
+    (an untrained model) is printed, not mistaken for a missing value."""
+    for arch, mod, target, mae, acc in (("densenet121", "rgb", "2d", 3.0, -0.25), ("densenet121", "d", "2d", 2.0, 0.5)):
+        run = tmp_path / f"{arch}-{mod}-{target}"
+        run.mkdir()
+        m = {**_metrics(mae), "acc": acc}
+        (run / "metrics.json").write_text(json.dumps({"run": run.name, "arch": arch, "modality": mod, "target": target,
+                                                      "generated": m, "manual": m}))
+    grid = OmegaConf.create({"archs": ["densenet121"], "modalities": ["rgb", "d"], "targets": ["2d"]})
+    table = _collect(tmp_path, None, grid)
+    md = render(table, paper_table(), "md")
+    assert "| DN RGB | 3.00 ± 1.50 (0.71 ± 0.59) | 75 ± 2 (25 ± 2) | -0.250 (0.999) |" in md
+    html = render(table, paper_table(), "html")
+    assert html.count("<tr") == 2 + 2 and html.count("<b>2.00 ± 1.00</b>") == 2
+    assert "-0.250 <span class=\"paper\">(0.999)</span>" in html
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown format 'rst'"):
+        render(table, paper_table(), "rst")
