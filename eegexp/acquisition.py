@@ -119,7 +119,7 @@ def capture_frames(
     camera grabs it; a frame enters the journal only once both its images are on disk.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in (out_dir / "frames").glob(".*.tmp"):
+    for stale in CaptureDir(out_dir).frames_dir.glob(".*.tmp"):
         stale.unlink()  # a write the last run did not finish; its frame is not in the journal
     rows = read_journal(out_dir, fingerprint, rig.reproducible)
     n = len(T_R_EF_plan)
@@ -143,9 +143,7 @@ def capture_frames(
             pending = None
             for f in futures:
                 f.result()  # re-raises a failed write: that frame is not journaled
-            journal.write(json.dumps(row) + "\n")
-            journal.flush()
-            os.fsync(journal.fileno())
+            cap.append_journal(journal, row)
             rows.append(row)
             bar.update(1)
 

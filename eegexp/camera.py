@@ -156,7 +156,7 @@ class RGBDCamera:
             raise ArtifactError(str(e)) from None
 
 
-# Kinect V2 factory values (DESIGN.md, "Facts for the simulator"); libfreenect2's color defaults.
+# Kinect V2 factory values (published specifications and calibrations); libfreenect2's color defaults.
 KINECT_V2_DEPTH = PinholeCamera(512, 424, 365.5, 365.5, 254.9, 205.4, (0.091, -0.268, 0.0, 0.0, 0.095))
 KINECT_V2_COLOR = PinholeCamera(1920, 1080, 1081.4, 1081.4, 959.5, 539.5)
 KINECT_V2_BASELINE_MM = 52.0

@@ -1,6 +1,6 @@
 """Rigid transforms, rotation vectors and pose sampling.
 
-Conventions (DESIGN.md): a transform ``T_a_b`` is a 4x4 float64 array mapping points in
+Conventions (docs/artifacts.md): a transform ``T_a_b`` is a 4x4 float64 array mapping points in
 frame b to frame a (``p_a = T_a_b @ p_b``), so ``T_a_c = T_a_b @ T_b_c``. Lengths are mm.
 Rotations on disk are rotation vectors (UR's ``rx, ry, rz``: axis times angle, radians,
 angle in [0, pi]); in code they are matrices. All functions accept stacked inputs

@@ -25,7 +25,6 @@ from ..transfer import clicks_to_reference, depth_at_click
 
 log = logging.getLogger("eegexp.annotate_ui")
 
-MODES = ("auto", "manual", "reference")
 MAX_BODY = 4096
 
 

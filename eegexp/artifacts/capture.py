@@ -9,6 +9,7 @@ annotators.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -239,6 +240,13 @@ def read_journal_lines(folder: str | Path | CaptureDir) -> tuple[dict, list[str]
     except json.JSONDecodeError:
         head = {}
     return head, lines[1:]
+
+
+def append_journal(journal, row: dict) -> None:
+    """One frame's line on an open journal (``open(CaptureDir.journal, "a")``), on disk before returning."""
+    journal.write(json.dumps(row) + "\n")
+    journal.flush()
+    os.fsync(journal.fileno())
 
 
 def write_journal(folder: str | Path | CaptureDir, head: dict, rows: list[dict]) -> Path:

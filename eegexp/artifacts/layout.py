@@ -226,6 +226,37 @@ class ReportDir:
         return self.figures_dir / name
 
 
+@dataclass(frozen=True)
+class ExportDir:
+    """``export/``: one frame's electrodes in the formats EEG software reads."""
+
+    path: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "path", Path(self.path))
+
+    @property
+    def bids_electrodes(self) -> Path:
+        return self.path / "electrodes.tsv"
+
+    @property
+    def bids_coordsystem(self) -> Path:
+        return self.path / "coordsystem.json"
+
+    @property
+    def elc(self) -> Path:
+        return self.path / "electrodes.elc"
+
+    @property
+    def dig_fif(self) -> Path:
+        return self.path / "electrodes-dig.fif"
+
+
+def predictions_csv(folder: Path) -> Path:
+    """The CSV ``eegexp predict`` writes in its folder (``predict/`` by default)."""
+    return Path(folder) / "predictions.csv"
+
+
 def run_name(arch: str, modality: str, target: str) -> str:
     """The grid's name of a run (its folder under ``runs/``)."""
     return f"{arch}-{modality}-{target}"
@@ -307,8 +338,8 @@ class Layout:
         return self.root / "predict"
 
     @property
-    def export_dir(self) -> Path:
-        return self.root / "export"
+    def export(self) -> ExportDir:
+        return ExportDir(self.root / "export")
 
     def multirun_dir(self, job: str) -> Path:
         return self.root / "multirun" / job

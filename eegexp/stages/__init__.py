@@ -53,7 +53,7 @@ STAGES: dict[str, Stage] = {
     "predict": Stage("predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode "
                      "positions, latency, ONNX.", lambda L, c: L.predict_dir),
     "export": Stage("export", "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif "
-                    "(K or head frame).", lambda L, c: L.export_dir),
+                    "(K or head frame).", lambda L, c: L.export.path),
     "annotate-ui": Stage("annotate_ui", "The annotation tool: a local web page to mark the reference frame or the "
                          "manual labels.", lambda L, c: L.annotations.path),
 }

@@ -35,7 +35,7 @@ from ..artifacts import capture as cap
 from ..artifacts.annotations import FIDUCIALS, fiducials_of, read_manual, read_reference_json
 from ..artifacts.calibration import read_handeye
 from ..artifacts.labels import read_parquet
-from ..artifacts.layout import SESSIONS, CaptureDir, Layout
+from ..artifacts.layout import SESSIONS, CaptureDir, ExportDir, Layout
 from ..errors import ArtifactError, ConfigError
 from ..formats import write_bids, write_dig, write_elc
 from ..transfer import transfer_labels
@@ -134,15 +134,15 @@ def export(cfg: DictConfig, progress: bool = True) -> list[Path]:
     else:
         desc = (f"The depth camera frame K of the RGB-D camera (x right, y down, z along the optical axis), "
                 f"frame {frame} of {source.name}")
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ExportDir(cfg.out_dir)
+    out.path.mkdir(parents=True, exist_ok=True)
     made = []
     if "bids" in ec.formats:
-        made += write_bids(out, names, xyz, "head" if head else "K", desc, fid)
+        made += write_bids(out.bids_electrodes, out.bids_coordsystem, names, xyz, "head" if head else "K", desc, fid)
     if "elc" in ec.formats:
-        made.append(write_elc(out / "electrodes.elc", names, xyz))
+        made.append(write_elc(out.elc, names, xyz))
     if "fif" in ec.formats:
-        made.append(write_dig(out / "electrodes-dig.fif", names, xyz, fid, head))
+        made.append(write_dig(out.dig_fif, names, xyz, fid, head))
     log.info("exported %d electrodes of frame %d (%s frame) -> %s", len(names), frame, "head" if head else "K",
              ", ".join(p.name for p in made))
     return made

@@ -29,7 +29,7 @@ from ..artifacts import capture as cap
 from ..artifacts import runs
 from ..artifacts.annotations import POINT_COLUMNS, write_points
 from ..artifacts.dataset import crop_box_of
-from ..artifacts.layout import CaptureDir
+from ..artifacts.layout import CaptureDir, predictions_csv
 from ..camera import RGBDCamera
 from ..errors import ArtifactError, ConfigError
 from ..learn.data import crop_frame, from_crop
@@ -42,9 +42,6 @@ from ..transfer import points_at_pixels
 from . import CONF_PATH, run_stage
 
 log = logging.getLogger("eegexp.predict")
-
-PREDICTIONS_CSV = "predictions.csv"
-
 
 def frames_from(pc: DictConfig, cfg: DictConfig) -> tuple[RGBDCamera, list[tuple[int, np.ndarray, np.ndarray]]]:
     """(camera model, [(frame id, color, depth), ...]) from ``predict.input``."""
@@ -72,7 +69,7 @@ def frames_from(pc: DictConfig, cfg: DictConfig) -> tuple[RGBDCamera, list[tuple
         return cap.read_camera(path), [(i, cap.read_color(path, i), cap.read_depth(path, i)) for i in ids]
     if path.suffix.lower() == ".png":
         depth_path = Path(pc.depth) if pc.depth else path.with_name(path.name.replace("_color", "_depth"))
-        cam_path = Path(pc.camera) if pc.camera else path.parent.parent / "camera.json"
+        cam_path = Path(pc.camera) if pc.camera else CaptureDir(path.parent.parent).camera_json
         for p, key in ((path, "predict.input"), (depth_path, "predict.depth"), (cam_path, "predict.camera")):
             if not p.exists():
                 raise ArtifactError(f"{key}: {p} does not exist")
@@ -115,7 +112,7 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
         rows += [{"frame": fid, "electrode": n, "u": uv[i, 0], "v": uv[i, 1], "x": xyz[i, 0], "y": xyz[i, 1],
                   "z": xyz[i, 2]} for i, n in enumerate(names)]
     df = pd.DataFrame(rows, columns=POINT_COLUMNS)
-    out = Path(pc.out) if pc.out else Path(cfg.out_dir) / PREDICTIONS_CSV
+    out = Path(pc.out) if pc.out else predictions_csv(Path(cfg.out_dir))
     write_points(out, df)
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
           f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame on {device} (batch 1, median) -> {out}")

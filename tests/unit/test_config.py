@@ -1,5 +1,6 @@
 """Composition and validation of the config tree (eegexp/config/)."""
 
+import shutil
 
 import pytest
 from hydra.errors import HydraException
@@ -72,3 +73,20 @@ def test_submitit_launcher_composes_for_the_training_sweep():
     assert launcher._target_ == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
     assert launcher.gpus_per_node == 1 and launcher.array_parallelism == 12 and launcher.timeout_min == 720
     assert launcher.submitit_folder.endswith("/.submitit/%j")
+
+
+def test_conf_dir_is_found_or_named_in_one_line(tmp_path, monkeypatch):
+    """A non-editable install has no conf/ beside the package: $EEGEXP_CONF or ./conf point at it,
+    else one line says how."""
+    import eegexp.config.composition as comp
+
+    shutil.copytree(comp.conf_dir(), tmp_path / "myconf")
+    monkeypatch.setattr(comp, "__file__", str(tmp_path / "site-packages" / "eegexp" / "config" / "compose.py"))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("EEGEXP_CONF", str(tmp_path / "myconf"))
+    assert comp.conf_dir() == (tmp_path / "myconf").resolve()
+    monkeypatch.delenv("EEGEXP_CONF")
+    with pytest.raises(ConfigError, match=r"conf/: no config tree found .* set EEGEXP_CONF=/path/to/eegexp/conf"):
+        comp.conf_dir()
+    (tmp_path / "conf").symlink_to(tmp_path / "myconf")
+    assert comp.conf_dir() == (tmp_path / "myconf").resolve()
