@@ -49,8 +49,11 @@ FORMATS = ("bids", "elc", "fif")
 # --- sources ---------------------------------------------------------------------------------
 
 def _table(path: Path) -> pd.DataFrame:
-    cols = ["frame", "electrode", "x", "y", "z"]  # 3D positions: labels, 3D predictions, predict's CSV
-    return read_parquet(path, cols) if path.suffix == ".parquet" else read_manual(path, cols)
+    cols = ["frame", "electrode", "x", "y", "z"]
+    try:
+        return read_parquet(path, cols) if path.suffix == ".parquet" else read_manual(path, cols)
+    except ArtifactError as e:
+        raise ArtifactError(f"{e} (export needs 3D positions: labels, 3D predictions, predict's CSV)") from None
 
 
 def load_positions(source: Path, frame: int | None, names: list[str]) -> tuple[int, np.ndarray, dict | None]:

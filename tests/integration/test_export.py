@@ -102,6 +102,6 @@ def test_export_errors_name_the_problem(study, tmp_path):
         export(_cfg(r, base, tmp_path / "o", f"export.source={tmp_path / 'test.parquet'}", f"export.reference={no_fid}",
                     "export.frame_of_reference=head", f"export.capture_dir={r / 'capture' / 'test'}"), progress=False)
     pd.DataFrame({"frame": [0], "electrode": ["Fz"], "u": [1.0], "v": [2.0]}).to_csv(tmp_path / "p2d.csv", index=False)
-    with pytest.raises(ArtifactError, match=r"no column\(s\) \['x', 'y', 'z'\]"):
+    with pytest.raises(ArtifactError, match=r"missing column\(s\) \['x', 'y', 'z'\] \(export needs 3D positions"):
         export(_cfg(r, base, tmp_path / "o", f"export.source={tmp_path / 'p2d.csv'}"), progress=False)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -13,10 +13,11 @@ from eegexp.errors import ArtifactError
 def test_reference_annotation_file(study):
     r, _ = study
     ref = json.loads((r / "annotations" / "reference.json").read_text())
-    assert ref["frame"] == 0 and ref["orientation"] == "identity"
+    assert ref["orientation"] == "identity"
     assert [e["name"] for e in ref["electrodes"]] == ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
     truth = pd.read_csv(r / "capture" / "train" / "truth" / "electrodes.csv")
-    t0 = truth[truth.frame == 0].set_index("electrode")
+    t0 = truth[truth.frame == ref["frame"]].set_index("electrode")
+    assert t0["visible"].all()  # the annotator picked a frame with every electrode in view
     for e in ref["electrodes"]:
         # a 1 px click error and the depth noise move the 3D point by a few mm at most
         assert np.linalg.norm([e["x"] - t0.loc[e["name"], "x"], e["y"] - t0.loc[e["name"], "y"],
