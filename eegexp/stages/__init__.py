@@ -9,6 +9,8 @@ imports a stage (the import-linter contracts in pyproject.toml hold that).
 from __future__ import annotations
 
 import ast
+import hashlib
+import json
 import logging
 import sys
 from collections.abc import Callable
@@ -28,34 +30,52 @@ class Stage:
     module: str                                   # eegexp.stages.<module>; python -m eegexp.<module>
     help: str
     out_dir: Callable[[Layout, DictConfig], Path]  # where it writes when no out_dir is given
+    reads: tuple[str, ...] = ()                   # the config it uses ({session}: the job's): a change reruns it
 
 
 STAGES: dict[str, Stage] = {
-    "capture": Stage("capture", "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
-                     lambda L, c: L.capture(c.session).path),
-    "calibrate": Stage("calibrate", "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's "
-                       "methods (paper 2.1).", lambda L, c: L.calibration.path),
-    "annotate": Stage("annotate", "The reference annotation: the electrodes of one train frame, clicks to 3D "
-                      "(paper 2.2).", lambda L, c: L.annotations.path),
-    "manual": Stage("manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path),
-    "labels": Stage("labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) "
-                    "(paper 2.2).", lambda L, c: L.label_dir.path),
-    "label_quality": Stage("label_quality", "Generated labels against the manual ones (and the simulator's "
-                           "truth).", lambda L, c: L.label_dir.path),
-    "dataset": Stage("dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped "
-                     "arrays (paper 2.3).", lambda L, c: L.dataset(c.session).path),
-    "train": Stage("train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
-                   lambda L, c: L.run(c.run_name).path),
-    "evaluate": Stage("evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; "
-                      "latency (Table 1).", lambda L, c: L.run(c.run_name).path),
-    "report": Stage("report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
-                    lambda L, c: L.report.path),
-    "predict": Stage("predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode "
-                     "positions, latency, ONNX.", lambda L, c: L.predict_dir),
-    "export": Stage("export", "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif "
-                    "(K or head frame).", lambda L, c: L.export.path),
-    "annotate-ui": Stage("annotate_ui", "The annotation tool: a local web page to mark the reference frame or the "
-                         "manual labels.", lambda L, c: L.annotations.path),
+    "capture": Stage(
+        "capture", "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
+        lambda L, c: L.capture(c.session).path,
+        reads=("seed", "rig", "eeg_cap", "calibration.checkerboard", "capture.sessions.{session}", "capture.workspace",
+               "capture.mode", "capture.continuous", "capture.order", "capture.png_compression", "capture.plan_file")),
+    "calibrate": Stage(
+        "calibrate", "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's methods (paper 2.1).",
+        lambda L, c: L.calibration.path, reads=("seed", "calibration")),
+    "annotate": Stage(
+        "annotate", "The reference annotation: the electrodes of one train frame, clicks to 3D (paper 2.2).",
+        lambda L, c: L.annotations.path,
+        reads=("seed", "eeg_cap", "labels.reference_frame", "labels.depth_search_px", "labels.annotation_noise_px")),
+    "manual": Stage(
+        "manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path,
+        reads=("seed", "eeg_cap", "labels.depth_search_px", "labels.manual_noise_px", "labels.manual_min_cos")),
+    "labels": Stage(
+        "labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
+        lambda L, c: L.label_dir.path, reads=("labels.visible_max_distance_mm", "labels.search_radius_px")),
+    "label_quality": Stage(
+        "label_quality", "Generated labels against the manual ones (and the simulator's truth).",
+        lambda L, c: L.label_dir.path, reads=("eeg_cap",)),
+    "dataset": Stage(
+        "dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
+        lambda L, c: L.dataset(c.session).path, reads=("eeg_cap", "dataset.margin_px", "dataset.scale")),
+    "train": Stage(
+        "train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
+        lambda L, c: L.run(c.run_name).path, reads=("model", "modality", "target", "train", "weights_dir")),
+    "evaluate": Stage(
+        "evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
+        lambda L, c: L.run(c.run_name).path, reads=("model", "evaluate.latency_runs", "train.device")),
+    "report": Stage(
+        "report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
+        lambda L, c: L.report.path, reads=("experiment_name", "grid", "report.allow_missing")),
+    "predict": Stage(
+        "predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
+        lambda L, c: L.predict_dir),
+    "export": Stage(
+        "export", "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif (K or head frame).",
+        lambda L, c: L.export.path),
+    "annotate-ui": Stage(
+        "annotate_ui", "The annotation tool: a local web page to mark the reference frame or the manual labels.",
+        lambda L, c: L.annotations.path),
 }
 BY_MODULE = {s.module: name for name, s in STAGES.items()}
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -90,6 +110,18 @@ def _imports(module: str, path: Path) -> set[str]:
             found.add(base)
             found.update(f"{base}.{a.name}" for a in node.names)  # `from pkg import submodule`
     return found
+
+
+def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:
+    """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
+    for every spelling of one config (defaults spelled out, overrides reordered), different when a
+    value a stage uses changes."""
+    parts = {}
+    for k in keys:
+        key = k.format(**fmt)
+        node = OmegaConf.select(cfg, key, throw_on_missing=True)
+        parts[key] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def code_closure(module: str) -> list[Path]:

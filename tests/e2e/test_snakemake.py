@@ -1,6 +1,7 @@
 """The tiny experiment through snakemake itself, plus the workflow's dry run and lint."""
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -75,9 +76,14 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours
     for fig in ("qualitative.png", "training_curves.png", "per_electrode.png"):
         assert (root / "report" / "figures" / fig).stat().st_size > 1000
-    # nothing left to do: a second run is a no-op
-    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
-    assert "Nothing to be done" in r.stdout + r.stderr
+    # nothing left to do: a second run is a no-op, whatever the spelling of the same config
+    paths = f"paths={{results: {tmp_path}}}"
+    for spelling in ([paths], ["experiment=tiny", paths], [paths, "seed=0", "experiment=tiny"]):
+        r = run(["-n", "--config", *spelling])
+        assert "Nothing to be done" in r.stdout + r.stderr, (spelling, r.stdout[-2000:])
+    # an edit to code every stage imports reruns every job; an edit to the report's code only the report
+    assert planned_after_edit(ROOT / "eegexp" / "errors.py", paths) == ALL_JOBS
+    assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", paths) == {"report": 1, "all": 1}
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")
     r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
@@ -90,6 +96,30 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     print(f"report rebuilt from cached artifacts in {time.perf_counter() - t0:.1f} s (snakemake included)")
     assert len([ln for ln in (root / "report" / "table1.md").read_text().splitlines() if ln.startswith("| ")]) == 15
     check_html_report(tmp_path)
+
+
+ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
+            "train": 12, "evaluate": 12, "report": 1, "all": 1}
+
+
+def job_counts(stdout: str) -> dict[str, int]:
+    """The job table of a dry run: rule -> number of jobs."""
+    stats = stdout.split("Job stats:")[1].split("total")[0]
+    return {k: int(v) for k, v in re.findall(r"^(\w+)\s+(\d+)\s*$", stats, flags=re.M)}
+
+
+def planned_after_edit(path, *config) -> dict[str, int]:
+    """The jobs a dry run plans once the module ``path`` is edited (a comment line added), with the
+    file put back as it was afterwards, content and time."""
+    st, text = path.stat(), path.read_bytes()
+    try:
+        path.write_bytes(text + b"\n# an edit\n")
+        r = run(["-n", "--config", *config])
+    finally:
+        path.write_bytes(text)
+        os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert r.returncode == 0, r.stderr[-2000:]
+    return job_counts(r.stdout)
 
 
 def check_html_report(results):

@@ -14,7 +14,7 @@ rule calibrate:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output.handeye).parent,
-        config=config_hash("seed", "calibration"),
+        config=job_config("calibrate"),
         cmd=stage("calibrate"),
     conda:
         CONDA_ENV

@@ -11,7 +11,7 @@ rule capture:
         L.benchmark("capture", "{session}")
     params:
         out=lambda wc, output: Path(output.frames).parent,
-        config=config_hash("seed", "rig", "eeg_cap", "capture", "calibration.checkerboard"),
+        config=job_config("capture"),
         cmd=stage("capture"),
     conda:
         CONDA_ENV

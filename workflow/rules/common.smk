@@ -1,15 +1,12 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
-import hashlib
-import json
 import shlex
 import sys
+from functools import lru_cache
 from pathlib import Path
-
-from omegaconf import OmegaConf
 
 from eegexp.artifacts.layout import SESSIONS, Layout, run_name
 from eegexp.config import compose, overrides_from_mapping
-from eegexp.stages import STAGES, code_closure
+from eegexp.stages import STAGES, code_closure, config_digest
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
 # stage apps compose one tree: --config experiment=paper paths='{results: /data}'
@@ -24,23 +21,47 @@ RUN = "{arch}-{modality}-{target}"  # a run of the grid, as wildcards (artifacts
 CONDA_ENV = "../envs/eegexp.yaml"
 
 
+class Command:
+    """A stage's command line with this run's overrides, as a rule's ``cmd`` param. Not a str on
+    purpose: Snakemake leaves params it cannot serialize out of its rerun check, so the spelling of
+    --config (defaults spelled out, overrides reordered) never reruns a job; what a job computes from
+    the config is its ``config`` param (job_config), and tests/e2e holds both to it."""
+
+    def __init__(self, text):
+        self.text = text
+
+    def __str__(self):
+        return self.text
+
+
 def stage(name):
-    """Command line of a stage's Hydra app (the STAGES registry) with this run's overrides."""
-    return f"{PYTHON} -m eegexp.{STAGES[name].module} {HYDRA_ARGS}"
+    """The command line of a stage's Hydra app (the STAGES registry) with this run's overrides."""
+    return Command(f"{PYTHON} -m eegexp.{STAGES[name].module} {HYDRA_ARGS}")
+
+
+WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target"}
+
+
+@lru_cache(maxsize=None)
+def _job_cfg(extra):
+    return compose(OVERRIDES + list(extra), config_dir=Path(workflow.basedir) / "conf")
+
+
+def job_config(name):
+    """A param for a stage's jobs: the hash of the resolved config the stage reads (STAGES[name].reads),
+    composed with the job's wildcards as the job's command composes it."""
+
+    def digest(wildcards):
+        wc = dict(wildcards.items())
+        extra = tuple(f"{WILDCARD_OVERRIDES[k]}={v}" for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
+        return config_digest(_job_cfg(extra), STAGES[name].reads, **wc)
+
+    return digest
 
 
 def stage_code(name):
     """The source files a stage runs (its import closure): a change to any reruns its jobs."""
     return [str(p) for p in code_closure(f"eegexp.stages.{STAGES[name].module}")]
-
-
-def config_hash(*keys):
-    """Hash of config sections, used as a param so that a change there reruns the job."""
-    parts = {}
-    for k in keys:
-        node = OmegaConf.select(CFG, k)
-        parts[k] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def grid_runs():

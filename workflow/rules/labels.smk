@@ -11,7 +11,7 @@ rule annotate:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        config=config_hash("seed", "eeg_cap", "labels"),
+        config=job_config("annotate"),
         cmd=stage("annotate"),
     conda:
         CONDA_ENV
@@ -35,7 +35,7 @@ rule manual:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        config=config_hash("seed", "eeg_cap", "labels"),
+        config=job_config("manual"),
         cmd=stage("manual"),
     conda:
         CONDA_ENV
@@ -63,7 +63,7 @@ rule labels:
         capture=lambda wc, input: Path(input.frames).parent,
         reference_capture=lambda wc, input: Path(input.reference_frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        config=config_hash("labels"),
+        config=job_config("labels"),
         cmd=stage("labels"),
     conda:
         CONDA_ENV
@@ -91,6 +91,7 @@ rule label_quality:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
+        config=job_config("label_quality"),
         cmd=stage("label_quality"),
     conda:
         CONDA_ENV

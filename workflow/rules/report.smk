@@ -14,7 +14,7 @@ rule evaluate:
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.metrics).parent,
-        config=config_hash("evaluate"),
+        config=job_config("evaluate"),
         cmd=stage("evaluate"),
     conda:
         CONDA_ENV
@@ -35,6 +35,7 @@ rule report:
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
         manual=L.manual,
+        models=[f"conf/model/{a}.yaml" for a in CFG.grid.archs],  # the rows' short names
         code=stage_code("report"),
     output:
         md=L.report.file("table1.md"),
@@ -58,6 +59,7 @@ rule report:
         runs=lambda wc, input: Path(input.metrics[0]).parent.parent,
         dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.md).parent,
+        config=job_config("report"),
         cmd=stage("report"),
         # for the captions of Snakemake's HTML report
         experiment=CFG.experiment_name,

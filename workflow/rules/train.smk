@@ -13,7 +13,7 @@ rule dataset:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output.meta).parent,
-        config=config_hash("dataset", "eeg_cap"),
+        config=job_config("dataset"),
         cmd=stage("dataset"),
     conda:
         CONDA_ENV
@@ -40,7 +40,7 @@ rule train:
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
         out=lambda wc, output: Path(output.model).parent,
-        config=config_hash("model", "modality", "target", "train", "dataset"),
+        config=job_config("train"),
         cmd=stage("train"),
     conda:
         CONDA_ENV
