@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from ..artifacts.layout import Layout
 from ..errors import ConfigError
 from . import schema  # noqa: F401  (registers the schema with Hydra's ConfigStore)
-from .validation import validate
+from .validation import check_overrides, validate
 
 CONF_ENV = "EEGEXP_CONF"
 
@@ -47,8 +47,15 @@ if not OmegaConf.has_resolver("layout"):
     OmegaConf.register_new_resolver("layout", layout_path)
 
 
+def groups(config_dir: str | Path | None = None) -> set[str]:
+    """The config groups of the tree: its folders (``model``, ``hydra/launcher``, ...)."""
+    root = Path(config_dir or conf_dir())
+    return {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_dir()}
+
+
 def compose(overrides: list[str] | None = None, config_dir: str | Path | None = None) -> DictConfig:
     """Compose the config tree like a stage app would (for Snakemake and tests); validated."""
+    check_overrides(list(overrides or []), groups(config_dir))
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(Path(config_dir or conf_dir()).resolve()), version_base="1.3"):
         cfg = hydra_compose(config_name="config", overrides=list(overrides or []))

@@ -4,8 +4,11 @@ the rules that span keys, each failure a :class:`ConfigError` naming the full ke
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from typing import Any
 
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from ..artifacts.layout import SESSIONS
@@ -36,6 +39,10 @@ def _check_value(key: str, value: Any, meta: dict) -> None:
 
 
 def _walk(schema: type, node: DictConfig, prefix: str) -> None:
+    names = {f.name for f in dataclasses.fields(schema)}
+    extra = sorted(k for k in node.keys() if k not in names and f"{prefix}{k}" not in SKIP_KEYS)
+    if extra:
+        raise ConfigError(f"{prefix}{extra[0]}: no such key{_nearest(prefix + str(extra[0]))}")
     for f in dataclasses.fields(schema):
         key = f"{prefix}{f.name}"
         if key in SKIP_KEYS:
@@ -115,3 +122,60 @@ def _validate_rig(cfg: DictConfig) -> None:
                           f"not {rig.backend!r}; use stop_and_go")
 
 
+
+
+# --- keys of the command line ------------------------------------------------------------------
+
+def schema_keys(schema: type = Config, prefix: str = "") -> list[str]:
+    """Every dotted key of the schema (a session's keys as ``capture.sessions.<session>.<key>``)."""
+    keys = []
+    for f in dataclasses.fields(schema):
+        key = f"{prefix}{f.name}"
+        keys.append(key)
+        inner = optional_dataclass(f.type)
+        if inner is not None:
+            keys += schema_keys(inner, key + ".")
+        elif f.name == "sessions" and schema is CaptureConf:
+            keys += [f"{key}.{s}.{g.name}" for s in SESSIONS for g in dataclasses.fields(SessionConf)]
+    return keys
+
+
+def _known(key: str, schema: type = Config) -> bool:
+    head, _, rest = key.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    if head not in fields:
+        return False
+    inner = optional_dataclass(fields[head].type)
+    if not rest:
+        return True
+    if inner is not None:
+        return _known(rest, inner)
+    if head == "sessions" and schema is CaptureConf:
+        _, _, sub = rest.partition(".")
+        return not sub or _known(sub, SessionConf)
+    return True  # inside a list or a free mapping: the schema's types check it
+
+
+def check_overrides(overrides: list[str], groups: set[str]) -> None:
+    """Refuse, before composing, an override of a key the schema does not have (one line naming it
+    and the nearest valid key) and any ``+`` addition to the schema's sections: Hydra would take
+    ``+labels.serch_radius_px=3`` as a new key that nothing reads."""
+    args = [a for a in overrides if "=" in a and not a.startswith("-")]
+    try:
+        parsed = OverridesParser.create().parse_overrides(args)
+    except HydraException as e:
+        raise ConfigError(f"command line: {str(e).splitlines()[0]}") from None
+    for o in parsed:
+        key = o.key_or_group
+        if key.split(".")[0].split("/")[0] == "hydra" or key in groups:
+            continue
+        if o.is_add() or o.is_force_add():
+            raise ConfigError(f"{o.get_key_element()}: the config's sections take no new keys (a + adds one that "
+                              f"nothing reads){_nearest(key)}")
+        if not _known(key):
+            raise ConfigError(f"{key}: no such key{_nearest(key)}")
+
+
+def _nearest(key: str) -> str:
+    near = difflib.get_close_matches(key, schema_keys(), n=1, cutoff=0.6)
+    return f"; did you mean {near[0]}?" if near else ""

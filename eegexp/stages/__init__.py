@@ -21,7 +21,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.layout import Layout
-from ..config import conf_dir, validate
+from ..config import check_overrides, conf_dir, groups, validate
 from ..errors import ConfigError, EegexpError
 
 
@@ -164,6 +164,18 @@ def _conf_path() -> str:
 
 # absolute: the stage apps find conf/ whether run as `python -m eegexp.<stage>` or `eegexp <stage>`
 CONF_PATH = _conf_path()
+
+
+def run_app(name: str, app: Callable[[], None]) -> None:
+    """A stage app's entry point: the command line's override keys checked against the schema first
+    (a mistyped key is one line naming the nearest valid one, where Hydra would print a paragraph),
+    then the Hydra app."""
+    try:
+        check_overrides(sys.argv[1:], groups())
+    except ConfigError as e:
+        print(f"eegexp {name}: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    app()
 
 
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:

@@ -23,7 +23,7 @@ from ..artifacts.layout import AnnotationsDir, CaptureDir
 from ..errors import ArtifactError
 from ..sim.annotator import reference_clicks, reference_fiducials
 from ..transfer import clicks_to_reference
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.annotate")
 
@@ -58,8 +58,12 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("annotate", annotate, cfg)
+
+
+def main() -> None:
+    run_app("annotate", app)
 
 
 if __name__ == "__main__":

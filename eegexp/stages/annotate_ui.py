@@ -37,7 +37,7 @@ from ..annotation_tool.server import serve
 from ..annotation_tool.session import AnnotationSession
 from ..artifacts.layout import AnnotationsDir, Layout
 from ..errors import ConfigError
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 
 def resolve_mode(cfg: DictConfig, capture_dir: Path) -> str:
@@ -87,8 +87,12 @@ def annotate_ui(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("annotate-ui", annotate_ui, cfg)
+
+
+def main() -> None:
+    run_app("annotate-ui", app)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from omegaconf import DictConfig
 from ..artifacts import calibration as art
 from ..artifacts.layout import CalibrationDir
 from ..calibration.session import calibrate_session
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.calibrate")
 
@@ -39,8 +39,12 @@ def calibrate(cfg: DictConfig, progress: bool = True) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("calibrate", calibrate, cfg)
+
+
+def main() -> None:
+    run_app("calibrate", app)
 
 
 if __name__ == "__main__":

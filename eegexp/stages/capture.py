@@ -24,7 +24,7 @@ from ..acquisition import (
 )
 from ..planning import check_plan, format_plan, plan_session
 from ..rig.hardware import Recording, replay_session_dir
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.capture")
 
@@ -76,8 +76,12 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("capture", capture, cfg)
+
+
+def main() -> None:
+    run_app("capture", app)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from omegaconf import DictConfig
 from ..artifacts.dataset import write_dataset
 from ..artifacts.labels import read_labels
 from ..learn.data import build_dataset
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.dataset")
 
@@ -36,8 +36,12 @@ def dataset(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("dataset", dataset, cfg)
+
+
+def main() -> None:
+    run_app("dataset", app)
 
 
 if __name__ == "__main__":

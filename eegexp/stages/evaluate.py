@@ -29,7 +29,7 @@ from ..learn.data import from_crop
 from ..learn.inference import latency_ms, predict_arrays
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..metrics import regression_metrics
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.evaluate")
 
@@ -80,8 +80,12 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("evaluate", evaluate, cfg)
+
+
+def main() -> None:
+    run_app("evaluate", app)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from ..artifacts.layout import SESSIONS, CaptureDir, ExportDir, Layout
 from ..errors import ArtifactError, ConfigError
 from ..formats import write_bids, write_dig, write_elc
 from ..transfer import transfer_labels
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.export")
 
@@ -152,8 +152,12 @@ def export(cfg: DictConfig, progress: bool = True) -> list[Path]:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("export", export, cfg)
+
+
+def main() -> None:
+    run_app("export", app)
 
 
 if __name__ == "__main__":

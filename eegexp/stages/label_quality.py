@@ -21,7 +21,7 @@ from ..artifacts import capture as cap
 from ..artifacts.labels import read_labels, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..quality import quality_table
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.label_quality")
 
@@ -48,8 +48,12 @@ def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("label_quality", label_quality, cfg)
+
+
+def main() -> None:
+    run_app("label_quality", app)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from ..artifacts import capture as cap
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
 from ..transfer import generate_labels
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.labels")
 
@@ -39,8 +39,12 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("labels", labels, cfg)
+
+
+def main() -> None:
+    run_app("labels", app)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from ..artifacts.layout import AnnotationsDir, CaptureDir
 from ..errors import ArtifactError
 from ..sim.annotator import manual_clicks
 from ..transfer import clicks_to_3d
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.manual")
 
@@ -45,8 +45,12 @@ def manual(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("manual", manual, cfg)
+
+
+def main() -> None:
+    run_app("manual", app)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import export_onnx, onnx_outputs
 from ..rig.hardware import make_camera
 from ..transfer import points_at_pixels
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.predict")
 
@@ -131,8 +131,12 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("predict", predict, cfg)
+
+
+def main() -> None:
+    run_app("predict", app)
 
 
 if __name__ == "__main__":

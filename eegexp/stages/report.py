@@ -26,7 +26,7 @@ from ..config import group_option
 from ..errors import ArtifactError
 from ..reporting.figures import figures
 from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.report")
 
@@ -78,8 +78,12 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("report", report, cfg)
+
+
+def main() -> None:
+    run_app("report", app)
 
 
 if __name__ == "__main__":

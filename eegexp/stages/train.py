@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.dataset import read_dataset
 from ..learn.loop import fit
-from . import CONF_PATH, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 RESUME_SECTIONS = ("model", "modality", "target", "train", "dataset")  # a checkpoint of other values restarts
 
@@ -37,8 +37,12 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     run_stage("train", train, cfg)
+
+
+def main() -> None:
+    run_app("train", app)
 
 
 if __name__ == "__main__":

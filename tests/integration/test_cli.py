@@ -28,3 +28,11 @@ def test_eegexp_console_script_dispatches(tmp_path, env):
                        capture_output=True, text=True, env=env, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "out_dir: results/tiny/capture/test" in r.stdout
+
+
+def test_a_mistyped_key_on_the_command_line_is_one_line(env):
+    r = subprocess.run([sys.executable, "-m", "eegexp.labels", "+labels.serch_radius_px=3"], capture_output=True,
+                       text=True, env=env)
+    assert r.returncode == 1
+    assert r.stderr.strip() == ("eegexp labels: error: +labels.serch_radius_px: the config's sections take no new keys "
+                                "(a + adds one that nothing reads); did you mean labels.search_radius_px?")

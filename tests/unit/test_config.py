@@ -52,8 +52,36 @@ def test_type_errors_and_unknown_groups_fail_at_composition():
     assert "n_frames" in str(e.value) or "n_frames" in str(e.value.__cause__)
     with pytest.raises(HydraException, match="rig/mars"):
         compose(["rig=mars"])
-    with pytest.raises((HydraException, OmegaConfBaseException)):
+    with pytest.raises(ConfigError, match=r"^capture.no_such_key: no such key"):
         compose(["capture.no_such_key=1"])
+
+
+@pytest.mark.parametrize("override, message", [
+    ("+labels.serch_radius_px=3", "+labels.serch_radius_px: the config's sections take no new keys (a + adds one "
+                                  "that nothing reads); did you mean labels.search_radius_px?"),
+    ("labels.serch_radius_px=3", "labels.serch_radius_px: no such key; did you mean labels.search_radius_px?"),
+    ("++train.epoch=3", "++train.epoch: the config's sections take no new keys (a + adds one that nothing reads); "
+                        "did you mean train.epochs?"),
+    ("capture.sessions.test.nframes=3", "capture.sessions.test.nframes: no such key; did you mean "
+                                        "capture.sessions.test.n_frames?"),
+])
+def test_a_mistyped_or_added_key_is_refused_naming_the_nearest(override, message):
+    with pytest.raises(ConfigError) as e:
+        compose([override])
+    assert str(e.value) == message
+
+
+def test_a_key_added_past_the_command_line_is_refused_too():
+    """A key that reaches a tree some other way (a config saved as plain YAML and edited) is refused by
+    validation."""
+    from omegaconf import OmegaConf
+
+    from eegexp.config import validate
+
+    cfg = OmegaConf.create(OmegaConf.to_container(compose([]), resolve=False))
+    cfg.labels.serch_radius_px = 3
+    with pytest.raises(ConfigError, match="labels.serch_radius_px: no such key; did you mean labels.search_radius_px"):
+        validate(cfg)
 
 
 def test_submitit_launcher_composes_for_the_training_sweep():
