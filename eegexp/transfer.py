@@ -155,6 +155,21 @@ def points_at_pixels(depth_mm: np.ndarray, camera: PinholeCamera, uv: np.ndarray
     return out
 
 
+WORKSPACE_RANGE_MM = (200.0, 5000.0)  # an RGB-D camera's range; a unit mix-up in T_R_K lands far outside
+
+
+def check_camera_sees_workspace(T_R_K: np.ndarray, workspace_center_R, where: str) -> None:
+    """The calibrated camera must look at the robot's workspace: its centre in front of K, within
+    :data:`WORKSPACE_RANGE_MM` (a calibration in the wrong unit or of another rig is not)."""
+    p = geo.transform_points(geo.inv(T_R_K), np.asarray(workspace_center_R, dtype=float))
+    d = float(np.linalg.norm(p))
+    lo, hi = WORKSPACE_RANGE_MM
+    if p[2] <= 0 or not lo <= d <= hi:
+        raise ArtifactError(f"{where}: T_R_K puts the workspace centre {d:.0f} mm from the camera "
+                            f"({'in front' if p[2] > 0 else 'behind it'}); it must lie {lo:g}-{hi:g} mm in front "
+                            "(a calibration in another unit, or of another rig?)")
+
+
 # --- annotations: clicks to 3D ------------------------------------------------------------
 
 def clicks_to_reference(capture_dir: Path, frame: int, names: list[str], clicks: np.ndarray, search_px: int,

@@ -12,3 +12,4 @@ search_radius_px: 6          # first window of the nearest-point search (grown u
 annotation_noise_px: 1.0     # simulated reference clicks
 manual_noise_px: 0.5         # simulated manual test labels
 manual_min_cos: 0.5          # the simulated person marks electrodes seen within 60 deg of face-on
+min_visible_fraction: 0.5     # below it the labels stage warns, naming the calibration (91 % on the simulator)

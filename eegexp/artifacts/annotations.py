@@ -13,7 +13,9 @@ import pandas as pd
 
 from ..errors import ArtifactError
 from ..io import read_csv, read_json, write_csv, write_json
+from .jsonfiles import Finite, Strict, fixed, read_model, validate_json
 from .spec import Column, FileSpec, Key
+from .tables import check_table
 
 FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points: MNE's head frame
 
@@ -44,13 +46,13 @@ REFERENCE = FileSpec(
     ),
     writer="annotate",
 )
-ELECTRODE_KEYS = ("name", "u", "v", "x", "y", "z")
 
 MANUAL = FileSpec(
     "annotations/manual.csv",
     "Manual labels of the test frames: one row per clearly visible electrode and frame.",
-    columns=POINT,
+    columns=tuple(c if c.name not in "xyz" else Column(c.name, c.dtype, c.unit, c.doc, nullable=True) for c in POINT),
     writer="manual",
+    unique=("frame", "electrode"),
 )
 
 PROGRESS = FileSpec(
@@ -66,6 +68,25 @@ PROGRESS = FileSpec(
 SPECS = (REFERENCE, MANUAL, PROGRESS)
 
 
+class Click(Strict):
+    """An electrode (or fiducial) of reference.json: the click (px) and its 3D point in K (mm)."""
+
+    name: str
+    u: Finite
+    v: Finite
+    x: Finite
+    y: Finite
+    z: Finite
+    normal: fixed(3) | None = None
+
+
+class ReferenceFile(Strict):
+    session: str
+    frame: int
+    electrodes: list[Click]
+    fiducials: list[Click] = []
+
+
 def write_reference(path: str | Path, reference: dict) -> Path:
     missing = [k for k in REFERENCE.required_keys if k not in reference]
     if missing:
@@ -73,29 +94,44 @@ def write_reference(path: str | Path, reference: dict) -> Path:
     return write_json(path, reference)
 
 
-def read_reference_json(path: str | Path) -> dict:
-    """The reference annotation as written (a mapping), with its electrodes checked for their keys."""
+def check_names(path: str | Path, found: list[str], names: list[str], what: str = "electrode(s)") -> None:
+    """``found`` must be exactly the cap's electrodes ``names``, each once."""
+    dup = sorted({n for n in found if found.count(n) > 1})
+    missing = [n for n in names if n not in found]
+    extra = [n for n in found if n not in names]
+    if dup or missing or extra:
+        problem = (f"{what} {missing} of eeg_cap.electrodes are not annotated" if missing else
+                   f"{what} {extra} are not on the cap (eeg_cap.electrodes: {names})" if extra else
+                   f"{what} {dup} are annotated more than once")
+        raise ArtifactError(f"{path}: {problem}")
+
+
+def read_reference_json(path: str | Path, names: list[str] | None = None) -> dict:
+    """The reference annotation as written (a mapping), checked: every click finite, and with
+    ``names`` exactly the cap's electrodes."""
     d = read_json(path)
-    for e in d.get("electrodes", []):
-        missing = [k for k in ELECTRODE_KEYS if k not in e]
-        if missing:
-            raise ArtifactError(f"{path}: electrode {e.get('name')!r} lacks {missing}")
+    ref = validate_json(d, ReferenceFile, path)
+    if names is not None:
+        check_names(path, [e.name for e in ref.electrodes], list(names))
     return d
 
 
-def read_reference(path: str | Path) -> dict:
-    """The reference annotation: frame, electrode names, positions (N, 3) and normals (N, 3) in K."""
-    d = read_json(path)
-    try:
-        els = d["electrodes"]
-        return {
-            "frame": int(d["frame"]),
-            "names": [e["name"] for e in els],
-            "points_K": np.array([[e["x"], e["y"], e["z"]] for e in els], dtype=float),
-            "normals_K": np.array([e.get("normal", [np.nan] * 3) for e in els], dtype=float),
-        }
-    except (KeyError, TypeError, ValueError) as e:
-        raise ArtifactError(f"{path}: malformed reference annotation ({e!r})") from None
+def read_reference(path: str | Path, names: list[str] | None = None) -> dict:
+    """The reference annotation: frame, electrode names, positions (N, 3) and normals (N, 3) in K,
+    in the cap's order where ``names`` is given (which the file must hold exactly)."""
+    ref = read_model(path, ReferenceFile)
+    els = {e.name: e for e in ref.electrodes}
+    order = [e.name for e in ref.electrodes]
+    if names is not None:
+        check_names(path, order, list(names))
+        order = list(names)
+    return {
+        "frame": ref.frame,
+        "names": order,
+        "points_K": np.array([[els[n].x, els[n].y, els[n].z] for n in order], dtype=float),
+        "normals_K": np.array([els[n].normal if els[n].normal is not None else [np.nan] * 3 for n in order],
+                              dtype=float),
+    }
 
 
 def fiducials_of(reference: dict) -> dict[str, np.ndarray] | None:
@@ -109,8 +145,11 @@ def write_points(path: str | Path, points: pd.DataFrame) -> Path:
     return write_csv(path, points[POINT_COLUMNS])
 
 
-def read_manual(path: str | Path, columns: list[str] | None = None) -> pd.DataFrame:
-    return read_csv(path, POINT_COLUMNS if columns is None else columns)
+def read_manual(path: str | Path, columns: list[str] | None = None, names: list[str] | None = None) -> pd.DataFrame:
+    """manual.csv (or predict's CSV), checked: pixels finite, 3D points finite or empty, one row per frame
+    and electrode, and with ``names`` only the cap's electrodes."""
+    spec = MANUAL if columns is None else MANUAL.subset(columns)
+    return check_table(read_csv(path), spec, path, names)
 
 
 def read_progress(path: str | Path) -> dict:

@@ -6,11 +6,18 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pydantic import model_validator
 
-from .. import geometry as geo
 from ..errors import ArtifactError
-from ..io import read_csv, read_json, write_csv, write_json
+from ..io import read_csv, write_csv, write_json
+from .jsonfiles import Rigid, Strict, read_model
 from .spec import Column, FileSpec, Key, pose_columns
+from .tables import check_table
+
+# where a metre/millimetre mix-up cannot hide: the camera sits 0.1-10 m from the robot base (a
+# position in metres reads as < 10, in micrometres as > 1e4 mm), the board within 2 m of the flange
+CAMERA_DISTANCE_MM = (100.0, 10_000.0)
+BOARD_DISTANCE_MM = 2_000.0
 
 HANDEYE = FileSpec(
     "calibration/handeye.json",
@@ -66,6 +73,26 @@ DETECTIONS = FileSpec(
 SPECS = (HANDEYE, REPORT, DETECTIONS)
 
 
+class HandEyeFile(Strict):
+    """handeye.json's transforms, rigid, in mm (checked to be plausible for a robot and a camera)."""
+
+    T_R_K: Rigid
+    T_EF_CB: Rigid
+
+    @model_validator(mode="after")
+    def _units(self):
+        d = float(np.linalg.norm(np.asarray(self.T_R_K)[:3, 3]))
+        lo, hi = CAMERA_DISTANCE_MM
+        if not lo <= d <= hi:
+            raise ValueError(f"T_R_K puts the camera {d:.6g} mm from the robot base; it must lie within "
+                             f"{lo:g}-{hi:g} mm (a translation in metres or micrometres is outside)")
+        b = float(np.linalg.norm(np.asarray(self.T_EF_CB)[:3, 3]))
+        if b > BOARD_DISTANCE_MM:
+            raise ValueError(f"T_EF_CB puts the board {b:.6g} mm from the flange; it must lie within "
+                             f"{BOARD_DISTANCE_MM:g} mm (a translation in another unit?)")
+        return self
+
+
 def write_handeye(path: str | Path, handeye: dict) -> Path:
     missing = [k for k in HANDEYE.required_keys if k not in handeye]
     if missing:
@@ -74,13 +101,10 @@ def write_handeye(path: str | Path, handeye: dict) -> Path:
 
 
 def read_handeye(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """``(T_R_K, T_EF_CB)`` from a handeye.json, checked to be rigid transforms."""
-    d = read_json(path)
-    try:
-        return (geo.check_transform(np.array(d["T_R_K"]), f"{path}: T_R_K"),
-                geo.check_transform(np.array(d["T_EF_CB"]), f"{path}: T_EF_CB"))
-    except KeyError as e:
-        raise ArtifactError(f"{path}: missing key {e}") from None
+    """``(T_R_K, T_EF_CB)`` (mm) from a handeye.json: finite, rigid, and at distances a unit mix-up
+    would leave (:data:`CAMERA_DISTANCE_MM`, :data:`BOARD_DISTANCE_MM`)."""
+    m = read_model(path, HandEyeFile)
+    return np.asarray(m.T_R_K, dtype=float), np.asarray(m.T_EF_CB, dtype=float)
 
 
 def write_report(path: str | Path, report: pd.DataFrame) -> Path:
@@ -88,7 +112,7 @@ def write_report(path: str | Path, report: pd.DataFrame) -> Path:
 
 
 def read_report(path: str | Path) -> pd.DataFrame:
-    return read_csv(path, REPORT.column_names)
+    return check_table(read_csv(path), REPORT, path)
 
 
 def write_detections(path: str | Path, detections: pd.DataFrame) -> Path:

@@ -19,8 +19,10 @@ from .. import geometry as geo
 from ..camera import RGBDCamera
 from ..errors import ArtifactError
 from ..io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
+from .jsonfiles import Finite, Rigid, Strict, fixed, read_model
 from .layout import CaptureDir
 from .spec import Column, FileSpec, Key, pose_columns
+from .tables import check_table
 
 POSE = pose_columns()
 POSE_COLUMNS = [c.name for c in POSE]
@@ -36,6 +38,8 @@ FRAMES = FileSpec(
         *POSE,
     ),
     writer="capture",
+    unique=("frame",),
+    increasing="frame",
 )
 FRAME_COLUMNS = FRAMES.column_names
 
@@ -132,6 +136,26 @@ PLAN = FileSpec(
     columns=pose_columns(),
 )
 
+class Intrinsics(Strict):
+    """One camera of camera.json: image size (px), focal lengths and principal point (px), OpenCV
+    distortion (k1, k2, p1, p2, k3; required: a missing one would silently be zero)."""
+
+    width: int
+    height: int
+    fx: Finite
+    fy: Finite
+    cx: Finite
+    cy: Finite
+    dist: fixed(5)
+
+
+class CameraFile(Strict):
+    name: str = "rgbd"
+    depth: Intrinsics
+    color: Intrinsics
+    T_K_C: Rigid
+
+
 SPECS = (FRAMES, FRAME_PNGS, CAMERA, RIG, JOURNAL, TRUTH_POSES, TRUTH_ELECTRODES, TRUTH_STATIC, PLAN)
 
 
@@ -141,9 +165,19 @@ def session(folder: str | Path | CaptureDir) -> CaptureDir:
 
 # --- frames -------------------------------------------------------------------------------------
 
-def read_frames(folder: str | Path | CaptureDir, columns: list[str] | None = None) -> pd.DataFrame:
-    """``frames.csv`` of a session, with the given columns (default: all of :data:`FRAMES`)."""
-    return read_csv(session(folder).frames_csv, FRAME_COLUMNS if columns is None else columns)
+def read_frames(folder: str | Path | CaptureDir, columns: list[str] | None = None, images: bool = True) -> pd.DataFrame:
+    """``frames.csv`` of a session, checked (:data:`FRAMES`: every value finite, frame numbers unique and
+    increasing), with the given columns required (default: all); with ``images`` every frame's two
+    PNGs must be on disk."""
+    cd = session(folder)
+    spec = FRAMES if columns is None else FRAMES.subset(columns)
+    df = check_table(read_csv(cd.frames_csv), spec, cd.frames_csv)
+    if images:
+        for f in df["frame"]:
+            for png in cd.frame_pngs(int(f)):
+                if not png.exists():
+                    raise ArtifactError(f"{cd.frames_csv}: frame {int(f)} has no image {png.name} in {cd.frames_dir}")
+    return df
 
 
 def write_frames(folder: str | Path | CaptureDir, frames: pd.DataFrame) -> Path:
@@ -194,12 +228,7 @@ def write_image(path: Path, image: np.ndarray, compression: int) -> Path:
 
 def read_plan(path: str | Path) -> np.ndarray:
     """The poses ``T_R_EF`` (F, 4, 4) of a plan file (:data:`PLAN`), all finite."""
-    df = read_csv(path, POSE_COLUMNS)
-    p = df[POSE_COLUMNS].to_numpy(dtype=float)
-    if not np.all(np.isfinite(p)):
-        bad = int(np.flatnonzero(~np.isfinite(p).all(1))[0])
-        raise ArtifactError(f"{path}: pose {bad} has non-finite values")
-    return geo.pose_to_T(p)
+    return poses(check_table(read_csv(path), PLAN, path))
 
 
 # --- camera, rig ---------------------------------------------------------------------------------
@@ -207,13 +236,9 @@ def read_plan(path: str | Path) -> np.ndarray:
 def read_camera(path: str | Path | CaptureDir) -> RGBDCamera:
     """The camera model of a session folder (or of a ``camera.json`` path)."""
     p = session(path).camera_json if not str(path).endswith(".json") else Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ArtifactError(f"{p}: camera file not found") from None
-    except json.JSONDecodeError as e:
-        raise ArtifactError(f"{p}: not valid JSON ({e})") from None
-    return RGBDCamera.from_dict(d, str(p))
+    if not p.exists():
+        raise ArtifactError(f"{p}: camera file not found")
+    return RGBDCamera.from_dict(read_model(p, CameraFile).model_dump(), str(p))
 
 
 def write_camera(folder: str | Path | CaptureDir, camera: RGBDCamera) -> Path:
@@ -262,7 +287,8 @@ def read_truth_static(folder: str | Path | CaptureDir) -> dict | None:
 
 
 def read_truth_poses(folder: str | Path | CaptureDir) -> pd.DataFrame:
-    return read_csv(session(folder).truth_poses, TRUTH_POSES.column_names)
+    path = session(folder).truth_poses
+    return check_table(read_csv(path), TRUTH_POSES, path)
 
 
 def read_truth_electrodes(folder: str | Path | CaptureDir, columns: list[str] | None = None) -> pd.DataFrame:
@@ -272,7 +298,8 @@ def read_truth_electrodes(folder: str | Path | CaptureDir, columns: list[str] | 
             f"{path}: no simulator truth here, so no simulated annotation can be made; annotate "
             "this session by hand (the annotation tool writes annotations/*.{json,csv})"
         )
-    return read_csv(path, TRUTH_ELECTRODES.column_names if columns is None else columns)
+    spec = TRUTH_ELECTRODES if columns is None else TRUTH_ELECTRODES.subset(columns)
+    return check_table(read_csv(path), spec, path)
 
 
 def write_truth(folder: str | Path | CaptureDir, static: dict, poses_df: pd.DataFrame,

@@ -4,13 +4,16 @@ training memory-maps, and their ``meta.json`` (written last: its presence means 
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from annotated_types import Len
+from pydantic import NonNegativeInt, PositiveFloat, PositiveInt
 
 from ..errors import ArtifactError
-from ..io import atomic_write_bytes, write_json
+from ..io import atomic_write_bytes, read_json, write_json
+from .jsonfiles import Strict, validate_json
 from .layout import DATASET_ARRAYS, DatasetDir
 from .spec import FileSpec, Key
 
@@ -39,6 +42,32 @@ META = FileSpec(
 SPECS = (ARRAYS, META)
 
 
+class CropBox(Strict):
+    u0: NonNegativeInt
+    v0: NonNegativeInt
+    width: PositiveInt
+    height: PositiveInt
+
+
+class MetaFile(Strict):
+    session: str
+    frames: list[int]
+    electrodes: list[str]
+    crop_box: CropBox
+    scale: PositiveFloat
+    input_size: Annotated[list[PositiveInt], Len(2, 2)]
+
+
+def _check_arrays(d: DatasetDir, meta: MetaFile, arrays: dict[str, np.ndarray]) -> None:
+    """The arrays must hold what meta.json says: one row per frame, one target per electrode, the input size."""
+    F, N, (h, w) = len(meta.frames), len(meta.electrodes), meta.input_size
+    want = {"rgb": (F, h, w, 3), "depth": (F, h, w), "targets_2d": (F, N, 2), "targets_3d": (F, N, 3), "visible": (F, N)}
+    for name, shape in want.items():
+        if arrays[name].shape != shape:
+            raise ArtifactError(f"{d.array(name)}: shape {arrays[name].shape}, but {d.meta} says {shape} ({F} frames, "
+                                f"{N} electrodes, input {h}x{w})")
+
+
 def _save_npy(path: Path, arr: np.ndarray) -> None:
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(arr))
@@ -62,12 +91,15 @@ def read_dataset(folder: str | Path) -> dict:
     d = DatasetDir(Path(folder))
     if not d.meta.exists():
         raise ArtifactError(f"{d.meta}: not found (run the dataset stage)")
-    out = {"meta": json.loads(d.meta.read_text())}
+    raw = read_json(d.meta)
+    meta = validate_json(raw, MetaFile, d.meta)
+    out = {"meta": raw}
     for name in DATASET_ARRAYS:
         try:
             out[name] = np.load(d.array(name), mmap_mode="r")
         except (FileNotFoundError, ValueError) as e:
             raise ArtifactError(f"{d.array(name)}: unreadable ({e})") from None
+    _check_arrays(d, meta, out)
     return out
 
 

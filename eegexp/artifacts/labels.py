@@ -11,6 +11,7 @@ import pandas as pd
 from ..errors import ArtifactError
 from ..io import atomic_write_bytes, read_csv, write_csv
 from .spec import Column, FileSpec
+from .tables import check_table
 
 COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels or mm in K
 UNITS = {"2d": "px", "3d": "mm"}
@@ -24,12 +25,14 @@ LABELS = FileSpec(
         Column("electrode", "str", "", "electrode name"),
         Column("x", "float", "mm", "3D label in K"), Column("y", "float", "mm", "3D label in K"),
         Column("z", "float", "mm", "3D label in K"),
-        Column("u", "float", "px", "pixel label: the nearest cloud point, projected (column)"),
-        Column("v", "float", "px", "pixel label (row)"),
+        Column("u", "float", "px", "pixel label: the nearest cloud point, projected (column; empty: no depth "
+               "in the frame)", nullable=True),
+        Column("v", "float", "px", "pixel label (row)", nullable=True),
         Column("visible", "bool", "", "the nearest point within labels.visible_max_distance_mm and facing K"),
-        Column("distance_mm", "float", "mm", "3D label to its nearest cloud point"),
+        Column("distance_mm", "float", "mm", "3D label to its nearest cloud point", nullable=True),
     ),
     writer="labels",
+    unique=("frame", "electrode"),
 )
 LABEL_COLUMNS = LABELS.column_names
 
@@ -40,17 +43,19 @@ QUALITY = FileSpec(
     columns=(
         Column("target", "str", "", "2d (px) or 3d (mm)"),
         Column("reference", "str", "", "manual, truth, or truth (manual labels)"),
-        Column("mae", "float", "px / mm", "mean absolute error over all values"),
-        Column("mae_std", "float", "px / mm", "its standard deviation"),
-        Column("rmae", "float", "", "relative MAE: each output's MAE over its targets' std, mean over outputs"),
-        Column("rmae_std", "float", "", "its standard deviation over outputs"),
-        Column("acc", "float", "", "average Pearson correlation over outputs"),
-        Column("dist_mean", "float", "px / mm", "mean Euclidean distance"),
-        Column("dist_p95", "float", "px / mm", "95th percentile of the Euclidean distance"),
+        Column("mae", "float", "px / mm", "mean absolute error over all values", nullable=True),
+        Column("mae_std", "float", "px / mm", "its standard deviation", nullable=True),
+        Column("rmae", "float", "", "relative MAE: each output's MAE over its targets' std, mean over outputs",
+               nullable=True),
+        Column("rmae_std", "float", "", "its standard deviation over outputs", nullable=True),
+        Column("acc", "float", "", "average Pearson correlation over outputs", nullable=True),
+        Column("dist_mean", "float", "px / mm", "mean Euclidean distance", nullable=True),
+        Column("dist_p95", "float", "px / mm", "95th percentile of the Euclidean distance", nullable=True),
         Column("n_values", "int", "", "values compared"),
         Column("n_outputs", "int", "", "outputs (electrodes x coordinates)"),
     ),
     writer="label_quality",
+    unique=("target", "reference"),
     notes=("Then one column `dist_{electrode}` per electrode: its mean distance.",),
 )
 
@@ -64,29 +69,39 @@ def write_parquet(path: str | Path, df: pd.DataFrame) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-def read_parquet(path: str | Path, columns: list[str]) -> pd.DataFrame:
+def read_parquet(path: str | Path, columns: list[str], spec: FileSpec | None = None,
+                 names: list[str] | None = None) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         raise ArtifactError(f"{path}: not found")
     try:
         df = pd.read_parquet(path)
     except Exception as e:  # pyarrow raises several types for a broken file
-        raise ArtifactError(f"{path}: not a readable parquet file ({e})") from None
+        raise ArtifactError(f"{path}: not a readable parquet file ({str(e).splitlines()[0]})") from None
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise ArtifactError(f"{path}: missing column(s) {missing}")
-    return df
+    return df if spec is None else check_table(df, spec.subset(columns), path, names)
 
 
 def write_labels(path: str | Path, labels: pd.DataFrame) -> Path:
     return write_parquet(path, labels[LABEL_COLUMNS])
 
 
-def read_labels(path: str | Path) -> pd.DataFrame:
+def read_labels(path: str | Path, names: list[str] | None = None) -> pd.DataFrame:
+    """A labels table, checked (:data:`LABELS`); with ``names`` every frame has exactly the cap's electrodes."""
     path = Path(path)
     if not path.exists():
         raise ArtifactError(f"{path}: not found (run the labels stage)")
-    return read_parquet(path, LABEL_COLUMNS)
+    df = read_parquet(path, LABEL_COLUMNS, LABELS, names)
+    if names is not None:
+        counts = df.groupby("frame")["electrode"].nunique()
+        short = counts[counts < len(names)]
+        if len(short):
+            f = int(short.index[0])
+            lacks = sorted(set(names) - set(df.loc[df["frame"] == f, "electrode"]))
+            raise ArtifactError(f"{path}: frame {f} lacks electrode(s) {lacks}")
+    return df
 
 
 def write_quality(path: str | Path, table: pd.DataFrame) -> Path:
@@ -94,7 +109,8 @@ def write_quality(path: str | Path, table: pd.DataFrame) -> Path:
 
 
 def read_quality(path: str | Path) -> pd.DataFrame:
-    return read_csv(path, ["target", "reference", "mae", "mae_std", "rmae", "rmae_std", "acc"])
+    return check_table(read_csv(path), QUALITY.subset(["target", "reference", "mae", "mae_std", "rmae", "rmae_std",
+                                                        "acc"]), path)
 
 
 def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:

@@ -19,6 +19,7 @@ from .annotations import POINT
 from .labels import read_parquet, write_parquet
 from .layout import RunDir
 from .spec import Column, FileSpec, Key
+from .tables import check_table
 
 MODEL = FileSpec(
     "runs/{run}/model.pt",
@@ -77,6 +78,7 @@ PREDICTIONS = FileSpec(
     "The network's output on every test frame: u, v (image px, 2D runs) or x, y, z (mm in K, 3D runs).",
     columns=POINT,
     writer="evaluate",
+    unique=("frame", "electrode"),
     notes=("A 2D run has the columns frame, electrode, u, v; a 3D run frame, electrode, x, y, z.",),
 )
 
@@ -141,7 +143,7 @@ def write_history(path: str | Path, history: list[dict]) -> Path:
 
 
 def read_history(path: str | Path) -> pd.DataFrame:
-    return read_csv(path, HISTORY_COLUMNS)
+    return check_table(read_csv(path), HISTORY, path)
 
 
 def write_summary(path: str | Path, summary: dict) -> Path:
@@ -153,7 +155,7 @@ def write_predictions(path: str | Path, predictions: pd.DataFrame) -> Path:
 
 
 def read_predictions(path: str | Path, cols: list[str]) -> pd.DataFrame:
-    return read_parquet(path, ["frame", "electrode", *cols])
+    return read_parquet(path, ["frame", "electrode", *cols], PREDICTIONS)
 
 
 def write_metrics(path: str | Path, metrics: dict) -> Path:

@@ -7,17 +7,19 @@ their column and key lists, and ``docs/artifacts.md`` is rendered from them
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 @dataclass(frozen=True)
 class Column:
-    """One column of a table: its name, type, unit (``""``: none) and meaning."""
+    """One column of a table: its name, type (int, float, bool, str), unit (``""``: none) and meaning.
+    Values are required and finite unless ``nullable`` (then empty / NaN is allowed)."""
 
     name: str
     dtype: str
     unit: str
     doc: str
+    nullable: bool = False
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,18 @@ class FileSpec:
     keys: tuple[Key, ...] = ()
     writer: str = ""  # the stage that writes it
     notes: tuple[str, ...] = field(default_factory=tuple)
+    unique: tuple[str, ...] = ()  # columns that identify a row (no two rows share them)
+    increasing: str | None = None  # a column whose values strictly increase down the table
+
+    def subset(self, columns: list[str]) -> FileSpec:
+        """The spec with only ``columns`` (a reader that needs fewer), its row checks where they apply."""
+        cols = tuple(c for c in self.columns if c.name in columns)
+        missing = sorted(set(columns) - {c.name for c in cols})
+        if missing:
+            raise KeyError(f"{self.path}: no column(s) {missing}")
+        keep = {c.name for c in cols}
+        return replace(self, columns=cols, unique=self.unique if set(self.unique) <= keep else (),
+                       increasing=self.increasing if self.increasing in keep else None)
 
     @property
     def column_names(self) -> list[str]:

@@ -218,6 +218,7 @@ class LabelsConf:
     annotation_noise_px: float = _f(MISSING, ge=0)
     manual_noise_px: float = _f(MISSING, ge=0)
     manual_min_cos: float = _f(MISSING, ge=0, le=1)
+    min_visible_fraction: float = _f(MISSING, ge=0, le=1)
 
 
 @dataclass

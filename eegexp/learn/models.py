@@ -50,7 +50,7 @@ def make_model(model_cfg, in_chans: int, n_outputs: int, weights_dir: str | None
     reason = f"the weights file {file!r} does not exist" if file else "no model.pretrained_file or weights_dir given"
     warnings.warn(
         f"{model_cfg.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
-        "weights (README: 'Pretrained weights').", stacklevel=2,
+        "weights (docs/workflow.md: 'Pretrained weights').", stacklevel=2,
     )
     return timm.create_model(model_cfg.name, pretrained=False, **kwargs)
 

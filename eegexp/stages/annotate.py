@@ -39,10 +39,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
                 f"{out}: no reference annotation; mark the electrodes of one frame of {capture_dir.path} with "
                 "the annotation tool, which writes this file"
             )
-        ref = art.read_reference_json(out)
-        missing = [n for n in names if n not in [e.get("name") for e in ref.get("electrodes", [])]]
-        if missing:
-            raise ArtifactError(f"{out}: electrode(s) {missing} of eeg_cap.electrodes are not annotated")
+        ref = art.read_reference_json(out, names)
         log.info("reference annotation by %s, frame %s: %s", ref.get("annotator"), ref.get("frame"), out)
         return out
     frame, clicks = reference_clicks(capture_dir.path, names, lc.reference_frame, lc.annotation_noise_px,

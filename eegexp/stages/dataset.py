@@ -26,8 +26,9 @@ log = logging.getLogger("eegexp.dataset")
 
 def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     dc = cfg.dataset
-    arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels), read_labels(dc.train_labels),
-                                 list(cfg.eeg_cap.electrodes), int(dc.margin_px), float(dc.scale), progress)
+    names = list(cfg.eeg_cap.electrodes)
+    arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels, names), read_labels(dc.train_labels, names),
+                                 names, int(dc.margin_px), float(dc.scale), progress)
     write_dataset(cfg.out_dir, arrays, meta)
     b = meta["crop_box"]
     log.info("dataset %s: %d frames, crop %dx%d at (%d, %d), input %dx%d -> %s", meta["session"], len(meta["frames"]),

@@ -59,7 +59,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     cols = COORDS[target]
     manual_path = Path(ec.manual)
     if manual_path.exists():
-        manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols]), frames, names, cols)
+        manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols], names), frames, names, cols)
         res["manual"] = _clean(regression_metrics(pred_img, manual, names))
     else:
         log.warning("%s: no manual labels; only the generated ones are compared", manual_path)

@@ -29,9 +29,9 @@ log = logging.getLogger("eegexp.label_quality")
 def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     out_dir = LabelsDir(cfg.out_dir)
-    generated = read_labels(out_dir.labels("test"))
     names = list(cfg.eeg_cap.electrodes)
-    refs = {"manual": annotations.read_manual(lc.manual)}
+    generated = read_labels(out_dir.labels("test"), names)
+    refs = {"manual": annotations.read_manual(lc.manual, names=names)}
     test = CaptureDir(lc.manual_capture_dir)
     if test.has_truth:  # simulator: how close the generated (and the manual) labels come to the truth
         refs["truth"] = cap.read_truth_electrodes(test, ["frame", "electrode", "x", "y", "z", "u", "v"])

@@ -18,7 +18,7 @@ from ..artifacts import annotations, calibration
 from ..artifacts import capture as cap
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
-from ..transfer import generate_labels
+from ..transfer import check_camera_sees_workspace, generate_labels
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.labels")
@@ -27,14 +27,20 @@ log = logging.getLogger("eegexp.labels")
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     T_R_K, _ = calibration.read_handeye(lc.handeye)
-    reference = annotations.read_reference(lc.reference)
+    check_camera_sees_workspace(T_R_K, cfg.capture.workspace.center, lc.handeye)
+    reference = annotations.read_reference(lc.reference, list(cfg.eeg_cap.electrodes))
     T_R_EF_ref = cap.pose_of(cap.read_frames(lc.reference_capture_dir), reference["frame"], str(lc.reference))
     df = generate_labels(Path(lc.capture_dir), T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
                          int(lc.search_radius_px), progress)
     out = LabelsDir(cfg.out_dir).labels(cfg.session)
     write_labels(out, df)
+    visible = float(df["visible"].mean())
     log.info("labels of %d frames x %d electrodes (%.0f %% visible) -> %s", df["frame"].nunique(),
-             len(reference["names"]), 100 * df["visible"].mean(), out)
+             len(reference["names"]), 100 * visible, out)
+    if visible < lc.min_visible_fraction:
+        log.warning("only %.0f %% of the labels of %s are visible (labels.min_visible_fraction = %g): labels that "
+                    "miss the surface point to a wrong calibration; check %s", 100 * visible, cfg.session,
+                    lc.min_visible_fraction, lc.handeye)
     return out
 
 

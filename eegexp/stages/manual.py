@@ -33,7 +33,7 @@ def manual(cfg: DictConfig, progress: bool = True) -> Path:
     if not capture_dir.has_truth:
         if not out.exists():
             raise ArtifactError(f"{out}: no manual labels; annotate {capture_dir.path} with the annotation tool")
-        art.read_manual(out)
+        art.read_manual(out, names=list(cfg.eeg_cap.electrodes))
         return out
     clicks = manual_clicks(capture_dir.path, list(cfg.eeg_cap.electrodes), lc.manual_noise_px, int(cfg.seed),
                            lc.manual_min_cos)

@@ -48,13 +48,13 @@ def test_frames_round_trip_and_a_missing_column_names_the_file(tmp_path):
     T[:, :3, 3] = [[1, 2, 3], [4, 5, 6], [7, 8, 9]]
     frames = pd.DataFrame({"frame": [0, 1, 2], "t_color": 0.1, "t_depth": 0.2, "t_pose": 0.0, **capture.pose_table(T)})
     capture.write_frames(tmp_path, frames)
-    back = capture.read_frames(tmp_path)
+    back = capture.read_frames(tmp_path, images=False)
     assert list(back.columns) == capture.FRAME_COLUMNS
     np.testing.assert_allclose(capture.poses(back), T)
     np.testing.assert_allclose(capture.pose_of(back, 1, "here"), T[1])
     back.drop(columns=["rz"]).to_csv(tmp_path / "frames.csv", index=False)
     with pytest.raises(ArtifactError, match=r"frames.csv: missing column\(s\) \['rz'\]"):
-        capture.read_frames(tmp_path)
+        capture.read_frames(tmp_path, images=False)
 
 
 def test_model_file_keys_are_checked_on_both_sides(tmp_path):
@@ -68,10 +68,10 @@ def test_model_file_keys_are_checked_on_both_sides(tmp_path):
 def test_handeye_must_hold_rigid_transforms(tmp_path):
     path = tmp_path / "handeye.json"
     path.write_text(json.dumps({"T_R_K": (2 * np.eye(4)).tolist(), "T_EF_CB": np.eye(4).tolist()}))
-    with pytest.raises(Exception, match="T_R_K"):
+    with pytest.raises(ArtifactError, match=r"handeye.json: key T_R_K = list: rotation block"):
         calibration.read_handeye(path)
     path.write_text(json.dumps({"T_EF_CB": np.eye(4).tolist()}))
-    with pytest.raises(ArtifactError, match="missing key 'T_R_K'"):
+    with pytest.raises(ArtifactError, match="handeye.json: key T_R_K is missing"):
         calibration.read_handeye(path)
 
 

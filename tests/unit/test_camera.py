@@ -66,7 +66,7 @@ def test_kinect_preset_and_json_round_trip(tmp_path):
     with pytest.raises(ArtifactError, match="camera.json"):
         read_camera(path)
     path.write_text(json.dumps({"depth": cam.depth.to_dict()}))
-    with pytest.raises(ArtifactError, match="missing key"):
+    with pytest.raises(ArtifactError, match="camera.json: key color is missing"):
         read_camera(path)
 
 
