@@ -1,0 +1,150 @@
+"""Bad data is refused where it is read: each corruption of a copy of the shared study stops the stage
+that reads it with one line naming the file, the line or key, and the value, exit status 1, and
+nothing written where its output would be."""
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.artifacts.layout import Layout
+from eegexp.config import compose
+from eegexp.stages import run_stage
+from eegexp.stages.dataset import dataset
+from eegexp.stages.label_quality import label_quality
+from eegexp.stages.labels import labels
+from eegexp.stages.train import train
+
+
+@pytest.fixture
+def copy(study, tmp_path):
+    """A copy of the shared study, and its overrides pointed at the copy."""
+    root, base = study
+    shutil.copytree(root, tmp_path / "tiny", ignore=shutil.ignore_patterns("runs", "multirun"))
+    return Layout(tmp_path / "tiny"), [b for b in base if not b.startswith("paths.results")] + [
+        f"paths.results={tmp_path}"]
+
+
+def refused(capsys, name, fn, cfg, out):
+    """Run a stage as its app does; return its one-line error after checking the exit and the disk."""
+    if out.exists():
+        out.unlink()
+    with pytest.raises(SystemExit) as e:
+        run_stage(name, fn, cfg)
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"eegexp {name}: error: "), err
+    assert not out.exists(), f"{out} was written"
+    return err.removeprefix(f"eegexp {name}: error: ")
+
+
+def edit_csv(path, fn):
+    df = pd.read_csv(path)
+    fn(df)
+    df.to_csv(path, index=False)
+
+
+def edit_json(path, fn):
+    d = json.loads(path.read_text())
+    fn(d)
+    path.write_text(json.dumps(d))
+
+
+def labels_run(copy, capsys, session="train"):
+    L, base = copy
+    cfg = compose(base + [f"session={session}", f"out_dir={L.label_dir.path}"])
+    return refused(capsys, "labels", labels, cfg, L.labels(session))
+
+
+def test_a_nan_pose_in_frames_csv(copy, capsys):
+    L, _ = copy
+    edit_csv(L.capture("train").frames_csv, lambda df: df.__setitem__("x", df["x"].where(df["frame"] != 3)))
+    msg = labels_run(copy, capsys)
+    assert msg == (f"{L.capture('train').frames_csv}: line 5 (frame 3): column 'x' = nan is empty or NaN, a value is "
+                   "required")
+
+
+def test_a_duplicated_frame_number(copy, capsys):
+    L, _ = copy
+    edit_csv(L.capture("train").frames_csv, lambda df: df.__setitem__("frame", df["frame"].replace(4, 3)))
+    assert labels_run(copy, capsys) == f"{L.capture('train').frames_csv}: line 5 (frame 3): frame 3 appears more than once"
+
+
+def test_a_frame_without_its_images(copy, capsys):
+    L, _ = copy
+    L.capture("train").depth_png(7).unlink()
+    assert labels_run(copy, capsys) == (f"{L.capture('train').frames_csv}: frame 7 has no image 000007_depth.png in "
+                                        f"{L.capture('train').frames_dir}")
+
+
+def test_camera_json_without_the_depth_distortion(copy, capsys):
+    L, _ = copy
+    edit_json(L.capture("train").camera_json, lambda d: d["depth"].pop("dist"))
+    assert labels_run(copy, capsys) == f"{L.capture('train').camera_json}: key depth.dist is missing"
+
+
+def test_a_reference_missing_an_electrode_or_with_a_null_coordinate(copy, capsys):
+    L, _ = copy
+    ref = L.reference.read_text()
+    edit_json(L.reference, lambda d: d["electrodes"].pop())
+    assert labels_run(copy, capsys) == f"{L.reference}: electrode(s) ['Pz'] of eeg_cap.electrodes are not annotated"
+    L.reference.write_text(ref)
+    edit_json(L.reference, lambda d: d["electrodes"][2].__setitem__("x", None))
+    assert labels_run(copy, capsys) == f"{L.reference}: key electrodes[2].x = None: Input should be a valid number"
+
+
+def test_a_handeye_translation_in_the_wrong_unit(copy, capsys):
+    L, _ = copy
+
+    def to_micrometres(d):
+        T = np.array(d["T_R_K"])
+        T[:3, 3] *= 1000
+        d["T_R_K"] = T.tolist()
+
+    edit_json(L.handeye, to_micrometres)
+    msg = labels_run(copy, capsys)
+    assert msg.startswith(f"{L.handeye}: T_R_K puts the camera ") and msg.endswith(
+        "mm from the robot base; it must lie within 100-10000 mm (a translation in metres or micrometres is outside)")
+
+
+def test_a_non_numeric_entry_in_handeye_json(copy, capsys):
+    L, _ = copy
+    edit_json(L.handeye, lambda d: d["T_R_K"][0].__setitem__(3, "about a metre"))
+    assert labels_run(copy, capsys) == f"{L.handeye}: key T_R_K[0][3] = 'about a metre': Input should be a valid number"
+
+
+def test_a_non_numeric_v_in_manual_csv(copy, capsys):
+    L, base = copy
+    edit_csv(L.manual, lambda df: df.__setitem__("v", df["v"].astype(object).where(df.index != 2, "12,5")))
+    frame = int(pd.read_csv(L.manual)["frame"].iloc[2])
+    cfg = compose(base + [f"out_dir={L.label_dir.path}"])
+    msg = refused(capsys, "label_quality", label_quality, cfg, L.label_quality)
+    assert msg == f"{L.manual}: line 4 (frame {frame}): column 'v' = '12,5' is not a finite number"
+
+
+def test_a_truncated_labels_parquet(copy, capsys):
+    L, base = copy
+    p = L.labels("test")
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    cfg = compose(base + ["session=test", f"out_dir={L.dataset('test').path}"])
+    msg = refused(capsys, "dataset", dataset, cfg, L.dataset("test").meta)
+    assert msg.startswith(f"{p}: not a readable parquet file (")
+
+
+def test_dataset_meta_that_does_not_match_its_arrays_or_is_not_json(copy, capsys):
+    L, base = copy
+    meta = L.dataset("train").meta
+    text = meta.read_text()
+    edit_json(meta, lambda d: d["frames"].extend([100, 101]))
+    run = L.run("densenet121-rgbd-2d")
+    cfg = compose(base + ["model=densenet121", "modality=rgbd", "target=2d", f"out_dir={run.path}",
+                          f"train.dataset_dir={L.dataset('train').path}", "train.epochs=1"])
+    msg = refused(capsys, "train", train, cfg, run.model)
+    h, w = json.loads(text)["input_size"]
+    assert msg == (f"{L.dataset('train').array('rgb')}: shape (12, {h}, {w}, 3), but {meta} says (14, {h}, {w}, 3) "
+                   f"(14 frames, 8 electrodes, input {h}x{w})")
+    meta.write_text(text[:-10])
+    msg = refused(capsys, "train", train, cfg, run.model)
+    assert msg.startswith(f"{meta}: not valid JSON (")
