@@ -28,8 +28,16 @@ def render_spec(spec: FileSpec) -> list[str]:
     lines = [f"### `{spec.path}`", "", spec.doc + (f" *(written by {spec.writer})*" if spec.writer else ""), ""]
     if spec.columns:
         lines += ["| column | type | unit | meaning |", "|---|---|---|---|"]
-        lines += [f"| `{c.name}` | {c.dtype} | {c.unit} | {_cell(c.doc)} |" for c in spec.columns]
+        lines += [f"| `{c.name}` | {c.dtype}{' or empty' if c.nullable else ''} | {c.unit} | {_cell(c.doc)} |"
+                  for c in spec.columns]
         lines.append("")
+        rules = []
+        if spec.unique:
+            rules.append(f"one per {', '.join(f'`{c}`' for c in spec.unique)}")
+        if spec.increasing:
+            rules.append(f"`{spec.increasing}` increasing down the table")
+        if rules:
+            lines += [f"Rows: {'; '.join(rules)}.", ""]
     if spec.keys:
         lines += ["| key | type | meaning |", "|---|---|---|"]
         lines += [f"| `{k.name}`{'' if k.required else ' (optional)'} | {_cell(k.type)} | {_cell(k.doc)} |"
