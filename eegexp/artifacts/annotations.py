@@ -88,9 +88,7 @@ class ReferenceFile(Strict):
 
 
 def write_reference(path: str | Path, reference: dict) -> Path:
-    missing = [k for k in REFERENCE.required_keys if k not in reference]
-    if missing:
-        raise ArtifactError(f"{path}: the reference annotation lacks {missing}")
+    REFERENCE.require_keys(reference, path, "the reference annotation")
     return write_json(path, reference)
 
 

@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 from pydantic import model_validator
 
-from ..errors import ArtifactError
 from ..io import read_csv, write_csv, write_json
 from .jsonfiles import Rigid, Strict, read_model
 from .spec import Column, FileSpec, Key, pose_columns
@@ -94,9 +93,7 @@ class HandEyeFile(Strict):
 
 
 def write_handeye(path: str | Path, handeye: dict) -> Path:
-    missing = [k for k in HANDEYE.required_keys if k not in handeye]
-    if missing:
-        raise ArtifactError(f"{path}: the calibration lacks {missing}")
+    HANDEYE.require_keys(handeye, path, "the calibration")
     return write_json(path, handeye)
 
 

@@ -246,9 +246,7 @@ def write_camera(folder: str | Path | CaptureDir, camera: RGBDCamera) -> Path:
 
 
 def write_rig(folder: str | Path | CaptureDir, record: dict) -> Path:
-    missing = [k for k in RIG.required_keys if k not in record]
-    if missing:
-        raise ArtifactError(f"{session(folder).rig_json}: the rig record lacks {missing}")
+    RIG.require_keys(record, session(folder).rig_json, "the rig record")
     return write_json(session(folder).rig_json, record)
 
 

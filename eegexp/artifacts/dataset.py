@@ -78,9 +78,7 @@ def write_dataset(folder: str | Path, arrays: dict[str, np.ndarray], meta: dict)
     """The arrays, then ``meta.json`` last."""
     d = DatasetDir(Path(folder))
     d.path.mkdir(parents=True, exist_ok=True)
-    missing = [k for k in META.required_keys if k not in meta]
-    if missing:
-        raise ArtifactError(f"{d.meta}: the dataset meta lacks {missing}")
+    META.require_keys(meta, d.meta, "the dataset meta")
     for name in DATASET_ARRAYS:
         _save_npy(d.array(name), arrays[name])
     return write_json(d.meta, meta)

@@ -20,13 +20,18 @@ FIGURES = ("qualitative.png", "training_curves.png", "per_electrode.png")
 
 
 @dataclass(frozen=True)
-class CaptureDir:
-    """``capture/{session}/``: the frames of one session and what the rig reported."""
+class Folder:
+    """A folder of the study; the files in it are its properties."""
 
     path: Path
 
     def __post_init__(self):
         object.__setattr__(self, "path", Path(self.path))
+
+
+@dataclass(frozen=True)
+class CaptureDir(Folder):
+    """``capture/{session}/``: the frames of one session and what the rig reported."""
 
     @property
     def session(self) -> str:
@@ -85,13 +90,8 @@ class CaptureDir:
 
 
 @dataclass(frozen=True)
-class DatasetDir:
+class DatasetDir(Folder):
     """``dataset/{session}/``: the cropped arrays of a session and their meta."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     @property
     def meta(self) -> Path:
@@ -104,13 +104,8 @@ class DatasetDir:
 
 
 @dataclass(frozen=True)
-class RunDir:
+class RunDir(Folder):
     """``runs/{arch}-{modality}-{target}/``: one trained network and its evaluation."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     @property
     def name(self) -> str:
@@ -146,13 +141,8 @@ class RunDir:
 
 
 @dataclass(frozen=True)
-class CalibrationDir:
+class CalibrationDir(Folder):
     """``calibration/``: the hand-eye result and its reports."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     @property
     def handeye(self) -> Path:
@@ -168,13 +158,8 @@ class CalibrationDir:
 
 
 @dataclass(frozen=True)
-class AnnotationsDir:
+class AnnotationsDir(Folder):
     """``annotations/``: the reference frame marked once, and the manual labels."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     @property
     def reference(self) -> Path:
@@ -186,13 +171,8 @@ class AnnotationsDir:
 
 
 @dataclass(frozen=True)
-class LabelsDir:
+class LabelsDir(Folder):
     """``labels/``: the generated labels of each session and their quality."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     def labels(self, session: str) -> Path:
         return self.path / f"{session}.parquet"
@@ -203,13 +183,8 @@ class LabelsDir:
 
 
 @dataclass(frozen=True)
-class ReportDir:
+class ReportDir(Folder):
     """``report/``: Table 1, the calibration table, latencies and figures."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     def file(self, name: str) -> Path:
         if name not in REPORT_FILES:
@@ -227,13 +202,8 @@ class ReportDir:
 
 
 @dataclass(frozen=True)
-class ExportDir:
+class ExportDir(Folder):
     """``export/``: one frame's electrodes in the formats EEG software reads."""
-
-    path: Path
-
-    def __post_init__(self):
-        object.__setattr__(self, "path", Path(self.path))
 
     @property
     def bids_electrodes(self) -> Path:

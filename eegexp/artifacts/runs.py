@@ -109,9 +109,7 @@ def save_torch(path: str | Path, obj: dict) -> Path:
 
 
 def write_model(path: str | Path, model: dict) -> Path:
-    missing = [k for k in MODEL.required_keys if k not in model]
-    if missing:
-        raise ArtifactError(f"{path}: the model file lacks {missing}")
+    MODEL.require_keys(model, path, "the model file")
     return save_torch(path, model)
 
 
@@ -159,9 +157,7 @@ def read_predictions(path: str | Path, cols: list[str]) -> pd.DataFrame:
 
 
 def write_metrics(path: str | Path, metrics: dict) -> Path:
-    missing = [k for k in METRICS.required_keys if k not in metrics]
-    if missing:
-        raise ArtifactError(f"{path}: the metrics lack {missing}")
+    METRICS.require_keys(metrics, path, "the metrics file")
     return write_json(path, metrics)
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from ..errors import ArtifactError
+
 
 @dataclass(frozen=True)
 class Column:
@@ -67,6 +69,12 @@ class FileSpec:
     @property
     def required_keys(self) -> list[str]:
         return [k.name for k in self.keys if k.required]
+
+    def require_keys(self, mapping: dict, path, what: str) -> None:
+        """A writer's check: ``mapping`` has every required key, else one ArtifactError naming them."""
+        missing = [k for k in self.required_keys if k not in mapping]
+        if missing:
+            raise ArtifactError(f"{path}: {what} lacks {missing}")
 
 
 def pose_columns(prefix: str = "", frame: str = "R", of: str = "EF") -> tuple[Column, ...]:
