@@ -36,6 +36,7 @@ rule report:
         dataset=L.dataset("test").meta,
         manual=L.manual,
         models=[f"conf/model/{a}.yaml" for a in CFG.grid.archs],  # the rows' short names
+        paper="eegexp/data/paper_table1.csv",  # the paper's numbers beside ours
         code=stage_code("report"),
     output:
         md=L.report.file("table1.md"),
