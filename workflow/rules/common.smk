@@ -1,4 +1,7 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
+import hashlib
+import json
+import os
 import shlex
 import sys
 from functools import lru_cache
@@ -44,7 +47,38 @@ WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modali
 
 @lru_cache(maxsize=None)
 def _job_cfg(extra):
-    return compose(OVERRIDES + list(extra), config_dir=Path(workflow.basedir) / "conf")
+    return compose([*OVERRIDES, *extra], config_dir=Path(workflow.basedir) / "conf")
+
+
+# Composing a job's config takes 0.3 s, and a grid has a dozen: the digests are kept on disk under a
+# key of everything they are computed from (the overrides, every file of conf/, the config code, the
+# registry), so a change to any of those recomputes them and an unchanged tree costs nothing.
+DIGEST_CACHE = Path(".snakemake") / "eegexp" / "job_config_digests.json"
+_base = Path(workflow.basedir)
+_sources = [
+    *sorted((_base / "conf").rglob("*.yaml")),
+    *sorted((_base / "eegexp" / "config").glob("*.py")),
+    _base / "eegexp" / "artifacts" / "layout.py",
+    _base / "eegexp" / "stages" / "__init__.py",
+]
+_h = hashlib.sha256(json.dumps(OVERRIDES).encode())
+for _p in _sources:
+    _h.update(_p.as_posix().encode())
+    _h.update(_p.read_bytes())
+TREE_KEY = _h.hexdigest()
+try:
+    _cache = json.loads(DIGEST_CACHE.read_text())
+except (OSError, ValueError):
+    _cache = {}
+DIGESTS = _cache.get(TREE_KEY, {})
+
+
+def _save_digests():
+    kept = {k: v for k, v in list(_cache.items())[-7:] if k != TREE_KEY}  # a few other spellings or trees
+    DIGEST_CACHE.parent.mkdir(parents=True, exist_ok=True)
+    tmp = DIGEST_CACHE.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({**kept, TREE_KEY: DIGESTS}))
+    os.replace(tmp, DIGEST_CACHE)
 
 
 def job_config(name):
@@ -54,7 +88,11 @@ def job_config(name):
     def digest(wildcards):
         wc = dict(wildcards.items())
         extra = tuple(f"{WILDCARD_OVERRIDES[k]}={v}" for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
-        return config_digest(_job_cfg(extra), STAGES[name].reads, **wc)
+        key = json.dumps([name, extra, sorted(wc.items())])
+        if key not in DIGESTS:
+            DIGESTS[key] = config_digest(_job_cfg(extra), STAGES[name].reads, **wc)
+            _save_digests()
+        return DIGESTS[key]
 
     return digest
 
