@@ -55,6 +55,7 @@ annotate_ui:
   port: 0                  # 0: a free port (printed)
   open_browser: false      # open the page in the default browser
   hints: null              # generated labels shown on request; null: labels/{session}.parquet of the experiment
+  request_timeout_s: 10.0  # a request must arrive in full within this (a stalled client frees its thread)
 
 # prediction on new frames (eegexp predict): a trained model.pt -> electrode positions
 predict:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 from functools import lru_cache
 from pathlib import Path
@@ -152,10 +153,13 @@ class AnnotationSession:
                 "start": first_open, "has_hints": bool(self.hints), "search_px": self.search_px}
 
     def check_frame(self, frame) -> int:
-        try:
+        """A frame number of this session: an int (not a bool, not a float) or a string of digits (a URL's)."""
+        if isinstance(frame, str) and re.fullmatch(r"-?[0-9]{1,9}", frame):
             f = int(frame)
-        except (TypeError, ValueError):
-            raise BadRequest(f"frame {frame!r} is not a frame number") from None
+        elif isinstance(frame, (int, np.integer)) and not isinstance(frame, (bool, np.bool_)):
+            f = int(frame)
+        else:
+            raise BadRequest(f"frame {frame!r} is not a frame number")
         if f not in self.marks:
             raise BadRequest(f"frame {f} is not in session {self.capture_dir.name}")
         return f

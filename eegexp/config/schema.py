@@ -295,6 +295,7 @@ class AnnotateUIConf:
     port: int = _f(0, ge=0, le=65535)
     open_browser: bool = False
     hints: Optional[str] = None
+    request_timeout_s: float = _f(10.0, gt=0)   # a request must arrive in full within this
 
 
 @dataclass

@@ -69,7 +69,7 @@ def make_session(cfg: DictConfig) -> AnnotationSession:
 
 def annotate_ui(cfg: DictConfig, progress: bool = True) -> Path:
     session = make_session(cfg)
-    server = serve(session, int(cfg.annotate_ui.port))
+    server = serve(session, int(cfg.annotate_ui.port), float(cfg.annotate_ui.request_timeout_s))
     url = f"http://127.0.0.1:{server.server_address[1]}/"
     print(f"eegexp annotate-ui: {session.mode} annotation of {session.capture_dir} "
           f"({session.n_done()}/{len(session.frames)} frames done)\n  open {url}\n"

@@ -1,6 +1,7 @@
 """The annotation tool: session state, server hygiene, and real Chromium sessions."""
 
 import http.client
+import ipaddress
 import json
 import re
 import subprocess
@@ -11,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.annotation_tool.server import serve
+from eegexp.annotation_tool.server import TOKEN_HEADER, serve
 from eegexp.annotation_tool.session import AnnotationSession, BadRequest
 from eegexp.errors import ArtifactError
 from tests.helpers import ROOT
@@ -33,14 +34,15 @@ def reference_frame(capture_dir):
 
 @pytest.fixture
 def server():
-    """Start a server for a session on a free port; yields (host, port); stops it afterwards."""
+    """Start a server for a session on a free port; returns the server (``server_address``, ``token``);
+    stops it afterwards."""
     started = []
 
-    def start(session):
-        srv = serve(session, 0)
+    def start(session, **kw):
+        srv = serve(session, 0, **kw)
         threading.Thread(target=srv.serve_forever, daemon=True).start()
         started.append(srv)
-        return srv.server_address
+        return srv
 
     yield start
     for srv in started:
@@ -48,10 +50,20 @@ def server():
         srv.server_close()
 
 
-def request(addr, method, path, body=None, raw=None):
-    c = http.client.HTTPConnection(*addr, timeout=10)
+def request(srv, method, path, body=None, raw=None, headers=None):
+    """A request as the page makes it (the Host http.client sends, the page's token and JSON on a POST);
+    ``headers`` replace or, with a None value, remove any of those."""
+    c = http.client.HTTPConnection(*srv.server_address, timeout=30)
     data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
-    c.request(method, path, body=data, headers={"Content-Type": "application/json"} if data is not None else {})
+    h = {"Content-Type": "application/json", TOKEN_HEADER: srv.token} if method == "POST" else {}
+    h.update(headers or {})
+    c.putrequest(method, path, skip_host="Host" in h)
+    for k, v in h.items():
+        if v is not None:
+            c.putheader(k, v)
+    if data is not None:
+        c.putheader("Content-Length", str(len(data)))
+    c.endheaders(data)
     r = c.getresponse()
     out = r.status, r.read(), r.getheader("Content-Type")
     c.close()
@@ -132,6 +144,7 @@ def test_server_serves_only_the_session(study, tmp_path, server):
     r, _ = study
     s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
     addr = server(s)
+    assert ipaddress.ip_address(addr.server_address[0]).is_loopback  # never reachable from the network
     status, body, ctype = request(addr, "GET", "/")
     assert status == 200 and b"eegexp annotation" in body and ctype.startswith("text/html")
     status, body, _ = request(addr, "GET", "/api/session")
@@ -146,21 +159,128 @@ def test_server_serves_only_the_session(study, tmp_path, server):
                  "/etc/passwd", f"/{r / 'capture' / 'test' / 'camera.json'}", "/frame/0/../../camera.json",
                  "http://127.0.0.1/etc/passwd", "/api/../frames.csv"):
         status, body, _ = request(addr, "GET", path)
-        assert status == 404 and b"root:" not in body and b"intrinsics" not in body, path
+        # an absolute URL makes http.client send its host (no port) as the Host: refused before routing
+        assert status == (403 if path.startswith("http:") else 404) and b"root:" not in body and b"intrinsics" not in body, path
     for path in ("/frame/..%2f..%2fcamera.json/color.png", "/frame/%2e%2e/color.png", "/api/frame/-1"):
         status, body, _ = request(addr, "GET", path)
         assert status == 400 and "error" in json.loads(body), path
-    for body, msg in (({"frame": 0, "electrode": "Fz", "u": "a", "v": 2}, "is not a finite number"),
+    for body, msg in (({"frame": 0, "electrode": "Fz", "u": "a", "v": 2}, "u: input should be a valid number"),
                       ({"frame": 7, "electrode": "Fz", "u": 1, "v": 2}, "frame 7 is not in session test"),
                       ({"frame": 0, "electrode": "../x", "u": 1, "v": 2}, "is not on the cap")):
         status, out, _ = request(addr, "POST", "/api/mark", body)
         assert status == 400 and msg in json.loads(out)["error"]
-    for raw, msg in ((b"{not json", "not JSON"), (b"[1, 2]", "JSON object"), (b"x" * 5000, "1 to 4096 bytes")):
+    for raw, msg in ((b"{not json", "not JSON"), (b"[1, 2]", "JSON object"), (b"x" * 5000, "1 to 4096 bytes"),
+                     (b'{"frame": 0}', "electrode: field required")):
         status, out, _ = request(addr, "POST", "/api/mark", raw=raw)
         assert status == 400 and msg in json.loads(out)["error"]
     status, _, _ = request(addr, "POST", "/api/delete", {"frame": 0})
     assert status == 404
     assert not (tmp_path / "manual.csv").exists()  # nothing was marked by any of that
+
+
+HOSTILE = "http://evil.example"
+MARK = {"frame": 0, "electrode": "Fz", "u": 100.0, "v": 50.0}
+
+
+def test_requests_from_other_web_pages_are_refused(study, tmp_path, server):
+    """What a page on another site can send to the local server (DNS rebinding, a cross-site form,
+    a fetch without the page's token) is refused before it is looked at; nothing is written."""
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
+    srv = server(s)
+    port = srv.server_address[1]
+    # DNS rebinding: evil.example resolved to 127.0.0.1, so the browser sends its name as the Host
+    for host in ("evil.example", f"evil.example:{port}", f"127.0.0.1:{port + 1}", "127.0.0.1", None):
+        status, body, _ = request(srv, "GET", "/api/session", headers={"Host": host})
+        assert status == 403 and b"frames" not in body and "is not this server" in json.loads(body)["error"], host
+    status, body, _ = request(srv, "GET", "/", headers={"Host": "evil.example"})
+    assert status == 403 and srv.token.encode() not in body  # the token never leaves for another name
+    status, body, _ = request(srv, "POST", "/api/mark", MARK, headers={"Host": f"evil.example:{port}"})
+    assert status == 403
+    # a cross-site form: text/plain, the attacker's Origin, no token
+    form = {"Content-Type": "text/plain", "Origin": HOSTILE, TOKEN_HEADER: None}
+    for headers, status_, msg in (
+            (form, 403, "Origin 'http://evil.example' is not this server's"),
+            ({"Origin": HOSTILE}, 403, "is not this server's"),  # even with the token (stolen or guessed)
+            ({"Origin": "null"}, 403, "Origin 'null'"),  # a sandboxed frame or a file:// page
+            ({"Sec-Fetch-Site": "cross-site"}, 403, "a cross-site request may not change"),
+            ({TOKEN_HEADER: None}, 403, f"the {TOKEN_HEADER} header is missing or wrong"),
+            ({TOKEN_HEADER: "x" * 43}, 403, "missing or wrong"),
+            ({"Content-Type": "text/plain"}, 415, "Content-Type 'text/plain': application/json is expected"),
+            ({"Content-Type": "application/x-www-form-urlencoded"}, 415, "application/json is expected")):
+        status, body, _ = request(srv, "POST", "/api/mark", MARK, headers=headers)
+        assert status == status_ and msg in json.loads(body)["error"], headers
+    assert not (tmp_path / "manual.csv").exists()
+    # the page's own requests, from either name of the server, go through
+    for host in (f"127.0.0.1:{port}", f"localhost:{port}"):
+        origin = f"http://{host}"
+        status, body, _ = request(srv, "POST", "/api/undo", {"frame": 0},
+                                  headers={"Host": host, "Origin": origin, "Sec-Fetch-Site": "same-origin"})
+        assert status == 200, body
+    status, _, _ = request(srv, "POST", "/api/mark", MARK)
+    assert status == 200 and pd.read_csv(tmp_path / "manual.csv")["electrode"].tolist() == ["Fz"]
+
+
+def test_bodies_are_parsed_strictly(study, tmp_path, server):
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
+    srv = server(s)
+    deep = b'{"frame": ' + b"[" * 2000 + b"]" * 2000 + b', "electrode": "Fz", "u": 1, "v": 2}'
+    for raw, msg in ((deep, "not JSON the server accepts: recursion limit exceeded"),
+                     (b"[" * 2000 + b"]" * 2000, "recursion limit exceeded"),
+                     (b'{"frame": true, "electrode": "Fz", "u": 1, "v": 2}', "frame: input should be a valid integer (got true)"),
+                     (b'{"frame": 0, "electrode": "Fz", "u": false, "v": 2}', "u: input should be a valid number (got false)"),
+                     (b'{"frame": 0.0, "electrode": "Fz", "u": 1, "v": 2}', "frame: input should be a valid integer"),
+                     (b'{"frame": "0", "electrode": "Fz", "u": 1, "v": 2}', "frame: input should be a valid integer"),
+                     (b'{"frame": 0, "electrode": "Fz", "u": 1e999, "v": 2}', "u: input should be a finite number"),
+                     (b'{"frame": 0, "electrode": ["Fz"], "u": 1, "v": 2}', "electrode: input should be a valid string"),
+                     (b'{"frame": 0, "electrode": "Fz", "u": 1, "v": 2, "x": 3}', "x: extra inputs are not permitted")):
+        status, body, _ = request(srv, "POST", "/api/mark", raw=raw)
+        assert status == 400 and msg in json.loads(body)["error"], raw[:60]
+    for frame in (True, 0.0, 1.5, None, [0]):  # the session itself refuses them too (a caller other than the server)
+        with pytest.raises(BadRequest, match="is not a frame number"):
+            s.check_frame(frame)
+    assert s.check_frame("3") == 3 and s.check_frame(np.int64(2)) == 2
+    assert not (tmp_path / "manual.csv").exists()
+
+
+def test_slow_and_vanishing_clients_free_their_threads_quietly(study, tmp_path, server, capfd, caplog):
+    """Clients that send half a request are cut off after the read timeout; clients that go away
+    mid-request or mid-response leave a line in the debug log, no traceback; the server goes on."""
+    import logging
+    import socket
+
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
+    srv = server(s, request_timeout_s=0.5)
+    host, port = srv.server_address
+    head = (f"POST /api/mark HTTP/1.1\r\nHost: {host}:{port}\r\nContent-Type: application/json\r\n"
+            f"{TOKEN_HEADER}: {srv.token}\r\nContent-Length: 200\r\n\r\n{{\"frame\": 0").encode()
+    caplog.set_level(logging.DEBUG, logger="eegexp.annotate_ui")
+    slow = []
+    for i in range(20):  # half-sent bodies (and, for some, half-sent headers)
+        c = socket.create_connection((host, port), timeout=60)
+        c.sendall(head if i % 2 else head[:30])
+        slow.append(c)
+    for c in slow:  # each is closed by the server once its read times out: recv gets the end of the stream
+        assert c.recv(1024) == b""
+        c.close()
+    for _ in range(10):  # clients that go away: mid-body, and right after asking for a large response
+        c = socket.create_connection((host, port), timeout=60)
+        c.sendall(head)
+        c.close()
+        c = socket.create_connection((host, port), timeout=60)
+        c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")  # RST on close
+        c.sendall(f"GET /frame/0/depth.u16 HTTP/1.1\r\nHost: {host}:{port}\r\n\r\n".encode())
+        c.close()
+    status, _, _ = request(srv, "POST", "/api/mark", MARK)  # the server goes on
+    assert status == 200
+    srv.shutdown()  # wait for the handlers to finish before looking at what they printed
+    srv.server_close()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "BrokenPipe" not in err and "ConnectionReset" not in err
+    assert not [rec for rec in caplog.records if rec.levelno >= logging.WARNING], caplog.text
+    assert pd.read_csv(tmp_path / "manual.csv")["electrode"].tolist() == ["Fz"]  # half-sent marks wrote nothing
 
 
 def _click(page, u, v):
@@ -184,7 +304,7 @@ def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(study,
     cap = r / "capture" / "train"
     out = tmp_path / "annotations" / "reference.json"
     s = AnnotationSession(cap, out, "reference", NAMES, 3)
-    host, port = server(s)
+    host, port = server(s).server_address
     frame = reference_frame(cap)
     t = truth_uv(cap, frame)
     page = browser.new_page(viewport={"width": 1200, "height": 800})
@@ -232,7 +352,7 @@ def test_manual_labels_in_a_browser(study, tmp_path, server, browser):
     cap = r / "capture" / "test"
     out = tmp_path / "manual.csv"
     s = AnnotationSession(cap, out, "manual", NAMES, 3)
-    host, port = server(s)
+    host, port = server(s).server_address
     t = truth_uv(cap, 0)
     page = browser.new_page(viewport={"width": 1200, "height": 800})
     page.goto(f"http://{host}:{port}/")
@@ -272,7 +392,10 @@ def test_command_line_starts_the_server_for_a_session(study, tmp_path):
             if m:
                 break
         assert m, "".join(lines)
-        status, body, _ = request(("127.0.0.1", int(m[1])), "GET", "/api/session")
+        c = http.client.HTTPConnection("127.0.0.1", int(m[1]), timeout=30)
+        c.request("GET", "/api/session")
+        body = c.getresponse().read()
+        c.close()
         info = json.loads(body)
         assert info["mode"] == "manual" and info["output"] == str(tmp_path / "E" / "annotations" / "manual.csv")
     finally:
