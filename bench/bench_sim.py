@@ -53,7 +53,7 @@ def bench_session(session: str, n: int, tmp: Path) -> dict:
     r, w = np.median(render), np.median(write)
     # the capture stage itself: writes overlap the next frame's render
     t = time.perf_counter()
-    capture_frames(rig, plan[:n], tmp / session, "bench", cfg.capture.png_compression, progress=False)
+    capture_frames(rig, plan[:n], tmp / session, "bench", cfg.rig.limits, cfg.capture.png_compression, progress=False)
     pipelined = n / (time.perf_counter() - t)
     return {
         "session": session,

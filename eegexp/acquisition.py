@@ -30,6 +30,7 @@ from . import geometry as geo
 from .artifacts import capture as cap
 from .artifacts.layout import CaptureDir
 from .errors import ArtifactError, ConfigError
+from .planning import check_start
 from .rig import Rig
 from .rig.hardware import make_replay_rig, make_ur_rig
 from .rig.ur import PoseLog, interpolate_poses
@@ -109,14 +110,24 @@ def _truth_record(truth: dict | None) -> dict | None:
     return rec
 
 
+def check_first_move(rig: Rig, T_first: np.ndarray, limits, first: int) -> None:
+    """Before anything moves: the robot's reported pose must lie inside ``rig.limits`` and the move
+    from it to the plan's pose ``first`` is checked like every step of the plan."""
+    T_now = rig.robot.current_pose()
+    if T_now is not None:
+        check_start(T_now, T_first, limits, first, label="rig.limits: first move")
+
+
 def capture_frames(
-    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, png_compression: int = 1,
+    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, limits, png_compression: int = 1,
     progress: bool = True,
 ) -> list[dict]:
     """Drive the rig through the plan, resuming after the frames already in the journal.
 
-    PNG encoding runs in a writer thread while the robot moves to the next pose and the
-    camera grabs it; a frame enters the journal only once both its images are on disk.
+    ``limits`` (``rig.limits``): the plan is checked already; here the first move, from where the
+    robot stands, is checked before it is made. PNG encoding runs in a writer thread while the
+    robot moves to the next pose and the camera grabs it; a frame enters the journal only once
+    both its images are on disk.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     for stale in CaptureDir(out_dir).frames_dir.glob(".*.tmp"):
@@ -128,6 +139,7 @@ def capture_frames(
     _start_journal(out_dir, fingerprint, rows)
     if len(rows) >= n:
         return rows[:n]
+    check_first_move(rig, T_R_EF_plan[len(rows)], limits, len(rows))
 
     pending: tuple[dict, list[Future]] | None = None
     with open(CaptureDir(out_dir).journal, "a") as journal, ThreadPoolExecutor(max_workers=2) as pool, tqdm(
@@ -177,13 +189,16 @@ def capture_frames(
 
 
 def capture_continuous(
-    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, cont, attempts: int,
+    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, cont, limits,
     png_compression: int = 1, progress: bool = True,
-) -> tuple[list[dict], bool]:
+) -> tuple[list[dict], bool, str | None]:
     """Frames stream while the robot moves along the plan without stopping; each frame's pose is
     interpolated from the logged pose stream at the frame's time (translation linear, rotation
     slerp). Frames farther than ``cont.max_pose_gap_s`` from any pose sample are dropped and
-    counted. Returns the rows and whether the capture was interrupted (its frames are kept).
+    counted. The move to the path's start is checked from where the robot stands (``limits``).
+
+    Returns the rows, whether the capture was interrupted (Ctrl-C or a failure of the pose
+    stream: the robot is stopped at once, the frames so far are kept) and, for a failure, why.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     cd = CaptureDir(out_dir)
@@ -191,12 +206,16 @@ def capture_continuous(
     if path.exists():
         head, lines = cap.read_journal_lines(cd)
         if head.get("plan") == fingerprint and head.get("complete"):
-            return [json.loads(x) for x in lines], False
+            if head.get("interrupted"):
+                log.warning("%s: this continuous capture was interrupted and kept with %d frames; move the folder "
+                            "away to capture the whole path anew", out_dir, len(lines))
+            return [json.loads(x) for x in lines], False, None
         raise ArtifactError(f"{path}: an unfinished or different capture is here; a continuous capture cannot resume "
                             f"mid-path. Move {out_dir} away to capture anew. Nothing was overwritten.")
     robot = rig.robot
+    check_first_move(rig, T_R_EF_plan[0], limits, 0)
     robot.move_to(T_R_EF_plan[0])  # to the start, stop-and-go
-    poses = PoseLog(robot, attempts).start()
+    poses = PoseLog(robot).start()
     grabbed: list[tuple[float, float, list[Future]]] = []
     interrupted = False
     with ThreadPoolExecutor(max_workers=2) as pool, tqdm(desc=f"capture {out_dir.name} (continuous)", unit="frame",
@@ -213,6 +232,8 @@ def capture_continuous(
                 grabbed.append((frame.t_color, frame.t_depth, [pool.submit(cap.write_image, cpath, frame.color, png_compression),
                                                                pool.submit(cap.write_image, dpath, frame.depth, png_compression)]))
                 bar.update(1)
+            if poses.error is not None:
+                robot.stop()  # the pose stream failed: no frame from here on could get a pose
         except KeyboardInterrupt:
             robot.stop()
             interrupted = True
@@ -231,7 +252,7 @@ def capture_continuous(
             for f in futures:
                 f.result()
     if poses.error:
-        log.error("%s: the capture stopped early; the frames so far are kept", poses.error)
+        log.error("%s: the robot was stopped; the frames so far are kept", poses.error)
         interrupted = True
     t_depth = np.array([g[1] for g in grabbed])
     T, ok = interpolate_poses(np.array(poses.t), np.array(poses.T).reshape(-1, 4, 4), t_depth, cont.max_pose_gap_s)
@@ -252,8 +273,9 @@ def capture_continuous(
         log.warning("dropped %d of %d frames: no logged pose within capture.continuous.max_pose_gap_s = %g s",
                     len(grabbed) - len(rows), len(grabbed), cont.max_pose_gap_s)
     cap.write_journal(cd, {"plan": fingerprint, "complete": True, "interrupted": interrupted,
-                           "dropped": len(grabbed) - len(rows), "reconnects": poses.reconnects}, rows)
-    return rows, interrupted
+                           "dropped": len(grabbed) - len(rows), "reconnects": poses.reconnects,
+                           "error": poses.error}, rows)
+    return rows, interrupted, poses.error
 
 
 def versions() -> dict:

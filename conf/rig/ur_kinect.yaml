@@ -24,7 +24,8 @@ robot:
   acceleration_mm_s2: 300.0
   max_speed_mm_s: 250.0      # caps: a speed or acceleration above them is refused before connecting
   max_acceleration_mm_s2: 1200.0
-  settle_s: 0.3              # stop-and-go: after moveL returns, wait this long ...
-  settle_tolerance_mm: 0.5   # ... and until the reported flange is this close to the target
+  settle_s: 0.3              # stop-and-go: the reported flange must stay for this long (controller time) ...
+  settle_tolerance_mm: 0.5   # ... this close to the target before the frame is grabbed
   settle_timeout_s: 3.0
-  reconnect_attempts: 3      # a lost RTDE connection while logging poses
+  reconnect_attempts: 3      # a lost RTDE connection is reconnected this often per session, then the robot stops
+  stall_timeout_s: 1.0       # no new pose from the controller for this long (125-500 samples a second): stop

@@ -79,10 +79,11 @@ class URConf:
     acceleration_mm_s2: float = _f(MISSING, gt=0)
     max_speed_mm_s: float = _f(MISSING, gt=0)          # caps: a configured speed above them is refused
     max_acceleration_mm_s2: float = _f(MISSING, gt=0)
-    settle_s: float = _f(MISSING, ge=0)               # stop-and-go: wait after a move before the frame
-    settle_tolerance_mm: float = _f(MISSING, gt=0)    # ... until the reported pose is this close to the target
+    settle_s: float = _f(MISSING, ge=0)               # stop-and-go: the flange must stay this long ...
+    settle_tolerance_mm: float = _f(MISSING, gt=0)    # ... this close to the target before the frame
     settle_timeout_s: float = _f(MISSING, gt=0)
-    reconnect_attempts: int = _f(MISSING, ge=0)       # a lost RTDE connection while logging poses
+    reconnect_attempts: int = _f(MISSING, ge=0)       # a lost RTDE connection is reconnected this often per session
+    stall_timeout_s: float = _f(MISSING, gt=0)        # no new pose from the controller for this long: stop
 
 
 @dataclass

@@ -33,6 +33,12 @@ class Robot(abc.ABC):
     def get_pose(self) -> tuple[np.ndarray, float]:
         """The flange pose the robot reports, ``T_R_EF`` (mm), and its timestamp (s)."""
 
+    def current_pose(self) -> np.ndarray | None:
+        """Where the flange stands now, before the first move (``T_R_EF``, mm): checked against the
+        safety envelope with the move to the plan's first pose. None only for a robot that stands
+        nowhere until told (the simulator, a replay)."""
+        return self.get_pose()[0]
+
     def stop(self) -> None:
         """Stop any motion now."""
 

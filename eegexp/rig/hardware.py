@@ -103,6 +103,9 @@ class ReplayRobot(Robot):
             raise RigError(f"{self.rec.folder}: frame {self.rec.i} was recorded at "
                            f"{np.round(rec[:3, 3], 2).tolist()} mm, the plan asks for {np.round(T_R_EF[:3, 3], 2).tolist()}")
 
+    def current_pose(self) -> None:
+        return None  # nothing moves: the recording's poses are reported as they were
+
     def get_pose(self) -> tuple[np.ndarray, float]:
         r = self.rec.row(self.rec.i)
         return geo.pose_to_T(r[POSE_COLUMNS].to_numpy(float)), float(r.get("t_pose", 0.0))

@@ -151,16 +151,21 @@ def interpolate_poses(t_samples: np.ndarray, T_samples: np.ndarray, t_query: np.
 
 class PoseLog:
     """Background logging of the pose stream (continuous capture): every new controller sample,
-    reconnecting on a lost connection up to ``attempts`` times, then stopping cleanly."""
+    through :meth:`URRobot.fresh_pose` (which reconnects a lost connection and notices a stall);
+    when that gives up, ``error`` says why and logging stops."""
 
-    def __init__(self, robot: URRobot, attempts: int, period_s: float = 0.002):
-        self.robot, self.attempts, self.period_s = robot, attempts, period_s
+    def __init__(self, robot: URRobot, period_s: float = 0.002):
+        self.robot, self.period_s = robot, period_s
         self.t: list[float] = []
         self.T: list[np.ndarray] = []
         self.error: str | None = None
-        self.reconnects = 0
+        self.failed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="ur-pose-log")
+
+    @property
+    def reconnects(self) -> int:
+        return self.robot.reconnects
 
     def start(self) -> PoseLog:
         self._thread.start()
@@ -171,27 +176,18 @@ class PoseLog:
         self._thread.join(timeout=5)
 
     def _run(self) -> None:
-        last = None
         while not self._stop.is_set():
-            if not self.robot.receive_connected():
-                if self.reconnects >= self.attempts:
-                    self.error = f"the RTDE connection to {self.robot.where} was lost ({self.reconnects} reconnects)"
-                    log.error("%s; pose logging stopped", self.error)
-                    return
-                self.reconnects += 1
-                log.warning("RTDE connection to %s lost; reconnecting (%d/%d)", self.robot.where, self.reconnects,
-                            self.attempts)
-                try:
-                    self.robot.reconnect_receive()
-                except RigError as e:
-                    log.warning("%s", e)
-                    time.sleep(0.2)
-                continue
-            T, t = self.robot.get_pose()
-            if t != last:
-                self.t.append(t)
-                self.T.append(T)
-                last = t
+            try:
+                T, t = self.robot.fresh_pose(self._stop)
+            except RigError as e:
+                self.error = str(e)
+                log.error("%s; pose logging stopped", self.error)
+                self.failed.set()
+                return
+            if T is None:  # stopped while waiting
+                return
+            self.t.append(t)
+            self.T.append(T)
             self._stop.wait(self.period_s)
 
 
@@ -204,6 +200,8 @@ class URRobot(Robot):
         self.where = f"{rc.host}:{RTDE_PORT}"
         self.t0 = clock_t0
         self._offset = np.inf  # host monotonic - controller time, smallest seen
+        self._last_ctrl = None  # the controller time of the last sample fresh_pose gave
+        self.reconnects = 0
         self.version = probe_rtde(rc.host, rc.connect_timeout_s)
         log.info("UR controller %s at %s", ".".join(map(str, self.version)), self.where)
         if receive_cls is None:
@@ -215,9 +213,9 @@ class URRobot(Robot):
                 control_cls = import_optional("rtde_control", "robot", "rig.backend=ur").RTDEControlInterface
             self.control = control_cls(rc.host, float(rc.frequency_hz))
             self.control.setTcp([0.0] * 6)  # the pose we log and command is the flange's
-        for _ in range(5):  # a first clock offset
-            self.get_pose()
-            time.sleep(0.002)
+        for _ in range(5):  # a first clock offset, from five samples of the stream
+            self.fresh_pose()
+        self._offset_initial = self._offset
 
     # receive -----------------------------------------------------------------------------
 
@@ -229,17 +227,72 @@ class URRobot(Robot):
         if not self.receive.reconnect():
             raise RigError(f"rig.robot.host: reconnecting to {self.where} failed")
 
-    def get_pose(self) -> tuple[np.ndarray, float]:
-        """The flange pose the controller reports (mm) and its time on the session clock (s)."""
-        now = time.monotonic()
-        t_ctrl = float(self.receive.getTimestamp())
-        pose = self.receive.getActualTCPPose()
+    def _ensure_receive(self) -> None:
+        """Reconnect a lost receive connection, up to ``rig.robot.reconnect_attempts`` times a session."""
+        while not self.receive_connected():
+            if self.reconnects >= self.rc.reconnect_attempts:
+                raise RigError(f"the RTDE connection to {self.where} was lost ({self.reconnects} reconnects, "
+                               f"rig.robot.reconnect_attempts = {self.rc.reconnect_attempts})")
+            self.reconnects += 1
+            log.warning("RTDE connection to %s lost; reconnecting (%d/%d)", self.where, self.reconnects,
+                        self.rc.reconnect_attempts)
+            try:
+                self.reconnect_receive()
+            except RigError as e:
+                log.warning("%s", e)
+                time.sleep(0.2)
+
+    def _sample(self) -> tuple[np.ndarray, float, float]:
+        """The latest sample, its session time and its controller time. ur-rtde updates its values in
+        a thread of its own: the timestamp is read before and after the pose, and again where a new
+        package came in between, so that a pose never carries the time of another package."""
+        for _ in range(100):
+            now = time.monotonic()
+            t_ctrl = float(self.receive.getTimestamp())
+            pose = self.receive.getActualTCPPose()
+            if float(self.receive.getTimestamp()) == t_ctrl:
+                break
         self._offset = min(self._offset, now - t_ctrl)
-        return T_from_ur(pose), t_ctrl + self._offset - self.t0
+        return T_from_ur(pose), t_ctrl + self._offset - self.t0, t_ctrl
+
+    def get_pose(self) -> tuple[np.ndarray, float]:
+        """The flange pose the controller reported last (mm) and its time on the session clock (s)."""
+        T, t, _ = self._sample()
+        return T, t
+
+    def fresh_pose(self, cancel: threading.Event | None = None) -> tuple[np.ndarray | None, float]:
+        """The first pose sample newer than the last one this method gave (mm, session clock s).
+
+        A lost connection is reconnected (``rig.robot.reconnect_attempts``); a stream that gives no
+        new sample for ``rig.robot.stall_timeout_s`` (a controller that hangs with the connection
+        open) is a RigError. ``(None, nan)`` where ``cancel`` is set while waiting.
+        """
+        waiting_since = time.monotonic()
+        while cancel is None or not cancel.is_set():
+            if not self.receive_connected():
+                self._ensure_receive()
+                waiting_since = time.monotonic()
+            T, t, t_ctrl = self._sample()
+            if t_ctrl != self._last_ctrl:
+                self._last_ctrl = t_ctrl
+                return T, t
+            waited = time.monotonic() - waiting_since
+            if waited > self.rc.stall_timeout_s:
+                raise RigError(f"the pose stream from {self.where} stalled: no new pose for {waited:.2f} s "
+                               f"(rig.robot.stall_timeout_s = {self.rc.stall_timeout_s:g}), the last at controller "
+                               f"time {t_ctrl:.3f} s")
+            time.sleep(0.001)
+        return None, float("nan")
+
+    def current_pose(self) -> np.ndarray:
+        return self.fresh_pose()[0]
 
     def clock(self) -> dict:
-        """How the controller's clock maps onto the session's (for rig.json)."""
-        return {"controller_minus_session_s": float(self.t0 - self._offset)}
+        """How the controller's clock maps onto the session's (for rig.json): the final mapping, and
+        how far it moved since the first samples (a pose stamped early in the session may be late
+        by up to that much: the smallest delay seen then was not yet the smallest of the session)."""
+        return {"controller_minus_session_s": float(self.t0 - self._offset),
+                "mapping_moved_s": float(self._offset_initial - self._offset)}
 
     # control -----------------------------------------------------------------------------
 
@@ -249,24 +302,32 @@ class URRobot(Robot):
         return self.control
 
     def move_to(self, T_R_EF: np.ndarray) -> None:
-        """moveL to the pose, then wait until the flange has settled there."""
+        """moveL to the pose, then wait until the flange has settled there: every fresh sample of the
+        stream is looked at (a lost connection is reconnected, a stall is an error) until the flange
+        has stayed within ``settle_tolerance_mm`` of the target for ``settle_s`` of controller time
+        (a robot that overshoots and rings passes the target several times before it rests)."""
         c = self._need_control()
         target = ur_from_T(T_R_EF)
         if not c.moveL(target, self.rc.speed_mm_s / MM_PER_M, self.rc.acceleration_mm_s2 / MM_PER_M):
             raise RigError(f"the controller refused moveL to {np.round(T_R_EF[:3, 3], 1).tolist()} mm "
                            "(protective stop, or outside its safety limits?)")
-        time.sleep(self.rc.settle_s)
         deadline = time.monotonic() + self.rc.settle_timeout_s
+        n, inside_since = 0, None
         while True:
-            T, _ = self.get_pose()
+            T, t = self.fresh_pose()
+            n += 1
             err = float(np.linalg.norm(T[:3, 3] - T_R_EF[:3, 3]))
-            if err <= self.rc.settle_tolerance_mm:
+            if err > self.rc.settle_tolerance_mm:
+                inside_since = None
+            elif inside_since is None:
+                inside_since = t
+            if inside_since is not None and t - inside_since >= self.rc.settle_s:
+                log.debug("settled at %s mm after %d samples (%.2f mm off)", np.round(T_R_EF[:3, 3], 1).tolist(), n, err)
                 return
             if time.monotonic() > deadline:
                 raise RigError(f"the flange did not settle at {np.round(T_R_EF[:3, 3], 1).tolist()} mm within "
                                f"{self.rc.settle_timeout_s:g} s ({err:.2f} mm away, rig.robot.settle_tolerance_mm = "
-                               f"{self.rc.settle_tolerance_mm:g})")
-            time.sleep(0.01)
+                               f"{self.rc.settle_tolerance_mm:g} for rig.robot.settle_s = {self.rc.settle_s:g})")
 
     def move_path(self, T_R_EF: np.ndarray) -> None:
         """Start a linear path through the poses without stopping at them (continuous capture)."""

@@ -121,6 +121,9 @@ class SimRobot(Robot):
         w.T_R_EF_reported = reported
         w.T_R_EF_actual = w.actual_pose(reported)
 
+    def current_pose(self) -> None:
+        return None  # the simulated flange appears at the first pose
+
     def get_pose(self) -> tuple[np.ndarray, float]:
         if self.world.T_R_EF_reported is None:
             raise RuntimeError("simulated robot: get_pose before the first move")

@@ -24,6 +24,7 @@ from ..acquisition import (
 )
 from ..planning import check_plan, format_plan, plan_session
 from ..rig.hardware import Recording, replay_session_dir
+from ..rig.ur import RigError
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.capture")
@@ -53,14 +54,14 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
     rig = make_rig(cfg, session)
     sections = _sections(cfg, session)
     fingerprint = plan_fingerprint(sections, T_R_EF, rig.code_fingerprint())
-    interrupted = False
+    interrupted, error = False, None
     try:
         if cfg.capture.mode == "continuous":
-            rows, interrupted = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cfg.capture.continuous,
-                                                   int(cfg.rig.robot.reconnect_attempts),
-                                                   int(cfg.capture.png_compression), progress)
+            rows, interrupted, error = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cfg.capture.continuous,
+                                                          cfg.rig.limits, int(cfg.capture.png_compression), progress)
         else:
-            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, int(cfg.capture.png_compression), progress)
+            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, cfg.rig.limits, int(cfg.capture.png_compression),
+                                  progress)
     except KeyboardInterrupt:
         n = len(read_journal(out_dir, fingerprint, rig.reproducible))
         log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)
@@ -70,6 +71,8 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
     snapshot = {**sections, "workspace": OmegaConf.to_container(cfg.capture.workspace, resolve=True)}
     write_session(out_dir, rows, rig, session, fingerprint, cfg.capture.mode, snapshot)
     log.info("captured %d frames into %s", len(rows), out_dir)
+    if error is not None:
+        raise RigError(f"{error}: the robot was stopped; the {len(rows)} frames before are kept in {out_dir}")
     if interrupted:
         raise KeyboardInterrupt
     return out_dir

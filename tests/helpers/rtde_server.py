@@ -8,7 +8,9 @@ trajectory: ``pose(t) -> [x, y, z, rx, ry, rz]`` in metres and a rotation vector
 does, with ``timestamp`` the controller's clock (seconds since the server started).
 
 Failure modes for the tests: ``silent=True`` accepts connections and never answers;
-``drop_after_s`` closes the connection that long after streaming started (once, or always).
+``drop_after_s`` closes the connection that long after streaming started (once, or always);
+``stall_after_s`` stops sending data that long after streaming started, the connection left
+open (a controller that hangs).
 """
 
 from __future__ import annotations
@@ -65,8 +67,10 @@ class RTDEServer:
 
     def __init__(self, pose: Callable[[float], list[float]], port: int = PORT, frequency: float = 125.0,
                  major_version: int = 3, silent: bool = False, drop_after_s: float | None = None,
-                 drop_always: bool = False):
+                 drop_always: bool = False, stall_after_s: float | None = None):
         self.pose, self.port, self.frequency = pose, port, frequency
+        self.stall_after_s = stall_after_s
+        self.stalled = threading.Event()
         self.version = (major_version, 15, 7, 106331)
         self.silent, self.drop_after_s, self.drop_always = silent, drop_after_s, drop_always
         self.t0 = time.monotonic()
@@ -149,6 +153,10 @@ class RTDEServer:
                         and (self.drop_always or self.drops == 0):
                     self.drops += 1
                     return  # the robot's connection is lost
+                if self.stall_after_s is not None and time.monotonic() - streaming_since > self.stall_after_s:
+                    self.stalled.set()  # the connection stays open; nothing more is sent
+                    streaming_since = None
+                    continue
                 if time.monotonic() >= next_t:
                     conn.sendall(self._data(recipe))
                     next_t = max(next_t + 1.0 / self.frequency, time.monotonic() - 0.5 / self.frequency)
@@ -213,22 +221,41 @@ def circle(t: float) -> list[float]:
 
 
 class Follow:
-    """A flange that goes where it is told (lines ``goto x y z rx ry rz`` on stdin, UR units),
-    moving there linearly over ``ramp_s``."""
+    """A flange that goes where it is told (lines ``goto x y z rx ry rz`` on stdin, UR units), as a
+    robot does: it travels there at ``speed`` (m/s, the rotation vector at ``speed`` rad/s), then
+    overshoots and rings about the target, decaying with ``settle_tau_s``, before it comes to rest."""
 
-    def __init__(self, start, ramp_s: float = 0.15):
+    def __init__(self, start, speed: float = 1.0, overshoot_m: float = 0.003, settle_tau_s: float = 0.08,
+                 ring_hz: float = 6.0):
         self.a = self.b = list(start)
-        self.t_a, self.ramp_s = 0.0, ramp_s
+        self.t_a, self.travel_s = 0.0, 0.0
+        self.speed, self.overshoot, self.tau, self.ring_hz = speed, overshoot_m, settle_tau_s, ring_hz
         self.lock = threading.Lock()
 
     def goto(self, t: float, target) -> None:
+        import math
+
         with self.lock:
-            self.a, self.b, self.t_a = self(t), list(target), t
+            a = self._at(t)
+            self.a, self.b, self.t_a = a, list(target), t
+            self.travel_s = max(math.dist(a[:3], target[:3]), math.dist(a[3:], target[3:])) / self.speed
 
     def __call__(self, t: float) -> list[float]:
         with self.lock:
-            s = min(1.0, max(0.0, (t - self.t_a) / self.ramp_s))
+            return self._at(t)
+
+    def _at(self, t: float) -> list[float]:
+        import math
+
+        dt = t - self.t_a
+        if dt < self.travel_s:
+            s = dt / self.travel_s
             return [x + s * (y - x) for x, y in zip(self.a, self.b)]
+        d = [y - x for x, y in zip(self.a[:3], self.b[:3])]
+        n = math.hypot(*d)
+        ring = self.overshoot * math.exp(-(dt - self.travel_s) / self.tau) * math.cos(2 * math.pi * self.ring_hz * (dt - self.travel_s))
+        off = [ring * c / n for c in d] if n > 1e-9 else [0.0, 0.0, 0.0]
+        return [y + o for y, o in zip(self.b, off + [0.0, 0.0, 0.0])]
 
 
 def main() -> None:
@@ -241,10 +268,13 @@ def main() -> None:
     ap.add_argument("--silent", action="store_true")
     ap.add_argument("--drop-after", type=float, default=None)
     ap.add_argument("--drop-always", action="store_true")
+    ap.add_argument("--stall-after", type=float, default=None)
+    ap.add_argument("--start", type=float, nargs=6, default=[0.25, 0.0, 0.15, 0.0, 0.0, 0.0],
+                    help="follow mode: where the flange stands at first (m, rotation vector)")
     a = ap.parse_args()
-    follow = Follow([0.25, 0.0, 0.15, 0.0, 0.0, 0.0])
+    follow = Follow(a.start)
     srv = RTDEServer(circle if a.mode == "circle" else follow, port=a.port, silent=a.silent,
-                     drop_after_s=a.drop_after, drop_always=a.drop_always)
+                     drop_after_s=a.drop_after, drop_always=a.drop_always, stall_after_s=a.stall_after)
     with srv:
         print(f"ready {srv.t0!r}", flush=True)
         for line in sys.stdin:  # until the test closes stdin
@@ -252,7 +282,7 @@ def main() -> None:
             if parts[:1] == ["goto"]:
                 follow.goto(srv.controller_time(), [float(x) for x in parts[1:7]])
             elif parts[:1] == ["stats"]:
-                print(f"stats {srv.connections} {srv.drops} {len(srv.samples)}", flush=True)
+                print(f"stats {srv.connections} {srv.drops} {len(srv.samples)} {int(srv.stalled.is_set())}", flush=True)
 
 
 if __name__ == "__main__":

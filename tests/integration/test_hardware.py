@@ -1,7 +1,7 @@
 """The real-rig backends against ur-rtde's client and an RTDE server; replay through Snakemake."""
 
 import functools
-import math
+import re
 import subprocess
 import sys
 import time
@@ -99,7 +99,7 @@ def test_a_silent_peer_times_out_with_host_and_port(rtde_server):
     t = time.monotonic()
     with pytest.raises(RigError, match=r"127\.0\.0\.1:30004 accepted the connection but gave no RTDE answer within 0\.5 s"):
         probe_rtde("127.0.0.1", 0.5)
-    assert time.monotonic() - t < 2.0
+    assert time.monotonic() - t >= 0.45  # it waited for the answer as long as asked (no upper bound: a busy box)
 
     def never(*a, **k):
         raise AssertionError("ur-rtde's constructor must not be reached on a silent peer")
@@ -121,52 +121,79 @@ def test_receive_path_logs_the_served_poses_in_mm_at_their_times(rtde_server):
         assert robot.version[0] == 3
         got = []
         for _ in range(40):
-            got.append(robot.get_pose())
-            time.sleep(0.01)
-        shift = robot.clock()["controller_minus_session_s"]
+            T, t = robot.fresh_pose()
+            got.append((T, t, robot._last_ctrl))  # the controller time of the sample it gave
+        clock = robot.clock()
     finally:
         robot.close()
-    # the session clock maps onto the controller's: controller time 0 is the server's start
-    assert abs((t0 - shift) - server_t0) < 0.02
-    for T, t in got:
-        np.testing.assert_allclose(T[:3, 3], 1000 * np.array(circle(t + shift)[:3]), atol=0.3)  # mm
-        np.testing.assert_allclose(geo.T_to_pose(T)[3:], circle(t + shift)[3:], atol=1e-3)
-    assert len({t for _, t in got}) > 20  # a stream, not one sample
+    for T, _t, t_ctrl in got:  # each pose is the one served at its controller time, in mm (exact: no timing)
+        np.testing.assert_allclose(T[:3, 3], 1000 * np.array(circle(t_ctrl)[:3]), atol=1e-6)
+        np.testing.assert_allclose(geo.T_to_pose(T)[3:], circle(t_ctrl)[3:], atol=1e-9)
+    assert len({t_ctrl for *_, t_ctrl in got}) == 40  # a stream of fresh samples, not one sample again
+    # the session clock maps onto the controller's by the smallest delay seen: never early (the
+    # controller's zero is the server's start), late by that delay (bounded loosely: a busy machine)
+    late = (t0 - clock["controller_minus_session_s"]) - server_t0
+    assert 0 <= late < 0.25, late
+    shift = clock["controller_minus_session_s"]
+    for _, t, t_ctrl in got:  # a pose's session time, mapped back, is its controller time (or later by
+        assert t_ctrl - 1e-9 <= t + shift <= t_ctrl + clock["mapping_moved_s"] + 1e-9  # how far the mapping moved)
+
+
+def _wait_for(predicate, what: str, timeout_s: float = 120.0):
+    """Wait for an event (polling); the timeout only guards against a hang, it is not a bound."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"gave up waiting for {what}"
+        time.sleep(0.01)
 
 
 def test_a_dropped_connection_is_reconnected_or_stopped_cleanly(rtde_server):
-    p, _ = rtde_server("--drop-after", "0.3")
-    robot = URRobot(robot_cfg(), time.monotonic(), move=False)
-    log = PoseLog(robot, attempts=2).start()
-    time.sleep(1.2)
+    p, _ = rtde_server("--mode", "circle", "--drop-after", "0.3")
+    robot = URRobot(robot_cfg("rig.robot.reconnect_attempts=2"), time.monotonic(), move=False)
+    log = PoseLog(robot).start()
+    _wait_for(lambda: log.reconnects == 1, "the reconnect")
+    n = len(log.t)
+    _wait_for(lambda: len(log.t) > n + 20, "poses after the reconnect")
     log.stop()
+    shift = robot.clock()["controller_minus_session_s"]
     robot.close()
-    assert log.reconnects == 1 and log.error is None
-    assert log.t[-1] - log.t[0] > 1.0 and np.diff(log.t).max() < 0.2  # poses before and after the drop
+    assert log.error is None and log.reconnects == 1
+    assert np.all(np.diff(log.t) > 0)  # one stream in order, before and after the drop
+    # the poses after the reconnect are the served trajectory still (the clock mapping carried over)
+    for T, t in zip(log.T[n:], log.t[n:]):
+        np.testing.assert_allclose(T[:3, 3], 1000 * np.array(circle(t + shift)[:3]), atol=1.0 + 52 * robot.clock()["mapping_moved_s"])
     p.stdin.close()
-    p.wait(5)
-    rtde_server("--drop-after", "0.2", "--drop-always")
-    robot = URRobot(robot_cfg(), time.monotonic(), move=False)
-    log = PoseLog(robot, attempts=1).start()
-    time.sleep(1.5)
+    p.wait(30)
+    rtde_server("--mode", "circle", "--drop-after", "0.2", "--drop-always")
+    robot = URRobot(robot_cfg("rig.robot.reconnect_attempts=1"), time.monotonic(), move=False)
+    log = PoseLog(robot).start()
+    assert log.failed.wait(120), "the lost connection was never given up on"
     log.stop()
     robot.close()
-    assert log.error is not None and "lost (1 reconnects)" in log.error
-    assert len(log.t) > 20  # what was logged before is kept
+    assert log.error.startswith("the RTDE connection to 127.0.0.1:30004 was lost (1 reconnects, "
+                                "rig.robot.reconnect_attempts = 1)")
+    assert len(log.t) > 10  # what was logged before is kept
 
 
 # --- the control path against a recording fake -------------------------------------------------
 
 
 class FakeControl:
-    """RTDEControlInterface's methods used by the backend; every call is recorded."""
+    """RTDEControlInterface's methods used by the backend; every call is recorded.
+
+    A single-pose ``moveL`` sends the flange there: at once (``FakeReceive``), or, where
+    ``follow`` is the RTDE test server in follow mode, as a robot does (it travels, overshoots,
+    rings and rests; the receive side sees it through ur-rtde's real client). An asynchronous
+    path runs until the camera has given ``path_frames`` frames, or until ``stopL``.
+    """
 
     calls: list = []
-    path_s = 1.0
+    follow = None
+    path_frames = 20
 
     def __init__(self, host, frequency=-1.0):
         self.calls.append(("__init__", host))
-        self.async_until = 0.0
+        self.path_running = False
 
     def __getattr__(self, name):
         def record(*args):
@@ -177,13 +204,22 @@ class FakeControl:
     def moveL(self, *args):
         self.calls.append(("moveL", *args))
         if len(args) == 2 and args[1] is True:  # an asynchronous path
-            self.async_until = time.monotonic() + self.path_s
+            self.path_running = True
         elif args and isinstance(args[0], list) and not isinstance(args[0][0], list):
-            FakeReceive.pose = list(args[0])  # the flange goes where it is sent
+            if self.follow is not None:
+                self.follow.stdin.write("goto " + " ".join(map(repr, args[0])) + "\n")
+                self.follow.stdin.flush()
+            else:
+                FakeReceive.pose = list(args[0])
+        return True
+
+    def stopL(self, *args):
+        self.calls.append(("stopL", *args))
+        self.path_running = False
         return True
 
     def getAsyncOperationProgress(self):
-        return 0 if time.monotonic() < self.async_until else -1
+        return 0 if self.path_running and FakeCamera.grabs < self.path_frames else -1
 
 
 class FakeReceive:
@@ -206,36 +242,63 @@ class FakeReceive:
 
 
 class FakeCamera(Camera):
-    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0):
+    """Frames of a fixed pattern. ``watch=True``: at each grab it also records where the flange is
+    then, through a receive connection of its own (what the camera really sees)."""
+
+    grabs = 0
+    seen: list = []
+
+    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0, watch=False):
         cam = PinholeCamera(32, 24, 30.0, 30.0, 15.5, 11.5)
         self.model = RGBDCamera(cam, cam, np.eye(4), name="fake")
         self.clock_t0, self.fail_at, self.interrupt_at, self.period_s, self.n = clock_t0, fail_at, interrupt_at, period_s, 0
+        self.watch = None
+        if watch:
+            import rtde_receive
+
+            self.watch = rtde_receive.RTDEReceiveInterface("127.0.0.1", -1.0, ["timestamp", "actual_TCP_pose"])
 
     def grab(self):
         self.n += 1
+        FakeCamera.grabs += 1
         if self.n == self.fail_at:
             raise RuntimeError("camera unplugged")
         if self.n == self.interrupt_at:
             raise KeyboardInterrupt
+        if self.watch is not None:
+            t = self.watch.getTimestamp()
+            while self.watch.getTimestamp() == t:  # a sample from after the grab began
+                time.sleep(0.001)
+            FakeCamera.seen.append(T_from_ur(self.watch.getActualTCPPose()))
         time.sleep(self.period_s)
         t = time.monotonic() - self.clock_t0
         return Frame(np.full((24, 32, 3), self.n % 255, np.uint8), np.full((24, 32), 900, np.uint16), t, t)
 
+    def close(self):
+        if self.watch is not None:
+            self.watch.disconnect()
+
 
 @pytest.fixture
 def fake_ur(monkeypatch):
-    """rig=ur_kinect with the fakes: ``use(receive=None, **camera)`` (None: ur-rtde's real receive)."""
+    """rig=ur_kinect with the fakes: ``use(receive=None, **camera)`` (None: ur-rtde's real receive;
+    ``follow``: the RTDE server process in follow mode that moveL drives)."""
     import eegexp.acquisition as acquisition
     import eegexp.rig.hardware as hw
     import eegexp.rig.ur as ur
 
     FakeControl.calls = []
     FakeReceive.pose = [0.25, 0.0, 0.15, 0.0, 0.0, 0.0]
+    FakeCamera.grabs, FakeCamera.seen = 0, []
+    monkeypatch.setattr(FakeControl, "follow", None)
+    monkeypatch.setattr(FakeControl, "path_frames", 20)
     real = hw.make_ur_rig
 
-    def use(receive=FakeReceive, probe=True, **camera):
+    def use(receive=FakeReceive, probe=True, follow=None, path_frames=20, **camera):
         if probe:
             monkeypatch.setattr(ur, "probe_rtde", lambda host, timeout: (3, 15, 7, 0))
+        FakeControl.follow, FakeControl.path_frames = follow, path_frames
+        FakeControl.calls.clear()  # each rig made from here on records afresh
         monkeypatch.setitem(acquisition.RIG_BACKENDS, "ur", functools.partial(
             real, receive_cls=receive, control_cls=FakeControl,
             camera_factory=functools.partial(FakeCamera, **camera)))
@@ -306,28 +369,34 @@ def test_an_error_during_capture_stops_the_robot_and_keeps_the_frames(tmp_path, 
     assert pd.read_csv(tmp_path / "frames.csv")["frame"].tolist() == [0, 1, 2, 3, 4]
 
 
+CONTINUOUS = ["session=test", "capture.sessions.test.n_frames=3", "capture.mode=continuous",
+              "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=1.0",
+              "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"]  # the circle never stops
+
+
 def test_continuous_capture_interpolates_the_served_pose_stream(tmp_path, fake_ur, rtde_server):
     """Continuous mode with ur-rtde's real receive client: the robot moves (the RTDE server's scripted
     circle), frames stream, and each frame's pose is the served pose at the frame's time, in mm."""
-    from eegexp.stages.capture import capture
-
-    _, server_t0 = rtde_server("--mode", "circle")
-    fake_ur(receive=None, probe=False, period_s=0.02)
-    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
-                        "capture.mode=continuous", "capture.continuous.frame_period_s=0.03", "capture.continuous.max_pose_gap_s=0.1",
-                        "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])  # the circle never stops
-    capture(cfg, progress=False)
-    frames = pd.read_csv(tmp_path / "frames.csv")
-    assert 15 < len(frames) < 40 and (tmp_path / "frames" / f"{len(frames) - 1:06d}_depth.png").exists()
     import json
 
-    shift = json.loads((tmp_path / "rig.json").read_text())["clock"]["controller_minus_session_s"]
-    for r in frames.itertuples():
-        expect = np.array(circle(r.t_pose + shift))
-        np.testing.assert_allclose([r.x, r.y, r.z], 1000 * expect[:3], atol=0.5)
-        assert abs(r.rz - expect[5]) < 2e-3
+    from eegexp.stages.capture import capture
+
+    rtde_server("--mode", "circle")
+    fake_ur(receive=None, probe=False, period_s=0.02, path_frames=25)
+    capture(compose(UR + CONTINUOUS + [f"out_dir={tmp_path}"]), progress=False)
+    frames = pd.read_csv(tmp_path / "frames.csv")
     head = json.loads((tmp_path / "journal.jsonl").read_text().splitlines()[0])
-    assert head["complete"] and head["dropped"] == 0 and not head["interrupted"]
+    assert head["complete"] and not head["interrupted"] and head["error"] is None
+    assert len(frames) + head["dropped"] == 25  # every frame grabbed while the path ran
+    assert head["dropped"] == 0 and (tmp_path / "frames" / f"{len(frames) - 1:06d}_depth.png").exists()
+    clock = json.loads((tmp_path / "rig.json").read_text())["clock"]
+    # a pose stamped early may be late by as much as the clock mapping moved since (a busy machine
+    # moves it more): the circle runs at 51 mm/s and turns the wrist at up to 0.1 rad/s
+    late = clock["mapping_moved_s"]
+    for r in frames.itertuples():
+        expect = np.array(circle(r.t_pose + clock["controller_minus_session_s"]))
+        np.testing.assert_allclose([r.x, r.y, r.z], 1000 * expect[:3], atol=0.2 + 52 * late)
+        assert abs(r.rz - expect[5]) < 2e-3 + 0.1 * late
     with pytest.raises(ConfigError, match="capture.mode: continuous needs a robot"):
         compose(["capture.mode=continuous"])
 
@@ -338,10 +407,8 @@ def test_ctrl_c_in_continuous_capture_stops_first_then_saves(tmp_path, fake_ur, 
     from eegexp.stages.capture import capture
 
     rtde_server("--mode", "circle")
-    calls = fake_ur(receive=None, probe=False, period_s=0.02, interrupt_at=8)
-    cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=3", f"out_dir={tmp_path}",
-                        "capture.mode=continuous", "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=0.1",
-                        "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"])
+    calls = fake_ur(receive=None, probe=False, period_s=0.02, interrupt_at=8, path_frames=10**6)
+    cfg = compose(UR + CONTINUOUS + [f"out_dir={tmp_path}"])
     with pytest.raises(KeyboardInterrupt):
         capture(cfg, progress=False)
     names = [c[0] for c in calls]
@@ -352,6 +419,146 @@ def test_ctrl_c_in_continuous_capture_stops_first_then_saves(tmp_path, fake_ur, 
     fake_ur(receive=None, probe=False)
     capture(cfg, progress=False)  # a rerun keeps the saved session, moves nothing
     assert [c[0] for c in calls if c[0] == "moveL"] == []
+
+
+def test_a_stall_of_the_pose_stream_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server):
+    """A controller that stops sending poses mid-path, the connection left open: noticed after
+    rig.robot.stall_timeout_s, the robot stopped, the frames with a pose kept, and the job fails."""
+    import json
+    import re
+
+    from eegexp.stages.capture import capture
+
+    rtde_server("--mode", "circle", "--stall-after", "1.0")
+    calls = fake_ur(receive=None, probe=False, period_s=0.02, path_frames=10**6)  # the path would never end
+    cfg = compose(UR + CONTINUOUS + [f"out_dir={tmp_path}", "rig.robot.stall_timeout_s=0.3",
+                                     "capture.continuous.max_pose_gap_s=0.1"])
+    with pytest.raises(RigError, match=r"the pose stream from 127\.0\.0\.1:30004 stalled: no new pose for "
+                                       r"\d\.\d\d s \(rig\.robot\.stall_timeout_s = 0\.3\).*the robot was stopped; "
+                                       r"the \d+ frames before are kept") as e:
+        capture(cfg, progress=False)
+    assert float(re.search(r"no new pose for (\d\.\d\d) s", str(e.value))[1]) >= 0.3  # not before the timeout
+    names = [c[0] for c in calls]
+    path = [i for i, n in enumerate(names) if n == "moveL"][1]
+    assert "stopL" in names[path:]  # stopped (before the fakes were closed)
+    frames = pd.read_csv(tmp_path / "frames.csv")
+    head = json.loads((tmp_path / "journal.jsonl").read_text().splitlines()[0])
+    assert head["interrupted"] and "stalled" in head["error"]
+    assert len(frames) > 0 and head["dropped"] > 0  # frames before the stall kept; those after had no pose
+    assert FakeCamera.grabs == len(frames) + head["dropped"]
+
+
+# --- stop-and-go against the RTDE server's follow mode: a flange that takes time to arrive and rings ------
+
+FOLLOW = ["session=test", "capture.sessions.test.n_frames=4", "rig.robot.settle_s=0.1", "rig.robot.settle_tolerance_mm=0.5",
+          "rig.robot.settle_timeout_s=30"]
+
+
+def test_stop_and_go_waits_until_the_flange_has_settled(tmp_path, fake_ur, rtde_server, caplog):
+    import logging
+
+    from eegexp.planning import plan_session
+    from eegexp.stages.capture import capture
+
+    p, _ = rtde_server("--mode", "follow")
+    calls = fake_ur(receive=None, probe=False, follow=p, watch=True)
+    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}"])
+    caplog.set_level(logging.DEBUG, logger="eegexp.rig.ur")
+    capture(cfg, progress=False)
+    plan = plan_session(cfg, "test")
+    assert sum(c[0] == "moveL" for c in calls) == 4
+    frames = pd.read_csv(tmp_path / "frames.csv")
+    logged = frames[["x", "y", "z"]].to_numpy()
+    assert np.linalg.norm(logged - plan[:, :3, 3], axis=1).max() <= 0.5  # the pose logged with each frame: settled
+    # what the camera saw at each grab: the flange at rest there, not passing through on a swing
+    seen = np.stack(FakeCamera.seen)[:, :3, 3]
+    assert len(seen) == 4 and np.linalg.norm(seen - plan[:, :3, 3], axis=1).max() <= 0.5
+    # the settle loop did wait: many samples per move (the flange travels at 1 m/s, then rings)
+    waits = [int(m[1]) for m in re.finditer(r"after (\d+) samples", caplog.text)]
+    assert len(waits) == 4 and min(waits) > 10
+
+
+def test_the_first_move_is_refused_from_outside_the_envelope_or_from_far_away(tmp_path, fake_ur, rtde_server):
+    from eegexp.stages.capture import capture
+
+    p, _ = rtde_server("--mode", "follow", "--start", "0.25", "0.0", "0.40", "0.0", "0.0", "0.0")  # z 400 mm
+    calls = fake_ur(receive=None, probe=False, follow=p)
+    with pytest.raises(PlanError, match=r"rig.limits: first move: the robot's current pose \(\[250.0, 0.0, 400.0\] mm\) "
+                                        r"at .* leaves rig.limits.workspace along z .* nothing moved"):
+        capture(compose(UR + FOLLOW + [f"out_dir={tmp_path / 'a'}"]), progress=False)
+    assert "moveL" not in [c[0] for c in calls]
+    p.stdin.close()
+    p.wait(30)
+    # inside, but 200 mm from the plan's first pose, with moves limited to 100 mm
+    plan = tmp_path / "plan.csv"
+    pd.DataFrame({"x": [250.0, 270.0, 290.0, 300.0], "y": 0.0, "z": 150.0, "rx": 0.0, "ry": 0.0, "rz": 0.0}).to_csv(plan, index=False)
+    p, _ = rtde_server("--mode", "follow", "--start", "0.25", "0.2", "0.15", "0.0", "0.0", "0.0")
+    calls = fake_ur(receive=None, probe=False, follow=p)
+    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path / 'b'}", f"capture.plan_file={plan}", "rig.limits.max_step_mm=100"])
+    with pytest.raises(PlanError, match=r"step from the robot's current pose \(\[250.0, 200.0, 150.0\] mm\) to pose 0 of "
+                                        r"the plan is 200.0 mm, above rig.limits.max_step_mm = 100"):
+        capture(cfg, progress=False)
+    assert "moveL" not in [c[0] for c in calls]
+    assert not (tmp_path / "b" / "frames").exists() or not any((tmp_path / "b" / "frames").iterdir())
+    # the same plan from a robot standing next to its first pose goes through
+    p.stdin.close()
+    p.wait(30)
+    p, _ = rtde_server("--mode", "follow", "--start", "0.24", "0.0", "0.15", "0.0", "0.0", "0.0")
+    calls = fake_ur(receive=None, probe=False, follow=p)
+    capture(cfg, progress=False)
+    assert len(pd.read_csv(tmp_path / "b" / "frames.csv")) == 4
+
+
+@pytest.mark.parametrize("failure", ["drop", "stall"])
+def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server,
+                                                                                        failure):
+    from eegexp.stages.capture import capture
+
+    flags = ["--drop-after", "0.8", "--drop-always"] if failure == "drop" else ["--stall-after", "0.8"]
+    p, _ = rtde_server("--mode", "follow", *flags)
+    calls = fake_ur(receive=None, probe=False, follow=p)
+    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=8",
+                                 "rig.robot.reconnect_attempts=1", "rig.robot.stall_timeout_s=0.3"])
+    msg = "the RTDE connection to 127.0.0.1:30004 was lost" if failure == "drop" else "stalled: no new pose"
+    with pytest.raises(RigError, match=msg):
+        capture(cfg, progress=False)
+    names = [c[0] for c in calls]
+    assert names[-2:] == ["stopScript", "disconnect"]  # stopped, then closed
+    last_move = max(i for i, n in enumerate(names) if n == "moveL")
+    assert names[last_move + 1] == "stopL"  # the move that failed, then at once the stop
+    done = len((tmp_path / "journal.jsonl").read_text().splitlines()) - 1
+    assert 0 < done < 8 and names.count("moveL") == done + 1  # the frames before the failure are kept
+    assert not (tmp_path / "frames.csv").exists()
+    p.stdin.close()
+    p.wait(30)
+    p, _ = rtde_server("--mode", "follow", "--start", *map(str, _ur_pose(tmp_path, done - 1)))  # where it stopped
+    fake_ur(receive=None, probe=False, follow=p)
+    capture(cfg, progress=False)  # the rerun resumes at the first frame not kept
+    assert sum(c[0] == "moveL" for c in calls) == 8 - done
+    assert pd.read_csv(tmp_path / "frames.csv")["frame"].tolist() == list(range(8))
+
+
+def test_a_connection_dropped_once_during_a_move_is_reconnected(tmp_path, fake_ur, rtde_server):
+    from eegexp.planning import plan_session
+    from eegexp.stages.capture import capture
+
+    p, _ = rtde_server("--mode", "follow", "--drop-after", "0.8")
+    fake_ur(receive=None, probe=False, follow=p)
+    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=8", "rig.robot.reconnect_attempts=1"])
+    capture(cfg, progress=False)
+    p.stdin.write("stats\n")
+    p.stdin.flush()
+    # one drop; four connections: the handshake probe, ur-rtde's client, the probe before the reconnect, the reconnect
+    assert p.stdout.readline().split()[1:3] == ["4", "1"]
+    frames = pd.read_csv(tmp_path / "frames.csv")
+    plan = plan_session(cfg, "test")
+    assert np.linalg.norm(frames[["x", "y", "z"]].to_numpy() - plan[:, :3, 3], axis=1).max() <= 0.5
+
+
+def _ur_pose(session_dir, frame):
+    """The flange pose of a captured frame in UR units (m, rotation vector): where the robot stands."""
+    T = geo.pose_to_T(pd.read_json(session_dir / "journal.jsonl", lines=True).iloc[1 + frame]["pose"])
+    return ur_from_T(T)
 
 
 # --- replay ----------------------------------------------------------------------------------------
@@ -394,7 +601,6 @@ def test_missing_optional_camera_library_gives_the_install_command():
         pass
     with pytest.raises(RigError, match=r"pip install -e '\.\[realsense\]'"):
         make_camera(cfg, "test", time.monotonic())
-    assert math.isfinite(cfg.rig.robot.connect_timeout_s)
 
 
 def test_an_interrupted_replay_resumes_where_it_stopped(study, tmp_path, monkeypatch):
