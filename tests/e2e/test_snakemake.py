@@ -9,6 +9,7 @@ import sys
 import time
 import warnings
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -55,12 +56,18 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
         assert (root / "capture" / session / "frames" / f"{n - 1:06d}_depth.png").exists()
         bench = pd.read_csv(root / "benchmarks" / f"capture.{session}.tsv", sep="\t")
         assert bench["s"].iloc[0] > 0
-        assert (root / "logs" / f"capture.{session}.log").exists()
-    handeye = root / "calibration" / "handeye.json"
-    assert handeye.exists()
+        assert f"captured {n} frames" in (root / "logs" / f"capture.{session}.log").read_text()
+    from eegexp.artifacts.calibration import read_handeye
+
+    T_a, T_b = read_handeye(root / "calibration" / "handeye.json")  # checked on read: finite, rigid
+    truth = json.loads((root / "capture" / "calib" / "truth" / "static.json").read_text())
+    from eegexp import geometry as geo
+
+    dt, dr = geo.pose_distance(T_a, np.array(truth["T_R_K"]))
+    assert dt < 25.0 and dr < 2.0, (dt, dr)  # the camera where the simulator put it (14 frames, noisy)
     rep = pd.read_csv(root / "calibration" / "report.csv")
     assert set(rep["method"]) == {"qr24", "qr24_refine", "shah", "li"}
-    assert (root / "benchmarks" / "calibrate.tsv").exists()
+    assert pd.read_csv(root / "benchmarks" / "calibrate.tsv", sep="\t")["s"].iloc[0] > 0
     for session, n in (("train", 24), ("test", 8)):
         assert pd.read_parquet(root / "labels" / f"{session}.parquet")["frame"].nunique() == n
     q = pd.read_csv(root / "labels" / "quality.csv")

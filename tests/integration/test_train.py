@@ -86,6 +86,19 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
     # the epochs before the kill are kept as they were, not re-run
     pd.testing.assert_frame_equal(h.iloc[: len(before)], before)
     assert json.loads((out / "train.json").read_text())["epochs"] == 6
+    # and the resumed run is the uninterrupted one: same seed, same CPU threads, the optimizer, the
+    # schedule and both random generators restored from last.pt
+    whole = tmp_path / "whole"
+    r3 = subprocess.run([f"out_dir={whole}" if a == f"out_dir={out}" else a for a in args], cwd=ROOT, env=env,
+                        capture_output=True, text=True)
+    assert r3.returncode == 0, r3.stderr[-2000:]
+    a = torch.load(out / "last.pt", weights_only=True)["model"]
+    b = torch.load(whole / "last.pt", weights_only=True)["model"]
+    assert a.keys() == b.keys()
+    diff = {k: (a[k].double() - b[k].double()).abs().max().item() for k in a if a[k].is_floating_point()}
+    assert max(diff.values()) == 0.0, sorted(diff.items(), key=lambda kv: -kv[1])[:5]
+    pd.testing.assert_frame_equal(h.drop(columns=["seconds"], errors="ignore"),
+                                  pd.read_csv(whole / "history.csv").drop(columns=["seconds"], errors="ignore"))
 
 
 def test_hydra_sweep_writes_the_run_layout(study, env):
@@ -94,5 +107,10 @@ def test_hydra_sweep_writes_the_run_layout(study, env):
             "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
     res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
-    for run in ("densenet121-rgb-2d", "densenet121-d-2d"):
-        assert (r / "runs" / run / "model.pt").exists() and (r / "runs" / run / "history.csv").exists()
+    from eegexp.artifacts.runs import read_history, read_model
+
+    for run, modality, chans in (("densenet121-rgb-2d", "rgb", 3), ("densenet121-d-2d", "d", 1)):
+        m = read_model(r / "runs" / run / "model.pt")  # the run of each sweep job, in its own folder
+        assert (m["arch"], m["modality"], m["target"], m["in_chans"], m["epoch"]) == ("densenet121", modality, "2d", chans, 1)
+        assert m["n_outputs"] == 2 * len(m["electrodes"]) and m["config"]["modality"]["name"] == modality
+        assert read_history(r / "runs" / run / "history.csv")["epoch"].tolist() == [1]
