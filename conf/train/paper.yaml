@@ -6,8 +6,8 @@ lr_step_epochs: 50
 lr_gamma: 0.5
 loss: mse
 val_fraction: 0.1
-device: auto             # cuda when there is one (mixed precision, channels_last), else cpu
-amp: true
+device: auto             # cuda when there is one (with channels_last), else cpu
+precision: auto          # bf16 autocast on a GPU, or on a CPU with bf16 units (AVX-512 BF16, AMX); else fp32
 channels_last: true
 max_steps_per_epoch: null
 dataset_dir: ${layout:dataset,train}

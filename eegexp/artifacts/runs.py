@@ -69,6 +69,7 @@ SUMMARY = FileSpec(
           Key("mean_predictor_val_loss", "float", "what learning has to beat"),
           Key("train_frames", "int", "training frames"), Key("val_frames", "int", "validation frames"),
           Key("seconds", "float", "training time"), Key("unit", "str", "px or mm"),
+          Key("precision", "str", "fp32, or the autocast dtype: bf16, fp16", required=False),
           Key("pretrained", "bool", "started from ImageNet weights")),
     writer="train",
 )

@@ -250,7 +250,7 @@ class TrainConf:
     loss: str = _f(MISSING, choices=("mse",))
     val_fraction: float = _f(MISSING, gt=0, lt=1)
     device: str = MISSING
-    amp: bool = MISSING
+    precision: str = _f("auto", choices=("auto", "fp32", "bf16"))  # auto: bf16 autocast where the chip has bf16 units
     channels_last: bool = MISSING
     max_steps_per_epoch: Optional[int] = _f(None, ge=1)
     dataset_dir: str = MISSING

@@ -21,7 +21,7 @@ from ..artifacts.runs import HISTORY_COLUMNS, publish_model, save_torch, write_h
 from ..errors import EegexpError
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs
-from .models import make_model, resolve_device, weights_file
+from .models import make_model, precision_name, resolve_device, resolve_precision, weights_file
 
 log = logging.getLogger("eegexp.train")
 
@@ -36,7 +36,7 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
     meta); resumes from ``last.pt`` when one of the same ``fingerprint`` is there.
 
     ``model_cfg``: arch, name (timm), pretrained_file; ``tc``: the train section (epochs,
-    batch_size, lr, lr_step_epochs, lr_gamma, val_fraction, device, amp, channels_last,
+    batch_size, lr, lr_step_epochs, lr_gamma, val_fraction, device, precision, channels_last,
     max_steps_per_epoch, seed, dataset_dir); ``config``: the composed config, stored in model.pt.
     """
     out = RunDir(run_dir)
@@ -53,9 +53,11 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
     channels_last = bool(tc.channels_last) and device.type == "cuda"
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
-    use_amp = bool(tc.amp) and device.type == "cuda"
-    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    amp_dtype = resolve_precision(str(tc.precision), device)
+    use_amp = amp_dtype is not None
+    if use_amp:
+        log.info("%s: %s autocast on %s (train.precision=%s)", out.name, precision_name(amp_dtype), device, tc.precision)
+    scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
     opt = torch.optim.Adam(model.parameters(), lr=float(tc.lr))
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=int(tc.lr_step_epochs), gamma=float(tc.lr_gamma))
     yt = torch.from_numpy((Y - y_mean) / y_std).float()
@@ -147,7 +149,7 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
         "best_val_loss": best_val, "mean_predictor_val_loss": baseline,
         "train_frames": int(len(train_idx)), "val_frames": int(len(val_idx)),
         "seconds": float(hist["seconds"].sum()) if len(hist) else 0.0,
-        "unit": "px" if target == "2d" else "mm",
+        "unit": "px" if target == "2d" else "mm", "precision": precision_name(amp_dtype),
         "pretrained": bool((f := weights_file(model_cfg, weights_dir)) and Path(f).is_file()),
     }
     write_summary(out.summary, summary)

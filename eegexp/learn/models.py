@@ -24,6 +24,39 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU has bf16 arithmetic units (AVX-512 BF16 or AMX): there bf16 autocast
+    halves a training step; elsewhere oneDNN emulates it and is slower than fp32."""
+    cpu = getattr(torch, "cpu", None)
+    checks = [getattr(cpu, n, None) for n in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    return any(bool(f()) for f in checks if callable(f))
+
+
+def resolve_precision(name: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype for ``train.precision`` on ``device`` (None: plain fp32).
+
+    ``auto``: on CUDA bf16 where the GPU supports it, else fp16 (with a gradient scaler); on a
+    CPU bf16 where it has bf16 units, else fp32. ``bf16`` asks for it anywhere; ``fp32`` never
+    autocasts. The loss is computed in fp32 in every case.
+    """
+    if name not in PRECISIONS:
+        raise ConfigError(f"train.precision: {name!r} is not one of {', '.join(PRECISIONS)}")
+    if name == "fp32":
+        return None
+    if name == "bf16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return torch.bfloat16 if device.type == "cpu" and cpu_has_bf16() else None
+
+
+def precision_name(dtype: torch.dtype | None) -> str:
+    return {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[dtype]
+
+
 def weights_file(model_cfg, weights_dir: str | None) -> str | None:
     """The local ImageNet weights of a model: ``model.pretrained_file``, else ``{weights_dir}/{name}.pth``."""
     if model_cfg.pretrained_file:

@@ -52,6 +52,37 @@ def test_training_writes_history_and_a_weights_only_model(study, tmp_path):
     assert summary["best_epoch"] in (1, 2) and summary["mean_predictor_val_loss"] > 0
 
 
+def test_bf16_training_learns_as_fp32_does(study, tmp_path):
+    """train.precision=bf16 (autocast; on this CPU with its bf16 units): the same run in fp32 and
+    bf16 from the same seed, on the same frames, fits them alike. Learning here is fitting the
+    training frames: their loss falls to a fraction of its start in both, and the two curves stay
+    close (bf16 keeps 8 bits of mantissa; the loss is computed in fp32)."""
+    import warnings
+
+    from eegexp.learn.models import cpu_has_bf16
+    from eegexp.stages.train import train
+
+    r, base = study
+    runs = {}
+    for p in ("fp32", "bf16"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # random weights
+            s = train(train_cfg(r, base, tmp_path / p, f"train.precision={p}", "train.epochs=4", "train.lr=1e-3", "modality=d",
+                                "train.lr_step_epochs=100", "train.val_fraction=0.1"), progress=False)
+        runs[p] = pd.read_csv(tmp_path / p / "history.csv")["train_loss"].to_numpy()
+        assert s["precision"] == p
+    for p, loss in runs.items():
+        assert loss[-2:].mean() < 0.5 * loss[0], (p, loss)
+    ratio = runs["bf16"][-2:].mean() / runs["fp32"][-2:].mean()
+    assert 0.5 < ratio < 2.0, (runs, ratio)
+    if cpu_has_bf16():  # auto picks bf16 on a CPU with bf16 units, fp32 elsewhere
+        assert json.loads((tmp_path / "bf16" / "train.json").read_text())["precision"] == "bf16"
+    from eegexp.learn.models import resolve_precision
+
+    assert resolve_precision("auto", torch.device("cpu")) == (torch.bfloat16 if cpu_has_bf16() else None)
+    assert resolve_precision("fp32", torch.device("cpu")) is None
+
+
 def test_nan_loss_stops_with_a_clear_error(study, tmp_path):
     from eegexp.learn.loop import TrainingError
     from eegexp.stages.train import train
