@@ -333,6 +333,6 @@ class Layout:
         out += [self.dataset(s).meta for s in LABELLED_SESSIONS]
         for r in runs:
             rd = self.run(r)
-            out += [rd.model, rd.history, rd.metrics, rd.predictions]
+            out += [rd.model, rd.history, rd.summary, rd.metrics, rd.predictions]
         out += [self.report.file(n) for n in REPORT_FILES] + [self.report.figure(n) for n in FIGURES]
         return out

@@ -10,12 +10,17 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+from typing import Literal
+
 import pandas as pd
 import torch
+from pydantic import NonNegativeFloat, NonNegativeInt, PositiveInt
 
 from ..errors import ArtifactError
 from ..io import atomic_write_bytes, read_csv, read_json, write_csv, write_json
 from .annotations import POINT
+from .jsonfiles import Finite, Strict
+from .jsonfiles import read_model as read_json_model
 from .labels import read_parquet, write_parquet
 from .layout import RunDir
 from .spec import Column, FileSpec, Key
@@ -146,7 +151,28 @@ def read_history(path: str | Path) -> pd.DataFrame:
 
 
 def write_summary(path: str | Path, summary: dict) -> Path:
+    SUMMARY.require_keys(summary, path, "the training summary")
     return write_json(path, summary)
+
+
+class SummaryFile(Strict):
+    run: str
+    device: str
+    epochs: PositiveInt
+    best_epoch: NonNegativeInt
+    best_val_loss: Finite
+    mean_predictor_val_loss: Finite
+    train_frames: NonNegativeInt
+    val_frames: NonNegativeInt
+    seconds: NonNegativeFloat
+    unit: Literal["px", "mm"]
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"  # runs trained before train.precision: fp32
+    pretrained: bool
+
+
+def read_summary(path: str | Path) -> dict:
+    """A run's train.json, checked (pydantic): how the run was trained, in a few numbers."""
+    return read_json_model(path, SummaryFile).model_dump()
 
 
 def write_predictions(path: str | Path, predictions: pd.DataFrame) -> Path:

@@ -3,6 +3,8 @@ typeset (Markdown, LaTeX, HTML) with the paper's numbers beside ours."""
 
 from __future__ import annotations
 
+import html
+
 from importlib import resources
 
 import numpy as np
@@ -121,21 +123,53 @@ def _cell_text(c: dict, fmt: str) -> str:
     return f"{ours} ({theirs})"
 
 
+PAPER_SETTING = {"epochs": 300, "frames": 3000, "scale": 1.0}  # paper 2.3: 300 epochs, 3000 frames, full crop
+PIPELINE_CHECK_EPOCHS = 5  # up to this many epochs a grid only shows that every stage runs
+
+
+def training_note(summaries: dict[str, dict], scale: float, input_size: list[int]) -> str | None:
+    """One plain sentence on how the grid's models were trained (from each run's ``train.json`` and
+    the dataset's scale), saying so where that is far from the paper's setting: a grid of a few
+    epochs is a pipeline check whose model numbers are not accuracy. None without summaries."""
+    if not summaries:
+        return None
+    epochs = sorted({s["epochs"] for s in summaries.values()})
+    frames = sorted({s["train_frames"] + s["val_frames"] for s in summaries.values()})
+    pretrained = {s["pretrained"] for s in summaries.values()}
+    span = lambda v: f"{v[0]}" if len(v) == 1 else f"{v[0]}-{v[-1]}"  # noqa: E731
+    init = "ImageNet" if pretrained == {True} else "random" if pretrained == {False} else "ImageNet or random"
+    facts = (f"the models were trained {span(epochs)} epochs on {span(frames)} frames at {scale:g}x the crop's "
+             f"resolution ({input_size[1]}x{input_size[0]} px inputs) from {init} weights")
+    paper = (f"the paper trained {PAPER_SETTING['epochs']} epochs on {PAPER_SETTING['frames']} frames at full "
+             "resolution from ImageNet weights")
+    if epochs[-1] <= PIPELINE_CHECK_EPOCHS:
+        return (f"A pipeline check, not accuracy: {facts}. The model numbers show that every stage runs, not how "
+                f"well the method works; {paper}. experiment=paper on a GPU gives real numbers (README).")
+    if epochs[0] < PAPER_SETTING["epochs"] or frames[0] < PAPER_SETTING["frames"] or scale < 1 or init != "ImageNet":
+        return f"Smaller than the paper's setting: {facts}; {paper}."
+    return f"Trained as in the paper: {facts}."
+
+
 TABLE_NOTE = ("Each cell: ours (the paper's). MAE in px (2D) or mm (3D); rMAE x 1e-3; the best MAE of each "
               "block in bold. Gen. Labels: the generated labels against the manual ones.")
 HTML_STYLE = ("body{font-family:sans-serif;font-size:13px;margin:12px}table{border-collapse:collapse}"
               "th,td{border-bottom:1px solid #ccc;padding:3px 8px;text-align:right;white-space:nowrap}"
               "th{background:#f3f3f3;text-align:center}td.l,th.l{text-align:left}.paper{color:#888}caption{text-align:left;"
-              "padding:6px 0;color:#444}tr.first td{border-top:2px solid #666}")
+              "padding:6px 0;color:#444}tr.first td{border-top:2px solid #666}"
+              "p.note{max-width:60em;padding:6px 10px;background:#fff3c4;border-left:4px solid #d4a72c}")
 
 
-def render(table: pd.DataFrame, paper: pd.DataFrame, fmt: str = "md") -> str:
-    """Table 1 as Markdown (``md``), LaTeX (``tex``) or a standalone HTML page (``html``)."""
+def render(table: pd.DataFrame, paper: pd.DataFrame, fmt: str = "md", note: str | None = None) -> str:
+    """Table 1 as Markdown (``md``), LaTeX (``tex``) or a standalone HTML page (``html``); ``note``
+    (:func:`training_note`) stands above the table in each."""
     rows = table_cells(table, paper)
     if fmt == "tex":
         lines = ["% eegexp: Table 1 regenerated from metrics.json; each cell: ours (paper)",
-                 "\\begin{tabular}{l l l l l l l l}",
-                 " & & \\multicolumn{3}{c}{Generated Labels} & \\multicolumn{3}{c}{Manual Labels} \\\\",
+                 "\\begin{tabular}{l l l l l l l l}"]
+        if note:
+            tex = note.replace("\\", "").replace("&", "\\&").replace("%", "\\%").replace("_", "\\_")
+            lines.append(f"\\multicolumn{{8}}{{p{{0.95\\linewidth}}}}{{\\emph{{{tex}}}}} \\\\ \\hline")
+        lines += [" & & \\multicolumn{3}{c}{Generated Labels} & \\multicolumn{3}{c}{Manual Labels} \\\\",
                  " & & MAE & rMAE $(10^{-3})$ & aCC & MAE & rMAE $(10^{-3})$ & aCC \\\\ \\hline"]
         for j, r in enumerate(rows):
             head = f"\\multirow{{{r['block_size']}}}{{*}}{{{r['block']}}}" if r["block"] else ""
@@ -145,7 +179,9 @@ def render(table: pd.DataFrame, paper: pd.DataFrame, fmt: str = "md") -> str:
         lines.append("\\end{tabular}")
     elif fmt == "html":
         lines = ["<!doctype html><html><head><meta charset='utf-8'><title>eegexp Table 1</title>",
-                 f"<style>{HTML_STYLE}</style></head><body><table>", f"<caption>{TABLE_NOTE}</caption>",
+                 f"<style>{HTML_STYLE}</style></head><body>",
+                 *([f"<p class='note'>{html.escape(note)}</p>"] if note else []),
+                 f"<table><caption>{TABLE_NOTE}</caption>",
                  "<tr><th></th><th></th><th colspan=3>Generated labels</th><th colspan=3>Manual labels</th></tr>",
                  "<tr><th></th><th></th>" + "<th>MAE</th><th>rMAE (e-3)</th><th>aCC</th>" * 2 + "</tr>"]
         for r in rows:
@@ -154,7 +190,8 @@ def render(table: pd.DataFrame, paper: pd.DataFrame, fmt: str = "md") -> str:
                          + "".join(f"<td>{_cell_text(c, fmt)}</td>" for c in r["cells"]) + "</tr>")
         lines.append("</table></body></html>")
     elif fmt == "md":
-        lines = ["| | | Generated: MAE | rMAE (e-3) | aCC | Manual: MAE | rMAE (e-3) | aCC |",
+        lines = [*([f"**{note}**", ""] if note else []),
+                 "| | | Generated: MAE | rMAE (e-3) | aCC | Manual: MAE | rMAE (e-3) | aCC |",
                  "|---|---|---|---|---|---|---|---|"]
         for r in rows:
             head = f"**{r['block']}**" if r["block"] else ""

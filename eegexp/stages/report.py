@@ -21,11 +21,12 @@ from ..artifacts.calibration import read_report
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
 from ..artifacts.report import write_table, write_text
-from ..artifacts.runs import read_metrics
+from ..artifacts.dataset import read_dataset
+from ..artifacts.runs import read_metrics, read_summary
 from ..config import group_option
 from ..errors import ArtifactError
 from ..reporting.figures import figures
-from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render
+from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render, training_note
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.report")
@@ -56,6 +57,9 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
     shorts = {a: group_option("model", a).short for a in cfg.grid.archs}
     table = collect(metrics, quality, cfg.grid, shorts)
+    summaries = {name: read_summary(RunDir(runs_dir / name).summary) for name in metrics}
+    meta = read_dataset(cfg.evaluate.dataset_dir)["meta"]  # the test set: the training crop and scale
+    note = training_note(summaries, meta["scale"], meta["input_size"])
     paper = paper_table()
     merged = table.merge(paper.drop(columns=["arch", "modality"]), on=["target", "row"], how="left",
                          suffixes=("", "_paper"))
@@ -64,7 +68,7 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     out.figures_dir.mkdir(parents=True, exist_ok=True)
     write_table(out.file("table1.csv"), merged)
     for fmt in ("md", "tex", "html"):
-        write_text(out.file(f"table1.{fmt}"), render(table, paper, fmt))
+        write_text(out.file(f"table1.{fmt}"), render(table, paper, fmt, note))
     if Path(rc.calibration).exists():
         rep = read_report(rc.calibration)
         write_text(out.file("calibration.md"), calibration_md(rep))

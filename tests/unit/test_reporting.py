@@ -102,3 +102,48 @@ def test_html_table_and_negative_correlations(tmp_path):
 
     with pytest.raises(ValueError, match="unknown format 'rst'"):
         render(table, paper_table(), "rst")
+
+
+def test_the_note_above_table1_says_how_the_models_were_trained(tmp_path):
+    """A grid of a few epochs is called a pipeline check in every format; a smaller grid says how it
+    differs from the paper; the paper's setting says so. The facts come from each run's train.json."""
+    from eegexp.artifacts.runs import read_summary, write_summary
+    from eegexp.reporting.tables import training_note
+
+    def summaries(epochs, frames, pretrained):
+        out = {}
+        for run in ("densenet121-rgb-2d", "densenet121-d-2d"):
+            p = tmp_path / f"{run}-{epochs}.json"
+            write_summary(p, {"run": run, "device": "cpu", "epochs": epochs, "best_epoch": 1, "best_val_loss": 0.5,
+                              "mean_predictor_val_loss": 1.0, "train_frames": frames - 3, "val_frames": 3,
+                              "seconds": 1.0, "unit": "px", "precision": "bf16", "pretrained": pretrained})
+            out[run] = read_summary(p)
+        return out
+
+    tiny = training_note(summaries(2, 24, False), 0.5, [127, 135])
+    assert tiny.startswith("A pipeline check, not accuracy: the models were trained 2 epochs on 24 frames at 0.5x "
+                           "the crop's resolution (135x127 px inputs) from random weights.")
+    assert "not how well the method works" in tiny and "experiment=paper on a GPU" in tiny
+    small = training_note(summaries(12, 200, False), 0.5, [127, 135])
+    assert small.startswith("Smaller than the paper's setting: the models were trained 12 epochs on 200 frames")
+    assert training_note(summaries(300, 3000, True), 1.0, [254, 270]).startswith("Trained as in the paper")
+    assert training_note({}, 1.0, [254, 270]) is None
+    grid = OmegaConf.create({"archs": ["densenet121"], "modalities": ["rgb"], "targets": ["2d"]})
+    run = tmp_path / "runs" / "densenet121-rgb-2d"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps({"run": run.name, "arch": "densenet121", "modality": "rgb", "target": "2d",
+                                                  "generated": _metrics(40.0), "manual": _metrics(41.0)}))
+    table = _collect(run.parent, None, grid)
+    md, tex, html = (render(table, paper_table(), f, tiny) for f in ("md", "tex", "html"))
+    assert md.splitlines()[0] == f"**{tiny}**"
+    assert "\\emph{A pipeline check, not accuracy:" in tex and tex.strip().endswith("\\end{tabular}")
+    assert "<p class='note'>A pipeline check, not accuracy:" in html
+    assert "pipeline check" not in render(table, paper_table(), "md")  # no note, none shown
+    import pytest
+
+    from eegexp.errors import ArtifactError
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**summaries(2, 24, False)["densenet121-rgb-2d"], "epochs": "2"}))
+    with pytest.raises(ArtifactError, match=r"bad.json: key epochs"):
+        read_summary(bad)

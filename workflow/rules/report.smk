@@ -1,3 +1,6 @@
+from eegexp.reporting.tables import PIPELINE_CHECK_EPOCHS
+
+
 rule evaluate:
     input:
         model=L.run(RUN).model,
@@ -31,6 +34,9 @@ rule evaluate:
 rule report:
     input:
         metrics=run_outputs("metrics"),
+        predictions=run_outputs("predictions"),  # the qualitative figure
+        history=run_outputs("history"),  # the training curves
+        summaries=run_outputs("summary"),  # how each run was trained: the note above Table 1
         quality=L.label_quality,
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
@@ -66,6 +72,8 @@ rule report:
         experiment=CFG.experiment_name,
         frames={s: CFG.capture.sessions[s].n_frames for s in ("train", "test")},
         epochs=CFG.train.epochs,
+        scale=CFG.dataset.scale,
+        pipeline_check=CFG.train.epochs <= PIPELINE_CHECK_EPOCHS,
     conda:
         CONDA_ENV
     resources:

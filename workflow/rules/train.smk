@@ -33,6 +33,7 @@ rule train:
     output:
         model=L.run(RUN).model,
         history=L.run(RUN).history,
+        summary=L.run(RUN).summary,
     log:
         L.log("train", RUN),
     benchmark:
