@@ -33,33 +33,20 @@ def env():
 
 @pytest.fixture(scope="session")
 def study(tmp_path_factory):
-    """The one small simulated study the integration tests share: every stage up to the datasets
-    (calib 14 frames, train 12, test 5; inputs at a quarter of the crop). Returns (root, overrides)."""
+    """The one small simulated study the tests share, made by Snakemake itself: the DAG of the tiny
+    experiment (smaller: tests.helpers.STUDY_OVERRIDES) up to the datasets and the label quality.
+    The e2e test runs the rest of the same DAG on it (training, evaluation, report), so the whole
+    DAG goes through Snakemake once and nothing is captured twice. Returns (root, overrides)."""
     from eegexp.artifacts.layout import Layout
-    from eegexp.config import compose
-    from eegexp.stages.annotate import annotate
-    from eegexp.stages.calibrate import calibrate
-    from eegexp.stages.capture import capture
-    from eegexp.stages.dataset import dataset
-    from eegexp.stages.label_quality import label_quality
-    from eegexp.stages.labels import labels
-    from eegexp.stages.manual import manual
+    from tests.helpers import STUDY_OVERRIDES, snakemake, snakemake_config
 
     results = tmp_path_factory.mktemp("study")
-    base = [f"paths.results={results}", "capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5",
-            "dataset.scale=0.25"]
     L = Layout(results / "tiny")
-    for s in ("calib", "train", "test"):
-        capture(compose(base + [f"session={s}", f"out_dir={L.capture(s).path}"]), progress=False)
-    calibrate(compose(base + [f"out_dir={L.calibration.path}"]), progress=False)
-    annotate(compose(base + [f"out_dir={L.annotations.path}"]), progress=False)
-    manual(compose(base + [f"out_dir={L.annotations.path}"]), progress=False)
-    for s in ("train", "test"):
-        labels(compose(base + [f"session={s}", f"out_dir={L.label_dir.path}"]), progress=False)
-    label_quality(compose(base + [f"out_dir={L.label_dir.path}"]), progress=False)
-    for s in ("train", "test"):
-        dataset(compose(base + [f"session={s}", f"out_dir={L.dataset(s).path}"]), progress=False)
-    return L.root, base
+    targets = [L.dataset("train").meta, L.dataset("test").meta, L.label_quality]
+    r = snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]), "--",
+                   *map(str, targets)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return L.root, [f"paths.results={results}", *STUDY_OVERRIDES]
 
 
 @pytest.fixture(scope="session")

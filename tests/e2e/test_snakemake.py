@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.helpers import ROOT, browser_unavailable, launch_chromium
+from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, launch_chromium, snakemake_config
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
@@ -46,11 +46,18 @@ def test_bad_override_fails_before_any_job(tmp_path):
 
 
 @pytest.mark.e2e
-def test_tiny_experiment_runs_through_snakemake(tmp_path):
-    r = run(["--cores", "2", "--config", f"paths={{results: {tmp_path}}}"])
+def test_tiny_experiment_runs_through_snakemake(study):
+    """The rest of the shared study's DAG (whose first half Snakemake made for the ``study``
+    fixture): the 12 trainings, their evaluations and the report; then the cache's promises."""
+    root, _ = study
+    tmp_path = root.parent
+    study_config = snakemake_config(STUDY_OVERRIDES)
+    config = [f"paths={{results: {tmp_path}}}", *study_config]
+    r = run(["-n", "--config", *config])
+    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
+    r = run(["--cores", "2", "--config", *config])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    root = tmp_path / "tiny"
-    for session, n in (("calib", 14), ("train", 24), ("test", 8)):
+    for session, n in STUDY_FRAMES.items():
         frames = pd.read_csv(root / "capture" / session / "frames.csv")
         assert len(frames) == n
         assert (root / "capture" / session / "frames" / f"{n - 1:06d}_depth.png").exists()
@@ -68,8 +75,8 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     rep = pd.read_csv(root / "calibration" / "report.csv")
     assert set(rep["method"]) == {"qr24", "qr24_refine", "shah", "li"}
     assert pd.read_csv(root / "benchmarks" / "calibrate.tsv", sep="\t")["s"].iloc[0] > 0
-    for session, n in (("train", 24), ("test", 8)):
-        assert pd.read_parquet(root / "labels" / f"{session}.parquet")["frame"].nunique() == n
+    for session in ("train", "test"):
+        assert pd.read_parquet(root / "labels" / f"{session}.parquet")["frame"].nunique() == STUDY_FRAMES[session]
     q = pd.read_csv(root / "labels" / "quality.csv")
     assert set(q["reference"]) >= {"manual", "truth"}
     runs = sorted(p.name for p in (root / "runs").iterdir() if (p / "model.pt").exists())
@@ -83,26 +90,24 @@ def test_tiny_experiment_runs_through_snakemake(tmp_path):
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours
     for fig in ("qualitative.png", "training_curves.png", "per_electrode.png"):
         assert (root / "report" / "figures" / fig).stat().st_size > 1000
+    assert md.startswith("**A pipeline check, not accuracy: the models were trained 2 epochs on 12 frames at 0.25x")
     # nothing left to do: a second run is a no-op, whatever the spelling of the same config
     paths = f"paths={{results: {tmp_path}}}"
     for spelling in ([paths], ["experiment=tiny", paths], [paths, "seed=0", "experiment=tiny"]):
-        r = run(["-n", "--config", *spelling])
+        r = run(["-n", "--config", *spelling, *snakemake_config(STUDY_OVERRIDES[::-1])])
         assert "Nothing to be done" in r.stdout + r.stderr, (spelling, r.stdout[-2000:])
     # an edit to code every stage imports reruns every job; an edit to the report's code only the report
-    assert planned_after_edit(ROOT / "eegexp" / "errors.py", paths) == ALL_JOBS
-    assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", paths) == {"report": 1, "all": 1}
+    assert planned_after_edit(ROOT / "eegexp" / "errors.py", *config) == ALL_JOBS
+    assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", *config) == {"report": 1, "all": 1}
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")
-    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
-    stats = r.stdout.split("Job stats:")[1].split("total")[0]
-    jobs = set(re.findall(r"^(\w+)\s+\d+\s*$", stats, flags=re.M))
-    assert jobs == {"report", "all"}, r.stdout
+    assert job_counts(run(["-n", "--config", *config]).stdout) == {"report": 1, "all": 1}
     t0 = time.perf_counter()
-    r = run(["--cores", "2", "--config", f"paths={{results: {tmp_path}}}"])
+    r = run(["--cores", "2", "--config", *config])
     assert r.returncode == 0, r.stderr[-3000:]
     print(f"report rebuilt from cached artifacts in {time.perf_counter() - t0:.1f} s (snakemake included)")
     assert len([ln for ln in (root / "report" / "table1.md").read_text().splitlines() if ln.startswith("| ")]) == 15
-    check_html_report(tmp_path)
+    check_html_report(tmp_path, config)
 
 
 ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
@@ -129,11 +134,11 @@ def planned_after_edit(path, *config) -> dict[str, int]:
     return job_counts(r.stdout)
 
 
-def check_html_report(results):
+def check_html_report(results, config):
     """``snakemake --report`` builds the results page; in a real browser, Table 1 shows its 14 rows
-    and every figure is an image that loaded."""
+    (under the note that it is a pipeline check) and every figure is an image that loaded."""
     page_file = results / "report.html"
-    r = run(["--report", str(page_file), "--config", f"paths={{results: {results}}}"])
+    r = run(["--report", str(page_file), "--config", *config])
     assert r.returncode == 0, r.stderr[-3000:]
     assert page_file.stat().st_size > 100_000
     why = browser_unavailable()
@@ -148,6 +153,7 @@ def check_html_report(results):
         frame = page.frame_locator("iframe")
         assert frame.locator("tr").count() == 2 + 14
         assert "(5.69 ± 6.10)" in frame.locator("body").inner_text()
+        assert frame.locator("p.note").inner_text().startswith("A pipeline check, not accuracy")
         page.get_by_text("Results", exact=True).first.click()
         page.get_by_text("Figures", exact=True).first.click()
         names = page.locator("tbody tr td:first-child").all_inner_texts()

@@ -4,12 +4,42 @@ system Chromium (driven by Playwright), and the RTDE server (:mod:`.rtde_server`
 import contextlib
 import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
 NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]  # the electrodes of conf/config.yaml's eeg_cap
+
+
+# The shared study (tests/conftest.py: ``study``): the tiny experiment, smaller. Hydra overrides for
+# the stages; ``snakemake_config`` gives the same as Snakemake ``--config`` entries.
+STUDY_OVERRIDES = ["capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5", "dataset.scale=0.25",
+                   "evaluate.latency_runs=3"]
+STUDY_FRAMES = {"calib": 14, "train": 12, "test": 5}
+
+
+def snakemake_config(overrides: list[str]) -> list[str]:
+    """Dotted Hydra overrides as Snakemake ``--config`` entries, one nested mapping per top-level key:
+    ``["a.b=1", "a.c=2"]`` -> ``["a={b: 1, c: 2}"]`` (the workflow flattens them back)."""
+    import yaml
+
+    tree: dict = {}
+    for o in overrides:
+        key, value = o.split("=", 1)
+        *parents, leaf = key.split(".")
+        node = tree
+        for k in parents:
+            node = node.setdefault(k, {})
+        node[leaf] = yaml.safe_load(value)
+    return [f"{k}={yaml.safe_dump(v, default_flow_style=True).strip()}" if isinstance(v, dict) else f"{k}={v}"
+            for k, v in tree.items()]
+
+
+def snakemake(args, **kw):
+    """``python -m snakemake ARGS`` in the checkout; the completed process (output captured)."""
+    return subprocess.run([sys.executable, "-m", "snakemake", *args], cwd=ROOT, capture_output=True, text=True, **kw)
 
 
 def small_capture_overrides(out_dir, session="test", n=3):

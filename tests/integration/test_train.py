@@ -134,14 +134,15 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
 
 def test_hydra_sweep_writes_the_run_layout(study, env):
     r, base = study
-    args = [sys.executable, "-m", "eegexp.train", "-m", *base, "model=densenet121", "modality=rgb,d",
-            "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
+    args = [sys.executable, "-m", "eegexp.train", "-m", *base, "experiment_name=sweep", "model=densenet121",
+            "modality=rgb,d", "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
     res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
     from eegexp.artifacts.runs import read_history, read_model
 
     for run, modality, chans in (("densenet121-rgb-2d", "rgb", 3), ("densenet121-d-2d", "d", 1)):
-        m = read_model(r / "runs" / run / "model.pt")  # the run of each sweep job, in its own folder
+        runs = r.parent / "sweep" / "runs"  # experiment_name=sweep: beside the study, not in its runs/
+        m = read_model(runs / run / "model.pt")  # the run of each sweep job, in its own folder
         assert (m["arch"], m["modality"], m["target"], m["in_chans"], m["epoch"]) == ("densenet121", modality, "2d", chans, 1)
         assert m["n_outputs"] == 2 * len(m["electrodes"]) and m["config"]["modality"]["name"] == modality
-        assert read_history(r / "runs" / run / "history.csv")["epoch"].tolist() == [1]
+        assert read_history(runs / run / "history.csv")["epoch"].tolist() == [1]
