@@ -41,6 +41,7 @@ evaluate:
   dataset_dir: ${layout:dataset,test}
   manual: ${layout:manual}
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
+  runtimes: [torch, torch_bf16, onnxruntime]  # on the CPU, at the paper's crop: latency and MAE change of each
 
 report:
   runs_dir: ${layout:runs_dir}
@@ -67,6 +68,7 @@ predict:
   n_frames: 1              # input=camera: frames to grab
   out: null                # the CSV written (null: out_dir/predictions.csv)
   onnx: null               # also export the network to this .onnx file and check ONNX Runtime against PyTorch
+  runtime: torch           # torch, torch_bf16 (bf16 autocast, channels_last) or onnxruntime (the CPU, all graph optimizations)
 
 # electrode positions for EEG software (eegexp export): BIDS electrodes.tsv, ASA .elc, MNE -dig.fif
 export:

@@ -36,7 +36,16 @@ CALIBRATION = FileSpec(
 )
 LATENCY = FileSpec(
     "report/latency.csv",
-    "One row per run: `run`, then `ms_{device}` for each device timed (median batch-1 inference).",
+    "One row per run and runtime: batch-1 inference on the CPU at the paper's crop, and what the runtime "
+    "changes on the test set.",
+    columns=(Column("run", "str", "", "run name"),
+             Column("runtime", "str", "", "torch (fp32), torch_bf16 (bf16 autocast, channels_last) or onnxruntime"),
+             Column("device", "str", "", "where it ran"),
+             Column("input", "str", "", "channels x height x width of the timed input"),
+             Column("latency_ms", "float", "ms", "median batch-1 inference time"),
+             Column("speedup_vs_torch", "float", "", "torch's latency / this one's", nullable=True),
+             Column("mae", "float", "px or mm", "MAE vs the generated labels on the test frames"),
+             Column("mae_delta", "float", "px or mm", "this MAE - torch's", nullable=True)),
     writer="report",
 )
 FIGURE_FILES = FileSpec(

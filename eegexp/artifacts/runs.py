@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-
 from typing import Literal
 
 import pandas as pd
@@ -99,7 +98,10 @@ METRICS = FileSpec(
         Key("generated", "object", "vs the generated labels: mae, mae_std, rmae, rmae_std, acc, dist_mean, "
             "dist_p95, per_electrode, n_values, n_outputs"),
         Key("manual", "object", "vs the manual labels (the same fields)", required=False),
-        Key("latency_ms", "object", "device -> median batch-1 inference time (ms)"),
+        Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
+        Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime) on the CPU: runtime, device, "
+            "input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
+            required=False),
         Key("device", "str", "the torch device used"), Key("torch_threads", "int", "CPU threads"),
     ),
     writer="evaluate",

@@ -279,6 +279,7 @@ class EvaluateConf:
     dataset_dir: str = MISSING
     manual: str = MISSING
     latency_runs: int = _f(MISSING, ge=1)
+    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime"))  # compared on the CPU
 
 
 @dataclass
@@ -309,6 +310,7 @@ class PredictConf:
     n_frames: int = _f(1, ge=1)
     out: Optional[str] = None
     onnx: Optional[str] = None
+    runtime: str = _f("torch", choices=("torch", "torch_bf16", "onnxruntime"))  # what runs the network
 
 
 @dataclass

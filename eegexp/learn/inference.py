@@ -1,4 +1,5 @@
-"""Inference: a trained network on arrays of frames, in the targets' own units, and its latency."""
+"""Inference: a trained network on arrays of frames, in the targets' own units, and its latency,
+under a runtime: PyTorch, PyTorch with bf16 autocast and channels_last, or ONNX Runtime."""
 
 from __future__ import annotations
 
@@ -7,15 +8,59 @@ import time
 import numpy as np
 import torch
 
-from .data import batches, planes
+from .data import batches, in_chans, planes
 from .inputs import make_inputs
+
+RUNTIMES = ("torch", "torch_bf16", "onnxruntime")
+PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are compared with its 34 ms
+
+
+class TorchRunner:
+    """The torch module itself (``torch``), or with bf16 autocast and channels_last (``torch_bf16``)."""
+
+    def __init__(self, model: torch.nn.Module, device: torch.device, bf16: bool = False):
+        self.model, self.device, self.bf16 = model.eval(), device, bf16
+        self.runtime = "torch_bf16" if bf16 else "torch"
+        if bf16:
+            self.model = model.to(memory_format=torch.channels_last)
+
+    @torch.no_grad()
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        if self.bf16:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            return self.model(x).float()
+
+
+def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, example: torch.Tensor):
+    """A callable (B, C, h, w) -> outputs for ``runtime`` (one of :data:`RUNTIMES`); ONNX Runtime
+    runs on the CPU from the network exported with ``example``'s channels (any batch and size)."""
+    if runtime == "torch":
+        return TorchRunner(model, device)
+    if runtime == "torch_bf16":
+        return TorchRunner(model, device, bf16=True)
+    if runtime == "onnxruntime":
+        from .onnx import OrtRunner
+
+        return OrtRunner(model, example)
+    raise ValueError(f"unknown runtime {runtime!r} (one of {', '.join(RUNTIMES)})")
+
+
+def example_input(ck: dict, size: tuple[int, int] | None = None, device: torch.device | None = None) -> torch.Tensor:
+    """A batch of one random input of the model's channels, at ``size`` (h, w; default its own)."""
+    h, w = size or tuple(ck["input_size"])
+    g = torch.Generator().manual_seed(0)
+    return torch.randn(1, in_chans(ck["modality"]), h, w, generator=g).to(device or torch.device("cpu"))
 
 
 @torch.no_grad()
-def predict_arrays(model: torch.nn.Module, ck: dict, ds: dict, device: torch.device, batch_size: int = 16) -> np.ndarray:
-    """Predictions (F, N, k) in the targets' own units: crop pixels (2d) or mm in K (3d)."""
+def predict_arrays(model, ck: dict, ds: dict, device: torch.device, batch_size: int = 16) -> np.ndarray:
+    """Predictions (F, N, k) in the targets' own units: crop pixels (2d) or mm in K (3d). ``model``:
+    the torch module or a runner of :func:`make_runner` (ONNX Runtime's inputs are made on the CPU)."""
     norm, modality = ck["norm"], ck["modality"]
     mean, std = np.asarray(norm["target_mean"], np.float32), np.asarray(norm["target_std"], np.float32)
+    if getattr(model, "runtime", None) == "onnxruntime":
+        device = torch.device("cpu")
     out = []
     for idx in batches(np.arange(len(ds["rgb"])), batch_size, None):
         x = make_inputs(*planes(ds, idx, modality), modality, norm["input_mean"], norm["input_std"], device)
@@ -24,10 +69,17 @@ def predict_arrays(model: torch.nn.Module, ck: dict, ds: dict, device: torch.dev
 
 
 @torch.no_grad()
-def latency_ms(model: torch.nn.Module, ck: dict, ds: dict, device: torch.device, runs: int) -> float:
-    """Median wall time (ms) of one frame through the network, batch 1, after a warm-up."""
-    x = make_inputs(*planes(ds, np.arange(1), ck["modality"]), ck["modality"], ck["norm"]["input_mean"],
-                    ck["norm"]["input_std"], device)
+def latency_ms(model, ck: dict, ds: dict | None, device: torch.device, runs: int,
+               size: tuple[int, int] | None = None) -> float:
+    """Median wall time (ms) of one frame through the network, batch 1, after a warm-up: a frame of
+    ``ds``, or (``size``, h x w) a random input of that size, e.g. :data:`PAPER_INPUT`."""
+    if getattr(model, "runtime", None) == "onnxruntime":
+        device = torch.device("cpu")
+    if size is not None or ds is None:
+        x = example_input(ck, size, device)
+    else:
+        x = make_inputs(*planes(ds, np.arange(1), ck["modality"]), ck["modality"], ck["norm"]["input_mean"],
+                        ck["norm"]["input_std"], device)
     for _ in range(3):
         model(x)
     times = []

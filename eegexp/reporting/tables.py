@@ -4,7 +4,6 @@ typeset (Markdown, LaTeX, HTML) with the paper's numbers beside ours."""
 from __future__ import annotations
 
 import html
-
 from importlib import resources
 
 import numpy as np

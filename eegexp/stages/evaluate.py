@@ -11,6 +11,7 @@ used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json`
 
 from __future__ import annotations
 
+import copy
 import logging
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from ..artifacts.labels import COORDS, UNITS, to_array
 from ..artifacts.layout import RunDir
 from ..errors import ArtifactError
 from ..learn.data import from_crop
-from ..learn.inference import latency_ms, predict_arrays
+from ..learn.inference import PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..metrics import regression_metrics
 from . import CONF_PATH, run_app, run_stage
@@ -36,6 +37,27 @@ log = logging.getLogger("eegexp.evaluate")
 
 def _clean(m: dict) -> dict:
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in m.items()}
+
+
+def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: list[str], runtimes: list[str],
+                     runs: int) -> list[dict]:
+    """Each runtime on the CPU: its batch-1 latency at the paper's crop (:data:`PAPER_INPUT`) and its
+    MAE on the test frames against the generated labels, beside PyTorch's (fp32)."""
+    cpu = torch.device("cpu")
+    example = example_input(ck)
+    rows, base = [], None
+    for rt in runtimes:
+        runner = make_runner(copy.deepcopy(model) if rt == "torch_bf16" else model, rt, cpu, example)
+        mae = float(regression_metrics(predict_arrays(runner, ck, ds, cpu), generated, names)["mae"])
+        ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
+        rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",
+                     "latency_ms": ms, "mae": mae})
+        if rt == "torch":
+            base = rows[-1]
+    for r in rows:
+        r["speedup_vs_torch"] = base["latency_ms"] / r["latency_ms"] if base else None
+        r["mae_delta"] = r["mae"] - base["mae"] if base else None
+    return rows
 
 
 def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
@@ -66,6 +88,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
     if device.type != "cpu":
         res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
+    res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes), int(ec.latency_runs))
     res["device"] = str(device)
     res["torch_threads"] = torch.get_num_threads()
     recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})

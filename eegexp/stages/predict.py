@@ -33,7 +33,7 @@ from ..artifacts.layout import CaptureDir, predictions_csv
 from ..camera import RGBDCamera
 from ..errors import ArtifactError, ConfigError
 from ..learn.data import crop_frame, from_crop
-from ..learn.inference import latency_ms, predict_arrays
+from ..learn.inference import example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import export_onnx, onnx_outputs
@@ -100,8 +100,9 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     rgb = np.stack([c for c, _ in crops])
     dep = np.stack([d for _, d in crops])
     ds = {"rgb": rgb, "depth": dep}
-    pred = predict_arrays(model, ck, ds, device)  # evaluate's own inference and de-standardization
-    ms = latency_ms(model, ck, ds, device, int(cfg.evaluate.latency_runs))
+    runner = make_runner(model, pc.runtime, device, example_input(ck))
+    pred = predict_arrays(runner, ck, ds, device)  # evaluate's own inference and de-standardization
+    ms = latency_ms(runner, ck, ds, device, int(cfg.evaluate.latency_runs))
     rows = []
     for (fid, _, depth), p in zip(frames, pred):
         if target == "2d":
@@ -115,7 +116,8 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     out = Path(pc.out) if pc.out else predictions_csv(Path(cfg.out_dir))
     write_points(out, df)
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
-          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame on {device} (batch 1, median) -> {out}")
+          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame with {pc.runtime} on "
+          f"{'cpu' if pc.runtime == 'onnxruntime' else device} (batch 1, median) -> {out}")
     with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):
         print(df[df["frame"] == df["frame"].iloc[0]].to_string(index=False))
     if pc.onnx:

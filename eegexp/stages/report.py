@@ -18,10 +18,10 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ..artifacts.calibration import read_report
+from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
-from ..artifacts.report import write_table, write_text
-from ..artifacts.dataset import read_dataset
+from ..artifacts.report import LATENCY, write_table, write_text
 from ..artifacts.runs import read_metrics, read_summary
 from ..config import group_option
 from ..errors import ArtifactError
@@ -73,8 +73,8 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
         rep = read_report(rc.calibration)
         write_text(out.file("calibration.md"), calibration_md(rep))
         write_text(out.file("calibration.html"), calibration_html(rep))
-    lat = [{"run": name, **{f"ms_{d}": v for d, v in m.get("latency_ms", {}).items()}} for name, m in metrics.items()]
-    write_table(out.file("latency.csv"), pd.DataFrame(lat))
+    lat = [{"run": name, **r} for name, m in metrics.items() for r in m.get("runtimes", [])]
+    write_table(out.file("latency.csv"), pd.DataFrame(lat, columns=[c.name for c in LATENCY.columns]))
     made = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
                    Path(cfg.labels.manual_capture_dir))
     log.info("report: Table 1 with %d rows, %d figures -> %s", len(table), len(made), out.path)

@@ -16,7 +16,7 @@ NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]  # the electrodes of
 # The shared study (tests/conftest.py: ``study``): the tiny experiment, smaller. Hydra overrides for
 # the stages; ``snakemake_config`` gives the same as Snakemake ``--config`` entries.
 STUDY_OVERRIDES = ["capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5", "dataset.scale=0.25",
-                   "evaluate.latency_runs=3"]
+                   "evaluate.latency_runs=3", "evaluate.runtimes=[torch]"]  # the other runtimes: test_predict
 STUDY_FRAMES = {"calib": 14, "train": 12, "test": 5}
 
 

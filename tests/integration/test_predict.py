@@ -30,10 +30,24 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(study, tmp_path):
             train(train_cfg(r, base, run, "train.epochs=1", f"target={target}"), progress=False)
         evaluate(compose(base + ["modality=rgbd", f"target={target}", f"out_dir={run}",
                                  f"evaluate.dataset_dir={r / 'dataset' / 'test'}",
-                                 f"evaluate.manual={tmp_path / 'none.csv'}", "evaluate.latency_runs=1"]), progress=False)
+                                 f"evaluate.manual={tmp_path / 'none.csv'}", "evaluate.latency_runs=1",
+                                 "evaluate.runtimes=[torch,torch_bf16,onnxruntime]"]), progress=False)
         ev = pd.read_parquet(run / "predictions.parquet")
+        # every runtime on the CPU at the paper's crop; ONNX Runtime (fp32) gives torch's numbers, bf16 nearly
+        import json
+
+        rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
+        assert list(rts) == ["torch", "torch_bf16", "onnxruntime"]
+        for x in rts.values():
+            assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
+            assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
+        assert rts["torch"]["mae_delta"] == 0.0 and abs(rts["onnxruntime"]["mae_delta"]) < 1e-4 * rts["torch"]["mae"]
+        assert abs(rts["torch_bf16"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
         out = predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}",
                                       f"predict.out={tmp_path / target / 'p.csv'}"]), progress=False)
+        ort = predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=onnxruntime",
+                                      f"predict.out={tmp_path / target / 'ort.csv'}"]), progress=False)
+        pd.testing.assert_frame_equal(pd.read_csv(ort), pd.read_csv(out), atol=1e-3)  # the same under ONNX Runtime
         got = pd.read_csv(out).merge(ev, on=["frame", "electrode"], suffixes=("", "_ev"))
         assert len(got) == 5 * 8
         cols = ["x", "y", "z"] if target == "3d" else ["u", "v"]
