@@ -53,6 +53,7 @@ bench: setup
 	$(BIN)/snakemake --cores $(CORES) -q results/tiny/capture/train/frames.csv
 	$(BIN)/python bench/bench_labels.py results/tiny/capture/train
 	$(BIN)/python bench/bench_train.py
+	$(BIN)/python bench/bench_infer.py
 
 # after a green test run: record the exact stack so a study can be re-run on it later
 constraints:
