@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Literal
 
 import pandas as pd
-import torch
 from pydantic import NonNegativeFloat, NonNegativeInt, PositiveInt
 
 from ..errors import ArtifactError
@@ -112,6 +111,8 @@ SPECS = (MODEL, HISTORY, SUMMARY, PREDICTIONS, METRICS)
 
 def save_torch(path: str | Path, obj: dict) -> Path:
     buf = io.BytesIO()
+    import torch  # here, not at import: the report and the docs read runs/ files without torch
+
     torch.save(obj, buf)
     return atomic_write_bytes(path, buf.getvalue())
 
@@ -133,6 +134,8 @@ def read_model(path: str | Path) -> dict:
     """A ``model.pt`` (or ``best.pt``), weights-only, with its keys checked."""
     path = Path(path)
     try:
+        import torch
+
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ArtifactError(f"{path}: not found (run the train stage)") from None

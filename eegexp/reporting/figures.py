@@ -51,7 +51,9 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
         for ax in axes[:, 0]:
             ax.set_ylabel("MSE (standardized)", fontsize=7)
         axes[0, 0].legend(fontsize=7)
-        fig.tight_layout()
+        # fixed margins for the grid of small panels: tight_layout measured every tick label of 12 log axes
+        # and was half of the report's time
+        fig.subplots_adjust(left=0.3 / cols, right=0.99, bottom=0.35 / rows_, top=1 - 0.2 / rows_, wspace=0.45, hspace=0.6)
         made.append(out.figure("training_curves.png"))
         fig.savefig(made[-1], dpi=100)
         plt.close(fig)

@@ -9,6 +9,7 @@ imports a stage (the import-linter contracts in pyproject.toml hold that).
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import logging
@@ -94,7 +95,15 @@ def _module_file(module: str) -> Path | None:
 
 
 def _imports(module: str, path: Path) -> set[str]:
-    """The ``eegexp.*`` modules a source file imports (at any depth in the file)."""
+    """The ``eegexp.*`` modules a source file imports (at any depth in the file). Each file is parsed
+    once per process and version of it (the workflow asks for every stage's closure at start)."""
+    st = path.stat()
+    return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size))
+
+
+@functools.cache
+def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[str]:
+    path = Path(path_)
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -109,7 +118,7 @@ def _imports(module: str, path: Path) -> set[str]:
                 continue
             found.add(base)
             found.update(f"{base}.{a.name}" for a in node.names)  # `from pkg import submodule`
-    return found
+    return frozenset(found)
 
 
 def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:

@@ -34,7 +34,8 @@ def test_layout_is_the_documented_tree(tmp_path):
     with pytest.raises(KeyError, match="no report file"):
         L.report.file("table2.md")
     outs = L.study_outputs([run_name("densenet121", "rgb", "2d")])
-    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 3 + 2 + 5 + 7 + 3  # a run: model, history, train.json, metrics, predictions
+    # a run: model, history, train.json, metrics, predictions
+    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 3 + 2 + 5 + 7 + 3
 
 
 def test_one_column_list_for_manual_labels_and_predictions():
