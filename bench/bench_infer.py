@@ -4,10 +4,11 @@
 
 4 input channels (RGBD) at the paper's crop (270 x 254), random weights (latency does not
 depend on them), on this machine's CPU: ``torch`` (fp32), ``torch_bf16`` (bf16 autocast,
-channels_last) and ``onnxruntime`` (all graph optimizations), the runtimes of
+channels_last), ``onnxruntime`` (all graph optimizations) and ``onnxruntime_int8`` (static
+int8 quantization, its ranges from 8 random inputs here; evaluate uses training frames), the runtimes of
 ``evaluate.runtimes`` / ``predict.runtime`` (eegexp/learn/inference.py). The runtimes take
-turns run by run, so drifts in machine load hit all alike; each row gives its median and
-the speed-up over torch. The paper: 34 ms for DenseNet121 on a GTX 1080 Ti.
+turns in blocks of 5 runs, so drifts in machine load hit all alike; each row gives its median
+and the speed-up over torch. The paper: 34 ms for DenseNet121 on a GTX 1080 Ti.
 """
 
 from __future__ import annotations
@@ -39,18 +40,25 @@ def main() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # random weights; the legacy ONNX exporter
             model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval()
+            calib = torch.randn(8, 4, *PAPER_INPUT, generator=torch.Generator().manual_seed(1)).numpy()
             runners = {rt: make_runner(model if rt != "torch_bf16" else make_model(
-                OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval(), rt, cpu, x) for rt in RUNTIMES}
+                OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval(), rt, cpu, x, calib)
+                for rt in RUNTIMES}
         times = {rt: [] for rt in runners}
         with torch.no_grad():
             for r in runners.values():
                 for _ in range(3):
                     r(x)  # warm-up
-            for _ in range(args.runs):
+            # rounds of short blocks: load drifts hit every runtime alike, and within a block no other
+            # runtime's threads run (ONNX Runtime's workers spin for a while after a run)
+            block = 5
+            for _ in range(max(1, args.runs // block)):
                 for rt, r in runners.items():
-                    t = time.perf_counter()
                     r(x)
-                    times[rt].append(time.perf_counter() - t)
+                    for _ in range(block):
+                        t = time.perf_counter()
+                        r(x)
+                        times[rt].append(time.perf_counter() - t)
         base = np.median(times["torch"])
         for rt in runners:
             ms = 1000 * float(np.median(times[rt]))

@@ -279,7 +279,9 @@ class EvaluateConf:
     dataset_dir: str = MISSING
     manual: str = MISSING
     latency_runs: int = _f(MISSING, ge=1)
-    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime"))  # compared on the CPU
+    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8"))  # on the CPU
+    calibration_dataset_dir: str = MISSING      # onnxruntime_int8: its ranges from these (training) frames
+    calibration_frames: int = _f(16, ge=1)
 
 
 @dataclass

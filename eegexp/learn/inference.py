@@ -11,7 +11,7 @@ import torch
 from .data import batches, in_chans, planes
 from .inputs import make_inputs
 
-RUNTIMES = ("torch", "torch_bf16", "onnxruntime")
+RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8")
 PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are compared with its 34 ms
 
 
@@ -32,17 +32,21 @@ class TorchRunner:
             return self.model(x).float()
 
 
-def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, example: torch.Tensor):
+def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, example: torch.Tensor,
+                calibration: np.ndarray | None = None):
     """A callable (B, C, h, w) -> outputs for ``runtime`` (one of :data:`RUNTIMES`); ONNX Runtime
-    runs on the CPU from the network exported with ``example``'s channels (any batch and size)."""
+    runs on the CPU from the network exported with ``example``'s channels (any batch and size);
+    ``onnxruntime_int8`` needs ``calibration`` inputs (F, C, h, w) of training frames."""
     if runtime == "torch":
         return TorchRunner(model, device)
     if runtime == "torch_bf16":
         return TorchRunner(model, device, bf16=True)
-    if runtime == "onnxruntime":
+    if runtime in ("onnxruntime", "onnxruntime_int8"):
         from .onnx import OrtRunner
 
-        return OrtRunner(model, example)
+        if runtime == "onnxruntime_int8" and calibration is None:
+            raise ValueError("onnxruntime_int8 needs calibration inputs (training frames)")
+        return OrtRunner(model, example, calibration=calibration if runtime == "onnxruntime_int8" else None)
     raise ValueError(f"unknown runtime {runtime!r} (one of {', '.join(RUNTIMES)})")
 
 
@@ -59,7 +63,7 @@ def predict_arrays(model, ck: dict, ds: dict, device: torch.device, batch_size: 
     the torch module or a runner of :func:`make_runner` (ONNX Runtime's inputs are made on the CPU)."""
     norm, modality = ck["norm"], ck["modality"]
     mean, std = np.asarray(norm["target_mean"], np.float32), np.asarray(norm["target_std"], np.float32)
-    if getattr(model, "runtime", None) == "onnxruntime":
+    if getattr(model, "runtime", "").startswith("onnxruntime"):
         device = torch.device("cpu")
     out = []
     for idx in batches(np.arange(len(ds["rgb"])), batch_size, None):
@@ -73,7 +77,7 @@ def latency_ms(model, ck: dict, ds: dict | None, device: torch.device, runs: int
                size: tuple[int, int] | None = None) -> float:
     """Median wall time (ms) of one frame through the network, batch 1, after a warm-up: a frame of
     ``ds``, or (``size``, h x w) a random input of that size, e.g. :data:`PAPER_INPUT`."""
-    if getattr(model, "runtime", None) == "onnxruntime":
+    if getattr(model, "runtime", "").startswith("onnxruntime"):
         device = torch.device("cpu")
     if size is not None or ds is None:
         x = example_input(ck, size, device)

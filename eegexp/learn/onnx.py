@@ -40,14 +40,42 @@ def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
     return _session(str(path)).run(["output"], {"input": x.astype(np.float32)})[0]
 
 
+def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) -> bytes:
+    """The network quantized to int8 by ONNX Runtime's static quantization (QDQ: weights int8 per
+    channel, activations uint8), its ranges calibrated on ``calibration`` (F, C, h, w): inputs of
+    frames the model trained on, never the test frames."""
+    import tempfile
+
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(calibration[i : i + 1].astype(np.float32) for i in range(len(calibration)))
+
+        def get_next(self):
+            batch = next(self.it, None)
+            return None if batch is None else {"input": batch}
+
+    with tempfile.TemporaryDirectory() as d:
+        fp32, pre, q = Path(d, "fp32.onnx"), Path(d, "pre.onnx"), Path(d, "int8.onnx")
+        fp32.write_bytes(onnx_bytes(model, x))
+        quant_pre_process(str(fp32), str(pre))
+        quantize_static(str(pre), str(q), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+        return q.read_bytes()
+
+
 class OrtRunner:
     """A network under ONNX Runtime (CPU, all graph optimizations), called like the torch module:
-    a (B, C, h, w) float tensor in, the outputs as a float tensor out."""
+    a (B, C, h, w) float tensor in, the outputs as a float tensor out. With ``calibration`` the
+    network is quantized to int8 first (:func:`int8_onnx`; ``onnxruntime_int8``)."""
 
-    runtime = "onnxruntime"
-
-    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None):
-        self.session = _session(onnx_bytes(model, x), threads)
+    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None,
+                 calibration: np.ndarray | None = None):
+        self.runtime = "onnxruntime" if calibration is None else "onnxruntime_int8"
+        onnx = onnx_bytes(model, x) if calibration is None else int8_onnx(model, x, calibration)
+        self.session = _session(onnx, threads)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = self.session.run(["output"], {"input": x.detach().cpu().numpy().astype(np.float32, copy=False)})[0]

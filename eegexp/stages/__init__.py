@@ -64,7 +64,8 @@ STAGES: dict[str, Stage] = {
         lambda L, c: L.run(c.run_name).path, reads=("model", "modality", "target", "train", "weights_dir")),
     "evaluate": Stage(
         "evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
-        lambda L, c: L.run(c.run_name).path, reads=("model", "evaluate.latency_runs", "train.device")),
+        lambda L, c: L.run(c.run_name).path,
+        reads=("model", "evaluate.latency_runs", "evaluate.runtimes", "evaluate.calibration_frames", "train.device")),
     "report": Stage(
         "report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
         lambda L, c: L.report.path, reads=("experiment_name", "grid", "report.allow_missing")),

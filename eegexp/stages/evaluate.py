@@ -26,8 +26,9 @@ from ..artifacts.dataset import crop_box_of, read_dataset
 from ..artifacts.labels import COORDS, UNITS, to_array
 from ..artifacts.layout import RunDir
 from ..errors import ArtifactError
-from ..learn.data import from_crop
+from ..learn.data import from_crop, planes
 from ..learn.inference import PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
+from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..metrics import regression_metrics
 from . import CONF_PATH, run_app, run_stage
@@ -39,15 +40,24 @@ def _clean(m: dict) -> dict:
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in m.items()}
 
 
+def calibration_inputs(ck: dict, dataset_dir: str, n: int) -> np.ndarray:
+    """Up to ``n`` training frames, evenly spread, as the network's inputs: onnxruntime_int8's ranges."""
+    ds = read_dataset(dataset_dir)
+    idx = np.unique(np.linspace(0, len(ds["rgb"]) - 1, min(n, len(ds["rgb"]))).round().astype(int))
+    norm = ck["norm"]
+    return make_inputs(*planes(ds, idx, ck["modality"]), ck["modality"], norm["input_mean"], norm["input_std"],
+                       torch.device("cpu")).numpy()
+
+
 def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: list[str], runtimes: list[str],
-                     runs: int) -> list[dict]:
+                     runs: int, calibration: np.ndarray | None = None) -> list[dict]:
     """Each runtime on the CPU: its batch-1 latency at the paper's crop (:data:`PAPER_INPUT`) and its
     MAE on the test frames against the generated labels, beside PyTorch's (fp32)."""
     cpu = torch.device("cpu")
     example = example_input(ck)
     rows, base = [], None
     for rt in runtimes:
-        runner = make_runner(copy.deepcopy(model) if rt == "torch_bf16" else model, rt, cpu, example)
+        runner = make_runner(copy.deepcopy(model) if rt == "torch_bf16" else model, rt, cpu, example, calibration)
         mae = float(regression_metrics(predict_arrays(runner, ck, ds, cpu), generated, names)["mae"])
         ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
         rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",
@@ -88,7 +98,10 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
     if device.type != "cpu":
         res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
-    res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes), int(ec.latency_runs))
+    calib = calibration_inputs(ck, ec.calibration_dataset_dir, int(ec.calibration_frames)) \
+        if "onnxruntime_int8" in ec.runtimes else None
+    res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes), int(ec.latency_runs),
+                                       calib)
     res["device"] = str(device)
     res["torch_threads"] = torch.get_num_threads()
     recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})

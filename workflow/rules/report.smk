@@ -5,6 +5,7 @@ rule evaluate:
     input:
         model=L.run(RUN).model,
         dataset=L.dataset("test").meta,
+        calibration=L.dataset("train").meta,  # onnxruntime_int8's quantization ranges
         manual=L.manual,
         code=stage_code("evaluate"),
     output:
@@ -16,6 +17,7 @@ rule evaluate:
         L.benchmark("evaluate", RUN)
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
+        calibration=lambda wc, input: Path(input.calibration).parent,
         out=lambda wc, output: Path(output.metrics).parent,
         config=job_config("evaluate"),
         cmd=stage("evaluate"),
@@ -28,7 +30,8 @@ rule evaluate:
         runtime=30,
     shell:
         "{params.cmd} model={wildcards.arch} modality={wildcards.modality} target={wildcards.target}"
-        " evaluate.dataset_dir={params.dataset} evaluate.manual={input.manual} out_dir={params.out} > {log} 2>&1"
+        " evaluate.dataset_dir={params.dataset} evaluate.calibration_dataset_dir={params.calibration}"
+        " evaluate.manual={input.manual} out_dir={params.out} > {log} 2>&1"
 
 
 rule report:
