@@ -41,9 +41,7 @@ def main() -> None:
             warnings.simplefilter("ignore")  # random weights; the legacy ONNX exporter
             model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval()
             calib = torch.randn(8, 4, *PAPER_INPUT, generator=torch.Generator().manual_seed(1)).numpy()
-            runners = {rt: make_runner(model if rt != "torch_bf16" else make_model(
-                OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval(), rt, cpu, x, calib)
-                for rt in RUNTIMES}
+            runners = {rt: make_runner(model, rt, cpu, x, calib) for rt in RUNTIMES}
         times = {rt: [] for rt in runners}
         with torch.no_grad():
             for r in runners.values():

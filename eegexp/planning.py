@@ -85,8 +85,8 @@ def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan", names: list[str]
     bad = np.flatnonzero(~np.isfinite(T_R_EF).reshape(len(T_R_EF), -1).all(1))
     if bad.size:
         raise PlanError(f"{label}: {name(int(bad[0]))} has non-finite values")
-    for i, why in _outside(T_R_EF, limits):
-        raise PlanError(f"{label}: {name(i)} {why}")
+    if (bad := _outside(T_R_EF, limits)) is not None:
+        raise PlanError(f"{label}: {name(bad[0])} {bad[1]}")
     p = T_R_EF[:, :3, 3]
     if limits.max_step_mm is not None and len(p) > 1:
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
@@ -98,7 +98,8 @@ def check_plan(T_R_EF: np.ndarray, limits, label: str = "plan", names: list[str]
             )
     if len(p) > 1:
         samples, seg, frac = move_samples(T_R_EF)
-        for j, why in _outside(samples, limits):
+        if (bad := _outside(samples, limits)) is not None:
+            j, why = bad
             raise PlanError(f"{label}: the move from {name(int(seg[j]))} to {name(int(seg[j]) + 1)}, "
                             f"{frac[j]:.0%} of the way, {why}")
 
@@ -138,25 +139,25 @@ def move_samples(T_R_EF: np.ndarray, max_deg: float = 1.0, max_mm: float = 5.0):
     return geo.make_T(Rs.as_matrix(), p[seg] + d[seg] * frac[:, None]), seg, frac
 
 
-def _outside(T_R_EF: np.ndarray, limits):
-    """``(index, why)`` of the first pose outside the workspace box or the orientation limits, if any."""
+def _outside(T_R_EF: np.ndarray, limits) -> tuple[int, str] | None:
+    """``(index, why)`` of the first pose outside the workspace box or the orientation limits, else None."""
     c = np.asarray(limits.workspace.center, dtype=float)
     half = np.asarray(limits.workspace.size, dtype=float) / 2.0
     p = T_R_EF[:, :3, 3]
     out = np.abs(p - c) > half + 1e-6
     if out.any():
         i, ax = map(int, np.argwhere(out)[0])
-        yield i, (f"at {np.round(p[i], 1).tolist()} mm leaves rig.limits.workspace along "
-                  f"{'xyz'[ax]} (allowed {c[ax]:g} +- {half[ax]:g} mm)")
-        return
+        return i, (f"at {np.round(p[i], 1).tolist()} mm leaves rig.limits.workspace along "
+                   f"{'xyz'[ax]} (allowed {c[ax]:g} +- {half[ax]:g} mm)")
     R_nom = geo.rotvec_to_matrix(np.asarray(limits.orientation.nominal_rotvec, dtype=float))
     dev = geo.orientation_deviation_deg(R_nom, T_R_EF[:, :3, :3])
     lim = np.asarray(limits.orientation.limits_deg, dtype=float)
     out = np.abs(dev) > lim + 1e-6
     if out.any():
         i, ax = map(int, np.argwhere(out)[0])
-        yield i, (f"rotates {dev[i, ax]:.1f} deg about the flange {'xyz'[ax]} axis, beyond "
-                  f"rig.limits.orientation.limits_deg[{ax}] = {lim[ax]:g}")
+        return i, (f"rotates {dev[i, ax]:.1f} deg about the flange {'xyz'[ax]} axis, beyond "
+                   f"rig.limits.orientation.limits_deg[{ax}] = {lim[ax]:g}")
+    return None
 
 
 def format_plan(T_R_EF: np.ndarray, session: str, mode: str, where: str) -> str:

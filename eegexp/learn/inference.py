@@ -3,6 +3,7 @@ under a runtime: PyTorch, PyTorch with bf16 autocast and channels_last, or ONNX 
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -16,19 +17,19 @@ PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are co
 
 
 class TorchRunner:
-    """The torch module itself (``torch``), or with bf16 autocast and channels_last (``torch_bf16``)."""
+    """The torch module itself (``torch``), or with bf16 autocast and channels_last (``torch_bf16``,
+    on a copy: the caller's module keeps its memory format). ``input_device``: where inputs go."""
 
     def __init__(self, model: torch.nn.Module, device: torch.device, bf16: bool = False):
-        self.model, self.device, self.bf16 = model.eval(), device, bf16
+        self.input_device, self.bf16 = device, bf16
         self.runtime = "torch_bf16" if bf16 else "torch"
-        if bf16:
-            self.model = model.to(memory_format=torch.channels_last)
+        self.model = copy.deepcopy(model).to(memory_format=torch.channels_last).eval() if bf16 else model.eval()
 
     @torch.no_grad()
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if self.bf16:
             x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+        with torch.autocast(self.input_device.type, dtype=torch.bfloat16, enabled=self.bf16):
             return self.model(x).float()
 
 
@@ -60,11 +61,10 @@ def example_input(ck: dict, size: tuple[int, int] | None = None, device: torch.d
 @torch.no_grad()
 def predict_arrays(model, ck: dict, ds: dict, device: torch.device, batch_size: int = 16) -> np.ndarray:
     """Predictions (F, N, k) in the targets' own units: crop pixels (2d) or mm in K (3d). ``model``:
-    the torch module or a runner of :func:`make_runner` (ONNX Runtime's inputs are made on the CPU)."""
+    the torch module or a runner of :func:`make_runner` (its inputs are made on its ``input_device``)."""
     norm, modality = ck["norm"], ck["modality"]
     mean, std = np.asarray(norm["target_mean"], np.float32), np.asarray(norm["target_std"], np.float32)
-    if getattr(model, "runtime", "").startswith("onnxruntime"):
-        device = torch.device("cpu")
+    device = getattr(model, "input_device", device)  # a runner knows (ONNX Runtime: the CPU)
     out = []
     for idx in batches(np.arange(len(ds["rgb"])), batch_size, None):
         x = make_inputs(*planes(ds, idx, modality), modality, norm["input_mean"], norm["input_std"], device)
@@ -77,8 +77,7 @@ def latency_ms(model, ck: dict, ds: dict | None, device: torch.device, runs: int
                size: tuple[int, int] | None = None) -> float:
     """Median wall time (ms) of one frame through the network, batch 1, after a warm-up: a frame of
     ``ds``, or (``size``, h x w) a random input of that size, e.g. :data:`PAPER_INPUT`."""
-    if getattr(model, "runtime", "").startswith("onnxruntime"):
-        device = torch.device("cpu")
+    device = getattr(model, "input_device", device)
     if size is not None or ds is None:
         x = example_input(ck, size, device)
     else:

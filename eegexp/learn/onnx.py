@@ -71,6 +71,8 @@ class OrtRunner:
     a (B, C, h, w) float tensor in, the outputs as a float tensor out. With ``calibration`` the
     network is quantized to int8 first (:func:`int8_onnx`; ``onnxruntime_int8``)."""
 
+    input_device = torch.device("cpu")
+
     def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None,
                  calibration: np.ndarray | None = None):
         self.runtime = "onnxruntime" if calibration is None else "onnxruntime_int8"

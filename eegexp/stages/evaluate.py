@@ -11,7 +11,6 @@ used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json`
 
 from __future__ import annotations
 
-import copy
 import logging
 from pathlib import Path
 
@@ -57,7 +56,7 @@ def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: li
     example = example_input(ck)
     rows, base = [], None
     for rt in runtimes:
-        runner = make_runner(copy.deepcopy(model) if rt == "torch_bf16" else model, rt, cpu, example, calibration)
+        runner = make_runner(model, rt, cpu, example, calibration)
         mae = float(regression_metrics(predict_arrays(runner, ck, ds, cpu), generated, names)["mae"])
         ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
         rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",

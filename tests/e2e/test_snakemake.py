@@ -4,8 +4,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 import time
 import warnings
 
@@ -13,13 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, launch_chromium, snakemake_config
+from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, launch_chromium, snakemake, snakemake_config
 
-SNAKEMAKE = [sys.executable, "-m", "snakemake"]
-
-
-def run(args, **kw):
-    return subprocess.run([*SNAKEMAKE, *args], cwd=ROOT, capture_output=True, text=True, **kw)
+run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
 
 def test_dry_run_prints_the_dag(tmp_path):
