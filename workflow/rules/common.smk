@@ -10,18 +10,71 @@ from pathlib import Path
 from eegexp.artifacts.layout import SESSIONS, Layout, run_name
 from eegexp.config import compose, overrides_from_mapping
 from eegexp.stages import STAGES, code_closure, config_digest
+from hydra import __version__ as hydra_version
+from omegaconf import OmegaConf
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
 # stage apps compose one tree: --config experiment=paper paths='{results: /data}'
 OVERRIDES = overrides_from_mapping(config)
-CFG = compose(OVERRIDES, config_dir=Path(workflow.basedir) / "conf")
-ROOT = CFG.paths.root
-L = Layout(ROOT)  # every path of the study (eegexp/artifacts/layout.py)
 PYTHON = shlex.quote(sys.executable)
 HYDRA_ARGS = " ".join(shlex.quote(o) for o in OVERRIDES)
 RUN = "{arch}-{modality}-{target}"  # a run of the grid, as wildcards (artifacts.layout.run_name)
 
 CONDA_ENV = "../envs/eegexp.yaml"
+
+# What every start of Snakemake computes from the config tree and the code, kept on disk: composing
+# the config (0.6 s), each job's config digest (0.3 s each, a dozen in a grid) and each stage's code
+# closure (0.4 s for all) would otherwise cost every `snakemake` call, a dry run or a report rebuild,
+# a second and more. Each entry is keyed by everything it is computed from: the composed config and
+# the digests by the overrides, every file of conf/, the config code, the registry and Hydra's
+# version; the closures by the content of every eegexp source file. A change to any of those
+# recomputes them; a failed composition is never kept, so a bad override fails as before.
+CACHE_FILE = Path(".snakemake") / "eegexp" / "workflow_cache.json"
+_base = Path(workflow.basedir)
+
+
+def _key(parts, *texts):
+    h = hashlib.sha256()
+    for t in texts:
+        h.update(t.encode())
+    for p in parts:
+        h.update(p.as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+TREE_KEY = _key(
+    [*sorted((_base / "conf").rglob("*.yaml")), *sorted((_base / "eegexp" / "config").glob("*.py")),
+     _base / "eegexp" / "artifacts" / "layout.py", _base / "eegexp" / "stages" / "__init__.py"],
+    json.dumps(OVERRIDES), hydra_version,
+)
+CODE_KEY = "code:" + _key(sorted((_base / "eegexp").rglob("*.py")))
+try:
+    _cache = json.loads(CACHE_FILE.read_text())
+except (OSError, ValueError):
+    _cache = {}
+_tree = _cache.get(TREE_KEY) or {}
+_code = _cache.get(CODE_KEY) or {}
+
+
+def _save_cache():
+    kept = {k: v for k, v in list(_cache.items())[-8:] if k not in (TREE_KEY, CODE_KEY)}  # a few other trees
+    CACHE_FILE.parent.mkdir(parents=True, exist_ok=True)
+    tmp = CACHE_FILE.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({**kept, TREE_KEY: _tree, CODE_KEY: _code}))
+    os.replace(tmp, CACHE_FILE)
+
+
+if "config" in _tree:
+    CFG = OmegaConf.create(_tree["config"])
+else:
+    CFG = compose(OVERRIDES, config_dir=_base / "conf")  # validated: a bad override stops here
+    _tree["config"] = OmegaConf.to_container(CFG, resolve=False)
+    _tree.setdefault("digests", {})
+    _save_cache()
+DIGESTS = _tree.setdefault("digests", {})
+ROOT = CFG.paths.root
+L = Layout(ROOT)  # every path of the study (eegexp/artifacts/layout.py)
 
 
 class Command:
@@ -47,38 +100,7 @@ WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modali
 
 @lru_cache(maxsize=None)
 def _job_cfg(extra):
-    return compose([*OVERRIDES, *extra], config_dir=Path(workflow.basedir) / "conf")
-
-
-# Composing a job's config takes 0.3 s, and a grid has a dozen: the digests are kept on disk under a
-# key of everything they are computed from (the overrides, every file of conf/, the config code, the
-# registry), so a change to any of those recomputes them and an unchanged tree costs nothing.
-DIGEST_CACHE = Path(".snakemake") / "eegexp" / "job_config_digests.json"
-_base = Path(workflow.basedir)
-_sources = [
-    *sorted((_base / "conf").rglob("*.yaml")),
-    *sorted((_base / "eegexp" / "config").glob("*.py")),
-    _base / "eegexp" / "artifacts" / "layout.py",
-    _base / "eegexp" / "stages" / "__init__.py",
-]
-_h = hashlib.sha256(json.dumps(OVERRIDES).encode())
-for _p in _sources:
-    _h.update(_p.as_posix().encode())
-    _h.update(_p.read_bytes())
-TREE_KEY = _h.hexdigest()
-try:
-    _cache = json.loads(DIGEST_CACHE.read_text())
-except (OSError, ValueError):
-    _cache = {}
-DIGESTS = _cache.get(TREE_KEY, {})
-
-
-def _save_digests():
-    kept = {k: v for k, v in list(_cache.items())[-7:] if k != TREE_KEY}  # a few other spellings or trees
-    DIGEST_CACHE.parent.mkdir(parents=True, exist_ok=True)
-    tmp = DIGEST_CACHE.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({**kept, TREE_KEY: DIGESTS}))
-    os.replace(tmp, DIGEST_CACHE)
+    return compose([*OVERRIDES, *extra], config_dir=_base / "conf")
 
 
 def job_config(name):
@@ -91,7 +113,7 @@ def job_config(name):
         key = json.dumps([name, extra, sorted(wc.items())])
         if key not in DIGESTS:
             DIGESTS[key] = config_digest(_job_cfg(extra), STAGES[name].reads, **wc)
-            _save_digests()
+            _save_cache()
         return DIGESTS[key]
 
     return digest
@@ -99,7 +121,10 @@ def job_config(name):
 
 def stage_code(name):
     """The source files a stage runs (its import closure): a change to any reruns its jobs."""
-    return [str(p) for p in code_closure(f"eegexp.stages.{STAGES[name].module}")]
+    if name not in _code:
+        _code[name] = [str(p) for p in code_closure(f"eegexp.stages.{STAGES[name].module}")]
+        _save_cache()
+    return _code[name]
 
 
 def grid_runs():
