@@ -28,7 +28,7 @@ demo: setup
 	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/."
 
 test: setup
-	bash scripts/system-deps.sh browser
+	bash scripts/system-deps.sh browser slurm
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 

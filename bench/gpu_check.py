@@ -10,8 +10,9 @@ DenseNet121 and SE-ResNeXt50 at batch 10 with AMP bf16 and channels_last, with a
 ``torch.compile``: training images/s, seconds per epoch at 3000 frames, the paper's grid
 projected (each architecture 6 runs of 300 epochs), batch-1 latency. Then N training
 processes sharing the GPU (N = 1, 2, 3, 4): images/s per run and in all, and the largest N
-that still adds throughput, for Snakemake's resources (gpu=1/N per training job). One CSV
-row per measurement.
+that still adds throughput. Every training job asks Snakemake for ``gpu=1``, so on one GPU
+``snakemake --resources gpu=N`` runs N trainings on it at once (docs/cluster.md). One CSV row per
+measurement.
 """
 
 from __future__ import annotations
@@ -188,8 +189,10 @@ def main() -> None:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
+    n = min(best.values())
     print(f"gpu_check: {len(rows)} rows -> {a.out}; the paper's grid projected at "
-          f"{grid_s / 3600:.1f} GPU hours, {min(best.values())} training run(s) per GPU", flush=True)
+          f"{grid_s / 3600:.1f} GPU hours, {n} training run(s) per GPU: on this GPU, "
+          f"snakemake --cores all --resources gpu={n} --config experiment=paper", flush=True)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,22 @@ def study(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def trained_study(study):
+    """The shared study with the rest of its DAG run by Snakemake on this machine: the 12 trainings,
+    their evaluations and the report. The e2e test checks it; the cluster test compares its own run
+    with it. Returns (root, overrides)."""
+    from tests.helpers import JOB_THREADS, STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
+
+    root, overrides = study
+    config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
+    r = snakemake(["-n", "--config", *config])
+    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
+    r = snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return root, overrides
+
+
+@pytest.fixture(scope="session")
 def browser():
     """A real headless Chromium (the system's, driven by Playwright). ``make test`` installs Debian's
     chromium (scripts/system-deps.sh browser); elsewhere the test is skipped with the reason."""

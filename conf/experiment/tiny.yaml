@@ -14,3 +14,6 @@ calibration:
 dataset:
   margin_px: 10
   scale: 0.5               # half-resolution inputs: CPU training steps stay well under a second
+evaluate:
+  latency_runs: 5          # a pipeline check: the latency table's medians from 5 runs, not 20
+  calibration_frames: 8

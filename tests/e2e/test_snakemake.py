@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, launch_chromium, snakemake, snakemake_config
+from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, job_counts, launch_chromium, snakemake, snakemake_config
 
 run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
@@ -40,17 +40,13 @@ def test_bad_override_fails_before_any_job(tmp_path):
 
 
 @pytest.mark.e2e
-def test_tiny_experiment_runs_through_snakemake(study):
-    """The rest of the shared study's DAG (whose first half Snakemake made for the ``study``
-    fixture): the 12 trainings, their evaluations and the report; then the cache's promises."""
-    root, _ = study
+def test_tiny_experiment_runs_through_snakemake(trained_study):
+    """The shared study's whole DAG, run by Snakemake (the first half for the ``study`` fixture, the
+    12 trainings, their evaluations and the report for ``trained_study``); then the cache's promises."""
+    root, _ = trained_study
     tmp_path = root.parent
     study_config = snakemake_config(STUDY_OVERRIDES)
     config = [f"paths={{results: {tmp_path}}}", *study_config]
-    r = run(["-n", "--config", *config])
-    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
-    r = run(["--cores", "2", "--config", *config])
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for session, n in STUDY_FRAMES.items():
         frames = pd.read_csv(root / "capture" / session / "frames.csv")
         assert len(frames) == n
@@ -106,12 +102,6 @@ def test_tiny_experiment_runs_through_snakemake(study):
 
 ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
             "train": 12, "evaluate": 12, "report": 1, "all": 1}
-
-
-def job_counts(stdout: str) -> dict[str, int]:
-    """The job table of a dry run: rule -> number of jobs."""
-    stats = stdout.split("Job stats:")[1].split("total")[0]
-    return {k: int(v) for k, v in re.findall(r"^(\w+)\s+(\d+)\s*$", stats, flags=re.M)}
 
 
 def planned_after_edit(path, *config) -> dict[str, int]:

@@ -11,6 +11,24 @@ from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.learn.inputs import make_inputs
 from tests.helpers import train_cfg
 
+RUNTIMES = "[torch,torch_bf16,onnxruntime,onnxruntime_int8]"
+
+
+def check_runtimes(run):
+    """Every runtime on the CPU at the paper's crop; ONNX Runtime (fp32) gives torch's numbers, bf16 and
+    int8 nearly."""
+    import json
+
+    rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
+    assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8"]
+    for x in rts.values():
+        assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
+        assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
+    assert rts["torch"]["mae_delta"] == 0.0 and abs(rts["onnxruntime"]["mae_delta"]) < 1e-4 * rts["torch"]["mae"]
+    assert abs(rts["torch_bf16"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
+    # int8, its ranges from 6 training frames: a small change (measured here: +0.1 % of the MAE)
+    assert abs(rts["onnxruntime_int8"]["mae_delta"]) < 0.02 * rts["torch"]["mae"]
+
 
 def test_predict_on_new_frames_matches_evaluate_and_onnx(study, tmp_path):
     """``eegexp predict`` preprocesses a frame exactly as the dataset did: on the test session its
@@ -31,21 +49,12 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(study, tmp_path):
         evaluate(compose(base + ["modality=rgbd", f"target={target}", f"out_dir={run}",
                                  f"evaluate.dataset_dir={r / 'dataset' / 'test'}",
                                  f"evaluate.manual={tmp_path / 'none.csv'}", "evaluate.latency_runs=1",
-                                 "evaluate.runtimes=[torch,torch_bf16,onnxruntime,onnxruntime_int8]",
+                                 # every runtime once (3D); the 2D run needs torch's numbers only
+                                 "evaluate.runtimes=" + (RUNTIMES if target == "3d" else "[torch]"),
                                  "evaluate.calibration_frames=6"]), progress=False)
         ev = pd.read_parquet(run / "predictions.parquet")
-        # every runtime on the CPU at the paper's crop; ONNX Runtime (fp32) gives torch's numbers, bf16 nearly
-        import json
-
-        rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
-        assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8"]
-        for x in rts.values():
-            assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
-            assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
-        assert rts["torch"]["mae_delta"] == 0.0 and abs(rts["onnxruntime"]["mae_delta"]) < 1e-4 * rts["torch"]["mae"]
-        assert abs(rts["torch_bf16"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
-        # int8, its ranges from 6 training frames: a small change (measured here: +0.1 % of the MAE)
-        assert abs(rts["onnxruntime_int8"]["mae_delta"]) < 0.02 * rts["torch"]["mae"]
+        if target == "3d":
+            check_runtimes(run)
         out = predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}",
                                       f"predict.out={tmp_path / target / 'p.csv'}"]), progress=False)
         ort = predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=onnxruntime",

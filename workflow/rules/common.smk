@@ -48,7 +48,7 @@ TREE_KEY = _key(
      _base / "eegexp" / "artifacts" / "layout.py", _base / "eegexp" / "stages" / "__init__.py"],
     json.dumps(OVERRIDES), hydra_version,
 )
-CODE_KEY = "code:" + _key(sorted((_base / "eegexp").rglob("*.py")))
+CODE_KEY = f"code:{_key(sorted((_base / 'eegexp').rglob('*.py')))}"
 try:
     _cache = json.loads(CACHE_FILE.read_text())
 except (OSError, ValueError):

@@ -2,7 +2,10 @@
 #   snakemake --profile workflow/profiles/slurm --config experiment=paper
 # Snakemake itself runs on the login node and submits one job per rule instance; the light
 # rules (Snakefile: localrules) run there too. Site settings are placeholders: uncomment and
-# fill in the account, partitions and GPU model of your cluster.
+# fill in the account, partitions and GPU model of your cluster. Without accounting (no sacct),
+# add --slurm-status-command squeue --slurm-no-account.
+# Run for real, as written here, by tests/e2e/test_slurm.py on a one-node test cluster
+# (scripts/slurm_cluster.py; docs/cluster.md says what that node stands in for).
 executor: slurm
 jobs: 50                    # jobs queued or running at once
 latency-wait: 60            # shared file systems show a job's outputs late

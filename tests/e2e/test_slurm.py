@@ -1,0 +1,195 @@
+"""The cluster path for real: the shared study's DAG, in part, through Snakemake's SLURM executor and
+``--profile workflow/profiles/slurm``, and the Hydra sweep through the submitit launcher, on a
+throwaway one-node SLURM cluster (scripts/slurm_cluster.py) that these tests start and stop.
+
+What is run through SLURM: the whole DAG of a one-run grid (the three captures, the labels, the
+datasets, one training, its evaluation; the light rules run where Snakemake runs, as on a login node),
+then two trainings of the grid as a submitit job array, then a training killed with ``scancel``.
+The grid is cut to one run because the twelve trainings already run locally in the e2e test; every
+output is compared with that local run's.
+
+Test-only settings, on the command line beside the real profile (which keeps its GPU and memory
+requests; the test node offers them, see scripts/slurm_cluster.py): ``squeue`` for job states and no
+account (the test cluster has no accounting, so no ``sacct``), a 1 s first status check instead of
+40 s, and the local run's thread count (``tests.helpers.JOB_THREADS``; a thread count changes torch's
+sums in the last bits, and the outputs are compared bit for bit); for the sweep, one CPU a task so
+that its two tasks run side by side (the launcher asks 8, the test node has 8).
+"""
+
+import hashlib
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from tests.helpers import JOB_THREADS, PYTHON, ROOT, STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
+
+pytestmark = pytest.mark.e2e
+
+_spec = importlib.util.spec_from_file_location("slurm_cluster", ROOT / "scripts" / "slurm_cluster.py")
+slurm_cluster = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(slurm_cluster)
+
+RUN = "densenet121-rgbd-2d"
+ONE_RUN = ["grid.archs=[densenet121]", "grid.modalities=[rgbd]", "grid.targets=[2d]"]
+CLUSTER_ARGS = ["--profile", "workflow/profiles/slurm", "--slurm-status-command", "squeue", "--slurm-no-account",
+                "--slurm-init-seconds-before-status-checks", "1", *JOB_THREADS]
+LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report"}  # Snakefile: localrules
+
+
+@pytest.fixture(scope="module")
+def slurm(tmp_path_factory):
+    """A running one-node SLURM cluster: the environment its clients need. Stopped afterwards, and
+    none of its daemons is left running."""
+    why = slurm_cluster.unavailable()
+    if why:
+        pytest.skip(why)
+    d = tmp_path_factory.mktemp("slurm")
+    try:
+        slurm_cluster.start(d)
+        yield slurm_cluster.env_of(d)
+    finally:
+        pids = [slurm_cluster._pid(d, n) for n in slurm_cluster.DAEMONS]
+        slurm_cluster.stop(d)
+        left = [p for p in pids if p and slurm_cluster._alive(p)]
+        assert not left, f"daemons of the test cluster still running: {left}"
+
+
+def slurm_jobs(env) -> list[dict]:
+    """Every job the cluster has seen (finished ones too, for MinJobAge): id, state, Snakemake's rule."""
+    out = subprocess.run(["squeue", "--states=all", "-h", "-o", "%i|%T|%k"], env=env, capture_output=True,
+                         text=True, check=True).stdout
+    jobs = []
+    for line in out.splitlines():
+        jid, state, comment = line.split("|", 2)
+        rule = comment.removeprefix("rule_").split("_wildcards_")[0] if comment.startswith("rule_") else None
+        jobs.append({"id": jid, "state": state, "rule": rule, "comment": comment})
+    return jobs
+
+
+def files_digest(folder, pattern="*.png") -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(pattern))}
+
+
+def assert_same_weights(a_path, b_path):
+    from eegexp.artifacts.runs import read_model
+
+    a, b = read_model(a_path)["state_dict"], read_model(b_path)["state_dict"]
+    assert a.keys() == b.keys()
+    worst = max((a[k].double() - b[k].double()).abs().max().item() for k in a if a[k].is_floating_point())
+    assert worst == 0.0, f"{a_path} and {b_path} differ by up to {worst}"
+
+
+@pytest.fixture(scope="module")
+def cluster_study(slurm, trained_study, tmp_path_factory):
+    """The shared study's overrides, a one-run grid, run from nothing through the SLURM profile.
+    Returns (results, its --config arguments, the planned jobs, the local study's root)."""
+    local, _ = trained_study
+    results = tmp_path_factory.mktemp("cluster")
+    config = ["--config", f"paths={{results: {results}}}", *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN])]
+    planned = job_counts(snakemake(["-n", *CLUSTER_ARGS, *config], env=slurm).stdout)
+    r = snakemake([*CLUSTER_ARGS, *config], env=slurm)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-4000:]
+    return results, config, planned, local
+
+
+def test_the_study_runs_through_the_slurm_profile_as_it_runs_here(slurm, cluster_study):
+    results, config, planned, local = cluster_study
+    root = results / "tiny"
+
+    # every rule that is not a local rule ran as a SLURM job, once a job, and every job completed
+    jobs = slurm_jobs(slurm)
+    ran = pd.Series([j["rule"] for j in jobs]).value_counts().to_dict()
+    assert ran == {k: v for k, v in planned.items() if k not in LOCAL_RULES}, (ran, planned)
+    assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
+    assert {"capture", "dataset", "train", "evaluate"} <= ran.keys()
+
+    # the outputs are those of the local run: the same frames, labels, datasets, weights, errors
+    for session in ("calib", "train", "test"):
+        a, b = root / "capture" / session, local / "capture" / session
+        pd.testing.assert_frame_equal(pd.read_csv(a / "frames.csv"), pd.read_csv(b / "frames.csv"))
+        assert files_digest(a / "frames") == files_digest(b / "frames")
+    for session in ("train", "test"):
+        pd.testing.assert_frame_equal(pd.read_parquet(root / "labels" / f"{session}.parquet"),
+                                      pd.read_parquet(local / "labels" / f"{session}.parquet"))
+        assert files_digest(root / "dataset" / session, "*.npy") == files_digest(local / "dataset" / session, "*.npy")
+    assert json.loads((root / "calibration" / "handeye.json").read_text()) == \
+        json.loads((local / "calibration" / "handeye.json").read_text())
+    assert_same_weights(root / "runs" / RUN / "model.pt", local / "runs" / RUN / "model.pt")
+    ma, mb = (json.loads((x / "runs" / RUN / "metrics.json").read_text()) for x in (root, local))
+    for ref in ("generated", "manual"):
+        assert ma[ref] == mb[ref]
+    pd.testing.assert_frame_equal(pd.read_parquet(root / "runs" / RUN / "predictions.parquet"),
+                                  pd.read_parquet(local / "runs" / RUN / "predictions.parquet"))
+    assert (root / "report" / "table1.md").read_text().count("\n| ") >= 2
+
+    # and nothing is left to do
+    r = snakemake(["-n", *CLUSTER_ARGS, *config], env=slurm)
+    assert "Nothing to be done" in r.stdout + r.stderr, r.stdout[-2000:]
+
+
+def test_the_sweep_submits_a_job_array_into_the_same_run_folders(slurm, cluster_study):
+    """``python -m eegexp.train -m ... hydra/launcher=eegexp_slurm``: two runs of the tiny grid as one
+    SLURM job array, written where Snakemake writes them, equal to the local runs."""
+    results, _, _, local = cluster_study
+    before = {j["id"] for j in slurm_jobs(slurm)}
+    args = [PYTHON, "-m", "eegexp.train", "-m", f"paths.results={results}", *STUDY_OVERRIDES,
+            "hydra/launcher=eegexp_slurm", "hydra.launcher.cpus_per_task=1",  # both tasks at once on 2 cores
+            "model=densenet121", "modality=d", "target=2d,3d",
+            f"train.dataset_dir={results / 'tiny' / 'dataset' / 'train'}"]
+    # the job array's tasks inherit this environment (sbatch --export=ALL): the local runs' one thread
+    r = subprocess.run(args, cwd=ROOT, env={**slurm, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    new = [j for j in slurm_jobs(slurm) if j["id"] not in before]
+    assert len(new) == 2 and all("_" in j["id"] for j in new), new  # array tasks: <array id>_<task>
+    assert len({j["id"].split("_")[0] for j in new}) == 1, new  # one array
+    assert {j["state"] for j in new} == {"COMPLETED"}, new
+    for run in ("densenet121-d-2d", "densenet121-d-3d"):
+        assert_same_weights(results / "tiny" / "runs" / run / "model.pt", local / "runs" / run / "model.pt")
+
+
+def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, cluster_study):
+    """A longer training of the same run, cancelled mid-way: the workflow fails, and last.pt (not a
+    declared output, so Snakemake keeps it) holds the finished epochs; rerun, the training continues
+    after the last of them, with the epochs before kept as they were."""
+    results, config, _, _ = cluster_study
+    run_dir = results / "tiny" / "runs" / RUN
+    longer = [*config[:2], *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN, "train.epochs=4"])]
+    target = ["--", str(run_dir / "model.pt")]
+    shutil.rmtree(run_dir)  # so that only the new training's files are waited for
+    proc = subprocess.Popen([sys.executable, "-m", "snakemake", *CLUSTER_ARGS, "--retries", "0", *longer, *target],
+                            cwd=ROOT, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    hist = run_dir / "history.csv"
+    job = None
+    while proc.poll() is None:  # the event: two epochs of the new training written
+        if hist.exists() and len(pd.read_csv(hist)) >= 2 and torch.load(run_dir / "last.pt", weights_only=True)[
+                "epoch"] >= 2:
+            job = next(j for j in slurm_jobs(slurm) if j["rule"] == "train" and j["state"] == "RUNNING")
+            subprocess.run(["scancel", job["id"]], env=slurm, check=True)
+            break
+        time.sleep(0.05)
+    out = proc.communicate()[0]
+    assert job is not None, "the training ended before it could be cancelled:\n" + out[-3000:]
+    assert proc.returncode != 0, out[-3000:]
+    ck = torch.load(run_dir / "last.pt", weights_only=True)
+    done, kept = ck["epoch"], pd.DataFrame(ck["history"])  # what the rerun is to continue from
+    assert 2 <= done < 4, done
+    # Snakemake removed the failed job's declared outputs (model.pt, history.csv); last.pt is not one
+    assert not (run_dir / "model.pt").exists() and not hist.exists()
+    assert {j["state"] for j in slurm_jobs(slurm) if j["id"] == job["id"]} == {"CANCELLED"}
+
+    r = snakemake([*CLUSTER_ARGS, *longer, *target], env=slurm)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    log = (results / "tiny" / "logs" / f"train.{RUN}.log").read_text()
+    assert f"after epoch {done}" in log, log[-2000:]
+    h = pd.read_csv(hist)
+    assert h["epoch"].tolist() == [1, 2, 3, 4]
+    pd.testing.assert_frame_equal(h.iloc[: len(kept)], kept[h.columns], check_dtype=False)  # kept as they were
+    assert np.isfinite(h["val_loss"]).all()
