@@ -10,9 +10,16 @@ angle in [0, pi]); in code they are matrices. All functions accept stacked input
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import GeometryError
+
+
+def _rotation():
+    """scipy's Rotation, imported at first use: 0.3 s that the stages which never rotate (the report,
+    the datasets) do not pay at start."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 
 def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
@@ -61,14 +68,14 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3), radians, to rotation matrices (..., 3, 3)."""
     rv = np.array(rotvec, dtype=float)  # a copy: scipy refuses read-only buffers
     flat = rv.reshape(-1, 3)
-    return Rotation.from_rotvec(flat).as_matrix().reshape(rv.shape[:-1] + (3, 3))
+    return _rotation().from_rotvec(flat).as_matrix().reshape(rv.shape[:-1] + (3, 3))
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) to rotation vectors (..., 3) with angle in [0, pi] (UR convention)."""
     R = np.array(R, dtype=float)
     flat = R.reshape(-1, 3, 3)
-    return Rotation.from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
+    return _rotation().from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
 
 
 def pose_to_T(pose: np.ndarray) -> np.ndarray:
@@ -148,14 +155,14 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
 def euler_xyz_to_matrix(angles_deg: np.ndarray) -> np.ndarray:
     """Intrinsic rotations about x, then y, then z (degrees) -> matrices: ``Rx(a) @ Ry(b) @ Rz(c)``."""
     a = np.asarray(angles_deg, dtype=float)
-    return Rotation.from_euler("XYZ", a.reshape(-1, 3), degrees=True).as_matrix().reshape(a.shape[:-1] + (3, 3))
+    return _rotation().from_euler("XYZ", a.reshape(-1, 3), degrees=True).as_matrix().reshape(a.shape[:-1] + (3, 3))
 
 
 def orientation_deviation_deg(R_nominal: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Intrinsic XYZ angles (degrees) of ``R_nominal^T @ R``: the inverse of :func:`euler_xyz_to_matrix`."""
     rel = np.swapaxes(np.asarray(R_nominal, dtype=float), -1, -2) @ np.asarray(R, dtype=float)
     flat = rel.reshape(-1, 3, 3)
-    return Rotation.from_matrix(flat).as_euler("XYZ", degrees=True).reshape(rel.shape[:-2] + (3,))
+    return _rotation().from_matrix(flat).as_euler("XYZ", degrees=True).reshape(rel.shape[:-2] + (3,))
 
 
 def sample_poses(

@@ -6,18 +6,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure  # no pyplot: no display, no global figure state, 0.3 s less import
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from ..artifacts.annotations import read_manual  # noqa: E402
-from ..artifacts.capture import read_camera, read_depth  # noqa: E402
-from ..artifacts.dataset import crop_box_of, read_dataset  # noqa: E402
-from ..artifacts.layout import ReportDir, RunDir  # noqa: E402
-from ..artifacts.runs import read_history, read_predictions  # noqa: E402
+from ..artifacts.annotations import read_manual
+from ..artifacts.capture import read_camera, read_depth
+from ..artifacts.dataset import crop_box_of, read_dataset
+from ..artifacts.layout import ReportDir, RunDir
+from ..artifacts.runs import read_history, read_predictions
 
 
 def _reference(runs: dict) -> str:
@@ -34,7 +32,8 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
         n = len(hist)
         cols = min(6, n)
         rows_ = int(np.ceil(n / cols))
-        fig, axes = plt.subplots(rows_, cols, figsize=(2.6 * cols, 2.2 * rows_), squeeze=False, sharey=False)
+        fig = Figure(figsize=(2.6 * cols, 2.2 * rows_))
+        axes = fig.subplots(rows_, cols, squeeze=False, sharey=False)
         for ax, (name, run) in zip(axes.ravel(), hist.items()):
             h = read_history(run.history)
             ax.plot(h["epoch"], h["train_loss"], "-", label="train")
@@ -56,9 +55,9 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
         fig.subplots_adjust(left=0.3 / cols, right=0.99, bottom=0.35 / rows_, top=1 - 0.2 / rows_, wspace=0.45, hspace=0.6)
         made.append(out.figure("training_curves.png"))
         fig.savefig(made[-1], dpi=100)
-        plt.close(fig)
     if metrics:
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.0))
+        fig = Figure(figsize=(11, 4.0))
+        axes = fig.subplots(1, 2)
         for ax, target in zip(axes, ("2d", "3d")):
             sel = {k: m for k, m in metrics.items() if m["target"] == target}
             if not sel:
@@ -77,7 +76,6 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
         fig.tight_layout()
         made.append(out.figure("per_electrode.png"))
         fig.savefig(made[-1], dpi=100)
-        plt.close(fig)
     made += qualitative(runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
     return made
 
@@ -102,7 +100,7 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
     fr = frames[k]
     manual = read_manual(manual_path) if Path(manual_path).exists() else pd.DataFrame()
     man = manual[manual["frame"] == fr].set_index("electrode") if len(manual) else pd.DataFrame()
-    fig = plt.figure(figsize=(10, 4.4))
+    fig = Figure(figsize=(10, 4.4))
     if "2d" in best:
         ax = fig.add_subplot(1, 2, 1)
         img = np.asarray(ds["rgb"][k])
@@ -146,5 +144,4 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
     fig.tight_layout()
     path = out.figure("qualitative.png")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return [path]
