@@ -41,7 +41,7 @@ evaluate:
   dataset_dir: ${layout:dataset,test}
   manual: ${layout:manual}
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
-  runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8]  # on the CPU, at the paper's crop: latency, MAE change
+  runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino]  # on the CPU, at the paper's crop: latency, MAE change
   calibration_dataset_dir: ${layout:dataset,train}  # onnxruntime_int8's quantization ranges: training frames
   calibration_frames: 16
 

@@ -39,7 +39,8 @@ LATENCY = FileSpec(
     "One row per run and runtime: batch-1 inference on the CPU at the paper's crop, and what the runtime "
     "changes on the test set.",
     columns=(Column("run", "str", "", "run name"),
-             Column("runtime", "str", "", "torch (fp32), torch_bf16 (bf16 autocast, channels_last), onnxruntime, onnxruntime_int8"),
+             Column("runtime", "str", "",
+                    "torch (fp32), torch_bf16 (bf16 autocast, channels_last), onnxruntime, onnxruntime_int8, openvino"),
              Column("device", "str", "", "where it ran"),
              Column("input", "str", "", "channels x height x width of the timed input"),
              Column("latency_ms", "float", "ms", "median batch-1 inference time"),

@@ -98,8 +98,8 @@ METRICS = FileSpec(
             "dist_p95, per_electrode, n_values, n_outputs"),
         Key("manual", "object", "vs the manual labels (the same fields)", required=False),
         Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
-        Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8) on the CPU: runtime, device, "
-            "input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
+        Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino) on the CPU: "
+            "runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
             required=False),
         Key("device", "str", "the torch device used"), Key("torch_threads", "int", "CPU threads"),
     ),

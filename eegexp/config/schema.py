@@ -279,7 +279,7 @@ class EvaluateConf:
     dataset_dir: str = MISSING
     manual: str = MISSING
     latency_runs: int = _f(MISSING, ge=1)
-    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8"))  # on the CPU
+    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"))  # on the CPU
     calibration_dataset_dir: str = MISSING      # onnxruntime_int8: its ranges from these (training) frames
     calibration_frames: int = _f(16, ge=1)
 
@@ -312,7 +312,7 @@ class PredictConf:
     n_frames: int = _f(1, ge=1)
     out: Optional[str] = None
     onnx: Optional[str] = None
-    runtime: str = _f("torch", choices=("torch", "torch_bf16", "onnxruntime"))  # what runs the network
+    runtime: str = _f("torch", choices=("torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
 
 
 @dataclass

@@ -1,5 +1,6 @@
 """Inference: a trained network on arrays of frames, in the targets' own units, and its latency,
-under a runtime: PyTorch, PyTorch with bf16 autocast and channels_last, or ONNX Runtime."""
+under a runtime: PyTorch, PyTorch with bf16 autocast and channels_last, ONNX Runtime (fp32 or static
+int8), or OpenVINO (optional)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 from .data import batches, in_chans, planes
 from .inputs import make_inputs
 
-RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8")
+RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino")
 PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are compared with its 34 ms
 
 
@@ -48,6 +49,10 @@ def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, exam
         if runtime == "onnxruntime_int8" and calibration is None:
             raise ValueError("onnxruntime_int8 needs calibration inputs (training frames)")
         return OrtRunner(model, example, calibration=calibration if runtime == "onnxruntime_int8" else None)
+    if runtime == "openvino":
+        from .onnx import OpenVinoRunner
+
+        return OpenVinoRunner(model, example)
     raise ValueError(f"unknown runtime {runtime!r} (one of {', '.join(RUNTIMES)})")
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..errors import ConfigError
 from ..io import atomic_write_bytes
 
 
@@ -82,3 +83,40 @@ class OrtRunner:
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = self.session.run(["output"], {"input": x.detach().cpu().numpy().astype(np.float32, copy=False)})[0]
         return torch.from_numpy(out)
+
+
+class OpenVinoRunner:
+    """The exported network under OpenVINO's CPU plugin (``openvino``; pip install -e '.[openvino]'),
+    called like the torch module. Compiled once per input shape (static shapes run faster than the
+    dynamic export), for latency (``PERFORMANCE_HINT=LATENCY``), at the plugin's default inference
+    precision: bf16 on a CPU with AMX or AVX-512 BF16, else fp32. The MAE change it makes is measured
+    beside the others (``evaluate.runtimes``)."""
+
+    input_device = torch.device("cpu")
+    runtime = "openvino"
+
+    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None):
+        try:
+            import openvino as ov
+        except ImportError:
+            raise ConfigError("runtime openvino: OpenVINO is not installed (pip install -e '.[openvino]'), or leave it "
+                              "out of evaluate.runtimes / predict.runtime") from None
+        import tempfile
+
+        self.core = ov.Core()
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d, "model.onnx")
+            path.write_bytes(onnx_bytes(model, x))
+            self.model = self.core.read_model(str(path))
+        self.config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads())}
+        self.compiled: dict[tuple[int, ...], object] = {}
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        shape = tuple(x.shape)
+        if shape not in self.compiled:
+            m = self.model.clone()
+            m.reshape({m.input(0).get_any_name(): list(shape)})
+            self.compiled[shape] = self.core.compile_model(m, "CPU", self.config)
+        c = self.compiled[shape]
+        out = c(x.detach().cpu().numpy().astype(np.float32, copy=False))[c.output(0)]
+        return torch.from_numpy(np.asarray(out, dtype=np.float32))

@@ -11,16 +11,16 @@ from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.learn.inputs import make_inputs
 from tests.helpers import train_cfg
 
-RUNTIMES = "[torch,torch_bf16,onnxruntime,onnxruntime_int8]"
+RUNTIMES = "[torch,torch_bf16,onnxruntime,onnxruntime_int8,openvino]"
 
 
 def check_runtimes(run):
-    """Every runtime on the CPU at the paper's crop; ONNX Runtime (fp32) gives torch's numbers, bf16 and
-    int8 nearly."""
+    """Every runtime on the CPU at the paper's crop; ONNX Runtime (fp32) gives torch's numbers, bf16,
+    int8 and OpenVINO nearly."""
     import json
 
     rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
-    assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8"]
+    assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"]
     for x in rts.values():
         assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
         assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
@@ -28,6 +28,8 @@ def check_runtimes(run):
     assert abs(rts["torch_bf16"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
     # int8, its ranges from 6 training frames: a small change (measured here: +0.1 % of the MAE)
     assert abs(rts["onnxruntime_int8"]["mae_delta"]) < 0.02 * rts["torch"]["mae"]
+    # OpenVINO at its default precision (bf16 on this CPU): as close as torch's bf16
+    assert abs(rts["openvino"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
 
 
 def test_predict_on_new_frames_matches_evaluate_and_onnx(study, tmp_path):
