@@ -43,8 +43,9 @@ def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
 
 def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) -> bytes:
     """The network quantized to int8 by ONNX Runtime's static quantization (QDQ: weights int8 per
-    channel, activations uint8), its ranges calibrated on ``calibration`` (F, C, h, w): inputs of
-    frames the model trained on, never the test frames."""
+    channel, activations uint8; the final Linear, the regression head, kept in fp32), its ranges
+    calibrated on ``calibration`` (F, C, h, w): inputs of frames the model trained on, never the
+    test frames."""
     import tempfile
 
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
@@ -62,8 +63,14 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) 
         fp32, pre, q = Path(d, "fp32.onnx"), Path(d, "pre.onnx"), Path(d, "int8.onnx")
         fp32.write_bytes(onnx_bytes(model, x))
         quant_pre_process(str(fp32), str(pre))
+        import onnx
+
+        # the regression head (timm's final Linear: a Gemm) stays fp32: quantized, its outputs have 256
+        # levels over their calibrated range, which cost a trained 2D model (experiment=learn) +51 % MAE
+        # with 16 calibration frames; with the head in fp32 the change was -1.4 %, at the same latency
+        head = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type in ("Gemm", "MatMul")]
         quantize_static(str(pre), str(q), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=head)
         return q.read_bytes()
 
 
