@@ -4,8 +4,9 @@
 
 4 input channels (RGBD) at the paper's crop (270 x 254), random weights (latency does not
 depend on them), on this machine's CPU: ``torch`` (fp32), ``torch_bf16`` (bf16 autocast,
-channels_last), ``onnxruntime`` (all graph optimizations) and ``onnxruntime_int8`` (static
-int8 quantization, its ranges from 8 random inputs here; evaluate uses training frames), the runtimes of
+channels_last), ``onnxruntime`` (all graph optimizations), ``onnxruntime_int8`` (static
+int8 quantization, the head in fp32, its ranges from 8 random inputs here; evaluate uses training
+frames) and ``openvino`` (OpenVINO's CPU plugin, its default precision: bf16 with AMX), the runtimes of
 ``evaluate.runtimes`` / ``predict.runtime`` (eegexp/learn/inference.py). The runtimes take
 turns in blocks of 5 runs, so drifts in machine load hit all alike; each row gives its median
 and the speed-up over torch. The paper: 34 ms for DenseNet121 on a GTX 1080 Ti.
