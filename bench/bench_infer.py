@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import report  # bench/common.py (the scripts run from bench/)
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 from omegaconf import OmegaConf
 
 from eegexp.learn.inference import PAPER_INPUT, RUNTIMES, make_runner
@@ -32,7 +32,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--models", nargs="+", default=["densenet121", "seresnext50_32x4d"])
-    ap.add_argument("--out", type=Path, default=Path("results/bench/infer.json"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "infer.json")
     args = ap.parse_args()
     cpu = torch.device("cpu")
     x = torch.randn(1, 4, *PAPER_INPUT, generator=torch.Generator().manual_seed(0))

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from common import report  # bench/common.py (the scripts run from bench/)
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 
 from eegexp.artifacts import capture as cap
 from eegexp.io import read_png
@@ -26,7 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("session", nargs="?", default="results/tiny/capture/train", type=Path)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=Path("results/bench/labels.json"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "labels.json")
     args = ap.parse_args()
     frames = cap.read_frames(args.session)["frame"].to_numpy()
     cam = cap.read_camera(args.session).depth

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import report  # bench/common.py (the scripts run from bench/)
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 
 from eegexp.acquisition import capture_frames
 from eegexp.artifacts.capture import write_image as write_png
@@ -72,7 +72,7 @@ def bench_session(session: str, n: int, tmp: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--out", type=Path, default=Path("results/bench/sim.json"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "sim.json")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         rows = [bench_session(s, args.frames, Path(tmp)) for s in ("train", "calib")]

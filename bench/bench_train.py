@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import report  # bench/common.py (the scripts run from bench/)
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 from omegaconf import OmegaConf
 
 from eegexp.artifacts.dataset import read_dataset as load_dataset
@@ -51,7 +51,7 @@ def main() -> None:
     ap.add_argument("--model", default="densenet121")
     ap.add_argument("--size", type=int, nargs=2, default=[254, 270])
     ap.add_argument("--batch", type=int, default=10)
-    ap.add_argument("--out", type=Path, default=Path("results/bench/train.json"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "train.json")
     ap.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16", "auto"])
     args = ap.parse_args()
     h, w = args.size

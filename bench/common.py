@@ -5,6 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+# results/bench/ of the checkout, wherever a script is run from (`make bench` from the root, the README's
+# `cd bench && python ...` from bench/): never a results/ folder beside the scripts
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "bench"
+
 
 def report(rows: dict | list[dict], out: Path) -> None:
     """Write ``rows`` (one result or several with the same keys) to ``out`` and print them as TSV."""
