@@ -48,6 +48,7 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) 
     test frames."""
     import tempfile
 
+    import onnx
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -63,8 +64,6 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) 
         fp32, pre, q = Path(d, "fp32.onnx"), Path(d, "pre.onnx"), Path(d, "int8.onnx")
         fp32.write_bytes(onnx_bytes(model, x))
         quant_pre_process(str(fp32), str(pre))
-        import onnx
-
         # the regression head (timm's final Linear: a Gemm) stays fp32: quantized, its outputs have 256
         # levels over their calibrated range, which cost a trained 2D model (experiment=learn) +51 % MAE
         # with 16 calibration frames; with the head in fp32 the change was -1.4 %, at the same latency

@@ -117,7 +117,7 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     write_points(out, df)
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
           f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame with {pc.runtime} on "
-          f"{'cpu' if pc.runtime == 'onnxruntime' else device} (batch 1, median) -> {out}")
+          f"{runner.input_device} (batch 1, median) -> {out}")
     with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):
         print(df[df["frame"] == df["frame"].iloc[0]].to_string(index=False))
     if pc.onnx:
