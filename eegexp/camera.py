@@ -178,6 +178,7 @@ def register_color_to_depth(
     camera: RGBDCamera,
     filter_occlusions: bool = True,
     occlusion_tolerance: float = 0.02,
+    window: tuple[slice, slice] | None = None,
 ) -> np.ndarray:
     """Map the color image into the depth frame K, one color sample per depth pixel.
 
@@ -186,12 +187,20 @@ def register_color_to_depth(
     color image, or (with ``filter_occlusions``) a point the color camera cannot see
     because a nearer surface covers it (by more than ``occlusion_tolerance`` times its
     depth plus 5 mm, to stay above the sensor noise) gives black, the artifact Kinect
-    registrations show. Returns an (H_depth, W_depth, channels) array of the color image's dtype.
+    registrations show. Returns an (H_depth, W_depth, channels) array of the color image's dtype;
+    with ``window`` (rows, columns of the depth image) only that window's pixels, registered
+    among themselves (a surface outside it hides nothing in it: true of an object against a wall
+    behind it, which is what the label refinement registers), as an (h, w, channels) array.
     """
     color = np.asarray(color)
     if color.shape[:2] != camera.color.shape:
         raise ArtifactError(f"color image has shape {color.shape[:2]}, camera expects {camera.color.shape}")
-    points_K = camera.depth.backproject(depth_mm)
+    if window is None:
+        points_K = camera.depth.backproject(depth_mm)
+    else:
+        depth = np.asarray(depth_mm, dtype=float)[window]
+        points_K = camera.depth.pixel_rays[window] * np.where(depth > 0, depth, np.nan)[..., None]
+    shape = points_K.shape[:2]
     points_C = geo.transform_points(camera.T_C_K, points_K.reshape(-1, 3))
     uv = camera.color.project(points_C)
     ui = np.rint(uv[:, 0])
@@ -213,6 +222,6 @@ def register_color_to_depth(
         visible = z <= zbuf[key] * (1.0 + occlusion_tolerance) + 5.0
         idx, ui, vi = idx[visible], ui[visible], vi[visible]
     channels = color.shape[2:] if color.ndim == 3 else ()
-    out = np.zeros((camera.depth.height * camera.depth.width,) + channels, dtype=color.dtype)
+    out = np.zeros((shape[0] * shape[1],) + channels, dtype=color.dtype)
     out[idx] = color[vi, ui]
-    return out.reshape(camera.depth.shape + channels)
+    return out.reshape(shape + channels)

@@ -38,6 +38,25 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     return path
 
 
+def atomic_link(src: str | Path, path: str | Path) -> Path:
+    """``path`` becomes a hard link to ``src`` (the same bytes, no second copy on disk), atomically; a
+    copy where the file system has no hard links. ``src`` must itself only ever be replaced by
+    :func:`atomic_write_bytes` (a new file, never rewritten in place), or both would change."""
+    src, path = Path(src), Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.link.tmp")
+    try:
+        tmp.unlink(missing_ok=True)
+        os.link(src, tmp)
+    except OSError:
+        return atomic_write_bytes(path, src.read_bytes())
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
 def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 

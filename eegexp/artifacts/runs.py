@@ -15,7 +15,7 @@ import pandas as pd
 from pydantic import NonNegativeFloat, NonNegativeInt, PositiveInt
 
 from ..errors import ArtifactError
-from ..io import atomic_write_bytes, read_csv, read_json, write_csv, write_json
+from ..io import atomic_link, atomic_write_bytes, read_csv, read_json, write_csv, write_json
 from .annotations import POINT
 from .jsonfiles import Finite, Strict
 from .jsonfiles import read_model as read_json_model
@@ -44,9 +44,11 @@ MODEL = FileSpec(
         Key("n_outputs", "int", "outputs: electrodes x 2 or x 3"),
     ),
     writer="train",
-    notes=("`best.pt` (the same keys) and `last.pt` (the resumable checkpoint: fingerprint, epoch, model, "
-           "optimizer, scheduler, RNG states, history) lie beside it, so a killed or rerun training "
-           "loses nothing.",),
+    notes=("`best.pt` (the same keys; `model.pt` is a hard link to it where the file system allows) and "
+           "`last.pt` (the resumable checkpoint: fingerprint, epoch, model, optimizer, scheduler, RNG states, "
+           "history) lie beside it, so a killed or rerun training loses nothing. Once the last epoch is done, "
+           "`last.pt` drops the optimizer's state (twice the weights' size), which nothing can resume from: "
+           "`finished` is then true.",),
 )
 
 HISTORY = FileSpec(
@@ -123,11 +125,13 @@ def write_model(path: str | Path, model: dict) -> Path:
 
 
 def publish_model(run_dir: str | Path) -> Path:
-    """``model.pt`` := ``best.pt``, atomically: the declared output, restored from the kept best weights."""
+    """``model.pt`` := ``best.pt``, atomically: the declared output, restored from the kept best weights.
+    A hard link (one copy on disk: a paper-size SE-ResNeXt50 is 100 MB); best.pt is only ever replaced
+    whole, so model.pt keeps its bytes when a later training writes a new best.pt."""
     run = RunDir(Path(run_dir))
     if not run.best.exists():
         raise ArtifactError(f"{run.best}: missing; delete {run.last} to train {run.name} again")
-    return atomic_write_bytes(run.model, run.best.read_bytes())
+    return atomic_link(run.best, run.model)
 
 
 def read_model(path: str | Path) -> dict:

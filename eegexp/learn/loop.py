@@ -72,9 +72,13 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
             ck = torch.load(ckpt_path, map_location=device, weights_only=True)
         except Exception as e:  # a torn file cannot happen (atomic writes), a foreign one can
             raise TrainingError(f"{ckpt_path}: unreadable checkpoint ({e}); delete it to start over") from None
-        if ck.get("fingerprint") == fingerprint:
+        if ck.get("fingerprint") == fingerprint and "optimizer" not in ck and ck["epoch"] < int(tc.epochs):
+            log.warning("%s: a finished run's checkpoint (no optimizer state) before the last epoch; training "
+                        "from scratch", ckpt_path)
+        elif ck.get("fingerprint") == fingerprint:
             model.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
+            if "optimizer" in ck:  # a finished run's last.pt has none (and no epoch left to train)
+                opt.load_state_dict(ck["optimizer"])
             sched.load_state_dict(ck["scheduler"])
             torch.set_rng_state(ck["torch_rng"].cpu())
             rng.bit_generator.state = json.loads(ck["numpy_rng"])
@@ -130,9 +134,12 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
                 "arch": model_cfg.arch, "timm_name": model_cfg.name, "modality": modality, "target": target,
                 "in_chans": in_chans(modality), "n_outputs": n_outputs,
             })
-        # the checkpoint first: history.csv never runs ahead of what a resumed run continues from
+        # the checkpoint first: history.csv never runs ahead of what a resumed run continues from. After
+        # the last epoch nothing resumes, so the optimizer's state (2x the weights, for Adam) is left out
+        finished = epoch == int(tc.epochs)
         save_torch(ckpt_path, {
-            "fingerprint": fingerprint, "epoch": epoch, "model": model.state_dict(), "optimizer": opt.state_dict(),
+            "fingerprint": fingerprint, "epoch": epoch, "model": model.state_dict(),
+            **({} if finished else {"optimizer": opt.state_dict()}), "finished": finished,
             "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
             "numpy_rng": json.dumps(rng.bit_generator.state), "history": history,
             "best_val": best_val, "best_epoch": best_epoch,

@@ -370,8 +370,8 @@ def test_an_error_during_capture_stops_the_robot_and_keeps_the_frames(tmp_path, 
 
 
 CONTINUOUS = ["session=test", "capture.sessions.test.n_frames=3", "capture.mode=continuous",
-              "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=1.0",
-              "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000"]  # the circle never stops
+              "capture.continuous.frame_period_s=0", "capture.continuous.max_pose_gap_s=5.0",
+              "rig.robot.settle_s=0", "rig.robot.settle_tolerance_mm=1000", "rig.robot.stall_timeout_s=10"]  # the circle never stops
 
 
 def test_continuous_capture_interpolates_the_served_pose_stream(tmp_path, fake_ur, rtde_server):
@@ -450,8 +450,9 @@ def test_a_stall_of_the_pose_stream_stops_the_robot_and_keeps_the_frames(tmp_pat
 
 # --- stop-and-go against the RTDE server's follow mode: a flange that takes time to arrive and rings ------
 
+# the stall limit far above a busy machine's scheduling gaps (1.2 s seen, with two other jobs on 2 cores)
 FOLLOW = ["session=test", "capture.sessions.test.n_frames=4", "rig.robot.settle_s=0.1", "rig.robot.settle_tolerance_mm=0.5",
-          "rig.robot.settle_timeout_s=30"]
+          "rig.robot.settle_timeout_s=30", "rig.robot.stall_timeout_s=10"]
 
 
 def test_stop_and_go_waits_until_the_flange_has_settled(tmp_path, fake_ur, rtde_server, caplog):

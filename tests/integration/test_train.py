@@ -50,6 +50,17 @@ def test_training_writes_history_and_a_weights_only_model(study, tmp_path):
     ck = torch.load(out / "model.pt", weights_only=True)
     assert ck["modality"] == "rgbd" and ck["target"] == "2d" and len(ck["norm"]["input_mean"]) == 4
     assert summary["best_epoch"] in (1, 2) and summary["mean_predictor_val_loss"] > 0
+    # one copy of the best weights on disk (model.pt is best.pt's hard link), and the finished run's
+    # checkpoint holds no optimizer state: nothing can resume from it
+    assert (out / "model.pt").stat().st_ino == (out / "best.pt").stat().st_ino
+    last = torch.load(out / "last.pt", weights_only=True)
+    assert last["finished"] and "optimizer" not in last and last["epoch"] == 2
+    # a rerun (Snakemake deletes model.pt, a declared output) restores it from best.pt, training nothing
+    (out / "model.pt").unlink()
+    with pytest.warns(UserWarning, match="random weights"):
+        again = train(train_cfg(r, base, out, "train.epochs=2"), progress=False)
+    assert again["best_epoch"] == summary["best_epoch"] and again["seconds"] == summary["seconds"]
+    assert (out / "model.pt").read_bytes() == (out / "best.pt").read_bytes()
 
 
 def test_bf16_training_learns_as_fp32_does(study, tmp_path):
