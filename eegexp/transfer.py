@@ -213,26 +213,37 @@ def clicks_to_3d(capture_dir: Path, clicks: pd.DataFrame, search_px: int) -> pd.
 # --- a session's labels ------------------------------------------------------------------
 
 def generate_labels(capture_dir: Path, T_R_K: np.ndarray, reference: dict, T_R_EF_ref: np.ndarray,
-                    visible_max_distance_mm: float, radius: int, progress: bool = True) -> pd.DataFrame:
-    """Labels of every frame of a capture session (a row per frame and electrode)."""
+                    visible_max_distance_mm: float, radius: int, progress: bool = True,
+                    refined: dict | None = None, pixel: str = "nearest") -> pd.DataFrame:
+    """Labels of every frame of a capture session (a row per frame and electrode).
+
+    The paper's: eq. (1) and (2), and the nearest cloud point's pixel. ``refined`` (issue 16): the
+    electrodes ``points_M``/``normals_M`` (N, 3) in the phantom's model frame and each frame's pose
+    ``T_M_K`` (F, 4, 4), in the frames' order; the labels are then ``inv(T_M_K) p_M``. ``pixel``:
+    ``nearest`` (the paper) or ``project``, the 3D label projected into the image (sub-pixel)."""
     frames = cap.read_frames(capture_dir)
     camera = cap.read_camera(capture_dir).depth
     T_R_EF = cap.poses(frames)
-    labels_K = transfer_labels(T_R_EF_ref, T_R_K, reference["points_K"], T_R_EF)
-    # the electrodes' normals ride along: rotation of eq. (2) times eq. (1)
-    R = (geo.inv(T_R_K)[None] @ T_R_EF @ (geo.inv(T_R_EF_ref) @ T_R_K)[None])[:, :3, :3]
-    normals = np.einsum("fij,nj->fni", R, reference["normals_K"])
+    if refined is None:
+        labels_K = transfer_labels(T_R_EF_ref, T_R_K, reference["points_K"], T_R_EF)
+        # the electrodes' normals ride along: rotation of eq. (2) times eq. (1)
+        R = (geo.inv(T_R_K)[None] @ T_R_EF @ (geo.inv(T_R_EF_ref) @ T_R_K)[None])[:, :3, :3]
+        normals = np.einsum("fij,nj->fni", R, reference["normals_K"])
+    else:
+        T_K_M = geo.inv(np.asarray(refined["T_M_K"], dtype=float))
+        labels_K = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["points_M"]) + T_K_M[:, None, :3, 3]
+        normals = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["normals_M"])
     names = reference["names"]
     recs = []
     for j, fr in enumerate(tqdm(frames["frame"].to_numpy(), desc=f"labels {capture_dir.name}", unit="frame",
                                 disable=not progress, mininterval=1.0)):
         depth = cap.read_depth(capture_dir, int(fr))
         near, uv = nearest_points(depth, camera, labels_K[j], radius)
+        if pixel == "project":
+            uv = camera.project(labels_K[j])
         dist = np.linalg.norm(near - labels_K[j], axis=1)
         facing = np.sum(normals[j] * -labels_K[j], axis=1) > 0
         visible = (dist <= visible_max_distance_mm) & (facing | ~np.isfinite(normals[j]).all(1))
         for i, name in enumerate(names):
             recs.append((int(fr), name, *labels_K[j, i], *uv[i], bool(visible[i]), float(dist[i])))
     return pd.DataFrame.from_records(recs, columns=LABEL_COLUMNS)
-
-

@@ -39,8 +39,11 @@ LABEL_COLUMNS = LABELS.column_names
 QUALITY = FileSpec(
     "labels/quality.csv",
     "The paper's \"Gen. Labels\" rows: the generated test labels against the manual ones (and, on the "
-    "simulator, the truth); one row per target and reference.",
+    "simulator, the truth); one row per method, target and reference.",
     columns=(
+        Column("method", "str", "", "how the labels were made: paper (eq. (2), the click, the nearest point's "
+               "pixel), refined, refined+views, ...+projected (issue 16), or manual (the manual labels)"),
+        Column("used", "bool", "", "the labels the dataset uses (labels/test.parquet)"),
         Column("target", "str", "", "2d (px) or 3d (mm)"),
         Column("reference", "str", "", "manual, truth, or truth (manual labels)"),
         Column("mae", "float", "px / mm", "mean absolute error over all values", nullable=True),
@@ -53,9 +56,10 @@ QUALITY = FileSpec(
         Column("dist_p95", "float", "px / mm", "95th percentile of the Euclidean distance", nullable=True),
         Column("n_values", "int", "", "values compared"),
         Column("n_outputs", "int", "", "outputs (electrodes x coordinates)"),
+        Column("frames_flagged", "int", "", "test frames whose registration was not accepted (they keep eq. (2))"),
     ),
     writer="label_quality",
-    unique=("target", "reference"),
+    unique=("method", "target", "reference"),
     notes=("Then one column `dist_{electrode}` per electrode: its mean distance.",),
 )
 
@@ -109,8 +113,10 @@ def write_quality(path: str | Path, table: pd.DataFrame) -> Path:
 
 
 def read_quality(path: str | Path) -> pd.DataFrame:
-    return check_table(read_csv(path), QUALITY.subset(["target", "reference", "mae", "mae_std", "rmae", "rmae_std",
-                                                        "acc"]), path)
+    """quality.csv, checked: the rows of the labels the dataset uses (``used``), one per target and reference."""
+    df = check_table(read_csv(path), QUALITY.subset(["method", "used", "target", "reference", "mae", "mae_std", "rmae",
+                                                     "rmae_std", "acc"]), path)
+    return df[df["used"] | (df["method"] == "manual")].reset_index(drop=True)
 
 
 def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:

@@ -177,9 +177,33 @@ class LabelsDir(Folder):
     def labels(self, session: str) -> Path:
         return self.path / f"{session}.parquet"
 
+    def registration(self, session: str) -> Path:
+        return self.path / f"{session}.registration.csv"
+
     @property
     def quality(self) -> Path:
         return self.path / "quality.csv"
+
+    @property
+    def quality_figure(self) -> Path:
+        return self.path / "quality_vs_rotation.png"
+
+    @property
+    def phantom(self) -> PhantomDir:
+        return PhantomDir(self.path / "phantom")
+
+
+@dataclass(frozen=True)
+class PhantomDir(Folder):
+    """``labels/phantom/``: the phantom's surface model and its electrodes, in the model frame."""
+
+    @property
+    def model(self) -> Path:
+        return self.path / "model.ply"
+
+    @property
+    def electrodes(self) -> Path:
+        return self.path / "phantom.json"
 
 
 @dataclass(frozen=True)
@@ -283,9 +307,28 @@ class Layout:
     def labels(self, session: str) -> Path:
         return self.label_dir.labels(session)
 
+    def registration(self, session: str) -> Path:
+        return self.label_dir.registration(session)
+
     @property
     def label_quality(self) -> Path:
         return self.label_dir.quality
+
+    @property
+    def label_quality_figure(self) -> Path:
+        return self.label_dir.quality_figure
+
+    @property
+    def phantom(self) -> Path:
+        return self.label_dir.phantom.path
+
+    @property
+    def phantom_model(self) -> Path:
+        return self.label_dir.phantom.model
+
+    @property
+    def phantom_electrodes(self) -> Path:
+        return self.label_dir.phantom.electrodes
 
     # --- dataset, runs, report -----------------------------------------------------------------
     def dataset(self, session: str) -> DatasetDir:

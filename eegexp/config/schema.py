@@ -204,6 +204,58 @@ class CalibrationConf:
     select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
 
 
+REFINE_METHODS = ("none", "icp", "colored")   # eegexp.refine
+PHANTOM_MODELS = ("reference", "fused")
+ELECTRODE_SOURCES = ("click", "views")        # eegexp.views
+PIXEL_METHODS = ("nearest", "project")
+
+
+def uses_phantom(labels_cfg) -> bool:
+    """Whether the labels need the phantom stage's model: a refinement, or electrodes from many views."""
+    return labels_cfg.refine.method != "none" or labels_cfg.electrodes == "views"
+
+
+@dataclass
+class RefineConf:
+    method: str = _f(MISSING, choices=REFINE_METHODS)
+    model: str = _f(MISSING, choices=PHANTOM_MODELS)
+    voxel_mm: float = _f(MISSING, gt=0)
+    crop_margin_mm: float = _f(MISSING, ge=0)
+    max_correspondence_mm: float = _f(MISSING, gt=0)
+    robust_k_mm: float = _f(MISSING, gt=0)
+    max_iterations: int = _f(MISSING, ge=1)
+    colored_max_correspondence_mm: float = _f(MISSING, gt=0)
+    lambda_geometric: float = _f(MISSING, ge=0, le=1)
+    min_points: int = _f(MISSING, ge=3)
+    min_fitness: float = _f(MISSING, ge=0, le=1)
+    min_coverage: float = _f(MISSING, ge=0, le=1)
+    max_rmse_mm: float = _f(MISSING, gt=0)
+    max_correction_mm: float = _f(MISSING, gt=0)
+    max_correction_deg: float = _f(MISSING, gt=0)
+
+
+@dataclass
+class FusedConf:
+    frames: int = _f(MISSING, ge=1)
+    voxel_mm: float = _f(MISSING, gt=0)
+    sdf_trunc_mm: float = _f(MISSING, gt=0)
+    rounds: int = _f(MISSING, ge=1)
+    model_voxel_mm: float = _f(MISSING, gt=0)
+
+
+@dataclass
+class ViewsConf:
+    per_electrode: int = _f(MISSING, ge=1)
+    min_cos: float = _f(MISSING, ge=0, le=1)
+    search_mm: float = _f(MISSING, gt=0)
+    min_pixels: int = _f(MISSING, ge=1)
+    min_whiteness: float = _f(MISSING, ge=0, le=1)
+    inlier_mm: float = _f(MISSING, gt=0)
+    min_views: int = _f(MISSING, ge=1)
+    rounds: int = _f(MISSING, ge=1)
+    snap: bool = MISSING
+
+
 @dataclass
 class LabelsConf:
     reference_capture_dir: str = MISSING
@@ -220,6 +272,13 @@ class LabelsConf:
     manual_noise_px: float = _f(MISSING, ge=0)
     manual_min_cos: float = _f(MISSING, ge=0, le=1)
     min_visible_fraction: float = _f(MISSING, ge=0, le=1)
+    phantom: str = MISSING
+    refine: RefineConf = field(default_factory=RefineConf)
+    fused: FusedConf = field(default_factory=FusedConf)
+    electrodes: str = _f(MISSING, choices=ELECTRODE_SOURCES)
+    views: ViewsConf = field(default_factory=ViewsConf)
+    pixel: str = _f(MISSING, choices=PIXEL_METHODS)
+    workers: int = _f(MISSING, ge=1)
 
 
 @dataclass

@@ -50,12 +50,20 @@ STAGES: dict[str, Stage] = {
     "manual": Stage(
         "manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path,
         reads=("seed", "eeg_cap", "labels.depth_search_px", "labels.manual_noise_px", "labels.manual_min_cos")),
+    "phantom": Stage(
+        "phantom", "A model of the phantom (the reference cloud or a TSDF fusion) and its electrodes from many views.",
+        lambda L, c: L.phantom,
+        reads=("eeg_cap", "capture.workspace", "labels.refine", "labels.fused", "labels.electrodes", "labels.views")),
     "labels": Stage(
         "labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
-        lambda L, c: L.label_dir.path, reads=("labels.visible_max_distance_mm", "labels.search_radius_px")),
+        lambda L, c: L.label_dir.path,
+        reads=("labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine", "labels.electrodes",
+               "labels.pixel")),
     "label_quality": Stage(
         "label_quality", "Generated labels against the manual ones (and the simulator's truth).",
-        lambda L, c: L.label_dir.path, reads=("eeg_cap",)),
+        lambda L, c: L.label_dir.path,
+        reads=("eeg_cap", "labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine.method",
+               "labels.electrodes", "labels.pixel")),
     "dataset": Stage(
         "dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
         lambda L, c: L.dataset(c.session).path, reads=("eeg_cap", "dataset.margin_px", "dataset.scale")),

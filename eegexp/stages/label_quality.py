@@ -3,8 +3,14 @@ against the manual labels, and on the simulator against the truth.
 
 ``python -m eegexp.label_quality out_dir=results/tiny/labels``
 
-Writes ``labels/quality.csv``: a row per (target, reference) with the paper's metrics. Pixel
-labels compare in px, 3D labels in mm (K).
+Writes ``labels/quality.csv``: a row per (method, target, reference) with the paper's metrics.
+Pixel labels compare in px, 3D labels in mm (K). Where the labels go beyond the paper (issue 16:
+``labels.refine``, ``labels.electrodes``, ``labels.pixel``), every method is measured side by side
+from the same inputs: ``paper`` (eq. (2), the click, the nearest point's pixel), ``refined``
+(each frame's registered pose, the click), ``refined+views`` (and the electrodes from many views),
+then ``+projected`` (the pixel label projected); ``used`` marks the labels the dataset takes. And
+``labels/quality_vs_rotation.png``: each test frame's error against the flange's rotation from the
+reference pose, the paper's labels beside the used ones.
 """
 
 from __future__ import annotations
@@ -13,17 +19,46 @@ import logging
 from pathlib import Path
 
 import hydra
+import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
-from ..artifacts import annotations
+from ..artifacts import annotations, calibration
 from ..artifacts import capture as cap
-from ..artifacts.labels import read_labels, write_quality
+from ..artifacts.labels import read_labels, to_array, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
+from ..artifacts.phantom import read_phantom, read_registration
+from ..config import uses_phantom
 from ..quality import quality_table
+from ..transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.label_quality")
+
+
+def method_name(refine: str, electrodes: str, pixel: str) -> str:
+    """The quality table's name of a way to make labels."""
+    if refine == "none" and electrodes == "click" and pixel == "nearest":
+        return "paper"
+    parts = ["refined" if refine != "none" else "eq2"]
+    parts += ["views"] if electrodes == "views" else []
+    parts += ["projected"] if pixel == "project" else []
+    return "+".join(parts)
+
+
+def variants(lc) -> list[tuple[str, str, str]]:
+    """(refine, electrodes, pixel) of every method to compare: the paper's, then one change at a time
+    towards the configured one."""
+    used = (str(lc.refine.method), str(lc.electrodes), str(lc.pixel))
+    out = [("none", "click", "nearest")]
+    steps = [("refine", used[0] != "none"), ("electrodes", used[1] == "views"), ("pixel", used[2] == "project")]
+    cur = list(out[0])
+    for k, (_what, on) in enumerate(steps):
+        if on:
+            cur[k] = used[k]
+            out.append(tuple(cur))
+    return out
 
 
 def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
@@ -35,16 +70,99 @@ def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
     test = CaptureDir(lc.manual_capture_dir)
     if test.has_truth:  # simulator: how close the generated (and the manual) labels come to the truth
         refs["truth"] = cap.read_truth_electrodes(test, ["frame", "electrode", "x", "y", "z", "u", "v"])
-    table = quality_table(generated, refs, names)
+    used = method_name(str(lc.refine.method), str(lc.electrodes), str(lc.pixel))
+    reg = read_registration(out_dir.registration("test"))
+    methods = {used: generated}
+    if uses_phantom(lc):
+        methods = compare_methods(cfg, test, reg, names, progress)
+        methods[used] = generated  # the labels as written, not recomputed
+    tables = []
+    for name, labels in methods.items():
+        t = quality_table(labels, refs, names)
+        t.insert(0, "method", name)
+        t.insert(1, "used", name == used)
+        tables.append(t)
     if "truth" in refs:
         man = quality_table(refs["manual"].assign(visible=True), {"truth": refs["truth"]}, names)
         man["reference"] = "truth (manual labels)"
-        table = pd.concat([table, man], ignore_index=True)
+        man.insert(0, "method", "manual")
+        man.insert(1, "used", False)
+        tables.append(man)
+    table = pd.concat(tables, ignore_index=True)
+    flagged = int((~reg["accepted"]).sum()) if (reg["method"] != "none").any() else 0
+    table["frames_flagged"] = np.where(table["method"].str.startswith("refined"), flagged, 0)
     write_quality(out_dir.quality, table)
+    frame_error_figure(out_dir.quality_figure, methods, used, refs, reg, names)
     for r in table.itertuples():
-        log.info("%s vs %-22s MAE %.2f +- %.2f, rMAE %.0f +- %.0f e-3, aCC %.3f", r.target, r.reference, r.mae,
-                 r.mae_std, 1e3 * r.rmae, 1e3 * r.rmae_std, r.acc)
+        log.info("%-24s %s vs %-22s MAE %.2f +- %.2f, rMAE %.0f +- %.0f e-3, aCC %.3f", r.method, r.target, r.reference,
+                 r.mae, r.mae_std, 1e3 * r.rmae, 1e3 * r.rmae_std, r.acc)
+    if flagged:
+        log.info("%d of %d test frames kept eq. (2)'s labels: %s", flagged, len(reg),
+                 ", ".join(f"{k} {v}" for k, v in reg.loc[~reg["accepted"], "reason"].value_counts().items()))
     return out_dir.quality
+
+
+def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names: list[str],
+                    progress: bool) -> dict[str, pd.DataFrame]:
+    """The test session's labels by each method of :func:`variants`, from the same inputs: the
+    registration table's poses (the labels stage's registrations) and the phantom's electrodes."""
+    lc = cfg.labels
+    T_R_K, _ = calibration.read_handeye(lc.handeye)
+    reference = annotations.read_reference(lc.reference, names)
+    T_R_EF_ref = cap.pose_of(cap.read_frames(lc.reference_capture_dir), reference["frame"], str(lc.reference))
+    _, ph = read_phantom(lc.phantom, names)
+    frames = cap.read_frames(test)
+    reg = reg.set_index("frame").loc[frames["frame"].to_numpy()]
+    T_M_K_used = cap.poses(reg.reset_index(), "")
+    T_M_K_eq2 = np.linalg.inv(cap.poses(frames)) @ T_R_K
+    click = {"points_M": np.array([[e["click_x"], e["click_y"], e["click_z"]] for e in _ordered(ph, names)]),
+             "normals_M": ph["normals"]}
+    out = {}
+    for refine, electrodes, pixel in variants(lc):
+        name = method_name(refine, electrodes, pixel)
+        if name == "paper":
+            refined = None
+        else:
+            el = {"points_M": ph["points"], "normals_M": ph["normals"]} if electrodes == "views" else click
+            refined = {"T_M_K": T_M_K_used if refine != "none" else T_M_K_eq2, **el}
+        out[name] = generate_labels(test.path, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
+                                    int(lc.search_radius_px), progress, refined=refined, pixel=pixel)
+    return out
+
+
+def _ordered(ph: dict, names: list[str]) -> list[dict]:
+    by = {e["name"]: e for e in ph["electrodes"]}
+    return [by[n] for n in names]
+
+
+def frame_error_figure(path: Path, methods: dict[str, pd.DataFrame], used: str, refs: dict, reg: pd.DataFrame,
+                       names: list[str]) -> Path:
+    """Each test frame's mean electrode error (3D, mm) against the flange's rotation from the
+    reference pose: the paper's labels and the used ones (and the flagged frames marked)."""
+    ref_name = "truth" if "truth" in refs else "manual"
+    ref = refs[ref_name]
+    frames = np.sort(methods[used]["frame"].unique())
+    rot = reg.set_index("frame").loc[frames, "rotation_from_reference_deg"].to_numpy()
+    flagged = ~reg.set_index("frame").loc[frames, "accepted"].to_numpy() & (reg["method"] != "none").any()
+    truth = to_array(ref, frames, names, ["x", "y", "z"])
+    fig = Figure(figsize=(6.4, 3.8))
+    ax = fig.subplots()
+    for name, style in (("paper", "o"), (used, "s")):
+        if name not in methods or (name == used and name == "paper" and style == "s"):
+            continue
+        e = np.nanmean(np.linalg.norm(to_array(methods[name], frames, names, ["x", "y", "z"]) - truth, axis=-1), axis=1)
+        ax.plot(rot, e, style, ms=3.5, alpha=0.7, label=f"{name}: mean {np.nanmean(e):.2f} mm")
+        if name == used and flagged.any():
+            ax.plot(rot[flagged], e[flagged], "x", color="k", ms=6, label=f"flagged (eq. (2) kept): {int(flagged.sum())}")
+    ax.set_xlabel("flange rotation from the reference pose (deg)")
+    ax.set_ylabel(f"mean 3D label error vs {ref_name} (mm)")
+    ax.set_title(f"test frames: generated 3D labels against the {ref_name}", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

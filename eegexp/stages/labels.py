@@ -9,15 +9,22 @@ Eq. (1) and (2) with the hand-eye calibration and the frames' flange poses
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from pathlib import Path
 
 import hydra
+import numpy as np
+import pandas as pd
 from omegaconf import DictConfig
 
+from .. import geometry as geo
 from ..artifacts import annotations, calibration
 from ..artifacts import capture as cap
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
+from ..artifacts.phantom import read_phantom, write_registration
+from ..config import uses_phantom
+from ..refine import RefineSettings, register_session
 from ..transfer import check_camera_sees_workspace, generate_labels
 from . import CONF_PATH, run_app, run_stage
 
@@ -26,22 +33,64 @@ log = logging.getLogger("eegexp.labels")
 
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
+    names = list(cfg.eeg_cap.electrodes)
     T_R_K, _ = calibration.read_handeye(lc.handeye)
     check_camera_sees_workspace(T_R_K, cfg.capture.workspace.center, lc.handeye)
-    reference = annotations.read_reference(lc.reference, list(cfg.eeg_cap.electrodes))
+    reference = annotations.read_reference(lc.reference, names)
     T_R_EF_ref = cap.pose_of(cap.read_frames(lc.reference_capture_dir), reference["frame"], str(lc.reference))
-    df = generate_labels(Path(lc.capture_dir), T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
-                         int(lc.search_radius_px), progress)
-    out = LabelsDir(cfg.out_dir).labels(cfg.session)
+    capture_dir = Path(lc.capture_dir)
+    frames = cap.read_frames(capture_dir)
+    T_R_EF = cap.poses(frames)
+    T_M_K = geo.inv(T_R_EF) @ T_R_K  # eq. (2) in the model frame M (EF as the calibration sees it)
+    regs = None
+    refined = None
+    if uses_phantom(lc):
+        model, ph = read_phantom(lc.phantom, names)
+        if lc.refine.method != "none":
+            regs = register_session(capture_dir, frames["frame"].to_numpy(), T_M_K, ph["points"], model,
+                                    cap.read_camera(capture_dir), RefineSettings.from_cfg(lc.refine), int(lc.workers),
+                                    progress, desc=f"refine {cfg.session}")
+            T_M_K = np.array([g.T_EF_K for g in regs])
+        refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}
+    df = generate_labels(capture_dir, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
+                         int(lc.search_radius_px), progress, refined=refined, pixel=str(lc.pixel))
+    out_dir = LabelsDir(cfg.out_dir)
+    out = out_dir.labels(cfg.session)
+    write_registration(out_dir.registration(cfg.session), registration_table(frames, T_R_EF, T_R_EF_ref, T_M_K, regs,
+                                                                             str(lc.refine.method)))
     write_labels(out, df)
     visible = float(df["visible"].mean())
     log.info("labels of %d frames x %d electrodes (%.0f %% visible) -> %s", df["frame"].nunique(),
              len(reference["names"]), 100 * visible, out)
+    if regs is not None:
+        n_ok = sum(g.accepted for g in regs)
+        why = Counter(g.reason for g in regs if not g.accepted)
+        log.info("refined %d of %d frames (%s); median correction %.2f mm, %.3f deg", n_ok, len(regs),
+                 ", ".join(f"{k}: {v}" for k, v in sorted(why.items())) or "none flagged",
+                 float(np.median([g.correction_mm for g in regs if g.accepted] or [0.0])),
+                 float(np.median([g.correction_deg for g in regs if g.accepted] or [0.0])))
     if visible < lc.min_visible_fraction:
         log.warning("only %.0f %% of the labels of %s are visible (labels.min_visible_fraction = %g): labels that "
                     "miss the surface point to a wrong calibration; check %s", 100 * visible, cfg.session,
                     lc.min_visible_fraction, lc.handeye)
     return out
+
+
+def registration_table(frames, T_R_EF, T_R_EF_ref, T_M_K, regs, method: str) -> pd.DataFrame:
+    """The registration table (labels/{session}.registration.csv) of a session's frames."""
+    rot = geo.rotation_angle_deg(np.einsum("ji,fjk->fik", T_R_EF_ref[:3, :3], T_R_EF[:, :3, :3]))
+    rows = {"frame": frames["frame"].to_numpy(), "method": method}
+    if regs is None:
+        rows.update(accepted=False, reason="off", fitness=np.nan, coverage=np.nan, rmse_mm=np.nan, n_points=0,
+                    correction_mm=0.0, correction_deg=0.0)
+    else:
+        rows.update(accepted=[g.accepted for g in regs], reason=[g.reason for g in regs],
+                    fitness=[g.fitness for g in regs], coverage=[g.coverage for g in regs],
+                    rmse_mm=[g.rmse_mm for g in regs], n_points=[g.n_points for g in regs],
+                    correction_mm=[g.correction_mm for g in regs], correction_deg=[g.correction_deg for g in regs])
+    rows["rotation_from_reference_deg"] = rot
+    rows.update(cap.pose_table(T_M_K))
+    return pd.DataFrame(rows)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

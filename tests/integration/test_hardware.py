@@ -518,8 +518,10 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
     flags = ["--drop-after", "0.8", "--drop-always"] if failure == "drop" else ["--stall-after", "0.8"]
     p, _ = rtde_server("--mode", "follow", *flags)
     calls = fake_ur(receive=None, probe=False, follow=p)
+    # the stall limit well above a busy machine's scheduling gaps (over 1 s seen on 2 loaded cores), so
+    # that only the scripted failure trips it; the scripted stall lasts for ever
     cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=8",
-                                 "rig.robot.reconnect_attempts=1", "rig.robot.stall_timeout_s=0.3"])
+                                 "rig.robot.reconnect_attempts=1", "rig.robot.stall_timeout_s=3"])
     msg = "the RTDE connection to 127.0.0.1:30004 was lost" if failure == "drop" else "stalled: no new pose"
     with pytest.raises(RigError, match=msg):
         capture(cfg, progress=False)

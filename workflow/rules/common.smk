@@ -8,7 +8,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from eegexp.artifacts.layout import SESSIONS, Layout, run_name
-from eegexp.config import compose, overrides_from_mapping
+from eegexp.config import compose, overrides_from_mapping, uses_phantom
 from eegexp.stages import STAGES, code_closure, config_digest
 from hydra import __version__ as hydra_version
 from omegaconf import OmegaConf

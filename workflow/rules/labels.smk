@@ -46,15 +46,50 @@ rule manual:
         "{params.cmd} labels.manual_capture_dir={params.capture} out_dir={params.out} > {log} 2>&1"
 
 
+PHANTOM = [L.phantom_model, L.phantom_electrodes] if uses_phantom(CFG.labels) else []
+LABEL_THREADS = 2 if CFG.labels.refine.method != "none" else 1  # frames registered side by side
+
+
+rule phantom:
+    input:
+        frames=L.capture("train").frames_csv,
+        handeye=L.handeye,
+        reference=L.reference,
+        code=stage_code("phantom"),
+    output:
+        L.phantom_model,
+        L.phantom_electrodes,
+    log:
+        L.log("phantom"),
+    benchmark:
+        L.benchmark("phantom")
+    params:
+        capture=lambda wc, input: Path(input.frames).parent,
+        out=lambda wc, output: Path(output[0]).parent,
+        config=job_config("phantom"),
+        cmd=stage("phantom"),
+    threads: 2
+    conda:
+        CONDA_ENV
+    resources:
+        mem_mb=3000,
+        runtime=60,
+    shell:
+        "{params.cmd} labels.reference_capture_dir={params.capture} labels.handeye={input.handeye}"
+        " labels.reference={input.reference} labels.workers={threads} out_dir={params.out} > {log} 2>&1"
+
+
 rule labels:
     input:
         frames=L.capture("{session}").frames_csv,
         reference_frames=L.capture("train").frames_csv,
         handeye=L.handeye,
         reference=L.reference,
+        phantom=PHANTOM,
         code=stage_code("labels"),
     output:
         L.labels("{session}"),
+        L.registration("{session}"),
     log:
         L.log("labels", "{session}"),
     benchmark:
@@ -63,8 +98,10 @@ rule labels:
         capture=lambda wc, input: Path(input.frames).parent,
         reference_capture=lambda wc, input: Path(input.reference_frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
+        phantom=L.phantom,
         config=job_config("labels"),
         cmd=stage("labels"),
+    threads: LABEL_THREADS
     conda:
         CONDA_ENV
     resources:
@@ -73,17 +110,24 @@ rule labels:
     shell:
         "{params.cmd} session={wildcards.session} labels.capture_dir={params.capture}"
         " labels.reference_capture_dir={params.reference_capture} labels.handeye={input.handeye}"
-        " labels.reference={input.reference} out_dir={params.out} > {log} 2>&1"
+        " labels.reference={input.reference} labels.phantom={params.phantom} labels.workers={threads}"
+        " out_dir={params.out} > {log} 2>&1"
 
 
 rule label_quality:
     input:
         test=L.labels("test"),
+        registration=L.registration("test"),
         manual=L.manual,
         frames=L.capture("test").frames_csv,
+        reference_frames=L.capture("train").frames_csv,
+        handeye=L.handeye,
+        reference=L.reference,
+        phantom=PHANTOM,
         code=stage_code("label_quality"),
     output:
         report(L.label_quality, caption="../report/label_quality.rst", category="Labels"),
+        report(L.label_quality_figure, caption="../report/label_quality.rst", category="Labels"),
     log:
         L.log("label_quality"),
     benchmark:
@@ -91,6 +135,8 @@ rule label_quality:
     params:
         capture=lambda wc, input: Path(input.frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
+        reference_capture=lambda wc, input: Path(input.reference_frames).parent,
+        phantom=L.phantom,
         config=job_config("label_quality"),
         cmd=stage("label_quality"),
     conda:
@@ -100,4 +146,5 @@ rule label_quality:
         runtime=10,
     shell:
         "{params.cmd} labels.manual={input.manual} labels.manual_capture_dir={params.capture}"
-        " out_dir={params.out} > {log} 2>&1"
+        " labels.reference_capture_dir={params.reference_capture} labels.handeye={input.handeye}"
+        " labels.reference={input.reference} labels.phantom={params.phantom} out_dir={params.out} > {log} 2>&1"

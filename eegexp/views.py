@@ -1,0 +1,211 @@
+"""Each electrode's place on the phantom from many views, not one click (issue 16).
+
+The reference annotation is one click per electrode in one frame: its error (the click, the depth
+under it, an electrode seen at a grazing angle) rides into every label. Here each electrode is
+found again in many training frames in which it faces the camera: the light electrode's blob in
+the registered color image near where the current estimate projects, its sub-pixel centroid, the
+depth of the dome there; that point goes back through the frame's refined pose into the model
+frame, and the views are combined robustly (median, then the mean of those near it). The click
+only starts the estimate; two rounds re-predict from the last one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import geometry as geo
+from .camera import RGBDCamera, register_color_to_depth
+from .refine import crop_window
+
+
+@dataclass(frozen=True)
+class ViewSettings:
+    """labels.views of the config (conf/labels/default.yaml)."""
+
+    per_electrode: int = 25
+    min_cos: float = 0.8
+    search_mm: float = 9.0
+    min_pixels: int = 4
+    min_whiteness: float = 0.85
+    inlier_mm: float = 2.0
+    min_views: int = 3
+    rounds: int = 2
+    snap: bool = True
+
+    @classmethod
+    def from_cfg(cls, vc) -> ViewSettings:
+        return cls(**{k: vc[k] for k in cls.__dataclass_fields__})
+
+
+def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:
+    """The frames (indices into ``T_EF_K`` (F, 4, 4), sorted) in which some electrode faces the camera
+    best: each electrode's ``per_electrode`` most face-on frames (by the predicted cosine between its
+    normal and the line of sight, at least ``min_cos``), together."""
+    T_K_EF = geo.inv(np.asarray(T_EF_K))
+    p = np.einsum("fij,nj->fni", T_K_EF[:, :3, :3], electrodes_EF) + T_K_EF[:, None, :3, 3]
+    n = np.einsum("fij,nj->fni", T_K_EF[:, :3, :3], normals_EF)
+    cos = np.sum(n * -p, axis=-1) / np.linalg.norm(p, axis=-1)  # (F, N)
+    cos = np.where(np.isfinite(cos), cos, -1.0)
+    pick: set[int] = set()
+    for i in range(cos.shape[1]):
+        order = np.argsort(-cos[:, i], kind="stable")[: int(s.per_electrode)]
+        pick.update(int(j) for j in order if cos[j, i] >= s.min_cos)
+    return np.array(sorted(pick), dtype=int)
+
+
+def detect(reg_rgb: np.ndarray, points_K: np.ndarray, predicted_K: np.ndarray, s: ViewSettings,
+           camera: RGBDCamera, uv0: tuple[int, int]) -> np.ndarray | None:
+    """One electrode in one frame: the 3D point (K, mm) at the sub-pixel centroid of its blob, or None.
+
+    ``reg_rgb`` (h, w, 3) the registered color of a window whose top-left pixel is ``uv0``,
+    ``points_K`` (h, w, 3) its cloud (NaN: no depth). The blob: pixels near-grey and lit (min over
+    max channel at least ``min_whiteness``: the electrodes are light grey, the cap blue, skin warm),
+    with a 3D point within ``search_mm`` of the prediction; the largest 8-connected one."""
+    import cv2
+
+    rgb = reg_rgb.astype(float)
+    mx, mn = rgb.max(-1), rgb.min(-1)
+    near = np.sum((points_K - predicted_K) ** 2, axis=-1) < s.search_mm**2  # False where NaN
+    mask = (near & (mx > 30) & (mn >= s.min_whiteness * mx)).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[k, cv2.CC_STAT_AREA] < s.min_pixels:
+        return None
+    vs, us = np.nonzero(lab == k)
+    uc, vc = us.mean(), vs.mean()
+    # the dome's depth at the centroid: the blob's pixels within a pixel of it (the nearest one if none)
+    d2 = (us - uc) ** 2 + (vs - vc) ** 2
+    close = d2 <= 1.0 if np.any(d2 <= 1.0) else d2 == d2.min()
+    z = float(np.median(points_K[vs[close], us[close], 2]))
+    return camera.depth.backproject_pixels(np.array([uc + uv0[0], vc + uv0[1]]), z)
+
+
+def estimate_electrodes(frames_data, T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray,
+                        camera: RGBDCamera, radius_mm: float, s: ViewSettings) -> dict:
+    """Electrode positions (N, 3) in the model frame from many views.
+
+    ``frames_data``: a callable ``j -> (depth, color)`` for the frames of ``T_EF_K`` (F, 4, 4), their
+    refined poses; ``electrodes_EF`` (N, 3) the click's estimate, ``normals_EF`` (N, 3) its normals.
+    Returns ``points_EF`` (N, 3; the click's where fewer than ``min_views`` views agree), ``n_views``
+    (N,), ``spread_mm`` (N,: the inliers' RMS distance from their mean), ``moved_mm`` (N,: from the
+    click), ``views`` (F, N, 3) every detection (NaN: none)."""
+    est = np.asarray(electrodes_EF, dtype=float).copy()
+    n_el = len(est)
+    F = len(T_EF_K)
+    cache: dict[int, tuple] = {}
+    dets = np.full((F, n_el, 3), np.nan)
+    for _ in range(max(1, int(s.rounds))):
+        dets[:] = np.nan
+        for j in range(F):
+            T_K_EF = geo.inv(T_EF_K[j])
+            p_K = geo.transform_points(T_K_EF, est)
+            n_K = normals_EF @ T_K_EF[:3, :3].T
+            cos = np.sum(n_K * -p_K, axis=1) / np.linalg.norm(p_K, axis=1)
+            want = np.flatnonzero(np.isfinite(cos) & (cos >= s.min_cos))
+            if not len(want):
+                continue
+            if j not in cache:
+                depth, color = frames_data(j)
+                center = geo.transform_points(T_K_EF, electrodes_EF).mean(0)
+                win = crop_window(camera.depth, center, radius_mm)
+                if win is None:
+                    cache[j] = None
+                    continue
+                z = np.asarray(depth, dtype=float)[win]
+                pts = camera.depth.pixel_rays[win] * np.where(z > 0, z, np.nan)[..., None]
+                rgb = register_color_to_depth(color, depth, camera, window=win)[..., ::-1]  # BGR -> RGB
+                cache[j] = (pts, rgb, (win[1].start, win[0].start))
+            if cache[j] is None:
+                continue
+            pts, rgb, uv0 = cache[j]
+            for i in want:
+                p = detect(rgb, pts, p_K[i], s, camera, uv0)
+                if p is not None:
+                    dets[j, i] = geo.transform_points(T_EF_K[j], p)
+        est = _combine(dets, est, s)[0]
+    est, n_views, spread = _combine(dets, np.asarray(electrodes_EF, dtype=float), s)
+    return {"points_EF": est, "n_views": n_views, "spread_mm": spread,
+            "moved_mm": np.linalg.norm(est - electrodes_EF, axis=1), "views": dets}
+
+
+def _combine(dets: np.ndarray, fallback: np.ndarray, s: ViewSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per electrode: the coordinate-wise median of its views, then the mean of those within
+    ``inlier_mm`` of it; the fallback where fewer than ``min_views`` views are inliers."""
+    n_el = dets.shape[1]
+    out, n_views, spread = fallback.copy(), np.zeros(n_el, dtype=int), np.full(n_el, np.nan)
+    for i in range(n_el):
+        v = dets[:, i][np.isfinite(dets[:, i]).all(1)]
+        if len(v) < s.min_views:
+            continue
+        med = np.median(v, axis=0)
+        inl = v[np.linalg.norm(v - med, axis=1) <= s.inlier_mm]
+        if len(inl) < s.min_views:
+            continue
+        out[i] = inl.mean(0)
+        n_views[i] = len(inl)
+        spread[i] = float(np.sqrt(np.mean(np.sum((inl - out[i]) ** 2, axis=1))))
+    return out, n_views, spread
+
+
+def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radius_mm: float,
+                  dome_height_mm: float | None = None, search_mm: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """Each estimate moved to the apex of the electrode's dome on a fused surface (N, 3), EF.
+
+    The color blob's centroid comes through the color-to-depth registration, whose error (the
+    factory T_K_C) shifts it; the surface has no such error. Around the estimate, a sphere fitted to
+    the scalp in a ring outside the dome gives the base surface and its normal; the points above it
+    are the dome, and their height-weighted centroid its axis (a symmetric dome: unbiased); the apex
+    is where the axis leaves the surface. A fusion rounds the dome off (measured ~1 mm low on a 3 mm dome),
+    so where the cap's ``dome_height_mm`` is known the apex is that far above the base surface on the
+    axis. Repeated from the point found (the estimate may be off by ``search_mm``). Returns the apexes
+    and the dome heights measured (NaN: no dome found; the estimate kept)."""
+    P = np.asarray(model_points, dtype=float)
+    out = np.asarray(estimates_EF, dtype=float).copy()
+    heights = np.full(len(out), np.nan)
+    r_in, r_out = dome_radius_mm + 2.0, 2.5 * dome_radius_mm + 2.0
+    for i in range(len(out)):
+        c = out[i].copy()
+        ok = False
+        for _ in range(3):
+            d = np.linalg.norm(P - c, axis=1)
+            ring = P[(d > r_in) & (d < r_out)]
+            if len(ring) < 20:
+                break
+            center, radius = _fit_sphere(ring)
+            near = P[d < dome_radius_mm + search_mm]
+            h = np.linalg.norm(near - center, axis=1) - radius  # height above the base surface
+            dome = near[h > 0.3 * np.nanmax(h)] if np.any(h > 0) else near[:0]
+            if len(dome) < 5:
+                break
+            w = h[h > 0.3 * np.nanmax(h)]
+            axis_pt = (dome * w[:, None]).sum(0) / w.sum()
+            n = axis_pt - center
+            n /= np.linalg.norm(n)
+            # where the axis leaves the surface: the points near the axis line, the farthest out along it
+            rel = near - axis_pt
+            along = rel @ n
+            off = np.linalg.norm(rel - along[:, None] * n, axis=1)
+            sel = off < 1.5
+            if not np.any(sel):
+                break
+            top = np.argsort(-along[sel])[:3]
+            c = axis_pt + float(np.mean(along[sel][top])) * n
+            heights[i] = float(np.linalg.norm(c - center) - radius)
+            if dome_height_mm is not None:
+                c = center + (radius + float(dome_height_mm)) * n
+            ok = True
+        if ok:
+            out[i] = c
+    return out, heights
+
+
+def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares sphere through points (M, 3): centre, radius."""
+    A = np.c_[2.0 * p, np.ones(len(p))]
+    b = np.sum(p**2, axis=1)
+    x = np.linalg.lstsq(A, b, rcond=None)[0]
+    return x[:3], float(np.sqrt(x[3] + x[:3] @ x[:3]))
