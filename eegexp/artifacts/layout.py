@@ -364,15 +364,18 @@ class Layout:
         return self.root / "benchmarks" / (f"{rule}.{key}.tsv" if key else f"{rule}.tsv")
 
     # --- the whole study -----------------------------------------------------------------------------
-    def study_outputs(self, runs: list[str]) -> list[Path]:
-        """Every file the DAG declares for a study with these runs (the Snakefile's outputs)."""
+    def study_outputs(self, runs: list[str], phantom: bool = False) -> list[Path]:
+        """Every file the DAG declares for a study with these runs (the Snakefile's outputs); ``phantom``:
+        with the phantom stage's (labels.refine or labels.electrodes beyond the paper)."""
         out: list[Path] = []
         for s in SESSIONS:
             c = self.capture(s)
             out += [c.frames_csv, c.camera_json, c.rig_json]
         cal = self.calibration
         out += [cal.handeye, cal.report, cal.detections, self.reference, self.manual]
-        out += [self.labels(s) for s in LABELLED_SESSIONS] + [self.label_quality]
+        out += [self.phantom_model, self.phantom_electrodes] if phantom else []
+        out += [self.labels(s) for s in LABELLED_SESSIONS] + [self.registration(s) for s in LABELLED_SESSIONS]
+        out += [self.label_quality, self.label_quality_figure]
         out += [self.dataset(s).meta for s in LABELLED_SESSIONS]
         for r in runs:
             rd = self.run(r)

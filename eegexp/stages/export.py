@@ -36,6 +36,7 @@ from ..artifacts.annotations import FIDUCIALS, fiducials_of, read_manual, read_r
 from ..artifacts.calibration import read_handeye
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import SESSIONS, CaptureDir, ExportDir, Layout
+from ..artifacts.phantom import read_registration
 from ..errors import ArtifactError, ConfigError
 from ..formats import write_bids, write_dig, write_elc
 from ..transfer import transfer_labels
@@ -100,8 +101,9 @@ def source_session_dir(source: Path, cfg: DictConfig) -> Path:
     return Layout(Path(cfg.paths.root)).capture(cfg.session).path
 
 
-def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path) -> dict:
-    """The reference annotation's fiducials carried to ``frame`` of ``capture_dir``."""
+def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path, registration: Path | None = None) -> dict:
+    """The reference annotation's fiducials carried to ``frame`` of ``capture_dir``: by eq. (1)-(2), or by
+    the frame's refined pose where ``registration`` (the labels' registration table, issue 16) accepted one."""
     ref = read_reference_json(ec.reference) if Path(ec.reference).exists() else None
     fid = fiducials_of(ref or {})
     if fid is None:
@@ -112,6 +114,12 @@ def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path) -> dict:
     T_ref = cap.pose_of(cap.read_frames(ec.reference_capture_dir), int(ref["frame"]), str(ec.reference))
     T_j = cap.pose_of(cap.read_frames(capture_dir), frame, str(CaptureDir(capture_dir).frames_csv))
     moved = transfer_labels(T_ref, T_R_K, pts, T_j[None])[0]
+    if registration is not None and Path(registration).exists():  # the labels' refined pose, where they have one
+        reg = read_registration(registration).set_index("frame")
+        if frame in reg.index and bool(reg.loc[frame, "accepted"]):
+            T_M_K = cap.poses(reg.loc[[frame]].reset_index())[0]
+            pts_M = geo.transform_points(geo.inv(T_ref) @ T_R_K, pts)  # eq. (1): the fiducials in the model frame
+            moved = geo.transform_points(geo.inv(T_M_K), pts_M)
     return dict(zip(FIDUCIALS, moved))
 
 
@@ -128,7 +136,8 @@ def export(cfg: DictConfig, progress: bool = True) -> list[Path]:
     head = ec.frame_of_reference == "head"
     if head:
         if fid is None:
-            fid = fiducials_at(frame, ec, source_session_dir(source, cfg))
+            session_dir = source_session_dir(source, cfg)
+            fid = fiducials_at(frame, ec, session_dir, Layout(Path(cfg.paths.root)).registration(Path(session_dir).name))
         T = geo.head_transform(fid["NAS"], fid["LPA"], fid["RPA"])
         xyz = xyz @ T[:3, :3].T + T[:3, 3]
         fid = {k: T[:3, :3] @ v + T[:3, 3] for k, v in fid.items()}

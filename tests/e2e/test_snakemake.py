@@ -180,3 +180,10 @@ def test_planned_outputs_are_exactly_the_layouts_paths(tmp_path):
     g = compose(["experiment=tiny", f"paths.results={tmp_path}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
     assert planned == {str(p) for p in Layout(tmp_path / "tiny").study_outputs(runs)}
+    # the labels beyond the paper add the phantom stage, and nothing else
+    r = run(["--summary", "--config", "experiment=refined", f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
+    g = compose(["experiment=refined", f"paths.results={tmp_path}"]).grid
+    runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
+    assert planned == {str(p) for p in Layout(tmp_path / "refined").study_outputs(runs, phantom=True)}
