@@ -30,10 +30,18 @@ from . import CONF_PATH, run_app, run_stage
 log = logging.getLogger("eegexp.capture")
 
 
+# how long the robot backend waits and retries: they decide whether a capture goes on, never what a frame
+# holds, so a capture stopped by a stall resumes after the limit is raised
+PATIENCE_KEYS = ("connect_timeout_s", "settle_timeout_s", "reconnect_attempts", "stall_timeout_s")
+
+
 def _sections(cfg: DictConfig, session: str) -> dict:
     """The config sections that decide a session's frames, as plain data."""
     c = lambda node: OmegaConf.to_container(node, resolve=True)  # noqa: E731
-    return {"session_name": session, "seed": cfg.seed, "rig": c(cfg.rig), "eeg_cap": c(cfg.eeg_cap),
+    rig = c(cfg.rig)
+    if rig.get("robot"):
+        rig["robot"] = {k: v for k, v in rig["robot"].items() if k not in PATIENCE_KEYS}
+    return {"session_name": session, "seed": cfg.seed, "rig": rig, "eeg_cap": c(cfg.eeg_cap),
             "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
 
 

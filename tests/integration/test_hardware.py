@@ -513,15 +513,20 @@ def test_the_first_move_is_refused_from_outside_the_envelope_or_from_far_away(tm
 @pytest.mark.parametrize("failure", ["drop", "stall"])
 def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server,
                                                                                         failure):
+    from eegexp.planning import plan_session
     from eegexp.stages.capture import capture
 
-    flags = ["--drop-after", "0.8", "--drop-always"] if failure == "drop" else ["--stall-after", "0.8"]
-    p, _ = rtde_server("--mode", "follow", *flags)
+    # a drop: the stall limit above the reconnection's gap (1.1 s seen), so that the drop is what trips;
+    # a stall: below ur-rtde's own timeout, which would report a lost connection instead
+    stall = "0.3" if failure == "stall" else "3"
+    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=12",
+                                 "rig.robot.reconnect_attempts=1", f"rig.robot.stall_timeout_s={stall}"])
+    # the failure 2.5 s into the stream, the flange standing at the plan's first pose: past the backend's
+    # start-up (0.8 s was not always, on this machine), a few frames in
+    flags = ["--drop-after", "2.5", "--drop-always"] if failure == "drop" else ["--stall-after", "2.5"]
+    first = ur_from_T(plan_session(cfg, "test")[0])
+    p, _ = rtde_server("--mode", "follow", "--start", *map(str, first), *flags)
     calls = fake_ur(receive=None, probe=False, follow=p)
-    # the stall limit well above a busy machine's scheduling gaps (over 1 s seen on 2 loaded cores), so
-    # that only the scripted failure trips it; the scripted stall lasts for ever
-    cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=8",
-                                 "rig.robot.reconnect_attempts=1", "rig.robot.stall_timeout_s=3"])
     msg = "the RTDE connection to 127.0.0.1:30004 was lost" if failure == "drop" else "stalled: no new pose"
     with pytest.raises(RigError, match=msg):
         capture(cfg, progress=False)
@@ -530,15 +535,18 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
     last_move = max(i for i, n in enumerate(names) if n == "moveL")
     assert names[last_move + 1] == "stopL"  # the move that failed, then at once the stop
     done = len((tmp_path / "journal.jsonl").read_text().splitlines()) - 1
-    assert 0 < done < 8 and names.count("moveL") == done + 1  # the frames before the failure are kept
+    assert 0 < done < 12 and names.count("moveL") == done + 1  # the frames before the failure are kept
     assert not (tmp_path / "frames.csv").exists()
     p.stdin.close()
     p.wait(30)
     p, _ = rtde_server("--mode", "follow", "--start", *map(str, _ur_pose(tmp_path, done - 1)))  # where it stopped
     fake_ur(receive=None, probe=False, follow=p)
-    capture(cfg, progress=False)  # the rerun resumes at the first frame not kept
-    assert sum(c[0] == "moveL" for c in calls) == 8 - done
-    assert pd.read_csv(tmp_path / "frames.csv")["frame"].tolist() == list(range(8))
+    # the rerun resumes at the first frame not kept, with the stall limit raised (how long to wait is not part
+    # of the capture's plan: FOLLOW's 10 s, above a busy machine's gaps, which 0.3 s was not)
+    capture(compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=12",
+                                   "rig.robot.reconnect_attempts=1"]), progress=False)
+    assert sum(c[0] == "moveL" for c in calls) == 12 - done
+    assert pd.read_csv(tmp_path / "frames.csv")["frame"].tolist() == list(range(12))
 
 
 def test_a_connection_dropped_once_during_a_move_is_reconnected(tmp_path, fake_ur, rtde_server):
