@@ -3,9 +3,6 @@ and a qualitative test frame like the paper's Fig. 2."""
 
 from __future__ import annotations
 
-import sys
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import matplotlib
@@ -28,14 +25,8 @@ def _reference(runs: dict) -> str:
 
 def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_dir: Path, manual: Path,
             test_capture_dir: Path) -> list[Path]:
-    """Training curves, per-electrode errors and the qualitative frame (paper Fig. 2). The qualitative
-    frame, the slowest (a 3D scatter, and matplotlib's first 3D axes), is drawn in a forked process
-    beside the other two, where the system forks (it copies the loaded modules: nothing to import)."""
+    """Training curves, per-electrode errors and the qualitative frame (paper Fig. 2)."""
     made = []
-    pool = None
-    if sys.platform.startswith("linux"):
-        pool = ProcessPoolExecutor(1, mp_context=get_context("fork"))
-        fig2 = pool.submit(qualitative, runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
     hist = {name: RunDir(runs_dir / name) for name in metrics if RunDir(runs_dir / name).history.exists()}
     if hist:
         n = len(hist)
@@ -85,11 +76,7 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
         fig.tight_layout()
         made.append(out.figure("per_electrode.png"))
         fig.savefig(made[-1], dpi=100)
-    if pool is None:
-        made += qualitative(runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
-    else:
-        with pool:
-            made += fig2.result()  # its exception, if any, raised here
+    made += qualitative(runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
     return made
 
 
