@@ -35,6 +35,11 @@ from .camera import PinholeCamera, RGBDCamera, register_color_to_depth
 REASONS = ("no_depth", "fitness", "coverage", "rmse", "correction")
 
 
+def settings_from(cls, section):
+    """A settings dataclass from its config section: the fields it declares, by name."""
+    return cls(**{k: section[k] for k in cls.__dataclass_fields__})
+
+
 @dataclass(frozen=True)
 class RefineSettings:
     """labels.refine of the config (conf/labels/default.yaml says what each is)."""
@@ -53,10 +58,6 @@ class RefineSettings:
     max_rmse_mm: float = 3.0
     max_correction_mm: float = 10.0
     max_correction_deg: float = 5.0
-
-    @classmethod
-    def from_cfg(cls, rc) -> RefineSettings:
-        return cls(**{k: rc[k] for k in cls.__dataclass_fields__})
 
 
 @dataclass(frozen=True)
@@ -286,10 +287,6 @@ class FuseSettings:
     sdf_trunc_mm: float = 5.0
     rounds: int = 2
     model_voxel_mm: float = 2.0
-
-    @classmethod
-    def from_cfg(cls, fc) -> FuseSettings:
-        return cls(**{k: fc[k] for k in cls.__dataclass_fields__})
 
 
 def _undistort_maps(camera: PinholeCamera):

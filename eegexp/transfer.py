@@ -17,7 +17,8 @@ from tqdm import tqdm
 
 from . import geometry as geo
 from .artifacts import capture as cap
-from .artifacts.annotations import POINT_COLUMNS
+from .artifacts.annotations import POINT_COLUMNS, read_reference
+from .artifacts.calibration import read_handeye
 from .artifacts.labels import LABEL_COLUMNS
 from .artifacts.layout import CaptureDir
 from .camera import PinholeCamera
@@ -168,6 +169,17 @@ def check_camera_sees_workspace(T_R_K: np.ndarray, workspace_center_R, where: st
         raise ArtifactError(f"{where}: T_R_K puts the workspace centre {d:.0f} mm from the camera "
                             f"({'in front' if p[2] > 0 else 'behind it'}); it must lie {lo:g}-{hi:g} mm in front "
                             "(a calibration in another unit, or of another rig?)")
+
+
+def transfer_inputs(handeye: Path, reference: Path, reference_capture_dir: Path, names: list[str],
+                    workspace_center_R) -> tuple[np.ndarray, dict, np.ndarray]:
+    """What eq. (1) and (2) start from, read and checked: ``T_R_K`` (the calibration, which must see the
+    workspace), the reference annotation in the cap's order, and the reference frame's flange pose."""
+    T_R_K, _ = read_handeye(handeye)
+    check_camera_sees_workspace(T_R_K, workspace_center_R, str(handeye))
+    ref = read_reference(reference, names)
+    T_R_EF_ref = cap.pose_of(cap.read_frames(reference_capture_dir), ref["frame"], str(reference))
+    return T_R_K, ref, T_R_EF_ref
 
 
 # --- annotations: clicks to 3D ------------------------------------------------------------

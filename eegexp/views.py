@@ -34,10 +34,6 @@ class ViewSettings:
     rounds: int = 2
     snap: bool = True
 
-    @classmethod
-    def from_cfg(cls, vc) -> ViewSettings:
-        return cls(**{k: vc[k] for k in cls.__dataclass_fields__})
-
 
 def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:
     """The frames (indices into ``T_EF_K`` (F, 4, 4), sorted) in which some electrode faces the camera

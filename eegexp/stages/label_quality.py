@@ -24,14 +24,14 @@ import pandas as pd
 from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
-from ..artifacts import annotations, calibration
+from ..artifacts import annotations
 from ..artifacts import capture as cap
 from ..artifacts.labels import read_labels, to_array, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
 from ..config import uses_phantom
 from ..quality import quality_table
-from ..transfer import generate_labels
+from ..transfer import generate_labels, transfer_inputs
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.label_quality")
@@ -107,9 +107,8 @@ def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names:
     """The test session's labels by each method of :func:`variants`, from the same inputs: the
     registration table's poses (the labels stage's registrations) and the phantom's electrodes."""
     lc = cfg.labels
-    T_R_K, _ = calibration.read_handeye(lc.handeye)
-    reference = annotations.read_reference(lc.reference, names)
-    T_R_EF_ref = cap.pose_of(cap.read_frames(lc.reference_capture_dir), reference["frame"], str(lc.reference))
+    T_R_K, reference, T_R_EF_ref = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
+                                                   cfg.capture.workspace.center)
     _, ph = read_phantom(lc.phantom, names)
     frames = cap.read_frames(test)
     reg = reg.set_index("frame").loc[frames["frame"].to_numpy()]
@@ -147,8 +146,8 @@ def frame_error_figure(path: Path, methods: dict[str, pd.DataFrame], used: str, 
     truth = to_array(ref, frames, names, ["x", "y", "z"])
     fig = Figure(figsize=(6.4, 3.8))
     ax = fig.subplots()
-    for name, style in (("paper", "o"), (used, "s")):
-        if name not in methods or (name == used and name == "paper" and style == "s"):
+    for name, style in dict.fromkeys([("paper", "o"), (used, "s" if used != "paper" else "o")]):
+        if name not in methods:
             continue
         e = np.nanmean(np.linalg.norm(to_array(methods[name], frames, names, ["x", "y", "z"]) - truth, axis=-1), axis=1)
         ax.plot(rot, e, style, ms=3.5, alpha=0.7, label=f"{name}: mean {np.nanmean(e):.2f} mm")

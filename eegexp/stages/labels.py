@@ -18,14 +18,13 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from .. import geometry as geo
-from ..artifacts import annotations, calibration
 from ..artifacts import capture as cap
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
 from ..config import uses_phantom
-from ..refine import RefineSettings, register_session
-from ..transfer import check_camera_sees_workspace, generate_labels
+from ..refine import RefineSettings, register_session, settings_from
+from ..transfer import generate_labels, transfer_inputs
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.labels")
@@ -34,10 +33,8 @@ log = logging.getLogger("eegexp.labels")
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
-    T_R_K, _ = calibration.read_handeye(lc.handeye)
-    check_camera_sees_workspace(T_R_K, cfg.capture.workspace.center, lc.handeye)
-    reference = annotations.read_reference(lc.reference, names)
-    T_R_EF_ref = cap.pose_of(cap.read_frames(lc.reference_capture_dir), reference["frame"], str(lc.reference))
+    T_R_K, reference, T_R_EF_ref = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
+                                                   cfg.capture.workspace.center)
     capture_dir = Path(lc.capture_dir)
     frames = cap.read_frames(capture_dir)
     T_R_EF = cap.poses(frames)
@@ -48,7 +45,7 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
         model, ph = read_phantom(lc.phantom, names)
         if lc.refine.method != "none":
             regs = register_session(capture_dir, frames["frame"].to_numpy(), T_M_K, ph["points"], model,
-                                    cap.read_camera(capture_dir), RefineSettings.from_cfg(lc.refine), int(lc.workers),
+                                    cap.read_camera(capture_dir), settings_from(RefineSettings, lc.refine), int(lc.workers),
                                     progress, desc=f"refine {cfg.session}")
             T_M_K = np.array([g.T_EF_K for g in regs])
         refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}

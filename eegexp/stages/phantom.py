@@ -21,7 +21,6 @@ import numpy as np
 from omegaconf import DictConfig
 
 from .. import geometry as geo
-from ..artifacts import annotations, calibration
 from ..artifacts import capture as cap
 from ..artifacts.annotations import fiducials_of, read_reference_json
 from ..artifacts.layout import CaptureDir, PhantomDir
@@ -34,10 +33,11 @@ from ..refine import (
     fuse_model,
     model_from_frame,
     register_session,
+    settings_from,
     solve_T_R_K,
     transform_difference,
 )
-from ..transfer import check_camera_sees_workspace
+from ..transfer import transfer_inputs
 from ..views import ViewSettings, estimate_electrodes, select_views, snap_to_domes
 from . import CONF_PATH, run_app, run_stage
 
@@ -46,19 +46,18 @@ log = logging.getLogger("eegexp.phantom")
 
 def registration_settings(lc) -> RefineSettings:
     """labels.refine; registering with ``icp`` where the labels use no refinement (the model needs some)."""
-    s = RefineSettings.from_cfg(lc.refine)
+    s = settings_from(RefineSettings, lc.refine)
     return s if s.method != "none" else RefineSettings(**{**s.__dict__, "method": "icp"})
 
 
 def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
-    T_R_K, _ = calibration.read_handeye(lc.handeye)
-    check_camera_sees_workspace(T_R_K, cfg.capture.workspace.center, lc.handeye)
-    ref = annotations.read_reference(lc.reference, names)
+    T_R_K, ref, T_R_EF_ref = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
+                                             cfg.capture.workspace.center)
     session = CaptureDir(lc.reference_capture_dir)
     frames = cap.read_frames(session)
-    T_EF_K_ref = geo.inv(cap.pose_of(frames, ref["frame"], str(lc.reference))) @ T_R_K
+    T_EF_K_ref = geo.inv(T_R_EF_ref) @ T_R_K
     camera = cap.read_camera(session)
     el_M = geo.transform_points(T_EF_K_ref, ref["points_K"])
     n_M = ref["normals_K"] @ T_EF_K_ref[:3, :3].T
@@ -79,7 +78,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         return lambda j: (cap.read_depth(session, int(fr[j])), cap.read_color(session, int(fr[j])))
 
     if lc.refine.model == "fused":
-        f = FuseSettings.from_cfg(lc.fused)
+        f = settings_from(FuseSettings, lc.fused)
         idx = np.unique(np.linspace(0, len(all_frames) - 1, min(int(f.frames), len(all_frames))).astype(int))
         fr = all_frames[idx]
         for r in range(int(f.rounds)):
@@ -95,7 +94,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     est = {"points_EF": el_M, "n_views": np.zeros(len(names), int), "spread_mm": np.full(len(names), np.nan)}
     dome = np.full(len(names), np.nan)
     if lc.electrodes == "views":
-        v = ViewSettings.from_cfg(lc.views)
+        v = settings_from(ViewSettings, lc.views)
         idx = select_views(T_init, el_M, n_M, v)
         fr = all_frames[idx]
         regs = register_session(session.path, fr, T_init[idx], el_M, model, camera, s, workers, progress,
