@@ -15,6 +15,7 @@ include: "workflow/rules/common.smk"
 
 wildcard_constraints:
     session="|".join(SESSIONS),
+    split="|".join(SPLITS),
     arch="|".join(CFG.grid.archs),
     modality="|".join(CFG.grid.modalities),
     target="|".join(CFG.grid.targets),
@@ -31,6 +32,7 @@ include: "workflow/rules/report.smk"
 localrules:
     all,
     annotate,
+    annotate_session,
     manual,
     calibrate,
     label_quality,
@@ -42,6 +44,6 @@ rule all:
     input:
         capture_outputs(),
         L.handeye,
-        [L.labels(s) for s in ("train", "test")],
+        [L.labels(s) for s in HEAD_SESSIONS],
         L.label_quality,
         L.report.file("table1.md"),

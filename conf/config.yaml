@@ -18,7 +18,7 @@ defaults:
 
 experiment_name: default
 seed: 0
-session: train             # capture session a stage works on: calib, train or test
+session: train             # capture session a stage works on: calib, train, test (or one more of capture.sessions)
 out_dir: ${eegexp_out_dir:${hydra:job.name}}   # the stage's output folder (Snakemake passes it)
 run_name: ${model.arch}-${modality.name}-${target.name}   # a training run of the grid
 weights_dir: null          # folder of local ImageNet weights, {timm name}.pth (README: Pretrained weights)
@@ -34,6 +34,10 @@ dataset:
   capture_dir: ${layout:capture,${session}}
   labels: ${layout:labels,${session}}
   train_labels: ${layout:labels,train}   # fixes the crop for every session
+  split: null              # build a split of `splits` instead (Snakemake does): its sessions, the train split's crop
+  splits:                  # the grid's data: train (the networks learn on it) and the splits they are tested on
+    train: {sessions: [train]}
+    test: {sessions: [test]}   # Table 1; experiment=heads adds splits of other phantoms (unseen: true)
   margin_px: 20            # around the training labels' extent (the paper gets 270 x 254)
   scale: 1.0               # input resolution relative to the crop (small experiments: < 1)
 
@@ -45,6 +49,7 @@ evaluate:
   runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino]  # on the CPU, at the paper's crop: latency, MAE change
   calibration_dataset_dir: ${layout:dataset,train}  # onnxruntime_int8's quantization ranges: training frames
   calibration_frames: 16
+  split: test              # the test split evaluated (dataset.splits): test writes metrics.json, another metrics.{split}.json
 
 report:
   runs_dir: ${layout:runs_dir}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import numpy as np
 from annotated_types import Len
@@ -28,8 +28,10 @@ META = FileSpec(
     "dataset/{session}/meta.json",
     "What the arrays hold.",
     keys=(
-        Key("session", "str", "the capture session"),
+        Key("session", "str", "the capture session; the split's name where the rows come from several"),
         Key("frames", "list[int]", "frame number of each array row"),
+        Key("sessions", "list[str]", "the capture session of each array row, where there are several (issue 18)",
+            required=False),
         Key("electrodes", "list[str]", "electrode of each target row"),
         Key("crop_box", "object", "u0, v0, width, height (px in K): the window, fixed by the train labels"),
         Key("scale", "float", "input size relative to the crop"),
@@ -52,6 +54,7 @@ class CropBox(Strict):
 class MetaFile(Strict):
     session: str
     frames: list[int]
+    sessions: Optional[list[str]] = None
     electrodes: list[str]
     crop_box: CropBox
     scale: PositiveFloat
@@ -61,6 +64,8 @@ class MetaFile(Strict):
 def _check_arrays(d: DatasetDir, meta: MetaFile, arrays: dict[str, np.ndarray]) -> None:
     """The arrays must hold what meta.json says: one row per frame, one target per electrode, the input size."""
     F, N, (h, w) = len(meta.frames), len(meta.electrodes), meta.input_size
+    if meta.sessions is not None and len(meta.sessions) != F:
+        raise ArtifactError(f"{d.meta}: {len(meta.sessions)} sessions for {F} frames (one per array row)")
     want = {"rgb": (F, h, w, 3), "depth": (F, h, w), "targets_2d": (F, N, 2), "targets_3d": (F, N, 3), "visible": (F, N)}
     for name, shape in want.items():
         if arrays[name].shape != shape:
@@ -99,6 +104,11 @@ def read_dataset(folder: str | Path) -> dict:
             raise ArtifactError(f"{d.array(name)}: unreadable ({e})") from None
     _check_arrays(d, meta, out)
     return out
+
+
+def row_sessions(meta: dict) -> list[str]:
+    """The capture session of each row of a dataset (one session's, or a split's of several)."""
+    return list(meta["sessions"]) if meta.get("sessions") is not None else [meta["session"]] * len(meta["frames"])
 
 
 def crop_box_of(meta: dict) -> tuple[int, int, int, int]:

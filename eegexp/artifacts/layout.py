@@ -139,6 +139,13 @@ class RunDir(Folder):
     def predictions(self) -> Path:
         return self.path / "predictions.parquet"
 
+    def metrics_of(self, split: str) -> Path:
+        """The evaluation on a test split: ``metrics.json`` for test (Table 1), ``metrics.{split}.json`` else."""
+        return self.metrics if split == "test" else self.path / f"metrics.{split}.json"
+
+    def predictions_of(self, split: str) -> Path:
+        return self.predictions if split == "test" else self.path / f"predictions.{split}.parquet"
+
 
 @dataclass(frozen=True)
 class CalibrationDir(Folder):
@@ -219,6 +226,15 @@ class ReportDir(Folder):
     def figures_dir(self) -> Path:
         return self.path / "figures"
 
+    @property
+    def splits_md(self) -> Path:
+        """Every test split's block (issue 18), where the study has splits beyond test."""
+        return self.path / "splits.md"
+
+    @property
+    def splits_csv(self) -> Path:
+        return self.path / "splits.csv"
+
     def figure(self, name: str) -> Path:
         if name not in FIGURES:
             raise KeyError(f"no figure {name!r} (known: {FIGURES})")
@@ -295,6 +311,14 @@ class Layout:
     @property
     def reference(self) -> Path:
         return self.annotations.reference
+
+    def annotations_of(self, session: str) -> AnnotationsDir:
+        """The folder of a session's own reference annotation: ``annotations/`` for train (the paper's),
+        ``annotations/{session}/`` for a session of another phantom (issue 18)."""
+        return self.annotations if session == "train" else AnnotationsDir(self.annotations.path / session)
+
+    def reference_of(self, session: str) -> Path:
+        return self.annotations_of(session).reference
 
     @property
     def manual(self) -> Path:

@@ -88,6 +88,16 @@ PREDICTIONS = FileSpec(
     notes=("A 2D run has the columns frame, electrode, u, v; a 3D run frame, electrode, x, y, z.",),
 )
 
+SPLIT_PREDICTIONS = FileSpec(
+    "runs/{run}/predictions.{split}.parquet",
+    "The network's output on a test split of several sessions (issue 18; `predictions.parquet` where the test "
+    "split spans sessions): the columns of `predictions.parquet` and the session of each row.",
+    columns=(Column("session", "str", "", "the capture session of the frame"), *POINT),
+    writer="evaluate",
+    unique=("session", "frame", "electrode"),
+    notes=("A split of one session is written without the session column, as `predictions.parquet`.",),
+)
+
 METRICS = FileSpec(
     "runs/{run}/metrics.json",
     "The run on the test frames with the paper's metrics (eegexp/metrics.py).",
@@ -104,11 +114,16 @@ METRICS = FileSpec(
             "runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
             required=False),
         Key("device", "str", "the torch device used"), Key("torch_threads", "int", "CPU threads"),
+        Key("split", "str", "the test split (dataset.splits; absent: test)", required=False),
+        Key("sessions", "list[str]", "its capture sessions, where it has several", required=False),
+        Key("per_session", "object", "session -> its frames' MAE and dist_mean vs the generated labels, where "
+            "the split has several", required=False),
     ),
     writer="evaluate",
+    notes=("`metrics.{split}.json`: the same keys, for a test split other than test (issue 18).",),
 )
 
-SPECS = (MODEL, HISTORY, SUMMARY, PREDICTIONS, METRICS)
+SPECS = (MODEL, HISTORY, SUMMARY, PREDICTIONS, SPLIT_PREDICTIONS, METRICS)
 
 
 def save_torch(path: str | Path, obj: dict) -> Path:
@@ -189,6 +204,15 @@ def write_predictions(path: str | Path, predictions: pd.DataFrame) -> Path:
 
 
 def read_predictions(path: str | Path, cols: list[str]) -> pd.DataFrame:
+    """A run's predictions on a test split; a split of several sessions has their ``session`` column too."""
+    import pyarrow.parquet as pq
+
+    try:
+        spanning = "session" in pq.read_schema(path).names
+    except Exception:  # missing or unreadable: read_parquet names it
+        spanning = False
+    if spanning:
+        return read_parquet(path, ["session", "frame", "electrode", *cols], SPLIT_PREDICTIONS)
     return read_parquet(path, ["frame", "electrode", *cols], PREDICTIONS)
 
 

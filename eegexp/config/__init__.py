@@ -3,7 +3,8 @@ and composition outside a Hydra app (:mod:`.composition`)."""
 
 from .composition import compose, conf_dir, group_option, groups, overrides_from_mapping
 from .schema import uses_phantom
-from .validation import check_overrides, validate
+from .validation import (annotated_sessions, check_overrides, head_sessions, phantom_of, reference_session,
+                         validate)
 
-__all__ = ["check_overrides", "compose", "conf_dir", "group_option", "groups", "overrides_from_mapping", "uses_phantom",
-           "validate"]
+__all__ = ["annotated_sessions", "check_overrides", "compose", "conf_dir", "group_option", "groups", "head_sessions",
+           "overrides_from_mapping", "phantom_of", "reference_session", "uses_phantom", "validate"]

@@ -17,8 +17,6 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from ..artifacts.layout import SESSIONS
-
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim", "ur", "replay")
 CAMERA_DEVICES = ("sim", "kinect_v2", "realsense", "replay")
@@ -147,11 +145,23 @@ class SimSceneConf:
 
 
 @dataclass
+class PhantomConf:
+    """One phantom of a population (issue 18): its head, and its cap's and skin's colours where they
+    differ from the scene's. A capture session names it (``capture.sessions.<s>.phantom``)."""
+
+    head: HeadConf = field(default_factory=HeadConf)
+    skin_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    cap_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    electrode_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+
+
+@dataclass
 class SimConf:
     frame_period_s: float = _f(MISSING, gt=0)
     robot: SimRobotConf = field(default_factory=SimRobotConf)
     camera: SimCameraConf = field(default_factory=SimCameraConf)
     scene: SimSceneConf = field(default_factory=SimSceneConf)
+    phantoms: dict[str, PhantomConf] = field(default_factory=dict)  # name -> phantom; {}: the scene's one
 
 
 @dataclass
@@ -181,6 +191,8 @@ class SessionConf:
     target: str = _f(MISSING, choices=TARGETS)
     orientation_limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
     start_at_home: bool = False
+    phantom: Optional[str] = None            # the phantom on the flange (sim: rig.sim.phantoms); null: the rig's one
+    reference_session: Optional[str] = None  # whose reference annotation labels it (null: its own)
 
 
 @dataclass
@@ -340,10 +352,20 @@ class GridConf:
 
 
 @dataclass
+class SplitConf:
+    """A split of the grid's data (issue 18): the capture sessions whose frames it holds."""
+
+    sessions: list[str] = _f(MISSING, minlen=1)
+    unseen: bool = False  # its phantoms are none of the training split's (checked)
+
+
+@dataclass
 class DatasetConf:
     capture_dir: str = MISSING
     labels: str = MISSING
     train_labels: str = MISSING
+    split: Optional[str] = None  # build this split of `splits` (its sessions from the layout) instead
+    splits: dict[str, SplitConf] = field(default_factory=dict)  # train (the networks learn), test and more
     margin_px: int = _f(MISSING, ge=0)
     scale: float = _f(MISSING, gt=0, le=4)
 
@@ -357,6 +379,7 @@ class EvaluateConf:
     runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"))  # on the CPU
     calibration_dataset_dir: str = MISSING      # onnxruntime_int8: its ranges from these (training) frames
     calibration_frames: int = _f(16, ge=1)
+    split: str = "test"  # the test split of dataset.splits evaluated (its files: metrics.{split}.json; test: metrics.json)
 
 
 @dataclass
@@ -406,7 +429,7 @@ class ExportConf:
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
-    session: str = _f(MISSING, choices=SESSIONS)
+    session: str = MISSING  # a session of capture.sessions (checked)
     out_dir: str = MISSING
     run_name: str = MISSING
     weights_dir: Optional[str] = None
@@ -438,12 +461,20 @@ def optional_dataclass(tp) -> type | None:
     return args[0] if len(args) == 1 and dataclasses.is_dataclass(args[0]) else None
 
 
+def dict_of_dataclass(tp) -> type | None:
+    """The dataclass X of a field typed ``dict[str, X]`` (named sections: sessions, splits), else None."""
+    if typing.get_origin(tp) is dict:
+        args = typing.get_args(tp)
+        return args[1] if len(args) == 2 and dataclasses.is_dataclass(args[1]) else None
+    return None
+
+
 def _resolve_types(schema: type) -> None:
     # dataclass field types are strings under `from __future__ import annotations`
     hints = typing.get_type_hints(schema)
     for f in dataclasses.fields(schema):
         f.type = hints[f.name]
-        inner = optional_dataclass(f.type)
+        inner = optional_dataclass(f.type) or dict_of_dataclass(f.type)
         if inner is not None:
             _resolve_types(inner)
 

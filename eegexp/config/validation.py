@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 from typing import Any
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from ..artifacts.layout import SESSIONS
 from ..errors import ConfigError
-from .schema import CaptureConf, Config, SessionConf, optional_dataclass
+from .schema import Config, dict_of_dataclass, optional_dataclass, uses_phantom
+
+BASE_SESSIONS = ("calib", "train", "test")  # every study has them: the paper's three
+SESSION_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 SKIP_KEYS = {"out_dir"}  # resolved per stage call (it names the stage); composing without it is fine
 _BOUNDS = {"gt": (lambda v, b: v > b, ">"), "ge": (lambda v, b: v >= b, ">="),
@@ -55,9 +58,10 @@ def _walk(schema: type, node: DictConfig, prefix: str) -> None:
             if value is not None:
                 _walk(inner, value, key + ".")
             continue
-        if f.name == "sessions" and schema is CaptureConf:
-            for name, sess in value.items():
-                _walk(SessionConf, sess, f"{key}.{name}.")
+        entry = dict_of_dataclass(f.type)
+        if entry is not None:  # a mapping of names to sections (capture.sessions, dataset.splits, ...)
+            for name, sub in value.items():
+                _walk(entry, sub, f"{key}.{name}.")
             continue
         _check_value(key, value, dict(f.metadata))
 
@@ -66,17 +70,21 @@ def validate(cfg: DictConfig) -> DictConfig:
     """Check ranges, choices and cross-key rules; raise ConfigError naming the first bad key."""
     _walk(Config, cfg, "")
     sessions = cfg.capture.sessions
-    for s in SESSIONS:
+    for s in BASE_SESSIONS:
         if s not in sessions:
             raise ConfigError(f"capture.sessions: session {s!r} is missing")
-    extra = set(sessions) - set(SESSIONS)
-    if extra:
-        raise ConfigError(f"capture.sessions: unknown session(s) {sorted(extra)} (known: {list(SESSIONS)})")
+    if cfg.session not in sessions:
+        raise ConfigError(f"session: {cfg.session!r} is not a session of capture.sessions ({list(sessions)})")
     if sessions.calib.target != "checkerboard":
         raise ConfigError("capture.sessions.calib.target: the calibration session must capture the checkerboard")
-    for s in ("train", "test"):
-        if sessions[s].target != "head":
-            raise ConfigError(f"capture.sessions.{s}.target: must be 'head'")
+    for s in sessions:
+        if not SESSION_NAME.match(s):
+            raise ConfigError(f"capture.sessions.{s}: a session's name is lower-case letters, digits and _ "
+                              "(it names folders and files)")
+        if s != "calib" and sessions[s].target != "head":
+            raise ConfigError(f"capture.sessions.{s}.target: must be 'head' (only calib films the checkerboard)")
+    _validate_phantoms(cfg)
+    _validate_splits(cfg)
     cal = cfg.calibration
     if cal.n_solve + cal.n_eval > sessions.calib.n_frames:
         raise ConfigError(
@@ -94,6 +102,78 @@ def validate(cfg: DictConfig) -> DictConfig:
                           "labels.reference_mode=per_electrode picks a frame for each electrode; leave it null")
     _validate_rig(cfg)
     return cfg
+
+
+def head_sessions(cfg: DictConfig) -> list[str]:
+    """The sessions that film the head: every session but calib, in the config's order."""
+    return [s for s in cfg.capture.sessions if s != "calib"]
+
+
+def reference_session(cfg: DictConfig, session: str) -> str:
+    """The session whose reference annotation labels ``session``: its ``reference_session``, by default
+    train's (the paper: one annotation for the train and test sessions)."""
+    return cfg.capture.sessions[session].reference_session or "train"
+
+
+def annotated_sessions(cfg: DictConfig) -> list[str]:
+    """The sessions with a reference annotation of their own (train always)."""
+    return list(dict.fromkeys(reference_session(cfg, s) for s in ["train", *head_sessions(cfg)]))
+
+
+def phantom_of(cfg: DictConfig, session: str) -> str:
+    """The name of the phantom a session films (``-`` for the rig's own, where it names none)."""
+    return cfg.capture.sessions[session].phantom or "-"
+
+
+def _validate_phantoms(cfg: DictConfig) -> None:
+    sessions = cfg.capture.sessions
+    sim = cfg.rig.sim if cfg.rig.backend == "sim" else None
+    for s in head_sessions(cfg):
+        p = sessions[s].phantom
+        if p is not None and sim is not None and p not in sim.phantoms:
+            raise ConfigError(f"capture.sessions.{s}.phantom: {p!r} is not a phantom of rig.sim.phantoms "
+                              f"({sorted(sim.phantoms) or 'none'})")
+        ref = reference_session(cfg, s)
+        if ref not in sessions or ref == "calib":
+            raise ConfigError(f"capture.sessions.{s}.reference_session: {ref!r} is not a head session")
+        if reference_session(cfg, ref) != ref:
+            raise ConfigError(f"capture.sessions.{s}.reference_session: {ref!r} is itself labelled by "
+                              f"{reference_session(cfg, ref)!r}'s annotation; name that session")
+        if phantom_of(cfg, ref) != phantom_of(cfg, s):
+            raise ConfigError(f"capture.sessions.{s}.reference_session: {ref!r} films phantom {phantom_of(cfg, ref)!r}, "
+                              f"but {s!r} films {phantom_of(cfg, s)!r}: a reference annotation labels its own phantom")
+    if uses_phantom(cfg.labels) and annotated_sessions(cfg) != ["train"]:
+        raise ConfigError(f"labels.refine.method: {cfg.labels.refine.method!r} (and labels.electrodes=views) models "
+                          f"the train session's phantom only, but sessions {annotated_sessions(cfg)[1:]} have their "
+                          "own; use labels.refine.method=none and labels.electrodes=click")
+
+
+def _validate_splits(cfg: DictConfig) -> None:
+    splits, sessions = cfg.dataset.splits, cfg.capture.sessions
+    for name in ("train", "test"):
+        if name not in splits:
+            raise ConfigError(f"dataset.splits: split {name!r} is missing")
+    seen: dict[str, str] = {}
+    for name, sp in splits.items():
+        if not SESSION_NAME.match(name):
+            raise ConfigError(f"dataset.splits.{name}: a split's name is lower-case letters, digits and _")
+        for s in sp.sessions:
+            if s not in sessions or s == "calib":
+                raise ConfigError(f"dataset.splits.{name}.sessions: {s!r} is not a head session of capture.sessions")
+            if s in seen:
+                raise ConfigError(f"dataset.splits.{name}.sessions: {s!r} is in split {seen[s]!r} too")
+            seen[s] = name
+    if splits.train.unseen:
+        raise ConfigError("dataset.splits.train.unseen: the training split's phantoms are the seen ones")
+    trained = {phantom_of(cfg, s) for s in splits.train.sessions}
+    for name, sp in splits.items():
+        own = {phantom_of(cfg, s) for s in sp.sessions}
+        if sp.unseen and own & trained:
+            raise ConfigError(f"dataset.splits.{name}.unseen: phantom(s) {sorted(own & trained)} are in the training "
+                              "split too")
+        if not sp.unseen and own - trained:
+            raise ConfigError(f"dataset.splits.{name}.sessions: phantom(s) {sorted(own - trained)} are not in the "
+                              f"training split; mark the split unseen or split it")
 
 
 def _validate_rig(cfg: DictConfig) -> None:
@@ -138,8 +218,9 @@ def schema_keys(schema: type = Config, prefix: str = "") -> list[str]:
         inner = optional_dataclass(f.type)
         if inner is not None:
             keys += schema_keys(inner, key + ".")
-        elif f.name == "sessions" and schema is CaptureConf:
-            keys += [f"{key}.{s}.{g.name}" for s in SESSIONS for g in dataclasses.fields(SessionConf)]
+        elif dict_of_dataclass(f.type) is not None:  # capture.sessions.<session>.<key>, ...
+            names = BASE_SESSIONS if f.name == "sessions" else ("<name>",)
+            keys += [f"{key}.{s}.{g.name}" for s in names for g in dataclasses.fields(dict_of_dataclass(f.type))]
     return keys
 
 
@@ -153,9 +234,10 @@ def _known(key: str, schema: type = Config) -> bool:
         return True
     if inner is not None:
         return _known(rest, inner)
-    if head == "sessions" and schema is CaptureConf:
+    entry = dict_of_dataclass(fields[head].type)
+    if entry is not None:
         _, _, sub = rest.partition(".")
-        return not sub or _known(sub, SessionConf)
+        return not sub or _known(sub, entry)
     return True  # inside a list or a free mapping: the schema's types check it
 
 

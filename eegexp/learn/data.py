@@ -110,6 +110,22 @@ def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.Data
     return arrays, meta
 
 
+def build_split(name: str, parts: list[tuple[Path, pd.DataFrame]], train_labels: pd.DataFrame, names: list[str],
+                margin_px: int, scale: float, progress: bool = True) -> tuple[dict, dict]:
+    """A split of several sessions (issue 18): each session's arrays (:func:`build_dataset`, in one crop
+    window fixed by ``train_labels``) one after another, and a meta whose ``sessions`` names each row's.
+    A split of one session is that session's dataset, exactly."""
+    built = [build_dataset(Path(c), lab, train_labels, names, margin_px, scale, progress) for c, lab in parts]
+    if len(built) == 1:
+        return built[0]
+    arrays = {k: np.concatenate([a[k] for a, _ in built]) for k in built[0][0]}
+    meta = dict(built[0][1])
+    meta["session"] = name
+    meta["frames"] = [f for _, m in built for f in m["frames"]]
+    meta["sessions"] = [m["session"] for _, m in built for _ in m["frames"]]
+    return arrays, meta
+
+
 def targets_of(ds: dict, target: str) -> np.ndarray:
     """(F, N*k) float targets: pixels in the crop (2d) or mm in K (3d)."""
     t = np.asarray(ds[f"targets_{target}"], dtype=np.float32)

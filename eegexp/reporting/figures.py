@@ -13,7 +13,7 @@ from matplotlib.figure import Figure  # no pyplot: no display, no global figure 
 
 from ..artifacts.annotations import read_manual
 from ..artifacts.capture import read_camera, read_depth
-from ..artifacts.dataset import crop_box_of, read_dataset
+from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.layout import ReportDir, RunDir
 from ..artifacts.runs import read_history, read_predictions
 
@@ -96,8 +96,13 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
     meta = ds["meta"]
     names, frames = meta["electrodes"], meta["frames"]
     box = crop_box_of(meta)
-    k = 0
+    session = Path(test_capture_dir).name  # a test split of several sessions: a frame of the manual labels' one
+    k = next((i for i, s in enumerate(row_sessions(meta)) if s == session), 0)
     fr = frames[k]
+
+    def of_frame(pred: pd.DataFrame) -> pd.DataFrame:
+        return pred[(pred["frame"] == fr) & ((pred["session"] == session) if "session" in pred else True)]
+
     manual = read_manual(manual_path) if Path(manual_path).exists() else pd.DataFrame()
     man = manual[manual["frame"] == fr].set_index("electrode") if len(manual) else pd.DataFrame()
     fig = Figure(figsize=(10, 4.4))
@@ -107,7 +112,7 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         s = meta["scale"]
         ax.imshow(img, extent=(-0.5 / s, (img.shape[1] - 0.5) / s, (img.shape[0] - 0.5) / s, -0.5 / s))
         pred = read_predictions(RunDir(runs_dir / best["2d"]).predictions, ["u", "v"])
-        p = pred[pred["frame"] == fr].set_index("electrode").loc[names, ["u", "v"]].to_numpy() - box[:2]
+        p = of_frame(pred).set_index("electrode").loc[names, ["u", "v"]].to_numpy() - box[:2]
         gen = np.asarray(ds["targets_2d"][k])
         if len(man):
             mu = man[["u", "v"]].to_numpy() - box[:2]
@@ -126,7 +131,7 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         near = cloud[np.linalg.norm(cloud - gen3.mean(0), axis=1) < 150][::3]
         ax.scatter(near[:, 0], near[:, 2], -near[:, 1], s=0.3, c="grey", alpha=0.4)
         pred3 = read_predictions(RunDir(runs_dir / best["3d"]).predictions, ["x", "y", "z"])
-        p3 = pred3[pred3["frame"] == fr].set_index("electrode").loc[names, ["x", "y", "z"]].to_numpy()
+        p3 = of_frame(pred3).set_index("electrode").loc[names, ["x", "y", "z"]].to_numpy()
         shown = [near]
         for pts, c, lab in ((man[["x", "y", "z"]].to_numpy() if len(man) else np.zeros((0, 3)), "lime", "manual"),
                             (gen3, "red", "generated"), (p3, "blue", f"predicted ({best['3d']})")):

@@ -33,6 +33,31 @@ def sim_T_R_K(scene_cfg) -> np.ndarray:
     return geo.look_at(scene_cfg.camera_eye_R, scene_cfg.camera_target_R, scene_cfg.camera_up_R)
 
 
+def session_scene(sim, phantom: str | None):
+    """The scene of a session: the rig's, with the head and colours of ``phantom`` (``rig.sim.phantoms``;
+    None: the scene's own head)."""
+    if phantom is None:
+        return sim.scene
+    if phantom not in sim.phantoms:
+        raise ConfigError(f"rig.sim.phantoms: no phantom {phantom!r} (known: {sorted(sim.phantoms)})")
+    p = sim.phantoms[phantom]
+    over = {k: p[k] for k in ("skin_color", "cap_color", "electrode_color") if p.get(k) is not None}
+    return _Scene(sim.scene, {"head": p.head, **over})
+
+
+class _Scene:
+    """A scene config with some keys replaced (a phantom's head and colours)."""
+
+    def __init__(self, base, over: dict):
+        self._base, self._over = base, over
+
+    def __getattr__(self, key):
+        return self._over[key] if key in self._over else getattr(self._base, key)
+
+    def get(self, key, default=None):
+        return self._over[key] if key in self._over else self._base.get(key, default)
+
+
 class SimWorld:
     """State shared by the simulated robot and camera: the true flange pose and the frame's RNG."""
 
@@ -44,8 +69,10 @@ class SimWorld:
         self.session_code = zlib.crc32(session.encode())
         sess = cfg.capture.sessions[session]
         self.target = sess.target
+        self.phantom = sess.get("phantom")
+        self.scene = session_scene(sim, self.phantom)
         if self.target == "head":
-            self.mesh = head_phantom(cfg.eeg_cap, sim.scene)
+            self.mesh = head_phantom(cfg.eeg_cap, self.scene)
             self.T_EF_O = geo.pose_to_T(sim.scene.T_EF_H)
         elif self.target == "checkerboard":
             cb = cfg.calibration.checkerboard
@@ -192,7 +219,8 @@ class SimRig(Rig):
             d["electrodes_H"] = np.asarray(w.mesh.meta["electrodes_H"]).tolist()
             d["fiducial_names"] = list(w.mesh.meta["fiducial_names"])
             d["fiducials_H"] = np.asarray(w.mesh.meta["fiducials_H"]).tolist()
-            head = w.cfg.rig.sim.scene.get("head")
+            head = w.scene.get("head")
+            d["phantom"] = w.phantom
             d["head"] = {"scale": w.mesh.meta["head_scale"], "extents_mm": w.mesh.meta["head_extents_mm"],
                          "deformation_mm": 0.0 if head is None else float(head.deformation_mm),
                          "deformation_seed": 0 if head is None else int(head.deformation_seed)}

@@ -9,6 +9,7 @@ imports a stage (the import-linter contracts in pyproject.toml hold that).
 from __future__ import annotations
 
 import ast
+import fnmatch
 import functools
 import hashlib
 import json
@@ -131,6 +132,19 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[
     return frozenset(found)
 
 
+# keys added after studies were run, whose default means "as before" (issue 18's phantoms): at that
+# default they are left out of the digests, so adding them reran nothing
+AS_BEFORE = {"capture.sessions.*.phantom": None, "capture.sessions.*.reference_session": None,
+             "rig.sim.phantoms": {}}
+
+
+def _as_before(key: str, value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _as_before(f"{key}.{k}", v) for k, v in value.items()
+                if not any(fnmatch.fnmatchcase(f"{key}.{k}", pat) and v == d for pat, d in AS_BEFORE.items())}
+    return value
+
+
 def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:
     """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
     for every spelling of one config (defaults spelled out, overrides reordered), different when a
@@ -139,7 +153,7 @@ def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:
     for k in keys:
         key = k.format(**fmt)
         node = OmegaConf.select(cfg, key, throw_on_missing=True)
-        parts[key] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+        parts[key] = _as_before(key, OmegaConf.to_container(node, resolve=True)) if OmegaConf.is_config(node) else node
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -1,7 +1,8 @@
 """Dataset stage (paper 2.3): registered color and depth cropped to the robot workspace, with
 2D and 3D targets, as memory-mapped arrays.
 
-``python -m eegexp.dataset session=train out_dir=results/tiny/dataset/train``
+``python -m eegexp.dataset session=train out_dir=results/tiny/dataset/train``, or a split of several
+sessions (issue 18): ``python -m eegexp.dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
 
 One fixed window for every session: the extent of the *training* labels' pixels plus
 ``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``.
@@ -14,21 +15,39 @@ import logging
 from pathlib import Path
 
 import hydra
+import pandas as pd
 from omegaconf import DictConfig
 
 from ..artifacts.dataset import write_dataset
 from ..artifacts.labels import read_labels
-from ..learn.data import build_dataset
+from ..artifacts.layout import Layout
+from ..errors import ConfigError
+from ..learn.data import build_dataset, build_split
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.dataset")
 
 
+def split_sessions(cfg: DictConfig, split: str) -> list[str]:
+    """The sessions of a split in their order in the dataset: by name (the order they are listed in is no
+    part of what the split is)."""
+    return sorted(cfg.dataset.splits[split].sessions)
+
+
 def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     dc = cfg.dataset
     names = list(cfg.eeg_cap.electrodes)
-    arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels, names), read_labels(dc.train_labels, names),
-                                 names, int(dc.margin_px), float(dc.scale), progress)
+    if dc.split is None:  # one session, its paths given
+        arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels, names),
+                                     read_labels(dc.train_labels, names), names, int(dc.margin_px), float(dc.scale),
+                                     progress)
+    else:  # a split of dataset.splits, its sessions' files from the layout
+        if dc.split not in dc.splits:
+            raise ConfigError(f"dataset.split: {dc.split!r} is not a split of dataset.splits ({list(dc.splits)})")
+        L = Layout(Path(cfg.paths.root))
+        train = pd.concat([read_labels(L.labels(s), names) for s in split_sessions(cfg, "train")], ignore_index=True)
+        parts = [(L.capture(s).path, read_labels(L.labels(s), names)) for s in split_sessions(cfg, dc.split)]
+        arrays, meta = build_split(dc.split, parts, train, names, int(dc.margin_px), float(dc.scale), progress)
     write_dataset(cfg.out_dir, arrays, meta)
     b = meta["crop_box"]
     log.info("dataset %s: %d frames, crop %dx%d at (%d, %d), input %dx%d -> %s", meta["session"], len(meta["frames"]),

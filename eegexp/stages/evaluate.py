@@ -21,7 +21,7 @@ import torch
 from omegaconf import DictConfig
 
 from ..artifacts import annotations, runs
-from ..artifacts.dataset import crop_box_of, read_dataset
+from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.labels import COORDS, UNITS, to_array
 from ..artifacts.layout import RunDir
 from ..errors import ArtifactError
@@ -78,6 +78,8 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     ds = read_dataset(ec.dataset_dir)
     meta = ds["meta"]
     names, frames = meta["electrodes"], np.asarray(meta["frames"])
+    sessions = row_sessions(meta)
+    spanning = meta.get("sessions") is not None  # a split of several sessions (issue 18)
     if names != ck["electrodes"]:
         raise ArtifactError(f"{ec.dataset_dir}: electrodes {names} differ from the model's {ck['electrodes']}")
     pred = predict_arrays(model, ck, ds, device)
@@ -86,10 +88,20 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     res = {"run": run.name, "arch": ck["arch"], "short": cfg.model.short, "modality": ck["modality"],
            "target": target, "unit": UNITS[target], "test_frames": int(len(frames)),
            "generated": _clean(regression_metrics(pred, generated, names))}
+    if ec.split != "test":
+        res["split"] = str(ec.split)
+    if spanning:
+        res["sessions"] = sorted(set(sessions))
+        rows = np.asarray(sessions)
+        res["per_session"] = {s: {k: v for k, v in _clean(regression_metrics(pred[rows == s], generated[rows == s],
+                                                                             names)).items()
+                                  if k in ("mae", "dist_mean", "n_values")} for s in res["sessions"]}
     pred_img = from_crop(pred, crop_box_of(meta)) if target == "2d" else pred  # image pixels, like the manual labels
     cols = COORDS[target]
     manual_path = Path(ec.manual)
-    if manual_path.exists():
+    if spanning or meta["session"] != "test":  # the manual labels are the test session's (the manual stage)
+        log.info("%s: split %s is not the test session; no manual labels to compare", run.name, ec.split)
+    elif manual_path.exists():
         manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols], names), frames, names, cols)
         res["manual"] = _clean(regression_metrics(pred_img, manual, names))
     else:
@@ -97,19 +109,23 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
     if device.type != "cpu":
         res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
-    calib = calibration_inputs(ck, ec.calibration_dataset_dir, int(ec.calibration_frames)) \
-        if "onnxruntime_int8" in ec.runtimes else None
-    res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes), int(ec.latency_runs),
-                                       calib)
+    if ec.split == "test":  # the runtimes' latency and accuracy change, once per run
+        calib = calibration_inputs(ck, ec.calibration_dataset_dir, int(ec.calibration_frames)) \
+            if "onnxruntime_int8" in ec.runtimes else None
+        res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes),
+                                           int(ec.latency_runs), calib)
     res["device"] = str(device)
     res["torch_threads"] = torch.get_num_threads()
     recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})
+    if spanning:
+        recs.insert(0, "session", np.repeat(sessions, len(names)))
     for j, c in enumerate(cols):
         recs[c] = pred_img[..., j].ravel()
-    runs.write_predictions(run.predictions, recs)
-    runs.write_metrics(run.metrics, res)
+    runs.write_predictions(run.predictions_of(ec.split), recs)
+    runs.write_metrics(run.metrics_of(ec.split), res)
     g, m = res["generated"], res.get("manual", {})
-    log.info("%s: vs generated MAE %.2f %s, vs manual MAE %s, %.1f ms/frame on %s", run.name, g["mae"], res["unit"],
+    log.info("%s on %s: vs generated MAE %.2f %s, vs manual MAE %s, %.1f ms/frame on %s", run.name, ec.split, g["mae"],
+             res["unit"],
              f"{m['mae']:.2f}" if m.get("mae") is not None else "-", res["latency_ms"][str(device)], device)
     return res
 

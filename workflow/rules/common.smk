@@ -7,8 +7,8 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
-from eegexp.artifacts.layout import SESSIONS, Layout, run_name
-from eegexp.config import compose, overrides_from_mapping, uses_phantom
+from eegexp.artifacts.layout import Layout, run_name
+from eegexp.config import annotated_sessions, compose, head_sessions, overrides_from_mapping, reference_session, uses_phantom
 from eegexp.stages import STAGES, code_closure, config_digest
 from hydra import __version__ as hydra_version
 from omegaconf import OmegaConf
@@ -76,6 +76,24 @@ DIGESTS = _tree.setdefault("digests", {})
 ROOT = CFG.paths.root
 L = Layout(ROOT)  # every path of the study (eegexp/artifacts/layout.py)
 
+# the study's sessions (calib, train, test, and the sessions of other phantoms: issue 18), the ones with a
+# reference annotation of their own, and the splits of the grid's data (dataset.splits)
+SESSIONS = list(CFG.capture.sessions)
+HEAD_SESSIONS = head_sessions(CFG)
+ANNOTATED = annotated_sessions(CFG)
+SPLITS = list(CFG.dataset.splits)
+TEST_SPLITS = [s for s in SPLITS if s != "train"]
+
+
+def split_sessions(split):
+    return sorted(CFG.dataset.splits[split].sessions)
+
+
+def reference_of(session):
+    """The reference annotation and the capture it was made on, for the labels of ``session``."""
+    ref = reference_session(CFG, session)
+    return L.reference_of(ref), L.capture(ref).frames_csv
+
 
 class Command:
     """A stage's command line with this run's overrides, as a rule's ``cmd`` param. Not a str on
@@ -95,7 +113,8 @@ def stage(name):
     return Command(f"{PYTHON} -m eegexp.{STAGES[name].module} {HYDRA_ARGS}")
 
 
-WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target"}
+WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target",
+                      "split": "evaluate.split"}
 
 
 @lru_cache(maxsize=None)

@@ -22,6 +22,19 @@ rule annotate:
         "{params.cmd} labels.reference_capture_dir={params.capture} out_dir={params.out} > {log} 2>&1"
 
 
+# a session of another phantom has a reference annotation of its own (issue 18): annotations/{session}/
+use rule annotate as annotate_session with:
+    input:
+        frames=L.capture("{session}").frames_csv,
+        code=stage_code("annotate"),
+    output:
+        L.reference_of("{session}"),
+    log:
+        L.log("annotate", "{session}"),
+    benchmark:
+        L.benchmark("annotate", "{session}")
+
+
 rule manual:
     input:
         frames=L.capture("test").frames_csv,
@@ -82,9 +95,9 @@ rule phantom:
 rule labels:
     input:
         frames=L.capture("{session}").frames_csv,
-        reference_frames=L.capture("train").frames_csv,
+        reference_frames=lambda wc: reference_of(wc.session)[1],
         handeye=L.handeye,
-        reference=L.reference,
+        reference=lambda wc: reference_of(wc.session)[0],
         phantom=PHANTOM,
         code=stage_code("labels"),
     output:

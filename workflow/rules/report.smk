@@ -21,6 +21,7 @@ rule evaluate:
         out=lambda wc, output: Path(output.metrics).parent,
         config=job_config("evaluate"),
         cmd=stage("evaluate"),
+        split=Command("evaluate.split=test"),  # Command: the split names the outputs, never a rerun by itself
     conda:
         CONDA_ENV
     threads: 2
@@ -31,7 +32,31 @@ rule evaluate:
     shell:
         "{params.cmd} model={wildcards.arch} modality={wildcards.modality} target={wildcards.target}"
         " evaluate.dataset_dir={params.dataset} evaluate.calibration_dataset_dir={params.calibration}"
-        " evaluate.manual={input.manual} out_dir={params.out} > {log} 2>&1"
+        " evaluate.manual={input.manual} {params.split} out_dir={params.out} > {log} 2>&1"
+
+
+# the other test splits (issue 18: unseen phantoms, ...): metrics.{split}.json, predictions.{split}.parquet
+use rule evaluate as evaluate_split with:
+    input:
+        model=L.run(RUN).model,
+        dataset=L.dataset("{split}").meta,
+        calibration=L.dataset("train").meta,
+        manual=L.manual,
+        code=stage_code("evaluate"),
+    output:
+        metrics=L.run(RUN).metrics_of("{split}"),
+        predictions=L.run(RUN).predictions_of("{split}"),
+    log:
+        L.log("evaluate", RUN + ".{split}"),
+    benchmark:
+        L.benchmark("evaluate", RUN + ".{split}")
+    params:
+        dataset=lambda wc, input: Path(input.dataset).parent,
+        calibration=lambda wc, input: Path(input.calibration).parent,
+        out=lambda wc, output: Path(output.metrics).parent,
+        config=job_config("evaluate"),
+        cmd=stage("evaluate"),
+        split=lambda wc: Command(f"evaluate.split={wc.split}"),
 
 
 rule report:
@@ -41,6 +66,10 @@ rule report:
         history=run_outputs("history"),  # the training curves
         summaries=run_outputs("summary"),  # how each run was trained: the note above Table 1
         quality=L.label_quality,
+        # the other test splits (issue 18): their Table-1-like blocks
+        split_metrics=[L.run(r).metrics_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
+        split_predictions=[L.run(r).predictions_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
+        split_datasets=[L.dataset(s).meta for s in TEST_SPLITS if s != "test"],
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
         manual=L.manual,
@@ -61,6 +90,7 @@ rule report:
         curves=report(L.report.figure("training_curves.png"), caption="../report/curves.rst", category="Figures"),
         per_electrode=report(L.report.figure("per_electrode.png"), caption="../report/per_electrode.rst",
                              category="Figures"),
+        **({"splits_md": L.report.splits_md, "splits_csv": L.report.splits_csv} if len(TEST_SPLITS) > 1 else {}),
     log:
         L.log("report"),
     benchmark:

@@ -1,17 +1,18 @@
+# a split of dataset.splits: the frames of its sessions, in the crop of the train split's labels
 rule dataset:
     input:
-        frames=L.capture("{session}").frames_csv,
-        labels=L.labels("{session}"),
-        train_labels=L.labels("train"),
+        frames=lambda wc: [L.capture(s).frames_csv for s in split_sessions(wc.split)],
+        labels=lambda wc: [L.labels(s) for s in split_sessions(wc.split)],
+        train_labels=[L.labels(s) for s in split_sessions("train")],
         code=stage_code("dataset"),
     output:
-        meta=L.dataset("{session}").meta,
+        meta=L.dataset("{split}").meta,
     log:
-        L.log("dataset", "{session}"),
+        L.log("dataset", "{split}"),
     benchmark:
-        L.benchmark("dataset", "{session}")
+        L.benchmark("dataset", "{split}")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
+        session=lambda wc: split_sessions(wc.split)[0],
         out=lambda wc, output: Path(output.meta).parent,
         config=job_config("dataset"),
         cmd=stage("dataset"),
@@ -21,9 +22,7 @@ rule dataset:
         mem_mb=4000,
         runtime=60,
     shell:
-        "{params.cmd} session={wildcards.session} dataset.capture_dir={params.capture}"
-        " dataset.labels={input.labels} dataset.train_labels={input.train_labels}"
-        " out_dir={params.out} > {log} 2>&1"
+        "{params.cmd} session={params.session} dataset.split={wildcards.split} out_dir={params.out} > {log} 2>&1"
 
 
 rule train:
