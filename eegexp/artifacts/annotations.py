@@ -33,9 +33,11 @@ POINT_COLUMNS = [c.name for c in POINT]  # manual.csv and predict's CSV: the sam
 REFERENCE = FileSpec(
     "annotations/reference.json",
     "The electrodes marked once, in one frame of the train session (or each in a frame of its own, "
-    "labels.reference_mode=per_electrode); eq. (1) carries them to the flange, each with its frame's pose.",
+    "labels.reference_mode=per_electrode); eq. (1) carries them to the flange, each with its frame's pose. "
+    "A session of another phantom (capture.sessions.<s>.reference_session = s, experiment=heads) has its own "
+    "in `annotations/{session}/reference.json`, the same keys.",
     keys=(
-        Key("session", "str", "the annotated session (train)"),
+        Key("session", "str", "the annotated session (train, or the phantom's own session)"),
         Key("frame", "int", "the annotated frame (per electrode: the reference frame, where the fiducials are "
             "and where the labels stage carries every electrode)"),
         Key("annotator", "str", "who clicked: simulated (noise) or the annotation tool"),

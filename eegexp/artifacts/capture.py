@@ -124,7 +124,10 @@ TRUTH_STATIC = FileSpec(
         Key("electrodes_H", "list", "head: electrode centres in H (mm)", required=False),
         Key("fiducial_names", "list", "head: NAS, LPA, RPA", required=False),
         Key("fiducials_H", "list", "head: fiducials in H (mm)", required=False),
-        Key("head", "object", "head: the phantom's shape (rig.sim.scene.head): scale (x, y, z of H, about its centre), "
+        Key("phantom", "str | null", "head: the session's phantom (rig.sim.phantoms; null: the scene's own)",
+            required=False),
+        Key("head", "object", "head: the phantom's shape (its rig.sim.phantoms entry, or rig.sim.scene.head): "
+            "scale (x, y, z of H, about its centre), "
             "extents_mm (cranial breadth, length, height above the Fpz-T7-T8-Oz plane), deformation_mm, "
             "deformation_seed", required=False),
         Key("T_EF_CB", "4x4 list", "checkerboard: the board in the flange frame", required=False),

@@ -1,5 +1,6 @@
-"""The training data (``dataset/{session}/``): cropped frames and targets as ``.npy`` arrays that
-training memory-maps, and their ``meta.json`` (written last: its presence means complete)."""
+"""The training data (``dataset/{split}/``, a split of ``dataset.splits``): cropped frames and targets
+as ``.npy`` arrays that training memory-maps, and their ``meta.json`` (written last: its presence
+means complete)."""
 
 from __future__ import annotations
 
@@ -18,14 +19,15 @@ from .layout import DATASET_ARRAYS, DatasetDir
 from .spec import FileSpec, Key
 
 ARRAYS = FileSpec(
-    "dataset/{session}/{rgb,depth,targets_2d,targets_3d,visible}.npy",
-    "F frames of N electrodes, in `meta.json`'s order: `rgb` (F, h, w, 3) uint8 registered color; `depth` "
+    "dataset/{split}/{rgb,depth,targets_2d,targets_3d,visible}.npy",
+    "F frames of N electrodes (a split of dataset.splits: its sessions' frames, by session name), in "
+    "`meta.json`'s order: `rgb` (F, h, w, 3) uint8 registered color; `depth` "
     "(F, h, w) uint16 mm; `targets_2d` (F, N, 2) float, pixels inside the unscaled crop; `targets_3d` "
     "(F, N, 3) float, mm in K; `visible` (F, N) bool.",
     writer="dataset",
 )
 META = FileSpec(
-    "dataset/{session}/meta.json",
+    "dataset/{split}/meta.json",
     "What the arrays hold.",
     keys=(
         Key("session", "str", "the capture session; the split's name where the rows come from several"),

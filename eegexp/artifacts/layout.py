@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-SESSIONS = ("calib", "train", "test")
+SESSIONS = ("calib", "train", "test")  # every study's (capture.sessions may add sessions of other phantoms)
 LABELLED_SESSIONS = ("train", "test")  # the head sessions: labels and datasets
 DATASET_ARRAYS = ("rgb", "depth", "targets_2d", "targets_3d", "visible")
 REPORT_FILES = ("table1.md", "table1.html", "table1.tex", "table1.csv", "calibration.md", "calibration.html",
@@ -91,7 +91,7 @@ class CaptureDir(Folder):
 
 @dataclass(frozen=True)
 class DatasetDir(Folder):
-    """``dataset/{session}/``: the cropped arrays of a session and their meta."""
+    """``dataset/{split}/``: the cropped arrays of a split's sessions (dataset.splits) and their meta."""
 
     @property
     def meta(self) -> Path:

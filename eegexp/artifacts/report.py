@@ -49,6 +49,22 @@ LATENCY = FileSpec(
              Column("mae_delta", "float", "px or mm", "this MAE - torch's", nullable=True)),
     writer="report",
 )
+SPLITS = FileSpec(
+    "report/splits.{md,csv}",
+    "Where dataset.splits has test splits beyond test (experiment=heads, issue 18): one row per test split and "
+    "run, each MAE with its bootstrap interval (phantoms, then frames, resampled), and in splits.md the verdict "
+    "(each modality against the best one on the same frames) and the per-electrode errors.",
+    columns=(Column("split", "str", "", "the test split"), Column("phantoms", "str", "", "seen or unseen"),
+             Column("run", "str", "", "run name"), Column("modality", "str", "", "rgb, rgbd, d"),
+             Column("target", "str", "", "2d or 3d"), Column("frames", "int", "", "frames of the split"),
+             Column("n_phantoms", "int", "", "its phantoms (sessions)"),
+             Column("mae", "float", "px / mm", "vs the generated labels"),
+             Column("mae_lo", "float", "px / mm", "the interval's lower end (95 %)"),
+             Column("mae_hi", "float", "px / mm", "its upper end"),
+             Column("dist_mean", "float", "px / mm", "mean Euclidean distance per electrode"),
+             Column("per_phantom", "str", "", "each session's MAE: `session mae; ...`", nullable=True)),
+    writer="report",
+)
 FIGURE_FILES = FileSpec(
     "report/figures/{qualitative,training_curves,per_electrode}.png",
     "Fig. 2 of the paper (a test frame and its point cloud: manual green, generated red, predicted blue), "
@@ -69,7 +85,7 @@ EXPORT = FileSpec(
     writer="export",
 )
 
-SPECS = (TABLE1, CALIBRATION, LATENCY, FIGURE_FILES, PREDICT, EXPORT)
+SPECS = (TABLE1, CALIBRATION, LATENCY, SPLITS, FIGURE_FILES, PREDICT, EXPORT)
 
 
 def write_text(path: str | Path, text: str) -> Path:

@@ -35,8 +35,9 @@ from ..artifacts import capture as cap
 from ..artifacts.annotations import FIDUCIALS, fiducials_of, read_manual, read_reference_json
 from ..artifacts.calibration import read_handeye
 from ..artifacts.labels import read_parquet
-from ..artifacts.layout import SESSIONS, CaptureDir, ExportDir, Layout
+from ..artifacts.layout import CaptureDir, ExportDir, Layout
 from ..artifacts.phantom import read_registration
+from ..config import reference_session
 from ..errors import ArtifactError, ConfigError
 from ..formats import write_bids, write_dig, write_elc
 from ..transfer import carry_marked, transfer_labels
@@ -116,7 +117,7 @@ def source_session_dir(source: Path, cfg: DictConfig) -> Path:
     (``labels/{session}.parquet``; predictions are of the test session)."""
     if cfg.export.capture_dir:
         return Path(cfg.export.capture_dir)
-    if source.parent.name == "labels" and source.stem in SESSIONS:
+    if source.parent.name == "labels" and source.stem in cfg.capture.sessions:
         return Layout(source.parent.parent).capture(source.stem).path
     if "predict" in source.name:
         return Path(cfg.labels.manual_capture_dir)
@@ -159,6 +160,14 @@ def export(cfg: DictConfig, progress: bool = True) -> list[Path]:
     if head:
         if fid is None:
             session_dir = source_session_dir(source, cfg)
+            session = Path(session_dir).name
+            own = reference_session(cfg, session) if session in cfg.capture.sessions else None
+            if own is not None and Path(ec.reference_capture_dir).name != own:
+                L = Layout(Path(cfg.paths.root))
+                raise ConfigError(f"export.reference: {ec.reference} is the annotation of session "
+                                  f"{Path(ec.reference_capture_dir).name!r}, but session {session!r} is labelled by "
+                                  f"{own!r}'s (another phantom); pass export.reference={L.reference_of(own)} "
+                                  f"export.reference_capture_dir={L.capture(own).path}")
             fid = fiducials_at(frame, ec, session_dir, Layout(Path(cfg.paths.root)).registration(Path(session_dir).name))
         T = geo.head_transform(fid["NAS"], fid["LPA"], fid["RPA"])
         xyz = xyz @ T[:3, :3].T + T[:3, 3]

@@ -21,11 +21,12 @@ from ..artifacts.calibration import read_report
 from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
-from ..artifacts.report import LATENCY, write_table, write_text
-from ..artifacts.runs import read_metrics, read_summary
+from ..artifacts.report import LATENCY, SPLITS, write_table, write_text
+from ..artifacts.runs import read_metrics, read_predictions, read_summary
 from ..config import group_option
 from ..errors import ArtifactError
 from ..reporting.figures import figures
+from ..reporting.splits import frame_errors, render_md, split_tables
 from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render, training_note
 from . import CONF_PATH, run_app, run_stage
 
@@ -77,8 +78,34 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     write_table(out.file("latency.csv"), pd.DataFrame(lat, columns=[c.name for c in LATENCY.columns]))
     made = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
                    Path(cfg.labels.manual_capture_dir))
+    test_splits = [s for s in cfg.dataset.splits if s != "train"]
+    if len(test_splits) > 1:  # seen and unseen phantoms (issue 18): a block per split
+        split_report(cfg, runs_dir, out, test_splits, note)
     log.info("report: Table 1 with %d rows, %d figures -> %s", len(table), len(made), out.path)
     return out.path
+
+
+def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str], note: str | None) -> None:
+    """``splits.md`` and ``splits.csv``: each test split's block, the verdict and per-electrode errors."""
+    datasets = Path(cfg.evaluate.dataset_dir).parent  # dataset/{split}/
+    names = [run_name(a, m, t) for a in cfg.grid.archs for m in cfg.grid.modalities for t in cfg.grid.targets]
+    blocks, per_electrode = {}, {}
+    for split in test_splits:
+        ds = read_dataset(datasets / split)
+        runs = {}
+        for name in names:
+            run = RunDir(runs_dir / name)
+            if not run.metrics_of(split).exists():
+                continue  # report.allow_missing: check_grid has named it for the test split
+            m = read_metrics(run.metrics_of(split))
+            cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
+            err, sessions = frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])
+            runs[name] = (m, err, sessions)
+        blocks[split] = {"unseen": bool(cfg.dataset.splits[split].unseen), "runs": runs}
+        per_electrode[split] = {n: r[0]["generated"]["per_electrode"] for n, r in runs.items()}
+    table, comparisons = split_tables(blocks, int(cfg.seed))
+    write_table(out.splits_csv, table[[c.name for c in SPLITS.columns]])
+    write_text(out.splits_md, render_md(table, comparisons, per_electrode, note))
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

@@ -1,0 +1,140 @@
+"""The test splits side by side (issue 18): a Table-1-like block per split (the seen phantoms' test
+sessions, the unseen phantoms, ...), each MAE with a bootstrap interval, the per-phantom MAEs, the
+modalities compared on the same frames, and the per-electrode errors.
+
+The intervals resample the split's phantoms (sessions) and then the frames within each, so they
+hold the spread between heads as well as between frames. With two unseen phantoms that spread is
+poorly known: the interval says so by being wide, not by being exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ..artifacts.dataset import crop_box_of, row_sessions
+from ..learn.data import from_crop
+
+N_BOOT = 2000
+LEVEL = 0.95
+
+
+def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of the dataset ``ds``: the MAE of a run's predictions (its ``predictions`` table, image
+    px or mm in K) against the generated labels, and the row's session."""
+    meta = ds["meta"]
+    names, frames, sessions = meta["electrodes"], meta["frames"], row_sessions(meta)
+    cols = ["u", "v"] if target == "2d" else ["x", "y", "z"]
+    key = ["session", "frame", "electrode"] if "session" in pred else ["frame", "electrode"]
+    p = pred.set_index(key)[cols]
+    idx = [(s, f, e) if len(key) == 3 else (f, e) for s, f in zip(sessions, frames) for e in names]
+    got = p.reindex(pd.MultiIndex.from_tuples(idx, names=key)).to_numpy(float).reshape(len(frames), len(names), -1)
+    truth = np.asarray(ds[f"targets_{target}"], dtype=float)
+    if target == "2d":
+        truth = from_crop(truth, crop_box_of(meta))
+    return np.nanmean(np.abs(got - truth), axis=(1, 2)), np.asarray(sessions)
+
+
+def _resample(sessions: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """``n`` bootstrap index sets: the sessions drawn with replacement, then each one's rows."""
+    groups = [np.flatnonzero(sessions == s) for s in np.unique(sessions)]
+    out = []
+    for _ in range(n):
+        picked = rng.integers(len(groups), size=len(groups))
+        out.append(np.concatenate([rng.choice(groups[g], size=len(groups[g])) for g in picked]))
+    return out
+
+
+def interval(values: np.ndarray, draws: list[np.ndarray]) -> tuple[float, float]:
+    stats = np.array([values[d].mean() for d in draws])
+    lo, hi = np.quantile(stats, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
+    return float(lo), float(hi)
+
+
+def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``blocks``: split -> {"unseen": bool, "runs": {run: (metrics, per-frame errors, sessions)}}.
+    Returns a row per (split, run) and, per (split, target, arch), each modality against the block's
+    best on the same bootstrap draws: the MAE difference and how often the best stays best."""
+    rows, comparisons = [], []
+    for split, b in blocks.items():
+        runs = b["runs"]
+        if not runs:
+            continue
+        sessions = next(iter(runs.values()))[2]
+        draws = _resample(sessions, np.random.default_rng([seed, 18]), N_BOOT)
+        for name, (m, err, _) in runs.items():
+            g = m["generated"]
+            lo, hi = interval(err, draws)
+            per = m.get("per_session") or {}
+            rows.append({"split": split, "phantoms": "unseen" if b["unseen"] else "seen", "run": name,
+                         "arch": m["arch"], "short": m.get("short") or m["arch"], "modality": m["modality"],
+                         "target": m["target"], "unit": m["unit"], "frames": len(err),
+                         "n_phantoms": len(np.unique(sessions)), "mae": g["mae"], "mae_lo": lo, "mae_hi": hi,
+                         "mae_std": g["mae_std"], "rmae_e3": 1e3 * g["rmae"] if g["rmae"] is not None else np.nan,
+                         "acc": g["acc"], "dist_mean": g["dist_mean"], "dist_p95": g["dist_p95"],
+                         "per_phantom": "; ".join(f"{s} {v['mae']:.2f}" for s, v in sorted(per.items()))})
+        by = {}
+        for m, err, _ in runs.values():
+            by.setdefault((m["target"], m["arch"]), []).append((m["modality"], err))
+        for (target, arch), mods in by.items():
+            if len(mods) < 2:
+                continue
+            best_mod, best_err = min(mods, key=lambda t: t[1].mean())
+            for mod, err in mods:
+                if mod == best_mod:
+                    continue
+                diff = err - best_err
+                stats = np.array([diff[d].mean() for d in draws])
+                comparisons.append({"split": split, "target": target, "arch": arch, "best": best_mod, "other": mod,
+                                    "diff": float(diff.mean()),
+                                    "diff_lo": float(np.quantile(stats, (1 - LEVEL) / 2)),
+                                    "diff_hi": float(np.quantile(stats, (1 + LEVEL) / 2)),
+                                    "p_best": float(np.mean(stats > 0))})
+    return pd.DataFrame(rows), pd.DataFrame(comparisons)
+
+
+def verdict(comparisons: pd.DataFrame, table: pd.DataFrame) -> list[str]:
+    """One sentence per (split, target, arch): which input did best, by how much, and how sure."""
+    out = []
+    for (split, target, arch), c in comparisons.groupby(["split", "target", "arch"], sort=False):
+        unit = table.loc[(table["split"] == split) & (table["target"] == target), "unit"].iloc[0]
+        best = c["best"].iloc[0].upper()
+        parts = []
+        for r in c.itertuples():
+            sure = "clearly" if r.diff_lo > 0 else "not clearly"
+            parts.append(f"{sure} better than {r.other.upper()} (by {r.diff:.2f} {unit}, {LEVEL:.0%} interval "
+                         f"{r.diff_lo:.2f} to {r.diff_hi:.2f}; best in {r.p_best:.0%} of the resamples)")
+        out.append(f"{split}, {target.upper()}, {arch}: {best} did best, " + "; ".join(parts) + ".")
+    return out
+
+
+def render_md(table: pd.DataFrame, comparisons: pd.DataFrame, per_electrode: dict[str, dict[str, dict]],
+              note: str | None = None) -> str:
+    """The blocks as Markdown: a table per split, the verdict, and per-electrode errors."""
+    lines = ["# Test splits: seen and unseen phantoms", ""]
+    if note:
+        lines += [f"**{note}**", ""]
+    lines += [f"MAE per coordinate vs the generated labels, with its {LEVEL:.0%} bootstrap interval (phantoms "
+              "resampled, then frames); per phantom: each session's MAE.", ""]
+    for split, block in table.groupby("split", sort=False):
+        kind = block["phantoms"].iloc[0]
+        lines += [f"## {split} ({kind} phantoms: {block['n_phantoms'].iloc[0]}, {block['frames'].iloc[0]} frames)", "",
+                  "| target | run | MAE [interval] | rMAE (e-3) | aCC | dist mean | dist p95 | per phantom |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in block.itertuples():
+            lines.append(f"| {r.target.upper()} ({r.unit}) | {r.short} {r.modality.upper()} | {r.mae:.2f} "
+                         f"[{r.mae_lo:.2f}, {r.mae_hi:.2f}] | {r.rmae_e3:.0f} | {r.acc:.3f} | {r.dist_mean:.2f} | "
+                         f"{r.dist_p95:.2f} | {r.per_phantom} |")
+        lines.append("")
+    if len(comparisons):
+        lines += ["## Which input generalizes", "", *[f"- {v}" for v in verdict(comparisons, table)], ""]
+    for split, runs in per_electrode.items():
+        if not runs:
+            continue
+        names = list(next(iter(runs.values())))
+        lines += [f"## Per-electrode error, {split} (mean distance; px for 2D runs, mm for 3D)", "",
+                  "| electrode | " + " | ".join(runs) + " |", "|---|" + "---|" * len(runs)]
+        for e in names:
+            lines.append(f"| {e} | " + " | ".join(f"{runs[r].get(e, float('nan')):.2f}" for r in runs) + " |")
+        lines.append("")
+    return "\n".join(lines)

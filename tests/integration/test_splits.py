@@ -1,0 +1,163 @@
+"""Issue 18's second half: phantoms as their own capture sessions on one calibration, a reference
+annotation per phantom, splits of several sessions, and the report's block per test split."""
+
+import hashlib
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.artifacts.dataset import read_dataset, row_sessions, write_dataset
+from eegexp.artifacts.labels import read_labels
+from eegexp.artifacts.layout import Layout
+from eegexp.config import compose
+from eegexp.errors import ConfigError
+from eegexp.learn.data import build_dataset, build_split, from_crop
+from eegexp.metrics import regression_metrics
+from eegexp.reporting.splits import frame_errors, split_tables, verdict
+from eegexp.stages import STAGES, config_digest
+from eegexp.stages.capture import capture
+from tests.helpers import job_counts, snakemake
+
+HEADS = ["experiment=heads"]
+
+
+def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
+    """Every stage's config digest (what decides a rerun) of experiment=tiny and =paper, for every session,
+    is the one of the last commit before this issue's sessions and splits (ec3f959): the new keys at
+    their defaults change nothing, so no study of before reruns for them."""
+    golden = {"tiny": "b024986284015197", "paper": "6bb217c3238fde3d"}
+    for name, want in golden.items():
+        cfg = compose([f"experiment={name}"])
+        assert list(cfg.capture.sessions) == ["calib", "train", "test"]
+        assert {s: list(sp.sessions) for s, sp in cfg.dataset.splits.items()} == {"train": ["train"], "test": ["test"]}
+        parts = [f"{n}:{s}:" + config_digest(cfg, st.reads, session=s) for n, st in STAGES.items()
+                 for s in ("calib", "train", "test")]
+        assert hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16] == want, name
+
+
+@pytest.mark.parametrize("override, message", [
+    (["dataset.splits.test.sessions=[test,b_test,c_test]", "dataset.splits.unseen.sessions=[small,large,d_test]"],
+     "dataset.splits.unseen.unseen: phantom(s) ['d'] are in the training split too"),
+    (["dataset.splits.test.sessions=[test,small]", "dataset.splits.unseen.sessions=[large]"],
+     "dataset.splits.test.sessions: phantom(s) ['small'] are not in the training split"),
+    (["dataset.splits.unseen.sessions=[small,large,b_test]"], "dataset.splits.unseen.sessions: 'b_test' is in split"),
+    (["dataset.splits.test.sessions=[test,b]"], "dataset.splits.test.sessions: 'b' is in split 'train' too"),
+    (["capture.sessions.b_test.reference_session=train"],
+     "capture.sessions.b_test.reference_session: 'train' films phantom 'a', but 'b_test' films 'b'"),
+    (["capture.sessions.b_test.reference_session=c_test"],
+     "capture.sessions.b_test.reference_session: 'c_test' is itself labelled by 'c''s annotation"),
+    (["capture.sessions.b.phantom=e", "capture.sessions.b_test.phantom=e"],
+     "capture.sessions.b.phantom: 'e' is not a phantom of rig.sim.phantoms"),
+    (["labels.refine.method=icp"], "labels.refine.method: 'icp' (and labels.electrodes=views) models the train"),
+    (["dataset.splits.train.unseen=true"], "dataset.splits.train.unseen: the training split's phantoms are the seen"),
+])
+def test_splits_and_references_that_mix_phantoms_are_refused(override, message):
+    with pytest.raises(ConfigError) as e:
+        compose([*HEADS, *override])
+    assert message in str(e.value)
+
+
+def test_the_heads_splits_never_share_a_phantom_between_train_and_unseen():
+    cfg = compose(HEADS)
+    phantom = {s: cfg.capture.sessions[s].phantom for s in cfg.capture.sessions if s != "calib"}
+    train = {phantom[s] for s in cfg.dataset.splits.train.sessions}
+    unseen = {phantom[s] for s in cfg.dataset.splits.unseen.sessions}
+    seen_test = {phantom[s] for s in cfg.dataset.splits.test.sessions}
+    assert train and unseen and not train & unseen
+    assert seen_test == train  # every trained phantom is tested on poses it was not trained on
+    assert not set(cfg.dataset.splits.train.sessions) & set(cfg.dataset.splits.test.sessions)
+    # the phantoms differ in size: the unseen ones are the smallest and the largest head
+    size = {p: (v.head.length_mm, v.head.breadth_mm) for p, v in cfg.rig.sim.phantoms.items()}
+    assert min(size[p] for p in unseen) < min(size[p] for p in train)
+    assert max(size[p] for p in unseen) > max(size[p] for p in train)
+    gpu = compose(["experiment=heads_gpu"])  # the same study at the paper's settings
+    assert gpu.dataset.splits == cfg.dataset.splits and gpu.rig.sim.phantoms == cfg.rig.sim.phantoms
+    assert gpu.train.epochs == 300 and sum(gpu.capture.sessions[s].n_frames for s in gpu.dataset.splits.train.sessions) == 3000
+
+
+def test_a_session_films_its_own_phantom_on_the_shared_rig(tmp_path):
+    """Two sessions of experiment=heads: each one's truth is its phantom's head (sizes as configured) and
+    colours, on the same camera and flange mount (one calibration serves both)."""
+    statics, images = {}, {}
+    for s in ("small", "large"):
+        out = tmp_path / s
+        cfg = compose([*HEADS, f"session={s}", f"out_dir={out}", f"capture.sessions.{s}.n_frames=1"])
+        capture(cfg, progress=False)
+        statics[s] = json.loads((out / "truth" / "static.json").read_text())
+        images[s] = out
+    for s, d in statics.items():
+        head = compose(HEADS).rig.sim.phantoms[s].head
+        assert d["phantom"] == s
+        breadth, length = d["head"]["extents_mm"][:2]
+        assert abs(length - head.length_mm) < 2.5 and abs(breadth - head.breadth_mm) < 2.5, d["head"]
+    assert statics["small"]["T_R_K"] == statics["large"]["T_R_K"]
+    assert statics["small"]["T_EF_H"] == statics["large"]["T_EF_H"]
+    assert statics["small"]["electrodes_H"] != statics["large"]["electrodes_H"]
+
+
+def test_the_heads_dag_annotates_each_phantom_and_evaluates_each_split(tmp_path):
+    r = snakemake(["-n", "--config", *HEADS, f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    counts = job_counts(r.stdout)
+    assert counts["capture"] == 11 and counts["annotate"] == 1 and counts["annotate_session"] == 5
+    assert counts["labels"] == 10 and counts["dataset"] == 3 and counts["train"] == 6
+    assert counts["evaluate"] == 6 and counts["evaluate_split"] == 6 and counts["report"] == 1
+    L = Layout(tmp_path / "heads")
+    assert str(L.reference_of("b")) in r.stdout and str(L.run("densenet121-d-3d").metrics_of("unseen")) in r.stdout
+    assert str(L.report.splits_md) in r.stdout
+
+
+def test_a_split_of_several_sessions_holds_each_ones_frames_in_one_crop(study, tmp_path):
+    root, _ = study
+    L = Layout(root)
+    names = json.loads(L.dataset("train").meta.read_text())["electrodes"]
+    labels = {s: read_labels(L.labels(s), names) for s in ("train", "test")}
+    parts = [(L.capture(s).path, labels[s]) for s in ("train", "test")]
+    arrays, meta = build_split("both", parts, labels["train"], names, 10, 0.5, progress=False)
+    one = {s: build_dataset(L.capture(s).path, labels[s], labels["train"], names, 10, 0.5, progress=False)
+           for s in ("train", "test")}
+    assert meta["session"] == "both" and meta["crop_box"] == one["train"][1]["crop_box"]
+    assert meta["frames"] == one["train"][1]["frames"] + one["test"][1]["frames"]
+    assert meta["sessions"] == ["train"] * len(one["train"][1]["frames"]) + ["test"] * len(one["test"][1]["frames"])
+    for k in arrays:
+        np.testing.assert_array_equal(arrays[k], np.concatenate([one["train"][0][k], one["test"][0][k]]))
+    # a split of one session is that session's dataset exactly (the paper's train and test)
+    single = build_split("train", parts[:1], labels["train"], names, 10, 0.5, progress=False)
+    assert single[1] == one["train"][1] and "sessions" not in single[1]
+    write_dataset(tmp_path / "both", arrays, meta)
+    assert row_sessions(read_dataset(tmp_path / "both")["meta"]) == meta["sessions"]
+
+
+def test_frame_errors_average_to_the_metrics_mae_and_the_verdict_follows_the_frames(rng):
+    """Per-frame errors from a predictions table (image px, sessions) against a split's targets (crop
+    px) average to regression_metrics' MAE; the comparison of two inputs on the same frames finds the
+    better one clearly better when it is better on every frame."""
+    F, N, names = 12, 3, ["a", "b", "c"]
+    box = {"u0": 100, "v0": 50, "width": 60, "height": 40}
+    truth = rng.uniform(0, 40, (F, N, 2))
+    sessions = ["p"] * 6 + ["q"] * 6
+    ds = {"meta": {"electrodes": names, "frames": list(range(6)) * 2, "sessions": sessions, "session": "x",
+                   "crop_box": box}, "targets_2d": truth}
+    img = from_crop(truth, (100, 50, 60, 40))
+    blocks, preds = {"unseen": False, "runs": {}}, {}
+    for mod, noise in (("rgb", 4.0), ("d", 1.0)):
+        pred = img + noise * np.sign(rng.standard_normal(img.shape))  # |error| = noise exactly
+        preds[mod] = pred
+        table = pd.DataFrame({"session": np.repeat(sessions, N), "frame": np.repeat(ds["meta"]["frames"], N),
+                              "electrode": np.tile(names, F), "u": pred[..., 0].ravel(), "v": pred[..., 1].ravel()})
+        err, rows = frame_errors(table.sample(frac=1.0, random_state=1), ds, "2d")  # row order is no matter
+        g = regression_metrics(pred, img, names)
+        assert err.mean() == pytest.approx(g["mae"]) and err == pytest.approx(noise)
+        assert list(rows) == sessions
+        m = {"arch": "densenet121", "modality": mod, "target": "2d", "unit": "px", "generated": g}
+        blocks["runs"][f"densenet121-{mod}-2d"] = (m, err, rows)
+    table, comp = split_tables({"unseen": {**blocks, "unseen": True}})
+    assert set(table["phantoms"]) == {"unseen"} and set(table["n_phantoms"]) == {2}
+    assert (table["mae_lo"] <= table["mae"]).all() and (table["mae"] <= table["mae_hi"]).all()
+    c = comp.iloc[0]
+    assert c["best"] == "d" and c["other"] == "rgb" and c["diff"] == pytest.approx(3.0) and c["diff_lo"] > 0
+    assert c["p_best"] == 1.0
+    assert verdict(comp, table)[0].startswith("unseen, 2D, densenet121: D did best, clearly better than RGB")
+
