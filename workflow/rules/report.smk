@@ -47,9 +47,9 @@ use rule evaluate as evaluate_split with:
         metrics=L.run(RUN).metrics_of("{split}"),
         predictions=L.run(RUN).predictions_of("{split}"),
     log:
-        L.log("evaluate", RUN + ".{split}"),
+        L.log("evaluate", f"{RUN}.{{split}}"),
     benchmark:
-        L.benchmark("evaluate", RUN + ".{split}")
+        L.benchmark("evaluate", f"{RUN}.{{split}}")
     params:
         dataset=lambda wc, input: Path(input.dataset).parent,
         calibration=lambda wc, input: Path(input.calibration).parent,
