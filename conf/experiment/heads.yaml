@@ -4,9 +4,9 @@
 # on (their held-out sessions are the "test" split, seen phantoms), two are only tested on (the
 # "unseen" split: the smallest and the largest head, outside the trained sizes). Each phantom has its
 # own reference annotation (a phantom swapped on the flange sits differently). The cap is the paper's
-# 8 electrodes: with BioSemi's 32 (eeg_cap=biosemi32 labels.reference_mode=per_electrode) the simulated
-# annotator finds no clear view of F7/F8 in 24-80 frames at these orientations; give each annotated
-# session 300 frames or more (docs/workflow.md, "Heads, caps and references that span frames").
+# 8 electrodes. BioSemi's 32 (eeg_cap=biosemi32 labels.reference_mode=per_electrode) needs more frames
+# in each annotated session: in 24 the simulated annotator found no clear view of F7; in 80 it marked
+# all 32 of phantom b (in 13 frames); small and large would need 80 too.
 #
 # The `learn` scale: a CPU finishes it in about an hour (DenseNet121 from random weights, half
 # resolution, 16 epochs). experiment=heads_gpu is the same study at the paper's settings, for a GPU.

@@ -163,6 +163,8 @@ def _validate_splits(cfg: DictConfig) -> None:
             if s in seen:
                 raise ConfigError(f"dataset.splits.{name}.sessions: {s!r} is in split {seen[s]!r} too")
             seen[s] = name
+    if cfg.evaluate.split not in splits:
+        raise ConfigError(f"evaluate.split: {cfg.evaluate.split!r} is not a split of dataset.splits ({list(splits)})")
     if splits.train.unseen:
         raise ConfigError("dataset.splits.train.unseen: the training split's phantoms are the seen ones")
     trained = {phantom_of(cfg, s) for s in splits.train.sessions}

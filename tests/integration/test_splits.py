@@ -52,6 +52,7 @@ def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
      "capture.sessions.b.phantom: 'e' is not a phantom of rig.sim.phantoms"),
     (["labels.refine.method=icp"], "labels.refine.method: 'icp' (and labels.electrodes=views) models the train"),
     (["dataset.splits.train.unseen=true"], "dataset.splits.train.unseen: the training split's phantoms are the seen"),
+    (["evaluate.split=seen"], "evaluate.split: 'seen' is not a split of dataset.splits (['train', 'test', 'unseen'])"),
 ])
 def test_splits_and_references_that_mix_phantoms_are_refused(override, message):
     with pytest.raises(ConfigError) as e:
