@@ -235,6 +235,10 @@ class ReportDir(Folder):
     def splits_csv(self) -> Path:
         return self.path / "splits.csv"
 
+    @property
+    def splits_figure(self) -> Path:
+        return self.figures_dir / "splits.png"
+
     def figure(self, name: str) -> Path:
         if name not in FIGURES:
             raise KeyError(f"no figure {name!r} (known: {FIGURES})")

@@ -50,10 +50,11 @@ LATENCY = FileSpec(
     writer="report",
 )
 SPLITS = FileSpec(
-    "report/splits.{md,csv}",
+    "report/splits.{md,csv}, report/figures/splits.png",
     "Where dataset.splits has test splits beyond test (experiment=heads, issue 18): one row per test split and "
     "run, each MAE with its bootstrap interval (phantoms, then frames, resampled), and in splits.md the verdict "
-    "(each modality against the best one on the same frames) and the per-electrode errors.",
+    "(each modality against the best one on the same frames) and the per-electrode errors; the figure: each "
+    "input's MAE per split with its interval.",
     columns=(Column("split", "str", "", "the test split"), Column("phantoms", "str", "", "seen or unseen"),
              Column("run", "str", "", "run name"), Column("modality", "str", "", "rgb, rgbd, d"),
              Column("target", "str", "", "2d or 3d"), Column("frames", "int", "", "frames of the split"),

@@ -108,6 +108,33 @@ def verdict(comparisons: pd.DataFrame, table: pd.DataFrame) -> list[str]:
     return out
 
 
+def figure(table: pd.DataFrame, path) -> None:
+    """Each input's MAE on every test split, with its interval: a panel per target (2D px, 3D mm)."""
+    from matplotlib.figure import Figure
+
+    targets = [t for t in ("2d", "3d") if (table["target"] == t).any()]
+    fig = Figure(figsize=(4.2 * len(targets), 3.4))
+    axes = fig.subplots(1, len(targets), squeeze=False)[0]
+    splits = list(dict.fromkeys(table["split"]))
+    for ax, target in zip(axes, targets):
+        block = table[table["target"] == target]
+        block = block.assign(label=block["short"] + " " + block["modality"].str.upper())
+        runs = list(dict.fromkeys(block["label"]))
+        w = 0.8 / len(splits)
+        for i, split in enumerate(splits):
+            rows = block[block["split"] == split].set_index("label").reindex(runs)
+            x = np.arange(len(runs)) + (i - (len(splits) - 1) / 2) * w
+            err = np.vstack([rows["mae"] - rows["mae_lo"], rows["mae_hi"] - rows["mae"]])
+            kind = rows["phantoms"].dropna().iloc[0] if rows["phantoms"].notna().any() else ""
+            ax.bar(x, rows["mae"], w, yerr=err, capsize=3, label=f"{split} ({kind})")
+        ax.set_xticks(np.arange(len(runs)), runs)
+        ax.set_ylabel("MAE vs generated labels (" + ("px" if target == "2d" else "mm") + ")")
+        ax.set_title(f"{target.upper()}: seen and unseen phantoms")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
 def render_md(table: pd.DataFrame, comparisons: pd.DataFrame, per_electrode: dict[str, dict[str, dict]],
               note: str | None = None) -> str:
     """The blocks as Markdown: a table per split, the verdict, and per-electrode errors."""

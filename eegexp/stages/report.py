@@ -26,6 +26,7 @@ from ..artifacts.runs import read_metrics, read_predictions, read_summary
 from ..config import group_option
 from ..errors import ArtifactError
 from ..reporting.figures import figures
+from ..reporting.splits import figure as split_figure
 from ..reporting.splits import frame_errors, render_md, split_tables
 from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render, training_note
 from . import CONF_PATH, run_app, run_stage
@@ -106,6 +107,7 @@ def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: l
     table, comparisons = split_tables(blocks, int(cfg.seed))
     write_table(out.splits_csv, table[[c.name for c in SPLITS.columns]])
     write_text(out.splits_md, render_md(table, comparisons, per_electrode, note))
+    split_figure(table, out.splits_figure)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

@@ -107,7 +107,7 @@ def test_the_heads_dag_annotates_each_phantom_and_evaluates_each_split(tmp_path)
     assert counts["evaluate"] == 6 and counts["evaluate_split"] == 6 and counts["report"] == 1
     L = Layout(tmp_path / "heads")
     assert str(L.reference_of("b")) in r.stdout and str(L.run("densenet121-d-3d").metrics_of("unseen")) in r.stdout
-    assert str(L.report.splits_md) in r.stdout
+    assert str(L.report.splits_md) in r.stdout and str(L.report.splits_figure) in r.stdout
 
 
 def test_a_split_of_several_sessions_holds_each_ones_frames_in_one_crop(study, tmp_path):

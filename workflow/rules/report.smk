@@ -90,7 +90,9 @@ rule report:
         curves=report(L.report.figure("training_curves.png"), caption="../report/curves.rst", category="Figures"),
         per_electrode=report(L.report.figure("per_electrode.png"), caption="../report/per_electrode.rst",
                              category="Figures"),
-        **({"splits_md": L.report.splits_md, "splits_csv": L.report.splits_csv} if len(TEST_SPLITS) > 1 else {}),
+        **({"splits_md": L.report.splits_md, "splits_csv": L.report.splits_csv,
+            "splits_figure": report(L.report.splits_figure, caption="../report/splits.rst", category="Figures")}
+           if len(TEST_SPLITS) > 1 else {}),
     log:
         L.log("report"),
     benchmark:
