@@ -54,7 +54,8 @@ def interval(values: np.ndarray, draws: list[np.ndarray]) -> tuple[float, float]
 def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``blocks``: split -> {"unseen": bool, "runs": {run: (metrics, per-frame errors, sessions)}}.
     Returns a row per (split, run) and, per (split, target, arch), each modality against the block's
-    best on the same bootstrap draws: the MAE difference and how often the best stays best."""
+    every pair of modalities on the same bootstrap draws (the better one first): the MAE difference and
+    how often the better one stays better."""
     rows, comparisons = [], []
     for split, b in blocks.items():
         runs = b["runs"]
@@ -77,34 +78,32 @@ def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, 
         for m, err, _ in runs.values():
             by.setdefault((m["target"], m["arch"]), []).append((m["modality"], err))
         for (target, arch), mods in by.items():
-            if len(mods) < 2:
-                continue
-            best_mod, best_err = min(mods, key=lambda t: t[1].mean())
-            for mod, err in mods:
-                if mod == best_mod:
-                    continue
-                diff = err - best_err
-                stats = np.array([diff[d].mean() for d in draws])
-                comparisons.append({"split": split, "target": target, "arch": arch, "best": best_mod, "other": mod,
-                                    "diff": float(diff.mean()),
-                                    "diff_lo": float(np.quantile(stats, (1 - LEVEL) / 2)),
-                                    "diff_hi": float(np.quantile(stats, (1 + LEVEL) / 2)),
-                                    "p_best": float(np.mean(stats > 0))})
+            mods = sorted(mods, key=lambda t: t[1].mean())  # best first
+            for i, (better, b_err) in enumerate(mods):
+                for worse, w_err in mods[i + 1:]:
+                    diff = w_err - b_err
+                    stats = np.array([diff[d].mean() for d in draws])
+                    comparisons.append({"split": split, "target": target, "arch": arch, "best": mods[0][0],
+                                        "better": better, "other": worse, "diff": float(diff.mean()),
+                                        "diff_lo": float(np.quantile(stats, (1 - LEVEL) / 2)),
+                                        "diff_hi": float(np.quantile(stats, (1 + LEVEL) / 2)),
+                                        "p_best": float(np.mean(stats > 0))})
     return pd.DataFrame(rows), pd.DataFrame(comparisons)
 
 
 def verdict(comparisons: pd.DataFrame, table: pd.DataFrame) -> list[str]:
-    """One sentence per (split, target, arch): which input did best, by how much, and how sure."""
+    """One sentence per (split, target, arch): which input did best, and each pair of inputs compared on
+    the same resamples: by how much, and how sure."""
     out = []
     for (split, target, arch), c in comparisons.groupby(["split", "target", "arch"], sort=False):
         unit = table.loc[(table["split"] == split) & (table["target"] == target), "unit"].iloc[0]
-        best = c["best"].iloc[0].upper()
         parts = []
         for r in c.itertuples():
             sure = "clearly" if r.diff_lo > 0 else "not clearly"
-            parts.append(f"{sure} better than {r.other.upper()} (by {r.diff:.2f} {unit}, {LEVEL:.0%} interval "
-                         f"{r.diff_lo:.2f} to {r.diff_hi:.2f}; best in {r.p_best:.0%} of the resamples)")
-        out.append(f"{split}, {target.upper()}, {arch}: {best} did best, " + "; ".join(parts) + ".")
+            parts.append(f"{r.better.upper()} {sure} better than {r.other.upper()} (by {r.diff:.2f} {unit}, "
+                         f"{LEVEL:.0%} interval {r.diff_lo:.2f} to {r.diff_hi:.2f}; better in {r.p_best:.0%} of "
+                         "the resamples)")
+        out.append(f"{split}, {target.upper()}, {arch}: {c['best'].iloc[0].upper()} did best; " + "; ".join(parts) + ".")
     return out
 
 

@@ -158,7 +158,8 @@ def test_frame_errors_average_to_the_metrics_mae_and_the_verdict_follows_the_fra
     assert set(table["phantoms"]) == {"unseen"} and set(table["n_phantoms"]) == {2}
     assert (table["mae_lo"] <= table["mae"]).all() and (table["mae"] <= table["mae_hi"]).all()
     c = comp.iloc[0]
-    assert c["best"] == "d" and c["other"] == "rgb" and c["diff"] == pytest.approx(3.0) and c["diff_lo"] > 0
-    assert c["p_best"] == 1.0
-    assert verdict(comp, table)[0].startswith("unseen, 2D, densenet121: D did best, clearly better than RGB")
+    assert len(comp) == 1
+    assert c["best"] == c["better"] == "d" and c["other"] == "rgb" and c["diff"] == pytest.approx(3.0)
+    assert c["diff_lo"] > 0 and c["p_best"] == 1.0
+    assert verdict(comp, table)[0].startswith("unseen, 2D, densenet121: D did best; D clearly better than RGB (by 3.00")
 
