@@ -68,6 +68,12 @@ def _walk(schema: type, node: DictConfig, prefix: str) -> None:
 
 def validate(cfg: DictConfig) -> DictConfig:
     """Check ranges, choices and cross-key rules; raise ConfigError naming the first bad key."""
+    for s, sess in cfg.capture.sessions.items():  # a misspelt session is no new one: name the nearest
+        if s not in BASE_SESSIONS and OmegaConf.is_missing(sess, "target"):
+            near = difflib.get_close_matches(s, list(cfg.capture.sessions), n=2, cutoff=0.6)
+            near = [n for n in near if n != s]
+            raise ConfigError(f"capture.sessions.{s}: no such session" + (f"; did you mean {near[0]}?" if near else "")
+                              + " (a new session, another phantom's, needs target, orientation_limits_deg and n_frames)")
     _walk(Config, cfg, "")
     sessions = cfg.capture.sessions
     for s in BASE_SESSIONS:
