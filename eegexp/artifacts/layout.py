@@ -350,6 +350,11 @@ class Layout:
     def phantom(self) -> Path:
         return self.label_dir.phantom.path
 
+    def phantom_dir_of(self, session: str) -> PhantomDir:
+        """The phantom model made from a session's own reference annotation: ``labels/phantom/`` for
+        train, ``labels/phantom.{session}/`` for a session of another phantom (issue 18)."""
+        return self.label_dir.phantom if session == "train" else PhantomDir(self.label_dir.path / f"phantom.{session}")
+
     @property
     def phantom_model(self) -> Path:
         return self.label_dir.phantom.model

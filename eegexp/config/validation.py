@@ -13,7 +13,7 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from ..errors import ConfigError
-from .schema import Config, dict_of_dataclass, optional_dataclass, uses_phantom
+from .schema import Config, dict_of_dataclass, optional_dataclass
 
 BASE_SESSIONS = ("calib", "train", "test")  # every study has them: the paper's three
 SESSION_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -148,10 +148,6 @@ def _validate_phantoms(cfg: DictConfig) -> None:
         if phantom_of(cfg, ref) != phantom_of(cfg, s):
             raise ConfigError(f"capture.sessions.{s}.reference_session: {ref!r} films phantom {phantom_of(cfg, ref)!r}, "
                               f"but {s!r} films {phantom_of(cfg, s)!r}: a reference annotation labels its own phantom")
-    if uses_phantom(cfg.labels) and annotated_sessions(cfg) != ["train"]:
-        raise ConfigError(f"labels.refine.method: {cfg.labels.refine.method!r} (and labels.electrodes=views) models "
-                          f"the train session's phantom only, but sessions {annotated_sessions(cfg)[1:]} have their "
-                          "own; use labels.refine.method=none and labels.electrodes=click")
 
 
 def _validate_splits(cfg: DictConfig) -> None:

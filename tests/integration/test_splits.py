@@ -50,7 +50,6 @@ def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
      "capture.sessions.b_test.reference_session: 'c_test' is itself labelled by 'c''s annotation"),
     (["capture.sessions.b.phantom=e", "capture.sessions.b_test.phantom=e"],
      "capture.sessions.b.phantom: 'e' is not a phantom of rig.sim.phantoms"),
-    (["labels.refine.method=icp"], "labels.refine.method: 'icp' (and labels.electrodes=views) models the train"),
     (["dataset.splits.train.unseen=true"], "dataset.splits.train.unseen: the training split's phantoms are the seen"),
     (["evaluate.split=seen"], "evaluate.split: 'seen' is not a split of dataset.splits (['train', 'test', 'unseen'])"),
 ])
@@ -108,6 +107,21 @@ def test_the_heads_dag_annotates_each_phantom_and_evaluates_each_split(tmp_path)
     L = Layout(tmp_path / "heads")
     assert str(L.reference_of("b")) in r.stdout and str(L.run("densenet121-d-3d").metrics_of("unseen")) in r.stdout
     assert str(L.report.splits_md) in r.stdout and str(L.report.splits_figure) in r.stdout
+
+
+def test_refined_labels_model_each_phantom_from_its_own_annotation(tmp_path):
+    """labels.refine with several phantoms: a phantom model per annotated session (rule phantom_session),
+    and each session's labels use its reference session's model."""
+    refined = "labels={refine: {method: colored, model: fused}, electrodes: views, pixel: project}"
+    r = snakemake(["-n", "-p", "--config", *HEADS, refined, f"paths={{results: {tmp_path}}}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    counts = job_counts(r.stdout)
+    assert counts["phantom"] == 1 and counts["phantom_session"] == 5 and counts["labels"] == 10
+    L = Layout(tmp_path / "heads")
+    labels_b_test = next(line for line in r.stdout.splitlines() if "eegexp.labels" in line and "session=b_test" in line)
+    assert f"labels.phantom={L.phantom_dir_of('b').path} " in labels_b_test
+    labels_test = next(line for line in r.stdout.splitlines() if "eegexp.labels" in line and "session=test " in line)
+    assert f"labels.phantom={L.phantom} " in labels_test
 
 
 def test_a_split_of_several_sessions_holds_each_ones_frames_in_one_crop(study, tmp_path):

@@ -59,7 +59,14 @@ rule manual:
         "{params.cmd} labels.manual_capture_dir={params.capture} out_dir={params.out} > {log} 2>&1"
 
 
-PHANTOM = [L.phantom_model, L.phantom_electrodes] if uses_phantom(CFG.labels) else []
+USES_PHANTOM = uses_phantom(CFG.labels)
+PHANTOM = [L.phantom_model, L.phantom_electrodes] if USES_PHANTOM else []
+
+
+def phantom_of(session):
+    """The phantom model the labels of ``session`` use: its reference session's (labels.refine)."""
+    d = L.phantom_dir_of(reference_session(CFG, session))
+    return [d.model, d.electrodes] if USES_PHANTOM else []
 LABEL_THREADS = 2 if CFG.labels.refine.method != "none" else 1  # frames registered side by side
 
 
@@ -92,13 +99,29 @@ rule phantom:
         " labels.reference={input.reference} labels.workers={threads} out_dir={params.out} > {log} 2>&1"
 
 
+# the phantom of another phantom's session, from its own reference annotation (issue 18)
+use rule phantom as phantom_session with:
+    input:
+        frames=L.capture("{session}").frames_csv,
+        handeye=L.handeye,
+        reference=L.reference_of("{session}"),
+        code=stage_code("phantom"),
+    output:
+        L.phantom_dir_of("{session}").model,
+        L.phantom_dir_of("{session}").electrodes,
+    log:
+        L.log("phantom", "{session}"),
+    benchmark:
+        L.benchmark("phantom", "{session}")
+
+
 rule labels:
     input:
         frames=L.capture("{session}").frames_csv,
         reference_frames=lambda wc: reference_of(wc.session)[1],
         handeye=L.handeye,
         reference=lambda wc: reference_of(wc.session)[0],
-        phantom=PHANTOM,
+        phantom=lambda wc: phantom_of(wc.session),
         code=stage_code("labels"),
     output:
         L.labels("{session}"),
@@ -111,7 +134,7 @@ rule labels:
         capture=lambda wc, input: Path(input.frames).parent,
         reference_capture=lambda wc, input: Path(input.reference_frames).parent,
         out=lambda wc, output: Path(output[0]).parent,
-        phantom=L.phantom,
+        phantom=lambda wc: L.phantom_dir_of(reference_session(CFG, wc.session)).path,
         config=job_config("labels"),
         cmd=stage("labels"),
     threads: LABEL_THREADS
