@@ -26,7 +26,8 @@ from .tables import check_table
 MODEL = FileSpec(
     "labels/phantom/model.ply",
     "The phantom's surface in the model frame M (mm): points with normals (outwards) and colors, a PLY "
-    "point cloud (Open3D's `read_point_cloud`).",
+    "point cloud (Open3D's `read_point_cloud`). Another phantom's, from its own annotated session (issue 18), "
+    "is in `labels/phantom.{session}/`, with its phantom.json.",
     writer="phantom",
     notes=("labels.refine.model = reference: the reference frame's cropped cloud; fused: a TSDF of "
            "labels.fused.frames training frames at their registered poses.",),
