@@ -6,6 +6,7 @@ exactly what a person's annotation (the annotation tool) writes.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ import pandas as pd
 from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..errors import ConfigError
+
+log = logging.getLogger("eegexp.annotate")
 
 
 def read_truth(capture_dir: Path) -> pd.DataFrame:
@@ -91,9 +94,15 @@ def reference_clicks_per_electrode(capture_dir: Path, names: list[str], noise_px
             if 0 <= u < depth.shape[1] and 0 <= v < depth.shape[0] and abs(float(depth[v, u]) - r.z) < 10.0:
                 pick = (f, r.u, r.v)
                 break
+        if pick is None and len(rows):  # seen only near the silhouette, where the depth is cut: a person still
+            r = rows.iloc[0]            # clicks it where it faces the camera most (the click's depth is searched)
+            log.warning("%s: electrode %s has no frame whose depth agrees with it; clicked in frame %d, where it "
+                        "faces the camera most (%.0f deg off)", capture_dir, name, int(r.frame),
+                        np.degrees(np.arccos(np.clip(r.cos_view, -1, 1))))
+            pick = (int(r.frame), r.u, r.v)
         if pick is None:
-            raise ConfigError(f"labels.reference_mode: no frame of {capture_dir} gives a clear view of electrode "
-                              f"{name}; capture more frames or mark it by hand")
+            raise ConfigError(f"labels.reference_mode: no frame of {capture_dir} shows electrode {name}; capture more "
+                              "frames or mark it by hand")
         frames.append(pick[0])
         uv.append(pick[1:])
     counts = pd.Series(frames).value_counts()
