@@ -135,7 +135,15 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[
 # keys added after studies were run, whose default means "as before" (issue 18's phantoms): at that
 # default they are left out of the digests, so adding them reran nothing
 AS_BEFORE = {"capture.sessions.*.phantom": None, "capture.sessions.*.reference_session": None,
-             "rig.sim.phantoms": {}}
+             "rig.sim.phantoms": {}, "dataset.split": None,
+             "dataset.splits": {"train": {"sessions": ["train"], "unseen": False},
+                                "test": {"sessions": ["test"], "unseen": False}},
+             "evaluate.split": "test"}
+
+
+def as_before(key: str, value: Any) -> Any:
+    """``value`` (the resolved config at ``key``) without the keys of :data:`AS_BEFORE` at their defaults."""
+    return _as_before(key, value)
 
 
 def _as_before(key: str, value: Any) -> Any:

@@ -19,13 +19,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.dataset import read_dataset
 from ..learn.loop import fit
-from . import CONF_PATH, run_app, run_stage
+from . import CONF_PATH, as_before, run_app, run_stage
 
 RESUME_SECTIONS = ("model", "modality", "target", "train", "dataset")  # a checkpoint of other values restarts
 
 
 def _fingerprint(cfg: DictConfig) -> str:
-    parts = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in RESUME_SECTIONS}
+    parts = {k: as_before(k, OmegaConf.to_container(cfg[k], resolve=True)) for k in RESUME_SECTIONS}
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 

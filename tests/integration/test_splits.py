@@ -18,6 +18,7 @@ from eegexp.metrics import regression_metrics
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
 from eegexp.stages import STAGES, config_digest
 from eegexp.stages.capture import capture
+from eegexp.stages.train import _fingerprint
 from tests.helpers import job_counts, snakemake
 
 HEADS = ["experiment=heads"]
@@ -35,6 +36,17 @@ def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
         parts = [f"{n}:{s}:" + config_digest(cfg, st.reads, session=s) for n, st in STAGES.items()
                  for s in ("calib", "train", "test")]
         assert hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16] == want, name
+
+
+def test_a_finished_training_of_before_the_phantoms_resumes_as_finished():
+    """The fingerprint a training's last.pt must match to resume (train's config sections, the dataset's
+    included) is the one of ec3f959 for tiny and paper runs: the new dataset.split(s) keys at their
+    defaults do not restart a finished training."""
+    golden = {("tiny", "rgbd-3d"): "f75cbfdcb964190c", ("tiny", "rgb-2d"): "c385d97acc8b8ca5",
+              ("paper", "rgbd-3d"): "1c1f8e1e3ca4c64d", ("paper", "rgb-2d"): "49aa7350e71b554a"}
+    for (name, run), want in golden.items():
+        modality, target = run.split("-")
+        assert _fingerprint(compose([f"experiment={name}", f"modality={modality}", f"target={target}"])) == want
 
 
 @pytest.mark.parametrize("override, message", [
