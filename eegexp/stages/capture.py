@@ -25,7 +25,7 @@ from ..acquisition import (
 from ..planning import check_plan, format_plan, plan_session
 from ..rig.hardware import Recording, replay_session_dir
 from ..rig.ur import RigError
-from . import CONF_PATH, run_app, run_stage
+from . import CONF_PATH, as_before, run_app, run_stage
 
 log = logging.getLogger("eegexp.capture")
 
@@ -41,8 +41,10 @@ def _sections(cfg: DictConfig, session: str) -> dict:
     rig = c(cfg.rig)
     if rig.get("robot"):
         rig["robot"] = {k: v for k, v in rig["robot"].items() if k not in PATIENCE_KEYS}
-    return {"session_name": session, "seed": cfg.seed, "rig": rig, "eeg_cap": c(cfg.eeg_cap),
-            "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
+    # keys added since (issue 18's phantoms) at their defaults are left out: a session captured before resumes
+    return {"session_name": session, "seed": cfg.seed, "rig": as_before("rig", rig), "eeg_cap": c(cfg.eeg_cap),
+            "checkerboard": c(cfg.calibration.checkerboard),
+            "session": as_before(f"capture.sessions.{session}", c(cfg.capture.sessions[session]))}
 
 
 def capture(cfg: DictConfig, progress: bool = True) -> Path | None:

@@ -17,7 +17,7 @@ from eegexp.learn.data import build_dataset, build_split, from_crop
 from eegexp.metrics import regression_metrics
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
 from eegexp.stages import STAGES, config_digest
-from eegexp.stages.capture import capture
+from eegexp.stages.capture import _sections, capture
 from eegexp.stages.train import _fingerprint
 from tests.helpers import job_counts, snakemake
 
@@ -38,7 +38,7 @@ def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
         assert hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16] == want, name
 
 
-def test_a_finished_training_of_before_the_phantoms_resumes_as_finished():
+def test_a_finished_training_or_capture_of_before_the_phantoms_resumes():
     """The fingerprint a training's last.pt must match to resume (train's config sections, the dataset's
     included) is the one of ec3f959 for tiny and paper runs: the new dataset.split(s) keys at their
     defaults do not restart a finished training."""
@@ -47,6 +47,11 @@ def test_a_finished_training_of_before_the_phantoms_resumes_as_finished():
     for (name, run), want in golden.items():
         modality, target = run.split("-")
         assert _fingerprint(compose([f"experiment={name}", f"modality={modality}", f"target={target}"])) == want
+    # and a capture's plan sections (its journal's fingerprint): a real rig's session of before resumes
+    for overrides, session, want in ((["rig=ur_kinect"], "train", "fe668d12dc7e8c68"), ([], "test", "0fe985df8643954c"),
+                                     (["experiment=paper"], "calib", "c44ece7589af84e1")):
+        sections = _sections(compose(["experiment=tiny", *overrides]), session)
+        assert hashlib.sha256(json.dumps(sections, sort_keys=True).encode()).hexdigest()[:16] == want
 
 
 @pytest.mark.parametrize("override, message", [
