@@ -6,7 +6,6 @@ exactly what a person's annotation (the annotation tool) writes.
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +14,6 @@ import pandas as pd
 from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..errors import ConfigError
-
-log = logging.getLogger("eegexp.annotate")
 
 
 def read_truth(capture_dir: Path) -> pd.DataFrame:
@@ -71,45 +68,53 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
     return frame, uv + noise_px * rng.standard_normal(uv.shape)
 
 
-def reference_clicks_per_electrode(capture_dir: Path, names: list[str], noise_px: float,
-                                   seed: int) -> tuple[int, list[int], np.ndarray]:
+def _click_depth(depth: np.ndarray, u: float, v: float, search_px: int) -> float:
+    """The depth (mm) a click at (u, v) gets, by the annotation's rule (transfer.depth_at_click): its pixel's,
+    else the median of the valid pixels nearest to it within ``search_px``; 0 where there are none."""
+    ui, vi = int(np.rint(u)), int(np.rint(v))
+    H, W = depth.shape
+    if not (0 <= ui < W and 0 <= vi < H):
+        return 0.0
+    if depth[vi, ui] > 0:
+        return float(depth[vi, ui])
+    for r in range(1, search_px + 1):
+        win = depth[max(vi - r, 0) : vi + r + 1, max(ui - r, 0) : ui + r + 1]
+        if (win > 0).any():
+            return float(np.median(win[win > 0]))
+    return 0.0
+
+
+def reference_clicks_per_electrode(capture_dir: Path, names: list[str], noise_px: float, seed: int,
+                                   search_px: int = 5) -> tuple[int, list[int], np.ndarray]:
     """A reference that spans frames (issue 18): each electrode clicked in the frame that shows it most
-    face-on, among those where it is visible and the depth under it agrees with its true depth (as
-    :func:`reference_clicks` checks for a whole frame). Returns the reference frame (the one most
-    electrodes were clicked in; the fiducials are digitized there), each electrode's frame, and the
-    clicks (u, v) in ``names``' order."""
+    face-on, among those where it is visible and the depth its click gets (the click with its noise, a
+    hole's depth searched within ``search_px`` as the annotation does) agrees with its true depth: a
+    click that slips off the scalp onto the wall behind is one a person sees and makes again. Returns
+    the reference frame (the one most electrodes were clicked in; the fiducials are digitized there),
+    each electrode's frame, and the clicks (u, v) in ``names``' order."""
     truth = read_truth(capture_dir)
     truth = truth[truth["electrode"].isin(names) & truth["visible"].astype(bool)]
     depths: dict[int, np.ndarray] = {}
     frames, uv = [], []
-    for name in names:
+    for i, name in enumerate(names):
         rows = truth[truth["electrode"] == name].sort_values(["cos_view", "frame"], ascending=[False, True])
         pick = None
         for r in rows.itertuples():
             f = int(r.frame)
             if f not in depths:
                 depths[f] = cap.read_depth(capture_dir, f)
-            depth = depths[f]
-            u, v = int(np.rint(r.u)), int(np.rint(r.v))
-            if 0 <= u < depth.shape[1] and 0 <= v < depth.shape[0] and abs(float(depth[v, u]) - r.z) < 10.0:
-                pick = (f, r.u, r.v)
+            click = np.array([r.u, r.v]) + noise_px * np.random.default_rng([seed, 41, f, i]).standard_normal(2)
+            if abs(_click_depth(depths[f], click[0], click[1], search_px) - r.z) < 10.0:
+                pick = (f, click)
                 break
-        if pick is None and len(rows):  # seen only near the silhouette, where the depth is cut: a person still
-            r = rows.iloc[0]            # clicks it where it faces the camera most (the click's depth is searched)
-            log.warning("%s: electrode %s has no frame whose depth agrees with it; clicked in frame %d, where it "
-                        "faces the camera most (%.0f deg off)", capture_dir, name, int(r.frame),
-                        np.degrees(np.arccos(np.clip(r.cos_view, -1, 1))))
-            pick = (int(r.frame), r.u, r.v)
         if pick is None:
-            raise ConfigError(f"labels.reference_mode: no frame of {capture_dir} shows electrode {name}; capture more "
-                              "frames or mark it by hand")
+            raise ConfigError(f"labels.reference_mode: no frame of {capture_dir} gives a clear view of electrode "
+                              f"{name}; capture more frames or mark it by hand")
         frames.append(pick[0])
-        uv.append(pick[1:])
+        uv.append(pick[1])
     counts = pd.Series(frames).value_counts()
     reference = int(min(counts.index[counts == counts.max()]))
-    uv = np.asarray(uv, dtype=float)
-    noise = np.stack([np.random.default_rng([seed, 41, f, i]).standard_normal(2) for i, f in enumerate(frames)])
-    return reference, frames, uv + noise_px * noise
+    return reference, frames, np.asarray(uv, dtype=float)
 
 
 def manual_clicks(capture_dir: Path, names: list[str], noise_px: float, seed: int, min_cos: float) -> pd.DataFrame:

@@ -46,7 +46,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
     frames = None
     if lc.reference_mode == "per_electrode":  # each electrode in the frame that shows it best (issue 18)
         frame, frames, clicks = reference_clicks_per_electrode(capture_dir.path, names, lc.annotation_noise_px,
-                                                               int(cfg.seed))
+                                                               int(cfg.seed), int(lc.depth_search_px))
     else:
         frame, clicks = reference_clicks(capture_dir.path, names, lc.reference_frame, lc.annotation_noise_px,
                                          int(cfg.seed))
