@@ -5,8 +5,8 @@
 # "unseen" split: the smallest and the largest head, outside the trained sizes). Each phantom has its
 # own reference annotation (a phantom swapped on the flange sits differently). The cap is the paper's
 # 8 electrodes. BioSemi's 32 (eeg_cap=biosemi32 labels.reference_mode=per_electrode) needs more frames
-# in each annotated session: in 24 the simulated annotator found no clear view of F7; in 80 it marked
-# all 32 of phantom b (in 13 frames); small and large would need 80 too.
+# in each annotated session: in 24 the simulated annotator found no clear view of F7; in 80 it marks
+# every phantom's 32, in 13-16 frames each (experiment=heads32).
 #
 # The `learn` scale: a CPU finishes it in about an hour (DenseNet121 from random weights, half
 # resolution, 16 epochs). experiment=heads_gpu is the same study at the paper's settings, for a GPU.
