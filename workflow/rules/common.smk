@@ -89,6 +89,15 @@ def split_sessions(split):
     return sorted(CFG.dataset.splits[split].sessions)
 
 
+USES_PHANTOM = uses_phantom(CFG.labels)  # labels beyond the calibration: the phantom stage's model
+
+
+def phantom_of(session):
+    """The phantom model the labels of ``session`` use: its reference session's (labels.refine)."""
+    d = L.phantom_dir_of(reference_session(CFG, session))
+    return [d.model, d.electrodes] if USES_PHANTOM else []
+
+
 def reference_of(session):
     """The reference annotation and the capture it was made on, for the labels of ``session``."""
     ref = reference_session(CFG, session)

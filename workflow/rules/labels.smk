@@ -59,14 +59,7 @@ rule manual:
         "{params.cmd} labels.manual_capture_dir={params.capture} out_dir={params.out} > {log} 2>&1"
 
 
-USES_PHANTOM = uses_phantom(CFG.labels)
 PHANTOM = [L.phantom_model, L.phantom_electrodes] if USES_PHANTOM else []
-
-
-def phantom_of(session):
-    """The phantom model the labels of ``session`` use: its reference session's (labels.refine)."""
-    d = L.phantom_dir_of(reference_session(CFG, session))
-    return [d.model, d.electrodes] if USES_PHANTOM else []
 LABEL_THREADS = 2 if CFG.labels.refine.method != "none" else 1  # frames registered side by side
 
 
