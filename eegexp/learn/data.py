@@ -16,6 +16,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from ..artifacts import capture as cap
+from ..artifacts.dataset import to_crop
 from ..camera import RGBDCamera, register_color_to_depth
 from ..errors import ArtifactError, ConfigError
 
@@ -44,16 +45,6 @@ def crop_box(train_labels: pd.DataFrame, margin_px: int, image_shape: tuple[int,
     u1 = min(int(np.ceil(uv[:, 0].max())) + margin_px + 1, W)
     v1 = min(int(np.ceil(uv[:, 1].max())) + margin_px + 1, H)
     return u0, v0, u1 - u0, v1 - v0
-
-
-def to_crop(uv: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Image pixels (..., 2) to pixels inside the crop."""
-    return np.asarray(uv, dtype=float) - np.array(box[:2], dtype=float)
-
-
-def from_crop(uv_crop: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Pixels inside the crop (..., 2) back to image pixels."""
-    return np.asarray(uv_crop, dtype=float) + np.array(box[:2], dtype=float)
 
 
 def label_arrays(labels: pd.DataFrame, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

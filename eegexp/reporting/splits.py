@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..artifacts.dataset import crop_box_of, row_sessions
-from ..learn.data import from_crop
+from ..artifacts.dataset import crop_box_of, from_crop, row_sessions
 
 N_BOOT = 2000
 LEVEL = 0.95

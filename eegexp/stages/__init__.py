@@ -143,12 +143,8 @@ AS_BEFORE = {"capture.sessions.*.phantom": None, "capture.sessions.*.reference_s
 
 def as_before(key: str, value: Any) -> Any:
     """``value`` (the resolved config at ``key``) without the keys of :data:`AS_BEFORE` at their defaults."""
-    return _as_before(key, value)
-
-
-def _as_before(key: str, value: Any) -> Any:
     if isinstance(value, dict):
-        return {k: _as_before(f"{key}.{k}", v) for k, v in value.items()
+        return {k: as_before(f"{key}.{k}", v) for k, v in value.items()
                 if not any(fnmatch.fnmatchcase(f"{key}.{k}", pat) and v == d for pat, d in AS_BEFORE.items())}
     return value
 
@@ -161,7 +157,7 @@ def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:
     for k in keys:
         key = k.format(**fmt)
         node = OmegaConf.select(cfg, key, throw_on_missing=True)
-        parts[key] = _as_before(key, OmegaConf.to_container(node, resolve=True)) if OmegaConf.is_config(node) else node
+        parts[key] = as_before(key, OmegaConf.to_container(node, resolve=True)) if OmegaConf.is_config(node) else node
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -28,11 +28,11 @@ from omegaconf import DictConfig
 from ..artifacts import capture as cap
 from ..artifacts import runs
 from ..artifacts.annotations import POINT_COLUMNS, write_points
-from ..artifacts.dataset import crop_box_of
+from ..artifacts.dataset import crop_box_of, from_crop
 from ..artifacts.layout import CaptureDir, predictions_csv
 from ..camera import RGBDCamera
 from ..errors import ArtifactError, ConfigError
-from ..learn.data import crop_frame, from_crop
+from ..learn.data import crop_frame
 from ..learn.inference import example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device

@@ -8,12 +8,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.artifacts.dataset import read_dataset, row_sessions, write_dataset
+from eegexp.artifacts.dataset import from_crop, read_dataset, row_sessions, write_dataset
 from eegexp.artifacts.labels import read_labels
 from eegexp.artifacts.layout import Layout
 from eegexp.config import compose
 from eegexp.errors import ConfigError
-from eegexp.learn.data import build_dataset, build_split, from_crop
+from eegexp.learn.data import build_dataset, build_split
 from eegexp.metrics import regression_metrics
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
 from eegexp.stages import STAGES, config_digest
