@@ -79,8 +79,12 @@ def _recv_exact(sock: socket.socket, n: int) -> bytes:
     return out
 
 
-def _request(sock: socket.socket, kind: str, payload: bytes = b"") -> bytes:
-    sock.sendall(struct.pack(">HB", len(payload) + 3, ord(kind)) + payload)
+# the most one look at the pose stream adds to a stall's wait (s): looks are 1 ms apart; a gap far
+# longer is this host not running, not the controller not sending
+LOOK_CAP_S = 0.05
+
+
+def _await(sock: socket.socket, kind: str) -> bytes:
     while True:  # skip text messages the controller may send first
         size, got = struct.unpack(">HB", _recv_exact(sock, 3))
         body = _recv_exact(sock, size - 3)
@@ -88,8 +92,19 @@ def _request(sock: socket.socket, kind: str, payload: bytes = b"") -> bytes:
             return body
 
 
+def _request(sock: socket.socket, kind: str, payload: bytes = b"") -> bytes:
+    sock.sendall(struct.pack(">HB", len(payload) + 3, ord(kind)) + payload)
+    return _await(sock, kind)
+
+
 def probe_rtde(host: str, timeout_s: float, port: int = RTDE_PORT) -> tuple[int, int, int, int]:
-    """An RTDE handshake with a timeout: the controller's version, or RigError naming host and port."""
+    """An RTDE handshake with a timeout, then one data package of a stream of ``timestamp``: the
+    controller's version, or RigError naming host and port.
+
+    ur-rtde's own connect and reconnect wait for a first package without a timeout (and hold
+    Python's interpreter while they wait): a controller that answers the handshake but sends no
+    data, as one that hangs does, would hang the capture for good where it is handed over unprobed.
+    """
     where = f"{host}:{port}"
     try:
         sock = socket.create_connection((host, port), timeout=timeout_s)
@@ -97,14 +112,20 @@ def probe_rtde(host: str, timeout_s: float, port: int = RTDE_PORT) -> tuple[int,
         raise RigError(f"rig.robot.host: no connection to {where} within {timeout_s:g} s (robot on? network?)") from None
     except OSError as e:
         raise RigError(f"rig.robot.host: cannot connect to {where}: {e.strerror or e}") from None
+    silent = "accepted the connection but gave no RTDE answer within {t} s (is it a UR controller, is RTDE enabled?)"
     try:
         sock.settimeout(timeout_s)
         if not _request(sock, "V", struct.pack(">H", 2))[:1] == b"\x01":
             raise RigError(f"{where}: the controller refused RTDE protocol version 2")
         version = struct.unpack(">IIII", _request(sock, "v")[:16])
+        silent = "answered the RTDE handshake but streamed no data within {t} s (a controller that hangs? restart it)"
+        if _request(sock, "O", struct.pack(">d", 125.0) + b"timestamp")[:1] == b"\x00":
+            raise RigError(f"{where}: the controller refused an RTDE output recipe of 'timestamp'")
+        if _request(sock, "S")[:1] != b"\x01":
+            raise RigError(f"{where}: the controller refused to start an RTDE stream")
+        _await(sock, "U")
     except TimeoutError:
-        raise RigError(f"rig.robot.host: {where} accepted the connection but gave no RTDE answer within "
-                       f"{timeout_s:g} s (is it a UR controller, is RTDE enabled?)") from None
+        raise RigError(f"rig.robot.host: {where} " + silent.format(t=f"{timeout_s:g}")) from None
     except (ConnectionError, OSError) as e:
         raise RigError(f"rig.robot.host: {where} closed the RTDE handshake: {e}") from None
     finally:
@@ -267,16 +288,19 @@ class URRobot(Robot):
         new sample for ``rig.robot.stall_timeout_s`` (a controller that hangs with the connection
         open) is a RigError. ``(None, nan)`` where ``cancel`` is set while waiting.
         """
-        waiting_since = time.monotonic()
+        waited, looked = 0.0, time.monotonic()
         while cancel is None or not cancel.is_set():
             if not self.receive_connected():
                 self._ensure_receive()
-                waiting_since = time.monotonic()
+                waited, looked = 0.0, time.monotonic()
             T, t, t_ctrl = self._sample()
             if t_ctrl != self._last_ctrl:
                 self._last_ctrl = t_ctrl
                 return T, t
-            waited = time.monotonic() - waiting_since
+            # the wait counts the time between two looks up to LOOK_CAP_S: where this host itself stood
+            # still (a paused VM, a suspended laptop), the stream had no chance to be looked at
+            now = time.monotonic()
+            waited, looked = waited + min(now - looked, LOOK_CAP_S), now
             if waited > self.rc.stall_timeout_s:
                 raise RigError(f"the pose stream from {self.where} stalled: no new pose for {waited:.2f} s "
                                f"(rig.robot.stall_timeout_s = {self.rc.stall_timeout_s:g}), the last at controller "

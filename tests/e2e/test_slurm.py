@@ -79,6 +79,24 @@ def slurm_jobs(env) -> list[dict]:
     return jobs
 
 
+# a job's states that do not change any more (squeue's long names)
+FINAL_STATES = {"COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "OUT_OF_MEMORY", "PREEMPTED",
+                "BOOT_FAIL", "DEADLINE"}
+
+
+def jobs_when_ended(env, ids: set[str], hang_guard_s: float = 300.0) -> list[dict]:
+    """The jobs ``ids`` once each has ended. A job array's task writes its result before its job ends
+    (the launcher may return while the task is still RUNNING or COMPLETING), so the event waited for is
+    SLURM's own state; the guard only keeps a hung cluster from hanging the test run."""
+    give_up = time.monotonic() + hang_guard_s
+    while True:
+        jobs = [j for j in slurm_jobs(env) if j["id"] in ids]
+        if len(jobs) == len(ids) and all(j["state"] in FINAL_STATES for j in jobs):
+            return jobs
+        assert time.monotonic() < give_up, f"SLURM jobs not ended after {hang_guard_s:g} s: {jobs}"
+        time.sleep(0.2)
+
+
 def files_digest(folder, pattern="*.png") -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(pattern))}
 
@@ -195,6 +213,7 @@ def test_the_sweep_submits_a_job_array_into_the_same_run_folders(slurm, cluster_
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     new = [j for j in slurm_jobs(slurm) if j["id"] not in before]
     assert len(new) == 2 and all("_" in j["id"] for j in new), new  # array tasks: <array id>_<task>
+    new = jobs_when_ended(slurm, {j["id"] for j in new})
     assert len({j["id"].split("_")[0] for j in new}) == 1, new  # one array
     assert {j["state"] for j in new} == {"COMPLETED"}, new
     for run in ("densenet121-d-2d", "densenet121-d-3d"):

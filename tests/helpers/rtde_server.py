@@ -10,7 +10,9 @@ does, with ``timestamp`` the controller's clock (seconds since the server starte
 Failure modes for the tests: ``silent=True`` accepts connections and never answers;
 ``drop_after_s`` closes the connection that long after streaming started (once, or always);
 ``stall_after_s`` stops sending data that long after streaming started, the connection left
-open (a controller that hangs).
+open (a controller that hangs). With ``fail_at_move`` (follow mode: the n-th ``goto``, counted from 1)
+both clocks start at that move instead, so that a test's failure falls between two frames it
+names, however slow the machine is (an event, not a time).
 """
 
 from __future__ import annotations
@@ -67,8 +69,10 @@ class RTDEServer:
 
     def __init__(self, pose: Callable[[float], list[float]], port: int = PORT, frequency: float = 125.0,
                  major_version: int = 3, silent: bool = False, drop_after_s: float | None = None,
-                 drop_always: bool = False, stall_after_s: float | None = None):
+                 drop_always: bool = False, stall_after_s: float | None = None, fail_at_move: int | None = None):
         self.pose, self.port, self.frequency = pose, port, frequency
+        self.fail_at_move, self.moves = fail_at_move, 0
+        self.armed_since: float | None = None if fail_at_move else float("-inf")  # when the failure clocks start
         self.stall_after_s = stall_after_s
         self.stalled = threading.Event()
         self.version = (major_version, 15, 7, 106331)
@@ -88,6 +92,12 @@ class RTDEServer:
 
     def controller_time(self) -> float:
         return time.monotonic() - self.t0
+
+    def moved(self) -> None:
+        """One more move commanded (follow mode); the n-th of ``fail_at_move`` arms the failure."""
+        self.moves += 1
+        if self.moves == self.fail_at_move:
+            self.armed_since = time.monotonic()
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -149,11 +159,13 @@ class RTDEServer:
                         streaming_since = None
                 if streaming_since is None:
                     continue
-                if self.drop_after_s is not None and time.monotonic() - streaming_since > self.drop_after_s \
+                armed = self.armed_since
+                since = None if armed is None else max(streaming_since, armed)
+                if since is not None and self.drop_after_s is not None and time.monotonic() - since > self.drop_after_s \
                         and (self.drop_always or self.drops == 0):
                     self.drops += 1
                     return  # the robot's connection is lost
-                if self.stall_after_s is not None and time.monotonic() - streaming_since > self.stall_after_s:
+                if since is not None and self.stall_after_s is not None and time.monotonic() - since > self.stall_after_s:
                     self.stalled.set()  # the connection stays open; nothing more is sent
                     streaming_since = None
                     continue
@@ -269,18 +281,22 @@ def main() -> None:
     ap.add_argument("--drop-after", type=float, default=None)
     ap.add_argument("--drop-always", action="store_true")
     ap.add_argument("--stall-after", type=float, default=None)
+    ap.add_argument("--fail-at-move", type=int, default=None,
+                    help="follow mode: the drop's and the stall's clocks start at this goto (from 1), not at the stream's start")
     ap.add_argument("--start", type=float, nargs=6, default=[0.25, 0.0, 0.15, 0.0, 0.0, 0.0],
                     help="follow mode: where the flange stands at first (m, rotation vector)")
     a = ap.parse_args()
     follow = Follow(a.start)
     srv = RTDEServer(circle if a.mode == "circle" else follow, port=a.port, silent=a.silent,
-                     drop_after_s=a.drop_after, drop_always=a.drop_always, stall_after_s=a.stall_after)
+                     drop_after_s=a.drop_after, drop_always=a.drop_always, stall_after_s=a.stall_after,
+                     fail_at_move=a.fail_at_move)
     with srv:
         print(f"ready {srv.t0!r}", flush=True)
         for line in sys.stdin:  # until the test closes stdin
             parts = line.split()
             if parts[:1] == ["goto"]:
                 follow.goto(srv.controller_time(), [float(x) for x in parts[1:7]])
+                srv.moved()
             elif parts[:1] == ["stats"]:
                 print(f"stats {srv.connections} {srv.drops} {len(srv.samples)} {int(srv.stalled.is_set())}", flush=True)
 

@@ -111,6 +111,18 @@ def test_a_silent_peer_times_out_with_host_and_port(rtde_server):
         URRobot(robot_cfg(), time.monotonic(), move=False, receive_cls=never)
 
 
+def test_a_controller_that_answers_but_streams_nothing_times_out(rtde_server):
+    """ur-rtde's constructor (and its reconnect) would wait for a first data package for good."""
+    rtde_server("--stall-after", "0")  # the handshake answered, the stream started, no package sent
+
+    def never(*a, **k):
+        raise AssertionError("ur-rtde's constructor must not be reached on a controller that sends nothing")
+
+    with pytest.raises(RigError, match=r"127\.0\.0\.1:30004 answered the RTDE handshake but streamed no data "
+                                       r"within 0\.5 s"):
+        URRobot(robot_cfg("rig.robot.connect_timeout_s=0.5"), time.monotonic(), move=False, receive_cls=never)
+
+
 def test_no_controller_names_host_and_port():
     with pytest.raises(RigError, match=r"cannot connect to 127\.0\.0\.1:30004: Connection refused"):
         probe_rtde("127.0.0.1", 0.5)
@@ -513,24 +525,27 @@ def test_the_first_move_is_refused_from_outside_the_envelope_or_from_far_away(tm
     assert len(pd.read_csv(tmp_path / "b" / "frames.csv")) == 4
 
 
-@pytest.mark.parametrize("failure", ["drop", "stall"])
+@pytest.mark.parametrize("failure", ["drop", "stall", "hang"])
 def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server,
                                                                                         failure):
     from eegexp.planning import plan_session
     from eegexp.stages.capture import capture
 
     # a drop: the stall limit above the reconnection's gap (1.1 s seen), so that the drop is what trips;
-    # a stall: below ur-rtde's own timeout, which would report a lost connection instead
-    stall = "0.3" if failure == "stall" else "3"
+    # a stall: below ur-rtde's own timeout (about 2.5 s without data), which would drop the connection;
+    # a hang: a stall above that timeout. ur-rtde drops the connection, and its reconnect would wait for
+    # data for good: the probe before it, which waits connect_timeout_s, finds none, and the connection
+    # is lost
+    stall = {"drop": "3", "stall": "0.3", "hang": "30"}[failure]
     cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}", "capture.sessions.test.n_frames=12",
                                  "rig.robot.reconnect_attempts=1", f"rig.robot.stall_timeout_s={stall}"])
-    # the failure 2.5 s into the stream, the flange standing at the plan's first pose: past the backend's
-    # start-up (0.8 s was not always, on this machine), a few frames in
-    flags = ["--drop-after", "2.5", "--drop-always"] if failure == "drop" else ["--stall-after", "2.5"]
+    # the failure at the plan's fourth move, the flange standing at its first pose: three frames in, however
+    # slow the machine (a failure 2.5 s into the stream found a loaded CI box still before the first frame)
+    flags = ["--fail-at-move", "4"] + (["--drop-after", "0", "--drop-always"] if failure == "drop" else ["--stall-after", "0"])
     first = ur_from_T(plan_session(cfg, "test")[0])
     p, _ = rtde_server("--mode", "follow", "--start", *map(str, first), *flags)
     calls = fake_ur(receive=None, probe=False, follow=p)
-    msg = "the RTDE connection to 127.0.0.1:30004 was lost" if failure == "drop" else "stalled: no new pose"
+    msg = "stalled: no new pose" if failure == "stall" else "the RTDE connection to 127.0.0.1:30004 was lost"
     with pytest.raises(RigError, match=msg):
         capture(cfg, progress=False)
     names = [c[0] for c in calls]
@@ -538,7 +553,7 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
     last_move = max(i for i, n in enumerate(names) if n == "moveL")
     assert names[last_move + 1] == "stopL"  # the move that failed, then at once the stop
     done = len((tmp_path / "journal.jsonl").read_text().splitlines()) - 1
-    assert 0 < done < 12 and names.count("moveL") == done + 1  # the frames before the failure are kept
+    assert done == 3 and names.count("moveL") == done + 1  # the frames before the failure are kept
     assert not (tmp_path / "frames.csv").exists()
     p.stdin.close()
     p.wait(30)
