@@ -39,7 +39,8 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
             ax.plot(h["epoch"], h["train_loss"], "-", label="train")
             ax.plot(h["epoch"], h["val_loss"], "-", label="val")
             ax.set_yscale("log")
-            ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            # no minor ticks: unlabelled, they were half of this figure's drawing time
+            ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
             ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
             ax.set_title(name, fontsize=8)
             ax.tick_params(labelsize=7)
@@ -73,7 +74,7 @@ def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_di
             ax.set_ylabel(f"mean distance to {ref} (" + ("px" if target == "2d" else "mm") + ")")
             ax.set_title(f"per-electrode error, {target.upper()}")
             ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.06, right=0.99, bottom=0.22, top=0.92, wspace=0.18)  # tight_layout: a draw more
         made.append(out.figure("per_electrode.png"))
         fig.savefig(made[-1], dpi=100)
     made += qualitative(runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
@@ -146,7 +147,8 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         ax.set_zlabel("-y (mm)")
         ax.set_title("point cloud (K)")
         ax.legend(fontsize=7)
-    fig.tight_layout()
+    # fixed margins: tight_layout drew the figure twice (the 3D axes' tick labels are most of the report's time)
+    fig.subplots_adjust(left=0.05, right=0.97, bottom=0.08, top=0.92, wspace=0.1)
     path = out.figure("qualitative.png")
     fig.savefig(path, dpi=110)
     return [path]
