@@ -26,14 +26,23 @@ def clearly_visible(truth: pd.DataFrame, min_cos: float) -> pd.Series:
     return truth["visible"].astype(bool) & (truth["cos_view"] >= min_cos)
 
 
+# how often the simulated annotator clicks an electrode again whose click slipped off it
+RECLICKS = 20
+
+
 def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noise_px: float,
-                     seed: int) -> tuple[int, np.ndarray]:
+                     seed: int, search_px: int = 5) -> tuple[int, np.ndarray]:
     """The reference frame and one click (u, v) per electrode, in ``names``' order.
 
     With ``frame`` None the annotator picks the frame a careful person would: every
     electrode visible with the depth under it agreeing with its true depth (no silhouette
     edge, no hole), and among those the one whose most oblique electrode is seen the most
-    face-on.
+    face-on. A click whose noise moves it off the electrode (the depth it gets, a hole's
+    searched within ``search_px`` as the annotation does, more than 10 mm from the
+    electrode's: the wall behind a grazing view; no depth at all is left to the annotation,
+    which names it) is one a person sees and makes again, up to
+    RECLICKS times; the first clicks are the same draws as ever, so a reference whose clicks
+    all landed is unchanged.
     """
     truth = read_truth(capture_dir)
     truth = truth[truth["electrode"].isin(names)]
@@ -65,7 +74,19 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
         raise ConfigError(f"labels.reference_frame: electrode(s) {hidden} are not visible in frame {frame}")
     rng = np.random.default_rng([seed, 41, frame])
     uv = rows.loc[names, ["u", "v"]].to_numpy(dtype=float)
-    return frame, uv + noise_px * rng.standard_normal(uv.shape)
+    clicks = uv + noise_px * rng.standard_normal(uv.shape)
+    depth = cap.read_depth(capture_dir, int(frame))
+    z = rows.loc[names, "z"].to_numpy(dtype=float)
+    for i, name in enumerate(names):
+        for again in range(RECLICKS + 1):
+            got = _click_depth(depth, clicks[i, 0], clicks[i, 1], search_px)
+            if got == 0.0 or abs(got - z[i]) < 10.0:  # no depth at all: the annotation's own error names it
+                break
+            if again == RECLICKS:
+                raise ConfigError(f"labels.reference_frame: in frame {frame} of {capture_dir}, no click on electrode "
+                                  f"{name} gets its depth ({RECLICKS} tries, {noise_px} px noise); pick another frame")
+            clicks[i] = uv[i] + noise_px * np.random.default_rng([seed, 41, frame, i, again]).standard_normal(2)
+    return frame, clicks
 
 
 def _click_depth(depth: np.ndarray, u: float, v: float, search_px: int) -> float:

@@ -49,7 +49,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
                                                                int(cfg.seed), int(lc.depth_search_px))
     else:
         frame, clicks = reference_clicks(capture_dir.path, names, lc.reference_frame, lc.annotation_noise_px,
-                                         int(cfg.seed))
+                                         int(cfg.seed), int(lc.depth_search_px))
     ref = clicks_to_reference(capture_dir.path, frame, names, clicks, int(lc.depth_search_px),
                               f"simulated (truth + {lc.annotation_noise_px} px noise)", frames=frames)
     fid = reference_fiducials(capture_dir.path, frame)

@@ -78,3 +78,35 @@ def test_annotation_on_a_depth_hole_names_the_electrode(study, tmp_path):
     with pytest.raises(ArtifactError, match=r"000000_depth.png: electrode Cz: no depth within 3 px"):
         annotate(cfg, progress=False)
     assert not (tmp_path / "ann" / "reference.json").exists()
+
+
+def test_a_click_that_slips_off_its_electrode_is_made_again(study, tmp_path):
+    """The one-frame simulated annotator: a noisy click whose pixel reads the wall behind (as at a grazing
+    view) is clicked again, until its depth is the electrode's; the other clicks are the draws of before."""
+    import cv2
+
+    from eegexp.sim.annotator import reference_clicks
+
+    r, _ = study
+    cap = tmp_path / "train"
+    shutil.copytree(r / "capture" / "train", cap)
+    names = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
+    frame, before = reference_clicks(cap, names, 0, 2.0, seed=7, search_px=3)
+    truth = pd.read_csv(cap / "truth" / "electrodes.csv")
+    cz = truth[(truth.frame == frame) & (truth.electrode == "Cz")].iloc[0]
+    i = names.index("Cz")
+    u, v = (int(x) for x in np.rint(before[i]))
+    assert (u, v) != (int(round(cz.u)), int(round(cz.v)))  # the noise moved the click off the true pixel
+    path = cap / "frames" / f"{frame:06d}_depth.png"
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    depth[v, u] = int(cz.z + 300)  # the wall, 30 cm behind the electrode, under the click
+    cv2.imwrite(str(path), depth)
+
+    again, after = reference_clicks(cap, names, frame, 2.0, seed=7, search_px=3)
+    assert again == frame
+    others = [k for k in range(len(names)) if k != i]
+    np.testing.assert_array_equal(after[others], before[others])
+    assert not np.array_equal(after[i], before[i])
+    got = depth[int(np.rint(after[i][1])), int(np.rint(after[i][0]))]
+    assert abs(float(got) - cz.z) < 10.0  # the new click gets the electrode's depth
+    assert np.linalg.norm(after[i] - [cz.u, cz.v]) < 4 * 2.0  # a click of the same noise, not a search
