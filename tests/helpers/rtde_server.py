@@ -11,8 +11,9 @@ Failure modes for the tests: ``silent=True`` accepts connections and never answe
 ``drop_after_s`` closes the connection that long after streaming started (once, or always);
 ``stall_after_s`` stops sending data that long after streaming started, the connection left
 open (a controller that hangs). With ``fail_at_move`` (follow mode: the n-th ``goto``, counted from 1)
-both clocks start at that move instead, so that a test's failure falls between two frames it
-names, however slow the machine is (an event, not a time).
+both clocks start at that move instead, and with ``fail_on_request`` at a ``fail`` line on stdin
+(which a test's fake camera sends at a frame it names): a test's failure falls between two frames
+it names, however slow the machine is (an event, not a time).
 """
 
 from __future__ import annotations
@@ -69,10 +70,12 @@ class RTDEServer:
 
     def __init__(self, pose: Callable[[float], list[float]], port: int = PORT, frequency: float = 125.0,
                  major_version: int = 3, silent: bool = False, drop_after_s: float | None = None,
-                 drop_always: bool = False, stall_after_s: float | None = None, fail_at_move: int | None = None):
+                 drop_always: bool = False, stall_after_s: float | None = None, fail_at_move: int | None = None,
+                 fail_on_request: bool = False):
         self.pose, self.port, self.frequency = pose, port, frequency
         self.fail_at_move, self.moves = fail_at_move, 0
-        self.armed_since: float | None = None if fail_at_move else float("-inf")  # when the failure clocks start
+        # when the failure clocks start (None: not yet)
+        self.armed_since: float | None = None if fail_at_move or fail_on_request else float("-inf")
         self.stall_after_s = stall_after_s
         self.stalled = threading.Event()
         self.version = (major_version, 15, 7, 106331)
@@ -97,7 +100,11 @@ class RTDEServer:
         """One more move commanded (follow mode); the n-th of ``fail_at_move`` arms the failure."""
         self.moves += 1
         if self.moves == self.fail_at_move:
-            self.armed_since = time.monotonic()
+            self.arm()
+
+    def arm(self) -> None:
+        """Start the failure clocks now."""
+        self.armed_since = time.monotonic()
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -281,6 +288,8 @@ def main() -> None:
     ap.add_argument("--drop-after", type=float, default=None)
     ap.add_argument("--drop-always", action="store_true")
     ap.add_argument("--stall-after", type=float, default=None)
+    ap.add_argument("--fail-on-request", action="store_true",
+                    help="the drop's and the stall's clocks start at a 'fail' line on stdin")
     ap.add_argument("--fail-at-move", type=int, default=None,
                     help="follow mode: the drop's and the stall's clocks start at this goto (from 1), not at the stream's start")
     ap.add_argument("--start", type=float, nargs=6, default=[0.25, 0.0, 0.15, 0.0, 0.0, 0.0],
@@ -289,7 +298,7 @@ def main() -> None:
     follow = Follow(a.start)
     srv = RTDEServer(circle if a.mode == "circle" else follow, port=a.port, silent=a.silent,
                      drop_after_s=a.drop_after, drop_always=a.drop_always, stall_after_s=a.stall_after,
-                     fail_at_move=a.fail_at_move)
+                     fail_at_move=a.fail_at_move, fail_on_request=a.fail_on_request)
     with srv:
         print(f"ready {srv.t0!r}", flush=True)
         for line in sys.stdin:  # until the test closes stdin
@@ -297,6 +306,8 @@ def main() -> None:
             if parts[:1] == ["goto"]:
                 follow.goto(srv.controller_time(), [float(x) for x in parts[1:7]])
                 srv.moved()
+            elif parts[:1] == ["fail"]:
+                srv.arm()
             elif parts[:1] == ["stats"]:
                 print(f"stats {srv.connections} {srv.drops} {len(srv.samples)} {int(srv.stalled.is_set())}", flush=True)
 

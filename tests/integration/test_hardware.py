@@ -258,15 +258,18 @@ class FakeReceive:
 
 class FakeCamera(Camera):
     """Frames of a fixed pattern. ``watch=True``: at each grab it also records where the flange is
-    then, through a receive connection of its own (what the camera really sees)."""
+    then, through a receive connection of its own (what the camera really sees). ``fail_server_at``:
+    at that grab, the RTDE server process ``server`` (started with --fail-on-request) is told to fail."""
 
     grabs = 0
     seen: list = []
 
-    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0, watch=False):
+    def __init__(self, cfg, session, clock_t0, fail_at=None, interrupt_at=None, period_s=0.0, watch=False,
+                 fail_server_at=None, server=None):
         cam = PinholeCamera(32, 24, 30.0, 30.0, 15.5, 11.5)
         self.model = RGBDCamera(cam, cam, np.eye(4), name="fake")
         self.clock_t0, self.fail_at, self.interrupt_at, self.period_s, self.n = clock_t0, fail_at, interrupt_at, period_s, 0
+        self.fail_server_at, self.server = fail_server_at, server
         self.watch = None
         if watch:
             import rtde_receive
@@ -280,6 +283,9 @@ class FakeCamera(Camera):
             raise RuntimeError("camera unplugged")
         if self.n == self.interrupt_at:
             raise KeyboardInterrupt
+        if self.n == self.fail_server_at:
+            self.server.stdin.write("fail\n")
+            self.server.stdin.flush()
         if self.watch is not None:
             t = self.watch.getTimestamp()
             while self.watch.getTimestamp() == t:  # a sample from after the grab began
@@ -444,8 +450,10 @@ def test_a_stall_of_the_pose_stream_stops_the_robot_and_keeps_the_frames(tmp_pat
 
     from eegexp.stages.capture import capture
 
-    rtde_server("--mode", "circle", "--stall-after", "1.0")
-    calls = fake_ur(receive=None, probe=False, period_s=0.02, path_frames=10**6)  # the path would never end
+    # the stall at the 10th frame (not a time into the stream: a busy machine's start-up took longer)
+    p, _ = rtde_server("--mode", "circle", "--stall-after", "0", "--fail-on-request")
+    calls = fake_ur(receive=None, probe=False, period_s=0.02, path_frames=10**6,  # the path would never end
+                    fail_server_at=10, server=p)
     cfg = compose(UR + CONTINUOUS + [f"out_dir={tmp_path}", "rig.robot.stall_timeout_s=0.3",
                                      "capture.continuous.max_pose_gap_s=0.1"])
     with pytest.raises(RigError, match=r"the pose stream from 127\.0\.0\.1:30004 stalled: no new pose for "
