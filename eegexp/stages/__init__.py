@@ -23,7 +23,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.layout import Layout
-from ..config import check_overrides, conf_dir, groups, validate
+from ..config import annotated_sessions, check_overrides, conf_dir, groups, validate
 from ..errors import ConfigError, EegexpError
 
 
@@ -87,7 +87,7 @@ STAGES: dict[str, Stage] = {
         lambda L, c: L.export.path),
     "annotate-ui": Stage(
         "annotate_ui", "The annotation tool: a local web page to mark the reference frame or the manual labels.",
-        lambda L, c: L.annotations.path),
+        lambda L, c: L.annotations_of(_ui_session(L, c)).path),
 }
 BY_MODULE = {s.module: name for name, s in STAGES.items()}
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -178,6 +178,18 @@ def code_closure(module: str) -> list[Path]:
         seen[m] = path
         todo += sorted(_imports(m, path) - seen.keys())
     return sorted(set(seen.values()))
+
+
+def _ui_session(L: Layout, cfg: DictConfig) -> str:
+    """The session whose annotations folder the annotation tool writes by default: the session of
+    ``annotate_ui.capture_dir`` where that is this study's session with a reference annotation of its
+    own (another phantom's, issue 18) and the tool marks a reference; else train's (``annotations/``)."""
+    ui = cfg.annotate_ui
+    if not ui.capture_dir or ui.mode == "manual":
+        return "train"
+    folder = Path(ui.capture_dir)
+    own = folder.name in annotated_sessions(cfg) and L.capture(folder.name).path.resolve() == folder.resolve()
+    return folder.name if own else "train"
 
 
 def default_out_dir(job: str, *, _root_: DictConfig) -> str:

@@ -118,3 +118,22 @@ def test_conf_dir_is_found_or_named_in_one_line(tmp_path, monkeypatch):
         comp.conf_dir()
     (tmp_path / "conf").symlink_to(tmp_path / "myconf")
     assert comp.conf_dir() == (tmp_path / "myconf").resolve()
+
+
+@pytest.mark.parametrize("overrides, folder", [
+    ([], "annotations"),
+    (["annotate_ui.capture_dir=results/heads/capture/b"], "annotations/b"),  # b is annotated on its own frames
+    (["annotate_ui.capture_dir=results/heads/capture/b_test"], "annotations"),  # labelled by b's: nothing of its own
+    (["annotate_ui.capture_dir=results/heads/capture/train"], "annotations"),
+    (["annotate_ui.capture_dir=results/heads/capture/b", "annotate_ui.mode=manual"], "annotations"),
+    (["annotate_ui.capture_dir=/elsewhere/capture/b"], "annotations"),  # not this study's session
+])
+def test_the_annotation_tool_writes_a_phantoms_reference_where_its_rule_reads_it(overrides, folder):
+    from pathlib import Path
+
+    from eegexp.artifacts.layout import Layout
+    from eegexp.stages import STAGES
+
+    cfg = compose(["experiment=heads", "paths.results=results", *overrides])
+    # out_dir's default, which the Hydra app resolves through ${hydra:job.name}
+    assert STAGES["annotate-ui"].out_dir(Layout(Path(cfg.paths.root)), cfg) == Path("results/heads") / folder
