@@ -563,6 +563,8 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
     done = len((tmp_path / "journal.jsonl").read_text().splitlines()) - 1
     assert done == 3 and names.count("moveL") == done + 1  # the frames before the failure are kept
     assert not (tmp_path / "frames.csv").exists()
+    if failure == "hang":
+        return  # the resume after a failure is the drop's and the stall's, below
     p.stdin.close()
     p.wait(30)
     p, _ = rtde_server("--mode", "follow", "--start", *map(str, _ur_pose(tmp_path, done - 1)))  # where it stopped
