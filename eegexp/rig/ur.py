@@ -79,11 +79,6 @@ def _recv_exact(sock: socket.socket, n: int) -> bytes:
     return out
 
 
-# the most one look at the pose stream adds to a stall's wait (s): looks are 1 ms apart; a gap far
-# longer is this host not running, not the controller not sending
-LOOK_CAP_S = 0.05
-
-
 def _await(sock: socket.socket, kind: str) -> bytes:
     while True:  # skip text messages the controller may send first
         size, got = struct.unpack(">HB", _recv_exact(sock, 3))
@@ -169,6 +164,10 @@ def interpolate_poses(t_samples: np.ndarray, T_samples: np.ndarray, t_query: np.
 
 
 # --- the robot -----------------------------------------------------------------------------------
+
+# the most one look at the pose stream adds to a stall's wait (s): looks are 1 ms apart; a gap far
+# longer is this host not running, not the controller not sending
+LOOK_CAP_S = 0.05
 
 class PoseLog:
     """Background logging of the pose stream (continuous capture): every new controller sample,

@@ -28,6 +28,8 @@ def clearly_visible(truth: pd.DataFrame, min_cos: float) -> pd.Series:
 
 # how often the simulated annotator clicks an electrode again whose click slipped off it
 RECLICKS = 20
+# a click whose depth is this close to its electrode's true depth (mm) is on it; farther, it is on the wall
+ON_ELECTRODE_MM = 10.0
 
 
 def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noise_px: float,
@@ -58,7 +60,7 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
             u = np.rint(rows["u"].to_numpy()).astype(int)
             v = np.rint(rows["v"].to_numpy()).astype(int)
             inside = (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
-            if inside.all() and np.all(np.abs(depth[v, u] - rows["z"].to_numpy()) < 10.0):
+            if inside.all() and np.all(np.abs(depth[v, u] - rows["z"].to_numpy()) < ON_ELECTRODE_MM):
                 best, best_cos = int(f), worst
         if best is None:
             raise ConfigError(
@@ -80,7 +82,7 @@ def reference_clicks(capture_dir: Path, names: list[str], frame: int | None, noi
     for i, name in enumerate(names):
         for again in range(RECLICKS + 1):
             got = _click_depth(depth, clicks[i, 0], clicks[i, 1], search_px)
-            if got == 0.0 or abs(got - z[i]) < 10.0:  # no depth at all: the annotation's own error names it
+            if got == 0.0 or abs(got - z[i]) < ON_ELECTRODE_MM:  # no depth at all: the annotation's own error names it
                 break
             if again == RECLICKS:
                 raise ConfigError(f"labels.reference_frame: in frame {frame} of {capture_dir}, no click on electrode "
@@ -125,7 +127,7 @@ def reference_clicks_per_electrode(capture_dir: Path, names: list[str], noise_px
             if f not in depths:
                 depths[f] = cap.read_depth(capture_dir, f)
             click = np.array([r.u, r.v]) + noise_px * np.random.default_rng([seed, 41, f, i]).standard_normal(2)
-            if abs(_click_depth(depths[f], click[0], click[1], search_px) - r.z) < 10.0:
+            if abs(_click_depth(depths[f], click[0], click[1], search_px) - r.z) < ON_ELECTRODE_MM:
                 pick = (f, click)
                 break
         if pick is None:

@@ -10,10 +10,10 @@ does, with ``timestamp`` the controller's clock (seconds since the server starte
 Failure modes for the tests: ``silent=True`` accepts connections and never answers;
 ``drop_after_s`` closes the connection that long after streaming started (once, or always);
 ``stall_after_s`` stops sending data that long after streaming started, the connection left
-open (a controller that hangs). With ``fail_at_move`` (follow mode: the n-th ``goto``, counted from 1)
-both clocks start at that move instead, and with ``fail_on_request`` at a ``fail`` line on stdin
-(which a test's fake camera sends at a frame it names): a test's failure falls between two frames
-it names, however slow the machine is (an event, not a time).
+open (a controller that hangs). With ``armed_later`` both clocks start at :meth:`RTDEServer.arm`
+instead, which the command line calls at its n-th ``goto`` (``--fail-at-move``) or at a ``fail``
+line on stdin (``--fail-on-request``, which a test's fake camera sends at a frame it names): a
+test's failure falls between two frames it names, however slow the machine is (an event, not a time).
 """
 
 from __future__ import annotations
@@ -70,12 +70,10 @@ class RTDEServer:
 
     def __init__(self, pose: Callable[[float], list[float]], port: int = PORT, frequency: float = 125.0,
                  major_version: int = 3, silent: bool = False, drop_after_s: float | None = None,
-                 drop_always: bool = False, stall_after_s: float | None = None, fail_at_move: int | None = None,
-                 fail_on_request: bool = False):
+                 drop_always: bool = False, stall_after_s: float | None = None, armed_later: bool = False):
         self.pose, self.port, self.frequency = pose, port, frequency
-        self.fail_at_move, self.moves = fail_at_move, 0
-        # when the failure clocks start (None: not yet)
-        self.armed_since: float | None = None if fail_at_move or fail_on_request else float("-inf")
+        # when the failure clocks start: at the stream's start, or (armed_later) at arm()
+        self.armed_since: float | None = None if armed_later else float("-inf")
         self.stall_after_s = stall_after_s
         self.stalled = threading.Event()
         self.version = (major_version, 15, 7, 106331)
@@ -95,12 +93,6 @@ class RTDEServer:
 
     def controller_time(self) -> float:
         return time.monotonic() - self.t0
-
-    def moved(self) -> None:
-        """One more move commanded (follow mode); the n-th of ``fail_at_move`` arms the failure."""
-        self.moves += 1
-        if self.moves == self.fail_at_move:
-            self.arm()
 
     def arm(self) -> None:
         """Start the failure clocks now."""
@@ -298,14 +290,17 @@ def main() -> None:
     follow = Follow(a.start)
     srv = RTDEServer(circle if a.mode == "circle" else follow, port=a.port, silent=a.silent,
                      drop_after_s=a.drop_after, drop_always=a.drop_always, stall_after_s=a.stall_after,
-                     fail_at_move=a.fail_at_move, fail_on_request=a.fail_on_request)
+                     armed_later=a.fail_at_move is not None or a.fail_on_request)
+    moves = 0
     with srv:
         print(f"ready {srv.t0!r}", flush=True)
         for line in sys.stdin:  # until the test closes stdin
             parts = line.split()
             if parts[:1] == ["goto"]:
                 follow.goto(srv.controller_time(), [float(x) for x in parts[1:7]])
-                srv.moved()
+                moves += 1
+                if moves == a.fail_at_move:
+                    srv.arm()
             elif parts[:1] == ["fail"]:
                 srv.arm()
             elif parts[:1] == ["stats"]:
