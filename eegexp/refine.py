@@ -287,6 +287,7 @@ class FuseSettings:
     sdf_trunc_mm: float = 5.0
     rounds: int = 2
     model_voxel_mm: float = 2.0
+    min_cos: float = 0.5
 
 
 def _undistort_maps(camera: PinholeCamera):
@@ -294,6 +295,22 @@ def _undistort_maps(camera: PinholeCamera):
 
     return cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, camera.K, (camera.width, camera.height),
                                        cv2.CV_32FC1)
+
+
+def facing(points: np.ndarray, min_cos: float, step: int = 2) -> np.ndarray:
+    """Pixels of an organized cloud (h, w, 3; NaN or 0 depth: none) whose surface faces the camera:
+    the cosine between the surface normal (the cross product of the neighbours ``step`` pixels away
+    along the row and the column) and the line of sight at least ``min_cos``. Depth is noisiest, and
+    a fusion erodes a surface most, where it is seen at a grazing angle."""
+    P = np.where(np.isfinite(points) & (points[..., 2:3] > 0), points, np.nan)
+    du = np.full_like(P, np.nan)
+    dv = np.full_like(P, np.nan)
+    du[:, step:-step] = P[:, 2 * step:] - P[:, : -2 * step]
+    dv[step:-step] = P[2 * step:] - P[: -2 * step]
+    n = np.cross(du, dv)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.abs(np.sum(n * P, axis=-1)) / (np.linalg.norm(n, axis=-1) * np.linalg.norm(P, axis=-1))
+    return np.nan_to_num(cos, nan=0.0) >= min_cos
 
 
 def fuse_model(frames_data, T_EF_K: np.ndarray, centers_K: np.ndarray, radius_mm: float, camera: RGBDCamera,
@@ -323,6 +340,8 @@ def fuse_model(frames_data, T_EF_K: np.ndarray, centers_K: np.ndarray, radius_mm
         z = np.zeros(cam.shape, np.float32)
         pts = cam.pixel_rays[win] * np.asarray(depth, dtype=float)[win][..., None]
         inside = (np.asarray(depth)[win] > 0) & (np.sum((pts - centers_K[j]) ** 2, axis=-1) < radius_mm**2)
+        if f.min_cos > 0:  # not where the surface is seen at a grazing angle
+            inside &= facing(pts, f.min_cos)
         z[win] = np.where(inside, np.asarray(depth, np.float32)[win], 0)
         rgb = np.zeros(cam.shape + (3,), np.uint8)
         rgb[win] = register_color_to_depth(color, depth, camera, window=win)[..., ::-1]

@@ -268,6 +268,7 @@ class FusedConf:
     sdf_trunc_mm: float = _f(MISSING, gt=0)
     rounds: int = _f(MISSING, ge=1)
     model_voxel_mm: float = _f(MISSING, gt=0)
+    min_cos: float = _f(MISSING, ge=0, le=1)
 
 
 @dataclass

@@ -147,3 +147,27 @@ def test_undistort_without_distortion_is_linear():
     cam = PinholeCamera(100, 80, 50.0, 60.0, 49.5, 39.5)
     xy = cam.undistort_pixels(np.array([[49.5, 39.5], [99.5, 39.5]]))
     np.testing.assert_allclose(xy, [[0, 0], [1.0, 0]])
+
+
+def test_facing_keeps_the_pixels_that_see_their_surface_face_on():
+    """The fusion's grazing-angle filter (eegexp.refine.facing) on a plane tilted 60 deg: against the
+    cosine of each pixel's line of sight with the plane's known normal, and holes make no normals."""
+    from eegexp.refine import facing
+
+    cam = KINECT_V2_DEPTH
+    th = np.radians(60.0)
+    n = np.array([np.sin(th), 0.0, -np.cos(th)])  # towards the camera, tilted about y
+    p0 = np.array([0.0, 0.0, 1000.0])
+    rays = cam.pixel_rays
+    cloud = rays * ((n @ p0) / (rays @ n))[..., None]
+    cos_true = np.abs(cloud @ n) / np.linalg.norm(cloud, axis=-1)
+    assert cos_true.min() < 0.45 and cos_true.max() > 0.55  # the threshold runs through the image
+    cloud[100:110, 200:210] = np.nan
+    got = facing(cloud, 0.5)
+    inner = np.zeros(cam.shape, bool)
+    inner[2:-2, 2:-2] = True
+    near_hole = np.zeros(cam.shape, bool)
+    near_hole[98:112, 198:212] = True
+    clear = inner & ~near_hole & (np.abs(cos_true - 0.5) > 0.005)
+    np.testing.assert_array_equal(got[clear], cos_true[clear] >= 0.5)
+    assert not got[100:110, 200:210].any() and not got[:2].any() and not got[:, -2:].any()
