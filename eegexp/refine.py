@@ -287,7 +287,7 @@ class FuseSettings:
     sdf_trunc_mm: float = 5.0
     rounds: int = 2
     model_voxel_mm: float = 2.0
-    min_cos: float = 0.5
+    min_cos: float = 0.0
 
 
 def _undistort_maps(camera: PinholeCamera):

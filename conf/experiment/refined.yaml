@@ -1,7 +1,7 @@
 # @package _global_
 # The paper's study with the best labels (issue 16): every frame registered to a fused model of the
-# phantom (colored ICP), the electrodes from many views and snapped to their domes, pixel labels
-# projected at sub-pixel precision. Everything else as experiment=paper.
+# phantom (colored ICP; fused from the pixels that face their camera), the electrodes from many views
+# and snapped to their domes, pixel labels projected at sub-pixel precision. Everything else as experiment=paper.
 defaults:
   - paper
 experiment_name: refined
@@ -9,5 +9,7 @@ labels:
   refine:
     method: colored
     model: fused
+  fused:
+    min_cos: 0.5     # fused only from the pixels that face their camera (the head's sides at grazing angles: issue 16)
   electrodes: views
   pixel: project

@@ -41,7 +41,8 @@ fused:                       # refine.model = fused
   sdf_trunc_mm: 5.0
   rounds: 2                  # fuse, register the frames to the fusion, fuse again at the registered poses
   model_voxel_mm: 2.0
-  min_cos: 0.5               # a pixel is fused only where its surface faces the camera this well (0: every pixel)
+  min_cos: 0.0               # a pixel is fused only where its surface faces the camera this well (0: every pixel, as
+                             # before session 10; experiment=refined takes 0.5)
 electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.views)
 views:
   per_electrode: 25          # each electrode's most face-on training frames

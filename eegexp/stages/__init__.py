@@ -132,13 +132,14 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[
     return frozenset(found)
 
 
-# keys added after studies were run, whose default means "as before" (issue 18's phantoms): at that
-# default they are left out of the digests, so adding them reran nothing
+# keys added after studies were run, whose default means "as before" (issue 18's phantoms, the
+# fusion's grazing-angle filter of session 10): at that default they are left out of the digests,
+# so adding them reran nothing
 AS_BEFORE = {"capture.sessions.*.phantom": None, "capture.sessions.*.reference_session": None,
              "rig.sim.phantoms": {}, "dataset.split": None,
              "dataset.splits": {"train": {"sessions": ["train"], "unseen": False},
                                 "test": {"sessions": ["test"], "unseen": False}},
-             "evaluate.split": "test"}
+             "evaluate.split": "test", "labels.fused.min_cos": 0.0}
 
 
 def as_before(key: str, value: Any) -> Any:
