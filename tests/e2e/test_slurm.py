@@ -44,6 +44,7 @@ RUN = "densenet121-rgbd-2d"
 ONE_RUN = ["grid.archs=[densenet121]", "grid.modalities=[rgbd]", "grid.targets=[2d]"]
 KILLED_RUN = "densenet121-rgb-2d"  # the scancel test's: neither the compared run nor the sweep's
 KILLED_GRID = ["grid.archs=[densenet121]", "grid.modalities=[rgb]", "grid.targets=[2d]"]
+KILLED_EPOCHS = 5
 CLUSTER_ARGS = ["--profile", "workflow/profiles/slurm", "--slurm-status-command", "squeue", "--slurm-no-account",
                 "--slurm-init-seconds-before-status-checks", "1", *JOB_THREADS]
 LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report"}  # Snakefile: localrules
@@ -124,33 +125,38 @@ def cluster_study(slurm, tmp_path_factory):
 
 
 def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, cluster_study):
-    """A training of another run of the grid (RGB, 3 epochs) on the cluster study's datasets, cancelled
-    mid-way: the workflow fails, and last.pt (not a declared output, so Snakemake keeps it) holds the
+    """A training of another run of the grid (RGB, 5 epochs) on the cluster study's datasets, cancelled
+    after its first epoch: the workflow fails, and last.pt (not a declared output, so Snakemake keeps it) holds the
     finished epochs; rerun, the training continues after the last of them, with the epochs before kept
     as they were. It comes first: it needs no local training, so it runs while the other test worker
-    trains the study the next tests compare with."""
+    trains the study the next tests compare with. The training's SLURM job is found while its first
+    epoch runs, so the cancel follows the epoch at once; four epochs more would have to finish before
+    it lands for the test to miss (three epochs had once finished while squeue was asked, at 3)."""
     results, config, _, _ = cluster_study
     run_dir = results / "tiny" / "runs" / KILLED_RUN
-    longer = [*config[:2], *snakemake_config([*STUDY_OVERRIDES, *KILLED_GRID, "train.epochs=3"])]
+    longer = [*config[:2], *snakemake_config([*STUDY_OVERRIDES, *KILLED_GRID, f"train.epochs={KILLED_EPOCHS}"])]
     target = ["--", str(run_dir / "model.pt")]
     shutil.rmtree(run_dir, ignore_errors=True)  # so that only the new training's files are waited for
     proc = subprocess.Popen([sys.executable, "-m", "snakemake", *CLUSTER_ARGS, "--retries", "0", *longer, *target],
                             cwd=ROOT, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     hist = run_dir / "history.csv"
-    job = None
+    job, cancelled, looks = None, False, 0
     while proc.poll() is None:  # the event: an epoch of the new training written
-        if hist.exists() and len(pd.read_csv(hist)) >= 1 and torch.load(run_dir / "last.pt", weights_only=True)[
-                "epoch"] >= 1:
-            job = next(j for j in slurm_jobs(slurm) if j["rule"] == "train" and j["state"] == "RUNNING")
+        if job is None and looks % 10 == 0:  # its SLURM job, asked for every 10th look until it runs
+            job = next((j for j in slurm_jobs(slurm) if j["rule"] == "train" and j["state"] == "RUNNING"), None)
+        looks += 1
+        if job is not None and hist.exists() and len(pd.read_csv(hist)) >= 1 and torch.load(
+                run_dir / "last.pt", weights_only=True)["epoch"] >= 1:
             subprocess.run(["scancel", job["id"]], env=slurm, check=True)
+            cancelled = True
             break
         time.sleep(0.05)
     out = proc.communicate()[0]
-    assert job is not None, "the training ended before it could be cancelled:\n" + out[-3000:]
+    assert cancelled, "the training ended before it could be cancelled:\n" + out[-3000:]
     assert proc.returncode != 0, out[-3000:]
     ck = torch.load(run_dir / "last.pt", weights_only=True)
     done, kept = ck["epoch"], pd.DataFrame(ck["history"])  # what the rerun is to continue from
-    assert 1 <= done < 3, done
+    assert 1 <= done < KILLED_EPOCHS, done
     # Snakemake removed the failed job's declared outputs (model.pt, history.csv); last.pt is not one
     assert not (run_dir / "model.pt").exists() and not hist.exists()
     assert {j["state"] for j in slurm_jobs(slurm) if j["id"] == job["id"]} == {"CANCELLED"}
@@ -160,7 +166,7 @@ def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, clu
     log = (results / "tiny" / "logs" / f"train.{KILLED_RUN}.log").read_text()
     assert f"after epoch {done}" in log, log[-2000:]
     h = pd.read_csv(hist)
-    assert h["epoch"].tolist() == [1, 2, 3]
+    assert h["epoch"].tolist() == list(range(1, KILLED_EPOCHS + 1))
     pd.testing.assert_frame_equal(h.iloc[: len(kept)], kept[h.columns], check_dtype=False)  # kept as they were
     assert np.isfinite(h["val_loss"]).all()
 
