@@ -28,8 +28,8 @@ PAPER_LABELS_SHA256 = {
               "aa39e028144f237b21257d3a61c85fa458f3eaeda59efa790ea6db81eab7453a"),
 }
 REFINED = ["labels.refine.method=colored", "labels.refine.model=fused", "labels.electrodes=views",
-           "labels.pixel=project", "labels.fused.min_cos=0.5", "labels.fused.frames=12", "labels.fused.rounds=2",
-           "labels.views.min_views=2", "labels.views.min_cos=0.6", "labels.workers=1"]
+           "labels.pixel=project", "labels.fused.frames=12", "labels.fused.rounds=2", "labels.views.min_views=2",
+           "labels.views.min_cos=0.6", "labels.workers=1"]
 
 
 def test_the_paper_method_still_writes_the_same_labels_byte_for_byte(study):
@@ -64,7 +64,7 @@ def setup(study):
     T = np.array([g.T_EF_K for g in regs])
     centers = geo.transform_points(geo.inv(T), np.broadcast_to(el_M, (len(T),) + el_M.shape)).mean(1)
     model = fuse_model(lambda j: (cap.read_depth(train, int(fr[j])), cap.read_color(train, int(fr[j]))), T, centers,
-                       radius, camera, FuseSettings(min_cos=0.5))
+                       radius, camera, FuseSettings())
     test = root / "capture" / "test"
     T_init = geo.inv(cap.poses(cap.read_frames(test))) @ T_R_K
     return {"model": model, "el_M": el_M, "camera": camera, "s": s, "radius": radius, "test": test, "T_init": T_init,
