@@ -47,3 +47,15 @@ rule all:
         [L.labels(s) for s in HEAD_SESSIONS],
         L.label_quality,
         L.report.file("table1.md"),
+
+
+# Snakemake's scheduler arms a 1 s threading.Timer (its job rate limit, --max-jobs-per-timespan) on
+# every pass, and the Timer is not a daemon thread: Python's exit waited for it, a second at the end of
+# every run that executed a job (a report rebuild: 1.0 s of 7). The scheduler is done when these hooks
+# run, so nothing waits for the Timer any more.
+onsuccess:
+    stop_rate_timers()
+
+
+onerror:
+    stop_rate_timers()

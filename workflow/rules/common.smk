@@ -4,6 +4,7 @@ import json
 import os
 import shlex
 import sys
+import threading
 from functools import lru_cache
 from pathlib import Path
 
@@ -168,3 +169,10 @@ def run_outputs(name):
 
 def capture_outputs(sessions=SESSIONS):
     return [L.capture(s).frames_csv for s in sessions]
+
+
+def stop_rate_timers():
+    """Cancel the pending non-daemon threading.Timers of this process (the Snakefile's onsuccess/onerror)."""
+    for t in threading.enumerate():
+        if isinstance(t, threading.Timer) and not t.daemon:
+            t.cancel()
