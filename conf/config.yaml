@@ -56,6 +56,7 @@ report:
   calibration: ${layout:calibration_report}
   label_quality: ${layout:label_quality}
   allow_missing: false     # true: a run of the grid without metrics.json is an empty row (with a warning)
+  workers: 2               # processes drawing the figures while the tables are written (Snakemake: the rule's threads)
 
 # the annotation tool (eegexp annotate-ui results/E/capture/test): a page on 127.0.0.1
 annotate_ui:

@@ -389,6 +389,7 @@ class ReportConf:
     calibration: str = MISSING
     label_quality: str = MISSING
     allow_missing: bool = False
+    workers: int = _f(2, ge=1)
 
 
 @dataclass

@@ -3,6 +3,10 @@ and a qualitative test frame like the paper's Fig. 2."""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 
 import matplotlib
@@ -24,61 +28,108 @@ def _reference(runs: dict) -> str:
 
 
 def figures(runs_dir: Path, out: ReportDir, metrics: dict[str, dict], dataset_dir: Path, manual: Path,
-            test_capture_dir: Path) -> list[Path]:
-    """Training curves, per-electrode errors and the qualitative frame (paper Fig. 2)."""
-    made = []
+            test_capture_dir: Path, workers: int = 1) -> Drawing:
+    """Training curves, per-electrode errors and the qualitative frame (paper Fig. 2), drawn by
+    ``workers`` processes while the caller goes on (it writes its tables): ``.wait()`` gives their paths."""
+    return Drawing([  # the longest first: two workers then end together
+        (qualitative, (runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)),
+        (training_curves, (runs_dir, out, metrics)), (per_electrode, (out, metrics))], workers)
+
+
+class Drawing:
+    """Figure functions (each returns the paths it wrote) run in ``workers`` processes forked from
+    this one, whose imports (matplotlib, pandas: most of a report job's start) they share. A fork is
+    taken only while this process runs one thread; else, and with one worker, the functions run in
+    this process when :meth:`wait` is called."""
+
+    def __init__(self, tasks: list[tuple[Callable[..., list[Path]], tuple]], workers: int = 1):
+        self._tasks = tasks
+        self._pool = None
+        if workers > 1 and threading.active_count() == 1 and "fork" in get_all_start_methods():
+            self._pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("fork"))
+            try:
+                self._pending = [self._pool.submit(fn, *args) for fn, args in tasks]
+            except BaseException:
+                self.cancel()
+                raise
+
+    def wait(self) -> list[Path]:
+        """The paths of the figures, once all are drawn; a figure's error is raised here."""
+        if self._pool is None:
+            return [p for fn, args in self._tasks for p in fn(*args)]
+        try:
+            return [p for f in self._pending for p in f.result()]
+        finally:
+            self.cancel()
+
+    def cancel(self) -> None:
+        """Drop the figures not yet started and wait for the workers (the caller failed)."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+            self._tasks = []
+
+
+def training_curves(runs_dir: Path, out: ReportDir, metrics: dict[str, dict]) -> list[Path]:
+    """Each run's training and validation loss per epoch, a panel a run."""
     hist = {name: RunDir(runs_dir / name) for name in metrics if RunDir(runs_dir / name).history.exists()}
-    if hist:
-        n = len(hist)
-        cols = min(6, n)
-        rows_ = int(np.ceil(n / cols))
-        fig = Figure(figsize=(2.6 * cols, 2.2 * rows_))
-        axes = fig.subplots(rows_, cols, squeeze=False, sharey=False)
-        for ax, (name, run) in zip(axes.ravel(), hist.items()):
-            h = read_history(run.history)
-            ax.plot(h["epoch"], h["train_loss"], "-", label="train")
-            ax.plot(h["epoch"], h["val_loss"], "-", label="val")
-            ax.set_yscale("log")
-            # no minor ticks: unlabelled, they were half of this figure's drawing time
-            ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
-            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-            ax.set_title(name, fontsize=8)
-            ax.tick_params(labelsize=7)
-        for ax in axes.ravel()[n:]:
+    if not hist:
+        return []
+    n = len(hist)
+    cols = min(6, n)
+    rows_ = int(np.ceil(n / cols))
+    fig = Figure(figsize=(2.6 * cols, 2.2 * rows_))
+    axes = fig.subplots(rows_, cols, squeeze=False, sharey=False)
+    for ax, (name, run) in zip(axes.ravel(), hist.items()):
+        h = read_history(run.history)
+        ax.plot(h["epoch"], h["train_loss"], "-", label="train")
+        ax.plot(h["epoch"], h["val_loss"], "-", label="val")
+        ax.set_yscale("log")
+        # no minor ticks: unlabelled, they were half of this figure's drawing time
+        ax.yaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+        ax.set_title(name, fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("epoch", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("MSE (standardized)", fontsize=7)
+    axes[0, 0].legend(fontsize=7)
+    # fixed margins for the grid of small panels: tight_layout measured every tick label of 12 log axes
+    # and was half of the report's time
+    fig.subplots_adjust(left=0.3 / cols, right=0.99, bottom=0.35 / rows_, top=1 - 0.2 / rows_, wspace=0.45, hspace=0.6)
+    path = out.figure("training_curves.png")
+    fig.savefig(path, dpi=100)
+    return [path]
+
+
+def per_electrode(out: ReportDir, metrics: dict[str, dict]) -> list[Path]:
+    """The mean error of each electrode, a bar a run: 2D runs left, 3D runs right."""
+    if not metrics:
+        return []
+    fig = Figure(figsize=(11, 4.0))
+    axes = fig.subplots(1, 2)
+    for ax, target in zip(axes, ("2d", "3d")):
+        sel = {k: m for k, m in metrics.items() if m["target"] == target}
+        if not sel:
             ax.axis("off")
-        for ax in axes[-1]:
-            ax.set_xlabel("epoch", fontsize=7)
-        for ax in axes[:, 0]:
-            ax.set_ylabel("MSE (standardized)", fontsize=7)
-        axes[0, 0].legend(fontsize=7)
-        # fixed margins for the grid of small panels: tight_layout measured every tick label of 12 log axes
-        # and was half of the report's time
-        fig.subplots_adjust(left=0.3 / cols, right=0.99, bottom=0.35 / rows_, top=1 - 0.2 / rows_, wspace=0.45, hspace=0.6)
-        made.append(out.figure("training_curves.png"))
-        fig.savefig(made[-1], dpi=100)
-    if metrics:
-        fig = Figure(figsize=(11, 4.0))
-        axes = fig.subplots(1, 2)
-        for ax, target in zip(axes, ("2d", "3d")):
-            sel = {k: m for k, m in metrics.items() if m["target"] == target}
-            if not sel:
-                ax.axis("off")
-                continue
-            ref = _reference(sel)
-            names = list(next(iter(sel.values()))[ref]["per_electrode"])
-            w = 0.8 / len(sel)
-            for i, (k, m) in enumerate(sel.items()):
-                vals = [(m.get(ref) or {}).get("per_electrode", {}).get(e) or 0 for e in names]
-                ax.bar(np.arange(len(names)) + i * w, vals, w, label=k)
-            ax.set_xticks(np.arange(len(names)) + 0.4 - w / 2, names)
-            ax.set_ylabel(f"mean distance to {ref} (" + ("px" if target == "2d" else "mm") + ")")
-            ax.set_title(f"per-electrode error, {target.upper()}")
-            ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
-        fig.subplots_adjust(left=0.06, right=0.99, bottom=0.22, top=0.92, wspace=0.18)  # tight_layout: a draw more
-        made.append(out.figure("per_electrode.png"))
-        fig.savefig(made[-1], dpi=100)
-    made += qualitative(runs_dir, out, metrics, dataset_dir, manual, test_capture_dir)
-    return made
+            continue
+        ref = _reference(sel)
+        names = list(next(iter(sel.values()))[ref]["per_electrode"])
+        w = 0.8 / len(sel)
+        for i, (k, m) in enumerate(sel.items()):
+            vals = [(m.get(ref) or {}).get("per_electrode", {}).get(e) or 0 for e in names]
+            ax.bar(np.arange(len(names)) + i * w, vals, w, label=k)
+        ax.set_xticks(np.arange(len(names)) + 0.4 - w / 2, names)
+        ax.set_ylabel(f"mean distance to {ref} (" + ("px" if target == "2d" else "mm") + ")")
+        ax.set_title(f"per-electrode error, {target.upper()}")
+        ax.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.22, top=0.92, wspace=0.18)  # tight_layout: a draw more
+    path = out.figure("per_electrode.png")
+    fig.savefig(path, dpi=100)
+    return [path]
 
 
 def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path, manual_path: Path,

@@ -56,6 +56,24 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     if not metrics:
         raise ArtifactError(f"{runs_dir}: no */metrics.json (run the evaluate stage)")
     check_grid(runs_dir, cfg.grid, bool(rc.allow_missing))
+    out.figures_dir.mkdir(parents=True, exist_ok=True)
+    # the figures are drawn in forked processes (report.workers) while this one writes the tables
+    drawing = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
+                      Path(cfg.labels.manual_capture_dir), workers=int(rc.workers))
+    try:
+        rows = tables(cfg, out, runs_dir, metrics)
+    except BaseException:
+        drawing.cancel()
+        raise
+    made = drawing.wait()
+    log.info("report: Table 1 with %d rows, %d figures -> %s", rows, len(made), out.path)
+    return out.path
+
+
+def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, dict]) -> int:
+    """Table 1 (md, tex, html, csv), the calibration table, the latencies and the test splits' blocks;
+    returns Table 1's number of rows."""
+    rc = cfg.report
     quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
     shorts = {a: group_option("model", a).short for a in cfg.grid.archs}
     table = collect(metrics, quality, cfg.grid, shorts)
@@ -67,7 +85,6 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
                          suffixes=("", "_paper"))
     paper_cols = {c: f"paper_{c}" for c in paper.columns if c.startswith(("gen_", "man_"))}
     merged = merged.rename(columns={f"{c}_paper": v for c, v in paper_cols.items()})
-    out.figures_dir.mkdir(parents=True, exist_ok=True)
     write_table(out.file("table1.csv"), merged)
     for fmt in ("md", "tex", "html"):
         write_text(out.file(f"table1.{fmt}"), render(table, paper, fmt, note))
@@ -77,13 +94,10 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
         write_text(out.file("calibration.html"), calibration_html(rep))
     lat = [{"run": name, **r} for name, m in metrics.items() for r in m.get("runtimes", [])]
     write_table(out.file("latency.csv"), pd.DataFrame(lat, columns=[c.name for c in LATENCY.columns]))
-    made = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
-                   Path(cfg.labels.manual_capture_dir))
     test_splits = [s for s in cfg.dataset.splits if s != "train"]
     if len(test_splits) > 1:  # seen and unseen phantoms (issue 18): a block per split
         split_report(cfg, runs_dir, out, test_splits, note)
-    log.info("report: Table 1 with %d rows, %d figures -> %s", len(table), len(made), out.path)
-    return out.path
+    return len(table)
 
 
 def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str], note: str | None) -> None:

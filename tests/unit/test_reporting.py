@@ -1,6 +1,7 @@
 """Table 1 from metrics (eegexp/reporting/tables.py) and the report stage's grid check."""
 
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -147,3 +148,76 @@ def test_the_note_above_table1_says_how_the_models_were_trained(tmp_path):
     bad.write_text(json.dumps({**summaries(2, 24, False)["densenet121-rgb-2d"], "epochs": "2"}))
     with pytest.raises(ArtifactError, match=r"bad.json: key epochs"):
         read_summary(bad)
+
+
+DRAWING_SCRIPT = r"""
+import os, sys, threading
+from pathlib import Path
+from eegexp.errors import ArtifactError
+from eegexp.reporting.figures import Drawing
+
+def pid_figure(path):  # a figure function: writes the id of the process that ran it
+    Path(path).write_text(str(os.getpid()))
+    return [Path(path)]
+
+def broken_figure(path):
+    raise ArtifactError(f"{path}: cannot draw")
+
+out = Path(sys.argv[1])
+tasks = [(pid_figure, (out / name,)) for name in ("a", "b", "c")]
+paths = Drawing(tasks, workers=int(sys.argv[2])).wait()
+print("order", [p.name for p in paths])
+print("pids", os.getpid(), sorted({int(p.read_text()) for p in paths}))
+try:
+    Drawing([tasks[0], (broken_figure, (out / "x",))], workers=int(sys.argv[2])).wait()
+except ArtifactError as e:
+    print("error", e)
+"""
+
+
+def _drawing(tmp_path, workers):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", DRAWING_SCRIPT, str(tmp_path), str(workers)], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    lines = dict(ln.split(" ", 1) for ln in r.stdout.splitlines())
+    own, pids = lines["pids"].split(" ", 1)
+    return lines, int(own), json.loads(pids)
+
+
+def test_figures_are_drawn_by_forked_workers_in_order_and_their_errors_raised(tmp_path):
+    """The report's figures (reporting.figures.Drawing) in two forked processes: every figure drawn, the
+    paths in the tasks' order, none in the calling process, and a figure's error raised by wait(); with
+    one worker, all in the calling process."""
+    lines, own, pids = _drawing(tmp_path, 2)
+    assert lines["order"] == "['a', 'b', 'c']"
+    assert own not in pids and 1 <= len(pids) <= 2, (own, pids)
+    assert lines["error"] == f"{tmp_path / 'x'}: cannot draw"
+    lines, own, pids = _drawing(tmp_path, 1)
+    assert lines["order"] == "['a', 'b', 'c']" and pids == [own]
+    assert lines["error"] == f"{tmp_path / 'x'}: cannot draw"
+
+
+def _pid_figure(path):
+    path.write_text(str(os.getpid()))
+    return [path]
+
+
+def test_figures_are_drawn_in_this_process_while_another_thread_runs(tmp_path):
+    """A fork copies only the calling thread (a lock another thread holds stays locked in the child):
+    with a second thread alive, Drawing draws in the calling process."""
+    import threading
+
+    from eegexp.reporting.figures import Drawing
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        paths = Drawing([(_pid_figure, (tmp_path / "a",)), (_pid_figure, (tmp_path / "b",))], workers=2).wait()
+    finally:
+        stop.set()
+        t.join()
+    assert [int(p.read_text()) for p in paths] == [os.getpid()] * 2

@@ -111,11 +111,12 @@ rule report:
         pipeline_check=CFG.train.epochs <= PIPELINE_CHECK_EPOCHS,
     conda:
         CONDA_ENV
+    threads: 2  # the figures are drawn beside the tables (report.workers)
     resources:
         mem_mb=2000,
         runtime=10,
     shell:
-        "{params.cmd} report.runs_dir={params.runs} report.label_quality={input.quality}"
+        "{params.cmd} report.runs_dir={params.runs} report.label_quality={input.quality} report.workers={threads}"
         " report.calibration={input.calibration} evaluate.dataset_dir={params.dataset}"
         " evaluate.manual={input.manual}"
         " out_dir={params.out} > {log} 2>&1"
