@@ -1,0 +1,82 @@
+"""The wait for a report rebuild from cached artifacts: ``report/`` deleted, then ``snakemake`` (its
+start included) until it exits; beside it, the report job's own seconds (its ``benchmark:`` file).
+
+    python bench/bench_report.py --results R            # this checkout, a study under R/tiny
+    python bench/bench_report.py --results R --other ../old --other-results R0   # two versions in turns
+
+The study must be complete (``snakemake --cores 2 --config experiment=tiny "paths={results: R}"``):
+a rebuild that plans any job but the report stops the bench. With ``--other``, the other checkout
+(an older commit, say) rebuilds its own study in turns with this one, so a machine that slows down
+for a while slows both; the table gives the medians and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, float]:
+    """One rebuild: (wall seconds of snakemake, the report job's seconds)."""
+    study = results / experiment
+    config = ["--config", f"experiment={experiment}", f"paths={{results: {results}}}"]
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "-q", *config]
+    shutil.rmtree(study / "report", ignore_errors=True)
+    plan = subprocess.run([sys.executable, "-m", "snakemake", "-n", *config], cwd=checkout, capture_output=True,
+                          text=True)
+    lines = plan.stdout.splitlines()
+    stats = lines[lines.index("Job stats:") + 3:] if "Job stats:" in lines else []  # past its header
+    jobs = set()
+    for ln in stats:
+        if ln.split()[0] == "total":
+            break
+        jobs.add(ln.split()[0])
+    if plan.returncode or not stats or jobs - {"report", "all"}:
+        sys.exit(f"{checkout}: the study {study} is not complete; the rebuild would run {sorted(jobs)}:\n"
+                 f"{plan.stdout[-2000:]}{plan.stderr[-2000:]}")
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=checkout, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode:
+        sys.exit(f"{checkout}: the rebuild failed:\n{r.stderr[-3000:]}")
+    bench = (study / "benchmarks" / "report.tsv").read_text().splitlines()
+    return wall, float(bench[-1].split("\t")[0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", type=Path, required=True, help="the results root of this checkout's study")
+    ap.add_argument("--experiment", default="tiny")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--other", type=Path, help="another checkout, rebuilt in turns with this one")
+    ap.add_argument("--other-results", type=Path, help="the results root of the other checkout's study")
+    a = ap.parse_args()
+    versions = {"this": (HERE, a.results.resolve())}
+    if a.other:
+        if not a.other_results:
+            ap.error("--other needs --other-results (each checkout rebuilds its own study)")
+        versions["other"] = (a.other.resolve(), a.other_results.resolve())
+    times: dict[str, list[tuple[float, float]]] = {k: [] for k in versions}
+    for i in range(a.rounds):
+        for name, (checkout, results) in versions.items():
+            times[name].append(rebuild(checkout, results, a.experiment))
+            wall, job = times[name][-1]
+            print(f"round {i + 1}: {name:5s} rebuild {wall:5.2f} s, report job {job:5.2f} s", flush=True)
+    print(f"\n| version | checkout | rebuild, median of {a.rounds} (s) | report job, median (s) |\n|---|---|---|---|")
+    med = {k: (statistics.median(w for w, _ in v), statistics.median(j for _, j in v)) for k, v in times.items()}
+    for name, (checkout, _) in versions.items():
+        print(f"| {name} | {checkout} | {med[name][0]:.2f} | {med[name][1]:.2f} |")
+    if "other" in med:
+        print(f"\nthis / other: rebuild {med['this'][0] / med['other'][0]:.2f}, "
+              f"report job {med['this'][1] / med['other'][1]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
