@@ -10,6 +10,11 @@ CORES  ?= 2
 # tests that must not overlap share an xdist_group (tests/conftest.py: the shared study is built once)
 PYTEST_ARGS ?= -m "not slow" -n 2 --dist loadgroup
 
+# eegexp's bytecode, written here where PYTHONDONTWRITEBYTECODE=1 (as in many container images) keeps
+# Python from writing it: every stage job and every Snakemake start would compile the package again
+# (0.45 s of a 5.5 s report rebuild; bench/bench_report.py, a checkout without it in turns)
+BYTECODE = $(BIN)/python -m compileall -q eegexp
+
 .PHONY: setup demo test test-all lint docs dry-run bench constraints clean-results
 
 setup: $(STAMP)
@@ -24,6 +29,7 @@ $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 	touch $(STAMP)
 
 demo: setup
+	$(BYTECODE)
 	$(BIN)/snakemake --cores $(CORES) --config experiment=tiny
 	@echo
 	@echo "Done. Table 1 of the tiny study: results/tiny/report/table1.md (also .tex, .csv; figures in"
@@ -32,6 +38,7 @@ demo: setup
 test: setup
 	bash scripts/system-deps.sh browser slurm
 	$(BIN)/lint-imports --no-cache
+	$(BYTECODE)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-all: PYTEST_ARGS = -n 2 --dist loadgroup
