@@ -7,7 +7,10 @@ start included) until it exits; beside it, the report job's own seconds (its ``b
 The study must be complete (``snakemake --cores 2 --config experiment=tiny "paths={results: R}"``):
 a rebuild that plans any job but the report stops the bench. With ``--other``, the other checkout
 (an older commit, say) rebuilds its own study in turns with this one, so a machine that slows down
-for a while slows both; the table gives the medians and their ratio.
+for a while slows both; the table gives the medians and their ratio. A study for the other checkout,
+without building it again: copy this one and give every file one time, newer than the other
+checkout's code (``cp -a R R0 && find R0 -exec touch -d "$(date '+%F %T')" {} +``); a plain
+``touch`` of each file in turn leaves some inputs newer than their outputs.
 """
 
 from __future__ import annotations
