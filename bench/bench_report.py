@@ -23,7 +23,11 @@ import sys
 import time
 from pathlib import Path
 
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
+
 HERE = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(HERE))
+from tests.helpers import job_counts  # noqa: E402  (the dry run's job table, as the tests read it)
 
 
 def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, float]:
@@ -34,14 +38,8 @@ def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, floa
     shutil.rmtree(study / "report", ignore_errors=True)
     plan = subprocess.run([sys.executable, "-m", "snakemake", "-n", *config], cwd=checkout, capture_output=True,
                           text=True)
-    lines = plan.stdout.splitlines()
-    stats = lines[lines.index("Job stats:") + 3:] if "Job stats:" in lines else []  # past its header
-    jobs = set()
-    for ln in stats:
-        if ln.split()[0] == "total":
-            break
-        jobs.add(ln.split()[0])
-    if plan.returncode or not stats or jobs - {"report", "all"}:
+    jobs = job_counts(plan.stdout) if plan.returncode == 0 and "Job stats:" in plan.stdout else {}
+    if not jobs or jobs.keys() - {"report", "all"}:
         sys.exit(f"{checkout}: the study {study} is not complete; the rebuild would run {sorted(jobs)}:\n"
                  f"{plan.stdout[-2000:]}{plan.stderr[-2000:]}")
     t0 = time.perf_counter()
@@ -60,6 +58,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--other", type=Path, help="another checkout, rebuilt in turns with this one")
     ap.add_argument("--other-results", type=Path, help="the results root of the other checkout's study")
+    ap.add_argument("--out", type=Path, default=RESULTS / "report_rebuild.json")
     a = ap.parse_args()
     versions = {"this": (HERE, a.results.resolve())}
     if a.other:
@@ -79,6 +78,8 @@ def main() -> None:
     if "other" in med:
         print(f"\nthis / other: rebuild {med['this'][0] / med['other'][0]:.2f}, "
               f"report job {med['this'][1] / med['other'][1]:.2f}")
+    report([{"version": name, "checkout": str(checkout), "rounds": a.rounds, "rebuild_s": round(med[name][0], 3),
+             "report_job_s": round(med[name][1], 3)} for name, (checkout, _) in versions.items()], a.out)
 
 
 if __name__ == "__main__":
