@@ -67,6 +67,14 @@ def once_per_run(tmp_path_factory, name, build):
 
 
 @pytest.fixture(scope="session")
+def dry_results(tmp_path_factory):
+    """One results folder for the dry runs of the tests (nothing is written there), shared by the test
+    workers: after a config's first dry run, the others find the workflow's cache current (a cold
+    start composes the config of every job, 6 s of CPU)."""
+    return Path(once_per_run(tmp_path_factory, "dry_results", lambda p: (p.mkdir(exist_ok=True), str(p))[1]))
+
+
+@pytest.fixture(scope="session")
 def study(tmp_path_factory):
     """The one small simulated study the tests share, made by Snakemake itself: the DAG of the tiny
     experiment (smaller: tests.helpers.STUDY_OVERRIDES) up to the datasets and the label quality.

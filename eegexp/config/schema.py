@@ -237,11 +237,6 @@ PIXEL_METHODS = ("nearest", "project")
 REFERENCE_MODES = ("one", "per_electrode")        # issue 18: every electrode in one frame, or each in its own
 
 
-def uses_phantom(labels_cfg) -> bool:
-    """Whether the labels need the phantom stage's model: a refinement, or electrodes from many views."""
-    return labels_cfg.refine.method != "none" or labels_cfg.electrodes == "views"
-
-
 @dataclass
 class RefineConf:
     method: str = _f(MISSING, choices=REFINE_METHODS)

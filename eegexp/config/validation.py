@@ -14,6 +14,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from ..errors import ConfigError
 from .schema import Config, dict_of_dataclass, optional_dataclass
+from .tree import head_sessions, phantom_of, reference_session
 
 BASE_SESSIONS = ("calib", "train", "test")  # every study has them: the paper's three
 SESSION_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -108,27 +109,6 @@ def validate(cfg: DictConfig) -> DictConfig:
                           "labels.reference_mode=per_electrode picks a frame for each electrode; leave it null")
     _validate_rig(cfg)
     return cfg
-
-
-def head_sessions(cfg: DictConfig) -> list[str]:
-    """The sessions that film the head: every session but calib, in the config's order."""
-    return [s for s in cfg.capture.sessions if s != "calib"]
-
-
-def reference_session(cfg: DictConfig, session: str) -> str:
-    """The session whose reference annotation labels ``session``: its ``reference_session``, by default
-    train's (the paper: one annotation for the train and test sessions)."""
-    return cfg.capture.sessions[session].reference_session or "train"
-
-
-def annotated_sessions(cfg: DictConfig) -> list[str]:
-    """The sessions with a reference annotation of their own (train always)."""
-    return list(dict.fromkeys(reference_session(cfg, s) for s in ["train", *head_sessions(cfg)]))
-
-
-def phantom_of(cfg: DictConfig, session: str) -> str:
-    """The name of the phantom a session films (``-`` for the rig's own, where it names none)."""
-    return cfg.capture.sessions[session].phantom or "-"
 
 
 def _validate_phantoms(cfg: DictConfig) -> None:

@@ -22,8 +22,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from .. import config
 from ..artifacts.layout import Layout
-from ..config import annotated_sessions, check_overrides, conf_dir, groups, validate
+from ..config import annotated_sessions, conf_dir, groups
 from ..errors import ConfigError, EegexpError
 
 
@@ -221,7 +222,7 @@ def run_app(name: str, app: Callable[[], None]) -> None:
     (a mistyped key is one line naming the nearest valid one, where Hydra would print a paragraph),
     then the Hydra app."""
     try:
-        check_overrides(sys.argv[1:], groups())
+        config.check_overrides(sys.argv[1:], groups())
     except ConfigError as e:
         print(f"eegexp {name}: error: {e}", file=sys.stderr)
         sys.exit(1)
@@ -232,7 +233,7 @@ def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any)
     """Validate ``cfg`` and run ``fn(cfg, **kwargs)``; a project error becomes one line and exit 1,
     Ctrl-C exit 130 (after the stage has saved what it had)."""
     try:
-        validate(cfg)
+        config.validate(cfg)  # an attribute of the package: Hydra is imported by the stages, not by the workflow
         return fn(cfg, **kwargs)
     except EegexpError as e:
         logging.getLogger(f"eegexp.{name}").debug("error", exc_info=True)

@@ -16,16 +16,22 @@ from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailab
 run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
 
-def test_dry_run_prints_the_dag(tmp_path):
-    r = run(["-n", "--config", f"paths={{results: {tmp_path}}}"])
+def test_dry_run_prints_the_dag(dry_results):
+    r = run(["-n", "--config", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr
     assert "capture" in r.stdout and "calibrate" in r.stdout and "total" in r.stdout
+    # with the cache current, the start composes nothing: Hydra is not even imported
+    r = run(["-n", "--config", f"paths={{results: {dry_results}}}"], env={**os.environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert r.returncode == 0 and "Job stats:" in r.stdout, r.stderr[-2000:]
+    imported = {line.split("|")[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    assert "eegexp.stages" in imported and "omegaconf" in imported
+    assert not {m for m in imported if m.split(".")[0] == "hydra"}, sorted(m for m in imported if "hydra" in m)
 
 
-def test_dry_run_plans_the_paper_experiment(tmp_path):
-    r = run(["-n", "--config", "experiment=paper", f"paths={{results: {tmp_path}}}"])
+def test_dry_run_plans_the_paper_experiment(dry_results):
+    r = run(["-n", "--config", "experiment=paper", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr
-    assert f"{tmp_path}/paper/capture/train/frames.csv" in r.stdout
+    assert f"{dry_results}/paper/capture/train/frames.csv" in r.stdout
 
 
 def test_lint_is_clean():
@@ -151,12 +157,12 @@ def check_html_report(results, config):
             assert img.evaluate("i => i.complete && i.naturalWidth") > 500, name
 
 
-def test_slurm_profile_plans_the_grid(tmp_path):
+def test_slurm_profile_plans_the_grid(dry_results):
     """The SLURM profile (Snakemake's slurm executor plugin) plans the paper's grid; no cluster needed
     for a dry run. Each training job asks for one GPU and the profile's memory and time."""
     pytest.importorskip("snakemake_executor_plugin_slurm", reason="pip install -e '.[cluster]'")
     r = run(["-n", "--profile", "workflow/profiles/slurm", "--config", "experiment=paper",
-             f"paths={{results: {tmp_path}}}"])
+             f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "Using profile workflow/profiles/slurm" in r.stdout + r.stderr
     stats = r.stdout.split("Job stats:")[1].split("total")[0]
@@ -169,13 +175,14 @@ def test_slurm_profile_plans_the_grid(tmp_path):
         assert "gpu=1" in res and "mem_mb=32000" in res and "runtime=720" in res and "cpus_per_task=8" in res
 
 
-def test_planned_outputs_are_exactly_the_layouts_paths(tmp_path):
-    """Every file the Snakefile plans for experiment=tiny is a path of ``Layout``, and every path of
-    the study's Layout is planned: the rules take their paths from one place."""
+def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
+    """Every file the Snakefile plans for experiment=tiny (the default) is a path of ``Layout``, and every
+    path of the study's Layout is planned: the rules take their paths from one place."""
     from eegexp.artifacts.layout import Layout
     from eegexp.config import compose
 
-    r = run(["--summary", "--config", "experiment=tiny", f"paths={{results: {tmp_path}}}"])
+    tmp_path = dry_results
+    r = run(["--summary", "--config", f"paths={{results: {tmp_path}}}"])
     assert r.returncode == 0, r.stderr[-2000:]
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
     g = compose(["experiment=tiny", f"paths.results={tmp_path}"]).grid

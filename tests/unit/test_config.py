@@ -106,10 +106,10 @@ def test_submitit_launcher_composes_for_the_training_sweep():
 def test_conf_dir_is_found_or_named_in_one_line(tmp_path, monkeypatch):
     """A non-editable install has no conf/ beside the package: $EEGEXP_CONF or ./conf point at it,
     else one line says how."""
-    import eegexp.config.composition as comp
+    import eegexp.config.tree as comp
 
     shutil.copytree(comp.conf_dir(), tmp_path / "myconf")
-    monkeypatch.setattr(comp, "__file__", str(tmp_path / "site-packages" / "eegexp" / "config" / "compose.py"))
+    monkeypatch.setattr(comp, "__file__", str(tmp_path / "site-packages" / "eegexp" / "config" / "tree.py"))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("EEGEXP_CONF", str(tmp_path / "myconf"))
     assert comp.conf_dir() == (tmp_path / "myconf").resolve()

@@ -1,5 +1,6 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
 import hashlib
+import importlib.util
 import json
 import os
 import shlex
@@ -9,9 +10,8 @@ from functools import lru_cache
 from pathlib import Path
 
 from eegexp.artifacts.layout import Layout, run_name
-from eegexp.config import annotated_sessions, compose, head_sessions, overrides_from_mapping, reference_session, uses_phantom
+from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
 from eegexp.stages import STAGES, code_closure, config_digest
-from hydra import __version__ as hydra_version
 from omegaconf import OmegaConf
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
@@ -29,7 +29,8 @@ CONDA_ENV = "../envs/eegexp.yaml"
 # a second and more. Each entry is keyed by everything it is computed from: the composed config and
 # the digests by the overrides, every file of conf/, the config code, the registry and Hydra's
 # version; the closures by the content of every eegexp source file. A change to any of those
-# recomputes them; a failed composition is never kept, so a bad override fails as before.
+# recomputes them; a failed composition is never kept, so a bad override fails as before. With the
+# cache current, Hydra is never imported (eegexp.config composes on first use): 0.25 s of every start.
 CACHE_FILE = Path(".snakemake") / "eegexp" / "workflow_cache.json"
 _base = Path(workflow.basedir)
 
@@ -46,8 +47,9 @@ def _key(parts, *texts):
 
 TREE_KEY = _key(
     [*sorted((_base / "conf").rglob("*.yaml")), *sorted((_base / "eegexp" / "config").glob("*.py")),
-     _base / "eegexp" / "artifacts" / "layout.py", _base / "eegexp" / "stages" / "__init__.py"],
-    json.dumps(OVERRIDES), hydra_version,
+     _base / "eegexp" / "artifacts" / "layout.py", _base / "eegexp" / "stages" / "__init__.py",
+     Path(importlib.util.find_spec("hydra").origin)],  # Hydra's __init__, its __version__ (found, not imported)
+    json.dumps(OVERRIDES),
 )
 CODE_KEY = f"code:{_key(sorted((_base / 'eegexp').rglob('*.py')))}"
 try:
@@ -56,6 +58,13 @@ except (OSError, ValueError):
     _cache = {}
 _tree = _cache.get(TREE_KEY) or {}
 _code = _cache.get(CODE_KEY) or {}
+
+
+def compose(overrides):
+    """The config tree composed by Hydra with ``overrides`` (validated), from this workflow's conf/."""
+    from eegexp.config import compose as hydra_compose  # Hydra's import, only where the cache has no entry
+
+    return hydra_compose(overrides, config_dir=_base / "conf")
 
 
 def _save_cache():
@@ -69,7 +78,7 @@ def _save_cache():
 if "config" in _tree:
     CFG = OmegaConf.create(_tree["config"])
 else:
-    CFG = compose(OVERRIDES, config_dir=_base / "conf")  # validated: a bad override stops here
+    CFG = compose(OVERRIDES)  # validated: a bad override stops here
     _tree["config"] = OmegaConf.to_container(CFG, resolve=False)
     _tree.setdefault("digests", {})
     _save_cache()
@@ -129,7 +138,7 @@ WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modali
 
 @lru_cache(maxsize=None)
 def _job_cfg(extra):
-    return compose([*OVERRIDES, *extra], config_dir=_base / "conf")
+    return compose([*OVERRIDES, *extra])
 
 
 def job_config(name):
