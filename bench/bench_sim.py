@@ -20,7 +20,7 @@ from common import RESULTS, report  # bench/common.py (the scripts run from benc
 from eegexp.acquisition import capture_frames
 from eegexp.artifacts.capture import write_image as write_png
 from eegexp.camera import register_color_to_depth
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.planning import plan_session
 from eegexp.sim.rig import make_sim_rig
 

@@ -16,7 +16,7 @@ from playwright.sync_api import sync_playwright
 
 from eegexp.annotation_tool.server import serve
 from eegexp.annotation_tool.session import AnnotationSession
-from eegexp.config import compose
+from eegexp.config.composition import compose
 
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
         "--disable-component-update", "--disable-sync"]

@@ -23,7 +23,7 @@ def rng():
 @pytest.fixture(scope="session")
 def compose_cfg():
     """Compose the real config tree with overrides (validated), like a stage app does."""
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     def _compose(*overrides: str):
         return compose(list(overrides))

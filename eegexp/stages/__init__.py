@@ -22,7 +22,6 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from .. import config
 from ..artifacts.layout import Layout
 from ..config import annotated_sessions, conf_dir, groups
 from ..errors import ConfigError, EegexpError
@@ -221,8 +220,12 @@ def run_app(name: str, app: Callable[[], None]) -> None:
     """A stage app's entry point: the command line's override keys checked against the schema first
     (a mistyped key is one line naming the nearest valid one, where Hydra would print a paragraph),
     then the Hydra app."""
+    # imported here, not at the top: the workflow imports this package and, with its cache current,
+    # no Hydra; validation imports the schema, which registers eegexp_schema (conf/config.yaml's first default)
+    from ..config.validation import check_overrides
+
     try:
-        config.check_overrides(sys.argv[1:], groups())
+        check_overrides(sys.argv[1:], groups())
     except ConfigError as e:
         print(f"eegexp {name}: error: {e}", file=sys.stderr)
         sys.exit(1)
@@ -232,8 +235,10 @@ def run_app(name: str, app: Callable[[], None]) -> None:
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:
     """Validate ``cfg`` and run ``fn(cfg, **kwargs)``; a project error becomes one line and exit 1,
     Ctrl-C exit 130 (after the stage has saved what it had)."""
+    from ..config.validation import validate  # (see run_app)
+
     try:
-        config.validate(cfg)  # an attribute of the package: Hydra is imported by the stages, not by the workflow
+        validate(cfg)
         return fn(cfg, **kwargs)
     except EegexpError as e:
         logging.getLogger(f"eegexp.{name}").debug("error", exc_info=True)

@@ -23,7 +23,7 @@ from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
 from ..artifacts.report import LATENCY, SPLITS, write_table, write_text
 from ..artifacts.runs import read_metrics, read_predictions, read_summary
-from ..config import group_option
+from ..config.composition import group_option
 from ..errors import ArtifactError
 from ..reporting.figures import figures
 from ..reporting.splits import figure as split_figure

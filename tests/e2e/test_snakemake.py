@@ -179,7 +179,7 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     """Every file the Snakefile plans for experiment=tiny (the default) is a path of ``Layout``, and every
     path of the study's Layout is planned: the rules take their paths from one place."""
     from eegexp.artifacts.layout import Layout
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     tmp_path = dry_results
     r = run(["--summary", "--config", f"paths={{results: {tmp_path}}}"])

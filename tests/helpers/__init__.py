@@ -62,7 +62,7 @@ def small_capture_overrides(out_dir, session="test", n=3):
 
 def train_cfg(root, base, out, *extra):
     """A composed config for a quick training run on the shared study's train dataset."""
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     return compose(base + ["model=densenet121", "modality=rgbd", "target=2d", f"out_dir={out}",
                            f"train.dataset_dir={root / 'dataset' / 'train'}", *extra])

@@ -297,7 +297,7 @@ def _wait_current(page, name):
 
 
 def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(study, tmp_path, server, browser):
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.stages.labels import labels
 
     r, base = study

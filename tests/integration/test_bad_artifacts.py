@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from eegexp.artifacts.layout import Layout
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.stages import run_stage
 from eegexp.stages.dataset import dataset
 from eegexp.stages.label_quality import label_quality

@@ -20,7 +20,7 @@ PINHOLE = PinholeCamera(512, 424, 365.5, 365.5, 254.9, 205.4)  # no distortion: 
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     """The tiny calib session captured and calibrated on the simulator."""
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.stages.calibrate import calibrate
     from eegexp.stages.capture import capture
 
@@ -55,7 +55,7 @@ def test_calibrate_stage_artifacts(calibrated):
 
 
 def test_calibrate_select_a_method(calibrated):
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.stages.calibrate import calibrate
 
     root, _ = calibrated
@@ -68,7 +68,7 @@ def test_calibrate_select_a_method(calibrated):
 def test_calibrate_fails_cleanly_on_a_missing_frame(calibrated, tmp_path):
     import shutil
 
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.errors import ArtifactError
     from eegexp.stages.calibrate import calibrate
 

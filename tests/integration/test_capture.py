@@ -14,7 +14,7 @@ import pytest
 from eegexp import geometry as geo
 from eegexp.acquisition import read_journal
 from eegexp.artifacts.capture import FRAME_COLUMNS, read_camera
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ArtifactError
 from eegexp.io import read_png
 from eegexp.planning import plan_session

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from eegexp import geometry as geo
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ArtifactError
 from eegexp.geometry import head_transform
 from eegexp.stages.export import export

@@ -12,7 +12,7 @@ import pytest
 
 from eegexp import geometry as geo
 from eegexp.camera import PinholeCamera, RGBDCamera
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ConfigError, PlanError
 from eegexp.rig.base import Camera, Frame
 from eegexp.rig.ur import (

@@ -8,7 +8,7 @@ import pytest
 
 from eegexp import geometry as geo
 from eegexp.artifacts import capture as cap
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ConfigError
 from eegexp.sim.phantom import CENTRE_NAMES, _fit_sphere, _fsaverage_scalp, head_phantom, montage_positions
 

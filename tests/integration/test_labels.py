@@ -39,7 +39,7 @@ def test_labels_parquet_and_quality(study):
 
 
 def test_labels_fail_on_a_corrupt_or_missing_depth_png(study, tmp_path):
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.stages.labels import labels
 
     r, base = study
@@ -60,7 +60,7 @@ def test_labels_fail_on_a_corrupt_or_missing_depth_png(study, tmp_path):
 def test_annotation_on_a_depth_hole_names_the_electrode(study, tmp_path):
     import cv2
 
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.stages.annotate import annotate
 
     r, base = study

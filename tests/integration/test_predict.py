@@ -35,7 +35,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
     """``eegexp predict`` preprocesses a frame exactly as the dataset did: on the test session its
     positions equal the evaluate stage's; a PNG input gives the same; ONNX Runtime agrees. The
     models are the shared study's DenseNet121 RGBD runs, evaluated here under every runtime."""
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
     from eegexp.errors import ArtifactError, ConfigError
     from eegexp.learn.onnx import export_onnx, onnx_outputs
     from eegexp.stages.evaluate import evaluate

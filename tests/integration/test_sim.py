@@ -24,7 +24,7 @@ def grab(rig, plan, i):
 
 @pytest.fixture(scope="module")
 def head_rig():
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     cfg = compose([])
     return cfg, make_sim_rig(cfg, "train"), plan_session(cfg, "train")
@@ -54,7 +54,7 @@ def test_frames_look_like_a_kinect(head_rig):
 
 
 def test_electrodes_appear_where_the_truth_says():
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     # without the hidden factory-calibration error, which shifts the registration on purpose
     cfg = compose(EXACT_FACTORY_CALIBRATION)
@@ -90,7 +90,7 @@ def test_electrodes_appear_where_the_truth_says():
 
 
 def test_checkerboard_corners_where_the_truth_says():
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     # without the hidden factory-calibration error, corners must land within a fraction of a pixel
     cfg = compose(EXACT_FACTORY_CALIBRATION)
@@ -112,7 +112,7 @@ def test_checkerboard_corners_where_the_truth_says():
 
 
 def test_depth_noise_grows_with_distance_as_configured():
-    from eegexp.config import compose
+    from eegexp.config.composition import compose
 
     cfg = compose(["rig.sim.camera.depth_bias_mm=0"])
     rig = make_sim_rig(cfg, "train")

@@ -11,7 +11,7 @@ import pytest
 from eegexp.artifacts.dataset import from_crop, read_dataset, row_sessions, write_dataset
 from eegexp.artifacts.labels import read_labels
 from eegexp.artifacts.layout import Layout
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ConfigError
 from eegexp.learn.data import build_dataset, build_split
 from eegexp.metrics import regression_metrics

@@ -6,7 +6,7 @@ import pytest
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ConfigError
 
 
@@ -76,7 +76,7 @@ def test_a_key_added_past_the_command_line_is_refused_too():
     validation."""
     from omegaconf import OmegaConf
 
-    from eegexp.config import validate
+    from eegexp.config.validation import validate
 
     cfg = OmegaConf.create(OmegaConf.to_container(compose([]), resolve=False))
     cfg.labels.serch_radius_px = 3

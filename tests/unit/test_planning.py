@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from eegexp import geometry as geo
-from eegexp.config import compose
+from eegexp.config.composition import compose
 from eegexp.errors import ArtifactError, ConfigError, PlanError
 from eegexp.planning import check_plan, check_start, move_samples, plan_session
 from tests.helpers import small_capture_overrides

@@ -46,7 +46,7 @@ def _kdtree_nearest(depth, cam, pts):
 def test_window_search_equals_kdtree(case, rng):
     cam = KINECT_V2_DEPTH
     if case == "sim":
-        from eegexp.config import compose
+        from eegexp.config.composition import compose
         from eegexp.planning import plan_session
         from eegexp.sim.rig import make_sim_rig
 

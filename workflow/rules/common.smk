@@ -62,7 +62,7 @@ _code = _cache.get(CODE_KEY) or {}
 
 def compose(overrides):
     """The config tree composed by Hydra with ``overrides`` (validated), from this workflow's conf/."""
-    from eegexp.config import compose as hydra_compose  # Hydra's import, only where the cache has no entry
+    from eegexp.config.composition import compose as hydra_compose  # Hydra's import, only where the cache has no entry
 
     return hydra_compose(overrides, config_dir=_base / "conf")
 
