@@ -49,13 +49,22 @@ rule all:
         L.report.file("table1.md"),
 
 
+# Python's exit collects cyclic garbage over every object the process holds (0.3 s of a dry run's
+# 1.9 s): what the imports and the parse made is frozen now (the run's own objects are collected as
+# usual), and what is left at the end in onsuccess/onerror (common.smk: freeze_objects; dry runs call
+# no hooks).
+freeze_objects()
+
+
 # Snakemake's scheduler arms a 1 s threading.Timer (its job rate limit, --max-jobs-per-timespan) on
 # every pass, and the Timer is not a daemon thread: Python's exit waited for it, a second at the end of
 # every run that executed a job (a report rebuild: 1.0 s of 7). The scheduler is done when these hooks
 # run, so nothing waits for the Timer any more.
 onsuccess:
     stop_rate_timers()
+    freeze_objects()
 
 
 onerror:
     stop_rate_timers()
+    freeze_objects()

@@ -1,4 +1,5 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
+import gc
 import hashlib
 import importlib.util
 import json
@@ -185,3 +186,11 @@ def stop_rate_timers():
     for t in threading.enumerate():
         if isinstance(t, threading.Timer) and not t.daemon:
             t.cancel()
+
+
+def freeze_objects():
+    """Move every object this process holds now to the garbage collector's permanent generation
+    (``gc.freeze``): neither a collection during the run nor the one at Python's exit passes over
+    them again. Snakemake's exit spent 0.3 s in that last collection over its imports and this
+    Snakefile's (a dry run 1.95 -> 1.65 s). Cyclic garbage among them is left to the OS at exit."""
+    gc.freeze()
