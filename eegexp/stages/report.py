@@ -56,12 +56,15 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     if not metrics:
         raise ArtifactError(f"{runs_dir}: no */metrics.json (run the evaluate stage)")
     check_grid(runs_dir, cfg.grid, bool(rc.allow_missing))
+    # read before the figures' processes are forked: pandera's first check of a table sets it up (0.2 s,
+    # it imports hypothesis where that is installed), and the forked processes share that set-up
+    quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
     out.figures_dir.mkdir(parents=True, exist_ok=True)
     # the figures are drawn in forked processes (report.workers) while this one writes the tables
     drawing = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
                       Path(cfg.labels.manual_capture_dir), workers=int(rc.workers))
     try:
-        rows = tables(cfg, out, runs_dir, metrics)
+        rows = tables(cfg, out, runs_dir, metrics, quality)
     except BaseException:
         drawing.cancel()
         raise
@@ -70,11 +73,10 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     return out.path
 
 
-def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, dict]) -> int:
-    """Table 1 (md, tex, html, csv), the calibration table, the latencies and the test splits' blocks;
-    returns Table 1's number of rows."""
+def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, dict], quality: pd.DataFrame | None) -> int:
+    """Table 1 (md, tex, html, csv), the calibration table, the latencies and the test splits' blocks
+    (``quality``: the label quality table, if there is one); returns Table 1's number of rows."""
     rc = cfg.report
-    quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
     shorts = {a: group_option("model", a).short for a in cfg.grid.archs}
     table = collect(metrics, quality, cfg.grid, shorts)
     summaries = {name: read_summary(RunDir(runs_dir / name).summary) for name in metrics}
