@@ -1,5 +1,6 @@
 """The wait for a report rebuild from cached artifacts: ``report/`` deleted, then ``snakemake`` (its
-start included) until it exits; beside it, the report job's own seconds (its ``benchmark:`` file).
+start included) until it exits; beside it, the report job's own seconds (its ``benchmark:`` file)
+and the dry run that checks the plan first (what Snakemake's start and DAG cost, with no job).
 
     python bench/bench_report.py --results R            # this checkout, a study under R/tiny
     python bench/bench_report.py --results R --other ../old --other-results R0   # two versions in turns
@@ -30,14 +31,16 @@ sys.path.insert(0, str(HERE))
 from tests.helpers import job_counts  # noqa: E402  (the dry run's job table, as the tests read it)
 
 
-def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, float]:
-    """One rebuild: (wall seconds of snakemake, the report job's seconds)."""
+def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, float, float]:
+    """One rebuild: (wall seconds of snakemake, the report job's seconds, the dry run's wall seconds)."""
     study = results / experiment
     config = ["--config", f"experiment={experiment}", f"paths={{results: {results}}}"]
     cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "-q", *config]
     shutil.rmtree(study / "report", ignore_errors=True)
+    t0 = time.perf_counter()
     plan = subprocess.run([sys.executable, "-m", "snakemake", "-n", *config], cwd=checkout, capture_output=True,
                           text=True)
+    dry = time.perf_counter() - t0
     jobs = job_counts(plan.stdout) if plan.returncode == 0 and "Job stats:" in plan.stdout else {}
     if not jobs or jobs.keys() - {"report", "all"}:
         sys.exit(f"{checkout}: the study {study} is not complete; the rebuild would run {sorted(jobs)}:\n"
@@ -48,7 +51,7 @@ def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, floa
     if r.returncode:
         sys.exit(f"{checkout}: the rebuild failed:\n{r.stderr[-3000:]}")
     bench = (study / "benchmarks" / "report.tsv").read_text().splitlines()
-    return wall, float(bench[-1].split("\t")[0])
+    return wall, float(bench[-1].split("\t")[0]), dry
 
 
 def main() -> None:
@@ -65,21 +68,24 @@ def main() -> None:
         if not a.other_results:
             ap.error("--other needs --other-results (each checkout rebuilds its own study)")
         versions["other"] = (a.other.resolve(), a.other_results.resolve())
-    times: dict[str, list[tuple[float, float]]] = {k: [] for k in versions}
+    times: dict[str, list[tuple[float, float, float]]] = {k: [] for k in versions}
     for i in range(a.rounds):
         for name, (checkout, results) in versions.items():
             times[name].append(rebuild(checkout, results, a.experiment))
-            wall, job = times[name][-1]
-            print(f"round {i + 1}: {name:5s} rebuild {wall:5.2f} s, report job {job:5.2f} s", flush=True)
-    print(f"\n| version | checkout | rebuild, median of {a.rounds} (s) | report job, median (s) |\n|---|---|---|---|")
-    med = {k: (statistics.median(w for w, _ in v), statistics.median(j for _, j in v)) for k, v in times.items()}
+            wall, job, dry = times[name][-1]
+            print(f"round {i + 1}: {name:5s} rebuild {wall:5.2f} s, report job {job:5.2f} s, dry run {dry:5.2f} s",
+                  flush=True)
+    print(f"\n| version | checkout | rebuild, median of {a.rounds} (s) | report job, median (s) | dry run, median (s) |"
+          "\n|---|---|---|---|---|")
+    med = {k: tuple(statistics.median(t[i] for t in v) for i in range(3)) for k, v in times.items()}
     for name, (checkout, _) in versions.items():
-        print(f"| {name} | {checkout} | {med[name][0]:.2f} | {med[name][1]:.2f} |")
+        print(f"| {name} | {checkout} | {med[name][0]:.2f} | {med[name][1]:.2f} | {med[name][2]:.2f} |")
     if "other" in med:
         print(f"\nthis / other: rebuild {med['this'][0] / med['other'][0]:.2f}, "
-              f"report job {med['this'][1] / med['other'][1]:.2f}")
+              f"report job {med['this'][1] / med['other'][1]:.2f}, dry run {med['this'][2] / med['other'][2]:.2f}")
     report([{"version": name, "checkout": str(checkout), "rounds": a.rounds, "rebuild_s": round(med[name][0], 3),
-             "report_job_s": round(med[name][1], 3)} for name, (checkout, _) in versions.items()], a.out)
+             "report_job_s": round(med[name][1], 3), "dry_run_s": round(med[name][2], 3)}
+            for name, (checkout, _) in versions.items()], a.out)
 
 
 if __name__ == "__main__":

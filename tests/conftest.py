@@ -1,5 +1,6 @@
 """Fixtures shared by the unit, integration and e2e tests; plain helpers are in tests/helpers/."""
 
+import gc
 import os
 from pathlib import Path
 
@@ -13,6 +14,12 @@ if "PYTEST_XDIST_WORKER" in os.environ:
     # they start; Snakemake's jobs get their rules' threads), or both workers' torch threads spin for
     # the same cores
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def pytest_unconfigure(config):
+    """The test process ends: no last garbage collection over torch and the rest (1.3 s at exit), as in
+    the stage apps (``eegexp.stages.run_app``)."""
+    gc.freeze()
 
 
 @pytest.fixture
