@@ -42,9 +42,18 @@ def snakemake_config(overrides: list[str]) -> list[str]:
             for k, v in tree.items()]
 
 
+# Every Snakemake run of the tests passes --nolock. Snakemake 9.27 deletes the whole .snakemake/locks
+# folder when a run ends, the lock files of other runs with it, and a run that was building its DAG
+# meanwhile then fails to write its own (FileNotFoundError: .snakemake/locks/0.input.lock). The two
+# test workers run Snakemake in the one checkout side by side, each run on a results folder of its
+# own (the shared study's are serialized by tests/conftest.py), so the lock guards nothing here.
+NOLOCK = "--nolock"
+
+
 def snakemake(args, **kw):
-    """``python -m snakemake ARGS`` in the checkout; the completed process (output captured)."""
-    return subprocess.run([sys.executable, "-m", "snakemake", *args], cwd=ROOT, capture_output=True, text=True, **kw)
+    """``python -m snakemake --nolock ARGS`` in the checkout; the completed process (output captured)."""
+    return subprocess.run([sys.executable, "-m", "snakemake", NOLOCK, *args], cwd=ROOT, capture_output=True, text=True,
+                          **kw)
 
 
 def job_counts(stdout: str) -> dict[str, int]:

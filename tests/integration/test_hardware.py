@@ -24,7 +24,7 @@ from eegexp.rig.ur import (
     probe_rtde,
     ur_from_T,
 )
-from tests.helpers import ROOT
+from tests.helpers import ROOT, snakemake
 from tests.helpers.rtde_server import circle
 
 pytest.importorskip("rtde_receive", reason="ur-rtde is not installed (pip install -e '.[robot]')")
@@ -47,9 +47,8 @@ def test_replay_of_a_simulated_study_runs_the_pipeline_unchanged(study, tmp_path
     frames and poses come through exactly, and the labels match those of the original."""
     r, _ = study
     src = r / "capture"
-    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--config", "rig=replay", f"replay_dir={src}",
-           f"paths={{results: {tmp_path}}}", "--", f"{tmp_path}/tiny/labels/quality.csv"]
-    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    out = snakemake(["--cores", "2", "--config", "rig=replay", f"replay_dir={src}", f"paths={{results: {tmp_path}}}",
+                     "--", f"{tmp_path}/tiny/labels/quality.csv"])
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     rep = tmp_path / "tiny"
     for s in ("calib", "train", "test"):
