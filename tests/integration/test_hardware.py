@@ -35,61 +35,6 @@ pytestmark = pytest.mark.xdist_group("rtde")
 UR = ["rig=ur_kinect", "rig.robot.host=127.0.0.1", "rig.robot.connect_timeout_s=1.0"]
 
 
-# --- replay ----------------------------------------------------------------------------------------
-# First in the module, whose tests one worker runs in this order: these two need the shared study, so
-# that worker builds and trains it at once (tests/conftest.py: study) while the other runs the SLURM
-# tests. The RTDE tests after them mostly wait (timeouts, a stalled stream); run first, their waits
-# fell beside the cluster's polls and left the cores idle for a minute.
-
-
-def test_replay_of_a_simulated_study_runs_the_pipeline_unchanged(study, tmp_path):
-    """Sessions recorded by the simulator, replayed through snakemake up to the label quality: the
-    frames and poses come through exactly, and the labels match those of the original."""
-    r, _ = study
-    src = r / "capture"
-    out = snakemake(["--cores", "2", "--config", "rig=replay", f"replay_dir={src}", f"paths={{results: {tmp_path}}}",
-                     "--", f"{tmp_path}/tiny/labels/quality.csv"])
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    rep = tmp_path / "tiny"
-    for s in ("calib", "train", "test"):
-        a, b = pd.read_csv(src / s / "frames.csv"), pd.read_csv(rep / "capture" / s / "frames.csv")
-        pd.testing.assert_frame_equal(a, b)
-        assert pd.read_json(rep / "capture" / s / "rig.json", typ="series")["backend"] == "replay"
-    import cv2
-
-    for name in ("000003_color.png", "000003_depth.png"):
-        np.testing.assert_array_equal(cv2.imread(str(src / "train" / "frames" / name), cv2.IMREAD_UNCHANGED),
-                                      cv2.imread(str(rep / "capture" / "train" / "frames" / name), cv2.IMREAD_UNCHANGED))
-    la = pd.read_parquet(r / "labels" / "test.parquet")
-    lb = pd.read_parquet(rep / "labels" / "test.parquet")
-    np.testing.assert_allclose(la[["u", "v"]].to_numpy(), lb[["u", "v"]].to_numpy(), atol=1e-6)
-    q = pd.read_csv(rep / "labels" / "quality.csv").set_index(["target", "reference"])
-    assert q.loc[("2d", "manual"), "mae"] < 3.0
-
-
-def test_an_interrupted_replay_resumes_where_it_stopped(study, tmp_path, monkeypatch):
-    import eegexp.rig.hardware as hw
-    from eegexp.stages.capture import capture
-
-    r, _ = study
-    cfg = compose(["rig=replay", f"replay_dir={r / 'capture'}", "session=test", f"out_dir={tmp_path}"])
-    grab = hw.ReplayCamera.grab
-    calls = {"n": 0}
-
-    def interrupting(self):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return grab(self)
-
-    monkeypatch.setattr(hw.ReplayCamera, "grab", interrupting)
-    with pytest.raises(KeyboardInterrupt):
-        capture(cfg, progress=False)
-    monkeypatch.setattr(hw.ReplayCamera, "grab", grab)
-    capture(cfg, progress=False)  # resumes at frame 2: the robot and the camera replay from there
-    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "frames.csv"), pd.read_csv(r / "capture" / "test" / "frames.csv"))
-
-
 @pytest.fixture
 def rtde_server():
     """Start ``python -m tests.rtde_server`` with flags; returns its controller clock's zero (monotonic)."""
@@ -655,6 +600,34 @@ def _ur_pose(session_dir, frame):
     return ur_from_T(T)
 
 
+# --- replay ----------------------------------------------------------------------------------------
+
+
+def test_replay_of_a_simulated_study_runs_the_pipeline_unchanged(study, tmp_path):
+    """Sessions recorded by the simulator, replayed through snakemake up to the label quality: the
+    frames and poses come through exactly, and the labels match those of the original."""
+    r, _ = study
+    src = r / "capture"
+    out = snakemake(["--cores", "2", "--config", "rig=replay", f"replay_dir={src}", f"paths={{results: {tmp_path}}}",
+                     "--", f"{tmp_path}/tiny/labels/quality.csv"])
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    rep = tmp_path / "tiny"
+    for s in ("calib", "train", "test"):
+        a, b = pd.read_csv(src / s / "frames.csv"), pd.read_csv(rep / "capture" / s / "frames.csv")
+        pd.testing.assert_frame_equal(a, b)
+        assert pd.read_json(rep / "capture" / s / "rig.json", typ="series")["backend"] == "replay"
+    import cv2
+
+    for name in ("000003_color.png", "000003_depth.png"):
+        np.testing.assert_array_equal(cv2.imread(str(src / "train" / "frames" / name), cv2.IMREAD_UNCHANGED),
+                                      cv2.imread(str(rep / "capture" / "train" / "frames" / name), cv2.IMREAD_UNCHANGED))
+    la = pd.read_parquet(r / "labels" / "test.parquet")
+    lb = pd.read_parquet(rep / "labels" / "test.parquet")
+    np.testing.assert_allclose(la[["u", "v"]].to_numpy(), lb[["u", "v"]].to_numpy(), atol=1e-6)
+    q = pd.read_csv(rep / "labels" / "quality.csv").set_index(["target", "reference"])
+    assert q.loc[("2d", "manual"), "mae"] < 3.0
+
+
 def test_missing_optional_camera_library_gives_the_install_command():
     from eegexp.rig.hardware import make_camera
 
@@ -666,3 +639,26 @@ def test_missing_optional_camera_library_gives_the_install_command():
         pass
     with pytest.raises(RigError, match=r"pip install -e '\.\[realsense\]'"):
         make_camera(cfg, "test", time.monotonic())
+
+
+def test_an_interrupted_replay_resumes_where_it_stopped(study, tmp_path, monkeypatch):
+    import eegexp.rig.hardware as hw
+    from eegexp.stages.capture import capture
+
+    r, _ = study
+    cfg = compose(["rig=replay", f"replay_dir={r / 'capture'}", "session=test", f"out_dir={tmp_path}"])
+    grab = hw.ReplayCamera.grab
+    calls = {"n": 0}
+
+    def interrupting(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return grab(self)
+
+    monkeypatch.setattr(hw.ReplayCamera, "grab", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        capture(cfg, progress=False)
+    monkeypatch.setattr(hw.ReplayCamera, "grab", grab)
+    capture(cfg, progress=False)  # resumes at frame 2: the robot and the camera replay from there
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "frames.csv"), pd.read_csv(r / "capture" / "test" / "frames.csv"))
