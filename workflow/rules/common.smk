@@ -31,7 +31,7 @@ CONDA_ENV = "../envs/eegexp.yaml"
 # the digests by the overrides, every file of conf/, the config code, the registry and Hydra's
 # version; the closures by the content of every eegexp source file. A change to any of those
 # recomputes them; a failed composition is never kept, so a bad override fails as before. With the
-# cache current, Hydra is never imported (eegexp.config composes on first use): 0.25 s of every start.
+# cache current, Hydra is never imported (compose below imports it on a miss): 0.25 s of every start.
 CACHE_FILE = Path(".snakemake") / "eegexp" / "workflow_cache.json"
 _base = Path(workflow.basedir)
 
