@@ -49,10 +49,8 @@ rule all:
         L.report.file("table1.md"),
 
 
-# Python's exit collects cyclic garbage over every object the process holds (0.3 s of a dry run's
-# 1.9 s): what the imports and the parse made is frozen now (the run's own objects are collected as
-# usual), and what is left at the end in onsuccess/onerror (common.smk: freeze_objects; dry runs call
-# no hooks).
+# no exit-time garbage collection over what the imports and the parse made (common.smk:
+# freeze_objects); what the run adds is frozen in onsuccess/onerror, which dry runs do not call
 freeze_objects()
 
 

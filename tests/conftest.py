@@ -78,7 +78,11 @@ def dry_results(tmp_path_factory):
     """One results folder for the dry runs of the tests (nothing is written there), shared by the test
     workers: after a config's first dry run, the others find the workflow's cache current (a cold
     start composes the config of every job, 6 s of CPU)."""
-    return Path(once_per_run(tmp_path_factory, "dry_results", lambda p: (p.mkdir(exist_ok=True), str(p))[1]))
+    def make(folder):
+        folder.mkdir(exist_ok=True)
+        return str(folder)
+
+    return Path(once_per_run(tmp_path_factory, "dry_results", make))
 
 
 @pytest.fixture(scope="session")

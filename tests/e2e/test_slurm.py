@@ -22,7 +22,6 @@ import importlib.util
 import json
 import shutil
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -30,7 +29,7 @@ import pandas as pd
 import pytest
 import torch
 
-from tests.helpers import JOB_THREADS, NOLOCK, PYTHON, ROOT, STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
+from tests.helpers import JOB_THREADS, PYTHON, ROOT, STUDY_OVERRIDES, job_counts, snakemake, snakemake_cmd, snakemake_config
 
 # one worker runs these and the e2e test that edits the checkout's code (test_snakemake), one after the
 # other: a Snakemake start while a module is edited would see the edit
@@ -137,7 +136,7 @@ def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, clu
     longer = [*config[:2], *snakemake_config([*STUDY_OVERRIDES, *KILLED_GRID, f"train.epochs={KILLED_EPOCHS}"])]
     target = ["--", str(run_dir / "model.pt")]
     shutil.rmtree(run_dir, ignore_errors=True)  # so that only the new training's files are waited for
-    proc = subprocess.Popen([sys.executable, "-m", "snakemake", NOLOCK, *CLUSTER_ARGS, "--retries", "0", *longer, *target],
+    proc = subprocess.Popen(snakemake_cmd([*CLUSTER_ARGS, "--retries", "0", *longer, *target]),
                             cwd=ROOT, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     hist = run_dir / "history.csv"
     job, cancelled, looks = None, False, 0

@@ -181,17 +181,16 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     from eegexp.artifacts.layout import Layout
     from eegexp.config.composition import compose
 
-    tmp_path = dry_results
-    r = run(["--summary", "--config", f"paths={{results: {tmp_path}}}"])
+    r = run(["--summary", "--config", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr[-2000:]
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
-    g = compose(["experiment=tiny", f"paths.results={tmp_path}"]).grid
+    g = compose(["experiment=tiny", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
-    assert planned == {str(p) for p in Layout(tmp_path / "tiny").study_outputs(runs)}
+    assert planned == {str(p) for p in Layout(dry_results / "tiny").study_outputs(runs)}
     # the labels beyond the paper add the phantom stage, and nothing else
-    r = run(["--summary", "--config", "experiment=refined", f"paths={{results: {tmp_path}}}"])
+    r = run(["--summary", "--config", "experiment=refined", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr[-2000:]
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
-    g = compose(["experiment=refined", f"paths.results={tmp_path}"]).grid
+    g = compose(["experiment=refined", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
-    assert planned == {str(p) for p in Layout(tmp_path / "refined").study_outputs(runs, phantom=True)}
+    assert planned == {str(p) for p in Layout(dry_results / "refined").study_outputs(runs, phantom=True)}

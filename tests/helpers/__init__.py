@@ -47,13 +47,14 @@ def snakemake_config(overrides: list[str]) -> list[str]:
 # meanwhile then fails to write its own (FileNotFoundError: .snakemake/locks/0.input.lock). The two
 # test workers run Snakemake in the one checkout side by side, each run on a results folder of its
 # own (the shared study's are serialized by tests/conftest.py), so the lock guards nothing here.
-NOLOCK = "--nolock"
+def snakemake_cmd(args) -> list[str]:
+    """The command line ``python -m snakemake --nolock ARGS`` (run it in the checkout, ``ROOT``)."""
+    return [sys.executable, "-m", "snakemake", "--nolock", *args]
 
 
 def snakemake(args, **kw):
-    """``python -m snakemake --nolock ARGS`` in the checkout; the completed process (output captured)."""
-    return subprocess.run([sys.executable, "-m", "snakemake", NOLOCK, *args], cwd=ROOT, capture_output=True, text=True,
-                          **kw)
+    """:func:`snakemake_cmd` run in the checkout; the completed process (output captured)."""
+    return subprocess.run(snakemake_cmd(args), cwd=ROOT, capture_output=True, text=True, **kw)
 
 
 def job_counts(stdout: str) -> dict[str, int]:

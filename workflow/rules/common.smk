@@ -32,7 +32,10 @@ CONDA_ENV = "../envs/eegexp.yaml"
 # version; the closures by the content of every eegexp source file. A change to any of those
 # recomputes them; a failed composition is never kept, so a bad override fails as before. With the
 # cache current, Hydra is never imported (compose below imports it on a miss): 0.25 s of every start.
-CACHE_FILE = Path(".snakemake") / "eegexp" / "workflow_cache.json"
+# One file an entry, so that two Snakemake starts of different configs at once (two test workers,
+# two experiments) never write over each other's entries; the newest KEEP files are kept.
+CACHE_DIR = Path(".snakemake") / "eegexp" / "workflow_cache"
+KEEP = 10
 _base = Path(workflow.basedir)
 
 
@@ -52,13 +55,18 @@ TREE_KEY = _key(
      Path(importlib.util.find_spec("hydra").origin)],  # Hydra's __init__, its __version__ (found, not imported)
     json.dumps(OVERRIDES),
 )
-CODE_KEY = f"code:{_key(sorted((_base / 'eegexp').rglob('*.py')))}"
-try:
-    _cache = json.loads(CACHE_FILE.read_text())
-except (OSError, ValueError):
-    _cache = {}
-_tree = _cache.get(TREE_KEY) or {}
-_code = _cache.get(CODE_KEY) or {}
+CODE_KEY = f"code-{_key(sorted((_base / 'eegexp').rglob('*.py')))}"
+
+
+def _load(key):
+    try:
+        return json.loads((CACHE_DIR / f"{key}.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+_tree = _load(TREE_KEY)
+_code = _load(CODE_KEY)
 
 
 def compose(overrides):
@@ -69,11 +77,13 @@ def compose(overrides):
 
 
 def _save_cache():
-    kept = {k: v for k, v in list(_cache.items())[-8:] if k not in (TREE_KEY, CODE_KEY)}  # a few other trees
-    CACHE_FILE.parent.mkdir(parents=True, exist_ok=True)
-    tmp = CACHE_FILE.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({**kept, TREE_KEY: _tree, CODE_KEY: _code}))
-    os.replace(tmp, CACHE_FILE)
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    for key, entry in ((TREE_KEY, _tree), (CODE_KEY, _code)):
+        tmp = CACHE_DIR / f"{key}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(entry))
+        os.replace(tmp, CACHE_DIR / f"{key}.json")
+    for old in sorted(CACHE_DIR.glob("*.json"), key=lambda f: f.stat().st_mtime)[:-KEEP]:
+        old.unlink(missing_ok=True)
 
 
 if "config" in _tree:
