@@ -4,6 +4,7 @@ and the dry run that checks the plan first (what Snakemake's start and DAG cost,
 
     python bench/bench_report.py --results R            # this checkout, a study under R/tiny
     python bench/bench_report.py --results R --other ../old --other-results R0   # two versions in turns
+    ... --other-python ../old/.venv/bin/python   # the other version in its own venv (its packages)
 
 The study must be complete (``snakemake --cores 2 --config experiment=tiny "paths={results: R}"``):
 a rebuild that plans any job but the report stops the bench. With ``--other``, the other checkout
@@ -31,15 +32,14 @@ sys.path.insert(0, str(HERE))
 from tests.helpers import job_counts  # noqa: E402  (the dry run's job table, as the tests read it)
 
 
-def rebuild(checkout: Path, results: Path, experiment: str) -> tuple[float, float, float]:
+def rebuild(checkout: Path, results: Path, experiment: str, python: str) -> tuple[float, float, float]:
     """One rebuild: (wall seconds of snakemake, the report job's seconds, the dry run's wall seconds)."""
     study = results / experiment
     config = ["--config", f"experiment={experiment}", f"paths={{results: {results}}}"]
-    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "-q", *config]
+    cmd = [python, "-m", "snakemake", "--cores", "2", "-q", *config]
     shutil.rmtree(study / "report", ignore_errors=True)
     t0 = time.perf_counter()
-    plan = subprocess.run([sys.executable, "-m", "snakemake", "-n", *config], cwd=checkout, capture_output=True,
-                          text=True)
+    plan = subprocess.run([python, "-m", "snakemake", "-n", *config], cwd=checkout, capture_output=True, text=True)
     dry = time.perf_counter() - t0
     jobs = job_counts(plan.stdout) if plan.returncode == 0 and "Job stats:" in plan.stdout else {}
     if not jobs or jobs.keys() - {"report", "all"}:
@@ -61,31 +61,33 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--other", type=Path, help="another checkout, rebuilt in turns with this one")
     ap.add_argument("--other-results", type=Path, help="the results root of the other checkout's study")
+    ap.add_argument("--other-python", default=sys.executable,
+                    help="the Python (its venv) the other checkout runs with; default: this one's")
     ap.add_argument("--out", type=Path, default=RESULTS / "report_rebuild.json")
     a = ap.parse_args()
-    versions = {"this": (HERE, a.results.resolve())}
+    versions = {"this": (HERE, a.results.resolve(), sys.executable)}
     if a.other:
         if not a.other_results:
             ap.error("--other needs --other-results (each checkout rebuilds its own study)")
-        versions["other"] = (a.other.resolve(), a.other_results.resolve())
+        versions["other"] = (a.other.resolve(), a.other_results.resolve(), a.other_python)
     times: dict[str, list[tuple[float, float, float]]] = {k: [] for k in versions}
     for i in range(a.rounds):
-        for name, (checkout, results) in versions.items():
-            times[name].append(rebuild(checkout, results, a.experiment))
+        for name, (checkout, results, python) in versions.items():
+            times[name].append(rebuild(checkout, results, a.experiment, python))
             wall, job, dry = times[name][-1]
             print(f"round {i + 1}: {name:5s} rebuild {wall:5.2f} s, report job {job:5.2f} s, dry run {dry:5.2f} s",
                   flush=True)
     print(f"\n| version | checkout | rebuild, median of {a.rounds} (s) | report job, median (s) | dry run, median (s) |"
           "\n|---|---|---|---|---|")
     med = {k: tuple(statistics.median(t[i] for t in v) for i in range(3)) for k, v in times.items()}
-    for name, (checkout, _) in versions.items():
+    for name, (checkout, _, _) in versions.items():
         print(f"| {name} | {checkout} | {med[name][0]:.2f} | {med[name][1]:.2f} | {med[name][2]:.2f} |")
     if "other" in med:
         print(f"\nthis / other: rebuild {med['this'][0] / med['other'][0]:.2f}, "
               f"report job {med['this'][1] / med['other'][1]:.2f}, dry run {med['this'][2] / med['other'][2]:.2f}")
     report([{"version": name, "checkout": str(checkout), "rounds": a.rounds, "rebuild_s": round(med[name][0], 3),
              "report_job_s": round(med[name][1], 3), "dry_run_s": round(med[name][2], 3)}
-            for name, (checkout, _) in versions.items()], a.out)
+            for name, (checkout, _, _) in versions.items()], a.out)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import gc
 import hashlib
 import json
 import logging
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -217,6 +218,51 @@ def _conf_path() -> str:
 CONF_PATH = _conf_path()
 
 
+_HYDRA_MODE_KEY = re.compile(r"^[+~]*hydra\.(mode|searchpath)\b")
+_PACKAGE = re.compile(r"(?m)^#\s*@package\s+(\S+)")
+
+
+def may_set_hydra_mode(argv: list[str], conf: Path) -> bool:
+    """Whether a command line or a file of the config tree ``conf`` might set Hydra's ``hydra.mode``
+    (or its search path, which might bring a file that does): an override of it, or a file that
+    holds it at its package (``@package`` header, else its folder: ``hydra/`` is Hydra's, the
+    primary config and ``_global_`` hold a ``hydra:`` block). eegexp's tree sets it nowhere: the
+    mode is -m/--multirun's."""
+    import yaml
+
+    if any(_HYDRA_MODE_KEY.match(a) for a in argv):
+        return True
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    for f in sorted(conf.rglob("*.yaml")):
+        text = f.read_text()
+        if "mode" not in text and "searchpath" not in text:
+            continue
+        header = _PACKAGE.search(text)
+        folder = ".".join(f.parent.relative_to(conf).parts)  # the default package: the file's group
+        package = folder if not header or header[1] == "_group_" else header[1].removeprefix("_global_").lstrip(".")
+        if package not in ("", "hydra"):
+            continue  # another package (hydra.launcher, model, ...): no hydra.mode there
+        node = yaml.load(text, Loader=loader)
+        if package == "" and isinstance(node, dict):
+            node = node.get("hydra")
+        if isinstance(node, dict) and ({"mode", "searchpath"} & node.keys()):
+            return True
+    return False
+
+
+def compose_once(argv: list[str]) -> None:
+    """Make Hydra's app start compose the config once, not twice. Before the composition for the run,
+    Hydra composes the whole tree once more only to read ``hydra.mode`` (``Hydra.get_mode``; 0.25 s
+    of every stage job, a quarter of a report's Python work). Where nothing can set it
+    (:func:`may_set_hydra_mode`), that composition's answer is None, its default, and Hydra takes the
+    mode from -m/--multirun: the answer is given without composing. Where something might set it,
+    or a Hydra without that step runs, Hydra composes as always."""
+    from hydra._internal.hydra import Hydra
+
+    if callable(getattr(Hydra, "get_mode", None)) and not may_set_hydra_mode(argv, Path(CONF_PATH)):
+        Hydra.get_mode = lambda self, config_name, overrides: None
+
+
 def run_app(name: str, app: Callable[[], None]) -> None:
     """A stage app's entry point: the command line's override keys checked against the schema first
     (a mistyped key is one line naming the nearest valid one, where Hydra would print a paragraph),
@@ -230,6 +276,7 @@ def run_app(name: str, app: Callable[[], None]) -> None:
     except ConfigError as e:
         print(f"eegexp {name}: error: {e}", file=sys.stderr)
         sys.exit(1)
+    compose_once(sys.argv[1:])
     try:
         app()
     finally:

@@ -137,3 +137,63 @@ def test_the_annotation_tool_writes_a_phantoms_reference_where_its_rule_reads_it
     cfg = compose(["experiment=heads", "paths.results=results", *overrides])
     # out_dir's default, which the Hydra app resolves through ${hydra:job.name}
     assert STAGES["annotate-ui"].out_dir(Layout(Path(cfg.paths.root)), cfg) == Path("results/heads") / folder
+
+
+def test_hydra_mode_is_found_wherever_a_file_or_override_could_set_it(tmp_path):
+    """A stage app skips Hydra's extra composition (eegexp.stages.compose_once) only where nothing can set
+    hydra.mode: the real tree, and a tree whose only `mode:` keys are other packages'; any file that holds
+    hydra.mode at its package, or an override of it or of the search path, keeps Hydra's own."""
+    from pathlib import Path
+
+    from eegexp.stages import CONF_PATH, may_set_hydra_mode
+
+    assert not may_set_hydra_mode(["experiment=paper", "hydra/launcher=eegexp_slurm", "hydra.launcher.cpus_per_task=1"],
+                                  Path(CONF_PATH))
+    for o in ("hydra.mode=MULTIRUN", "++hydra.mode=RUN", "hydra.searchpath=[file:///x]"):
+        assert may_set_hydra_mode([o], Path(CONF_PATH)), o
+    conf = tmp_path / "conf"
+    (conf / "capture").mkdir(parents=True)
+    (conf / "hydra" / "launcher").mkdir(parents=True)
+    (conf / "config.yaml").write_text("ui:\n  mode: auto\nhydra:\n  job:\n    chdir: false\n")
+    (conf / "capture" / "default.yaml").write_text("mode: stop_and_go\n")
+    (conf / "hydra" / "launcher" / "mine.yaml").write_text("mode: fast\n")  # hydra.launcher.mode
+    assert not may_set_hydra_mode([], conf)
+    for rel, text in [("config.yaml", "hydra:\n  mode: MULTIRUN\n"),
+                      ("experiment/sweep.yaml", "# @package _global_\nhydra:\n  mode: MULTIRUN\n"),
+                      ("capture/sweep.yaml", "# @package hydra\nmode: MULTIRUN\n"),
+                      ("hydra/mine.yaml", "mode: MULTIRUN\n"),
+                      ("experiment/more.yaml", "# @package _global_\nhydra:\n  searchpath: [pkg://other]\n")]:
+        f = conf / rel
+        before = f.read_text() if f.exists() else None
+        f.parent.mkdir(exist_ok=True)
+        f.write_text(text)
+        assert may_set_hydra_mode([], conf), rel
+        f.write_text(before) if before is not None else f.unlink()
+
+
+COUNT_COMPOSES = """
+import sys
+from hydra._internal.hydra import Hydra
+from eegexp.stages import report
+results, count, get_mode, compose_config = sys.argv[1], [], Hydra.get_mode, Hydra.compose_config
+Hydra.compose_config = lambda self, *a, **k: count.append(1) or compose_config(self, *a, **k)
+for extra in ([], ["hydra.mode=RUN"]):
+    Hydra.get_mode = get_mode
+    sys.argv = ["report", f"paths.results={results}", *extra]
+    try:
+        report.main()
+    except SystemExit as e:
+        assert e.code == 1, e.code  # no metrics.json: the report stage's error, after the composition
+    print(len(count))
+    count.clear()
+"""
+
+
+def test_a_stage_app_composes_the_config_once(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", COUNT_COMPOSES, str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "no */metrics.json" in r.stderr, r.stderr[-2000:]
+    assert r.stdout.split() == ["1", "2"]  # once; twice where an override names hydra.mode (Hydra's get_mode)

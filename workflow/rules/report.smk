@@ -1,4 +1,4 @@
-from eegexp.reporting.tables import PIPELINE_CHECK_EPOCHS
+from eegexp.reporting import PIPELINE_CHECK_EPOCHS  # not .tables: that imports pandas
 
 
 rule evaluate:
