@@ -5,11 +5,6 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-# Snakemake's SLURM executor plugin, for the cluster tests only, in a folder of its own: Snakemake imports
-# every executor plugin it finds at each start, and the SLURM plugin imports pandas there (0.4 s of every
-# `snakemake` call, a dry run or a report rebuild). The tests put it on PYTHONPATH where they use it
-# (tests/helpers: slurm_env); a cluster user installs it into the venv (pip install -e '.[cluster]').
-SLURM_PLUGINS := $(VENV)/slurm-plugins
 CORES  ?= 2
 # two test workers (pytest-xdist): the SLURM tests wait on the cluster while the other worker computes;
 # tests that must not overlap share an xdist_group (tests/conftest.py: the shared study is built once)
@@ -40,14 +35,7 @@ demo: setup
 	@echo "Done. Table 1 of the tiny study: results/tiny/report/table1.md (also .tex, .csv; figures in"
 	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/."
 
-$(SLURM_PLUGINS)/.installed: constraints.txt $(STAMP)
-	rm -rf $(SLURM_PLUGINS)
-	# their dependencies are Snakemake's own (pandas, throttler, the plugin interfaces), in the venv already
-	$(BIN)/python -m pip install -q --no-deps -c constraints.txt --target $(SLURM_PLUGINS) \
-		snakemake-executor-plugin-slurm snakemake-executor-plugin-slurm-jobstep
-	touch $@
-
-test: setup $(SLURM_PLUGINS)/.installed
+test: setup
 	bash scripts/system-deps.sh browser slurm
 	$(BIN)/lint-imports --no-cache
 	$(BYTECODE)
@@ -78,8 +66,7 @@ bench: setup
 
 # after a green test run: record the exact stack so a study can be re-run on it later
 constraints:
-	{ $(BIN)/python -m pip freeze --exclude-editable | grep -v '^eegexp'; \
-	  $(BIN)/python -m pip freeze --path $(SLURM_PLUGINS); } | sort -f -u > constraints.txt
+	$(BIN)/python -m pip freeze --exclude-editable | grep -v '^eegexp' > constraints.txt
 
 clean-results:
 	rm -rf results/tiny

@@ -9,8 +9,6 @@ from importlib import resources
 import numpy as np
 import pandas as pd
 
-from . import PAPER_SETTING, PIPELINE_CHECK_EPOCHS
-
 METRICS = ["mae", "mae_std", "rmae_e3", "rmae_e3_std", "acc"]
 
 
@@ -122,6 +120,10 @@ def _cell_text(c: dict, fmt: str) -> str:
     elif c["bold"] and ours != "-":
         ours = f"**{ours}**"
     return f"{ours} ({theirs})"
+
+
+PAPER_SETTING = {"epochs": 300, "frames": 3000, "scale": 1.0}  # paper 2.3: 300 epochs, 3000 frames, full crop
+PIPELINE_CHECK_EPOCHS = 5  # up to this many epochs a grid only shows that every stage runs
 
 
 def training_note(summaries: dict[str, dict], scale: float, input_size: list[int]) -> str | None:

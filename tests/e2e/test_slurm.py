@@ -29,18 +29,7 @@ import pandas as pd
 import pytest
 import torch
 
-from tests.helpers import (
-    JOB_THREADS,
-    NO_SLURM_PLUGIN,
-    PYTHON,
-    ROOT,
-    STUDY_OVERRIDES,
-    job_counts,
-    slurm_plugin_env,
-    snakemake,
-    snakemake_cmd,
-    snakemake_config,
-)
+from tests.helpers import JOB_THREADS, PYTHON, ROOT, STUDY_OVERRIDES, job_counts, snakemake, snakemake_cmd, snakemake_config
 
 # one worker runs these and the e2e test that edits the checkout's code (test_snakemake), one after the
 # other: a Snakemake start while a module is edited would see the edit
@@ -67,12 +56,10 @@ def slurm(tmp_path_factory):
     why = slurm_cluster.unavailable()
     if why:
         pytest.skip(why)
-    if slurm_plugin_env() is None:
-        pytest.skip(NO_SLURM_PLUGIN)
     d = tmp_path_factory.mktemp("slurm")
     try:
         slurm_cluster.start(d)
-        yield slurm_plugin_env(slurm_cluster.env_of(d))
+        yield slurm_cluster.env_of(d)
     finally:
         pids = [slurm_cluster._pid(d, n) for n in slurm_cluster.DAEMONS]
         slurm_cluster.stop(d)

@@ -11,18 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.helpers import (
-    NO_SLURM_PLUGIN,
-    ROOT,
-    STUDY_FRAMES,
-    STUDY_OVERRIDES,
-    browser_unavailable,
-    job_counts,
-    launch_chromium,
-    slurm_plugin_env,
-    snakemake,
-    snakemake_config,
-)
+from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, job_counts, launch_chromium, snakemake, snakemake_config
 
 run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
@@ -171,11 +160,9 @@ def check_html_report(results, config):
 def test_slurm_profile_plans_the_grid(dry_results):
     """The SLURM profile (Snakemake's slurm executor plugin) plans the paper's grid; no cluster needed
     for a dry run. Each training job asks for one GPU and the profile's memory and time."""
-    env = slurm_plugin_env()
-    if env is None:
-        pytest.skip(NO_SLURM_PLUGIN)
+    pytest.importorskip("snakemake_executor_plugin_slurm", reason="pip install -e '.[cluster]'")
     r = run(["-n", "--profile", "workflow/profiles/slurm", "--config", "experiment=paper",
-             f"paths={{results: {dry_results}}}"], env=env)
+             f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "Using profile workflow/profiles/slurm" in r.stdout + r.stderr
     stats = r.stdout.split("Job stats:")[1].split("total")[0]

@@ -2,7 +2,6 @@
 system Chromium (driven by Playwright), and the RTDE server (:mod:`.rtde_server`)."""
 
 import contextlib
-import importlib.util
 import os
 import shutil
 import subprocess
@@ -56,27 +55,6 @@ def snakemake_cmd(args) -> list[str]:
 def snakemake(args, **kw):
     """:func:`snakemake_cmd` run in the checkout; the completed process (output captured)."""
     return subprocess.run(snakemake_cmd(args), cwd=ROOT, capture_output=True, text=True, **kw)
-
-
-# make test installs Snakemake's SLURM executor plugin in a folder of the venv's own, not into it (the
-# Makefile says why: every Snakemake start would import it and pandas); a cluster user's venv has it
-SLURM_PLUGINS = Path(sys.prefix) / "slurm-plugins"
-
-
-def slurm_plugin_env(env: dict[str, str] | None = None) -> dict[str, str] | None:
-    """``env`` (default: this process's) in which the Snakemake the tests start finds the SLURM executor
-    plugin, and the jobs SLURM runs (which inherit it) its jobstep plugin: as it is where the venv has
-    it, else with make test's folder first on PYTHONPATH; None where neither is there."""
-    env = dict(os.environ if env is None else env)
-    if importlib.util.find_spec("snakemake_executor_plugin_slurm") is not None:
-        return env
-    if not (SLURM_PLUGINS / "snakemake_executor_plugin_slurm").is_dir():
-        return None
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(SLURM_PLUGINS), env.get("PYTHONPATH")) if p)
-    return env
-
-
-NO_SLURM_PLUGIN = f"Snakemake's SLURM executor plugin is not installed (make test puts it in {SLURM_PLUGINS})"
 
 
 def job_counts(stdout: str) -> dict[str, int]:

@@ -1,4 +1,4 @@
-from eegexp.reporting import PIPELINE_CHECK_EPOCHS  # not .tables: that imports pandas
+from eegexp.reporting.tables import PIPELINE_CHECK_EPOCHS
 
 
 rule evaluate:
