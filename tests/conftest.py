@@ -2,6 +2,8 @@
 
 import gc
 import os
+import subprocess
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +87,92 @@ def dry_results(tmp_path_factory):
     return Path(once_per_run(tmp_path_factory, "dry_results", make))
 
 
+STUDY_FIXTURES = ("study", "trained_study")
+_BACKGROUND: list[subprocess.Popen] = []  # the background build's running Snakemake (study_in_the_background)
+
+
+def run_snakemake(args) -> subprocess.CompletedProcess:
+    """``python -m snakemake ARGS`` in the checkout, output captured (tests.helpers.snakemake), where
+    the background build can stop it."""
+    from tests.helpers import ROOT, snakemake_cmd
+
+    proc = subprocess.Popen(snakemake_cmd(args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _BACKGROUND.append(proc)
+    try:
+        out, err = proc.communicate()
+    finally:
+        _BACKGROUND.remove(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def build_study(results: Path) -> str:
+    """The first half of the tiny experiment's DAG (smaller: tests.helpers.STUDY_OVERRIDES), up to the
+    datasets and the label quality, by Snakemake, under ``results``."""
+    from eegexp.artifacts.layout import Layout
+    from tests.helpers import STUDY_OVERRIDES, snakemake_config
+
+    L = Layout(results / "tiny")
+    targets = [L.dataset("train").meta, L.dataset("test").meta, L.label_quality]
+    r = run_snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]),
+                       "--", *map(str, targets)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return str(results)
+
+
+def train_study(root: Path) -> bool:
+    """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report), by Snakemake."""
+    from tests.helpers import JOB_THREADS, STUDY_OVERRIDES, job_counts, snakemake_config
+
+    config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
+    r = run_snakemake(["-n", "--config", *config])
+    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
+    r = run_snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return True
+
+
+def shared_study(tmp_path_factory) -> Path:
+    """The results folder of the shared study, built once for the run (waits while it is being built)."""
+    return Path(once_per_run(tmp_path_factory, "study", build_study))
+
+
+def shared_trained_study(tmp_path_factory) -> Path:
+    """The results folder of the shared study with the rest of its DAG run, once for the run."""
+    results = shared_study(tmp_path_factory)
+    once_per_run(tmp_path_factory, "trained_study", lambda _: train_study(results / "tiny"))
+    return results
+
+
+@pytest.fixture(scope="session", autouse=True)
+def study_in_the_background(request, tmp_path_factory):
+    """With test workers (pytest-xdist), the shared study is built, and trained where a test needs that,
+    from the run's start in a thread beside the tests, so that its Snakemake runs while the first tests
+    wait (the RTDE tests on their timeouts, the SLURM tests on their cluster's status checks: a minute of
+    two idle cores before). Both workers start one; the file lock of ``once_per_run`` lets one build,
+    and a test that needs the study waits for it there. Only where a selected test asks for it; at the
+    end, a build still running is waited for (the other worker's tests may need it), or stopped where
+    the run is stopping (-x)."""
+    wanted = {f for item in request.session.items for f in getattr(item, "fixturenames", ())}
+    if "PYTEST_XDIST_WORKER" not in os.environ or not wanted & set(STUDY_FIXTURES):
+        yield
+        return
+
+    def build():
+        try:
+            (shared_trained_study if "trained_study" in wanted else shared_study)(tmp_path_factory)
+        except BaseException:  # noqa: BLE001  (the tests that need the study report it, from once_per_run)
+            pass
+
+    tmp_path_factory.getbasetemp()  # made here, not by two threads at once
+    thread = threading.Thread(target=build, name="shared study", daemon=True)
+    thread.start()
+    yield
+    if request.session.shouldstop or request.session.shouldfail:
+        for proc in list(_BACKGROUND):
+            proc.terminate()
+    thread.join()
+
+
 @pytest.fixture(scope="session")
 def study(tmp_path_factory):
     """The one small simulated study the tests share, made by Snakemake itself: the DAG of the tiny
@@ -92,35 +180,10 @@ def study(tmp_path_factory):
     The e2e test runs the rest of the same DAG on it (training, evaluation, report), so the whole
     DAG goes through Snakemake once and nothing is captured twice, whichever worker asks first.
     Returns (root, overrides)."""
-    from eegexp.artifacts.layout import Layout
-    from tests.helpers import STUDY_OVERRIDES, snakemake, snakemake_config
+    from tests.helpers import STUDY_OVERRIDES
 
-    def build(results):
-        L = Layout(results / "tiny")
-        targets = [L.dataset("train").meta, L.dataset("test").meta, L.label_quality]
-        r = snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]),
-                       "--", *map(str, targets)])
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        return str(results)
-
-    results = Path(once_per_run(tmp_path_factory, "study", build))
-    if "PYTEST_XDIST_WORKER" in os.environ:
-        # two workers: the one that needs the study first trains it at once, while the other runs the
-        # SLURM tests' cluster (which compare their run with these trainings later)
-        once_per_run(tmp_path_factory, "trained_study", lambda _: train_study(results / "tiny"))
+    results = shared_study(tmp_path_factory)
     return results / "tiny", [f"paths.results={results}", *STUDY_OVERRIDES]
-
-
-def train_study(root: Path) -> bool:
-    """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report), by Snakemake."""
-    from tests.helpers import JOB_THREADS, STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
-
-    config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
-    r = snakemake(["-n", "--config", *config])
-    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
-    r = snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    return True
 
 
 @pytest.fixture(scope="session")
@@ -128,9 +191,8 @@ def trained_study(study, tmp_path_factory):
     """The shared study with the rest of its DAG run by Snakemake on this machine: the 12 trainings,
     their evaluations and the report. The e2e test checks it; the cluster test compares its own run
     with it. Returns (root, overrides)."""
-    root, overrides = study
-    once_per_run(tmp_path_factory, "trained_study", lambda _: train_study(root))
-    return root, overrides
+    shared_trained_study(tmp_path_factory)
+    return study
 
 
 @pytest.fixture(scope="session")
