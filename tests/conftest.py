@@ -2,7 +2,6 @@
 
 import gc
 import os
-import subprocess
 import threading
 from pathlib import Path
 
@@ -88,45 +87,28 @@ def dry_results(tmp_path_factory):
 
 
 STUDY_FIXTURES = ("study", "trained_study")
-_BACKGROUND: list[subprocess.Popen] = []  # the background build's running Snakemake (study_in_the_background)
-
-
-def run_snakemake(args) -> subprocess.CompletedProcess:
-    """``python -m snakemake ARGS`` in the checkout, output captured (tests.helpers.snakemake), where
-    the background build can stop it."""
-    from tests.helpers import ROOT, snakemake_cmd
-
-    proc = subprocess.Popen(snakemake_cmd(args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _BACKGROUND.append(proc)
-    try:
-        out, err = proc.communicate()
-    finally:
-        _BACKGROUND.remove(proc)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-
-
 def build_study(results: Path) -> str:
     """The first half of the tiny experiment's DAG (smaller: tests.helpers.STUDY_OVERRIDES), up to the
     datasets and the label quality, by Snakemake, under ``results``."""
     from eegexp.artifacts.layout import Layout
-    from tests.helpers import STUDY_OVERRIDES, snakemake_config
+    from tests.helpers import STUDY_OVERRIDES, snakemake, snakemake_config
 
     L = Layout(results / "tiny")
     targets = [L.dataset("train").meta, L.dataset("test").meta, L.label_quality]
-    r = run_snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]),
-                       "--", *map(str, targets)])
+    r = snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]),
+                   "--", *map(str, targets)])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return str(results)
 
 
 def train_study(root: Path) -> bool:
     """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report), by Snakemake."""
-    from tests.helpers import JOB_THREADS, STUDY_OVERRIDES, job_counts, snakemake_config
+    from tests.helpers import JOB_THREADS, STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
 
     config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
-    r = run_snakemake(["-n", "--config", *config])
+    r = snakemake(["-n", "--config", *config])
     assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
-    r = run_snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
+    r = snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return True
 
@@ -168,7 +150,9 @@ def study_in_the_background(request, tmp_path_factory):
     thread.start()
     yield
     if request.session.shouldstop or request.session.shouldfail:
-        for proc in list(_BACKGROUND):
+        from tests.helpers import RUNNING
+
+        for proc in list(RUNNING):
             proc.terminate()
     thread.join()
 

@@ -52,9 +52,19 @@ def snakemake_cmd(args) -> list[str]:
     return [sys.executable, "-m", "snakemake", "--nolock", *args]
 
 
+RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under way (tests/conftest.py stops them)
+
+
 def snakemake(args, **kw):
-    """:func:`snakemake_cmd` run in the checkout; the completed process (output captured)."""
-    return subprocess.run(snakemake_cmd(args), cwd=ROOT, capture_output=True, text=True, **kw)
+    """:func:`snakemake_cmd` run in the checkout; the completed process (output captured). While it runs
+    it is in :data:`RUNNING`, where the shared study's background build can stop it."""
+    proc = subprocess.Popen(snakemake_cmd(args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    RUNNING.append(proc)
+    try:
+        out, err = proc.communicate()
+    finally:
+        RUNNING.remove(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def job_counts(stdout: str) -> dict[str, int]:
