@@ -45,10 +45,35 @@ MODEL = FileSpec(
     ),
     writer="train",
     notes=("`best.pt` (the same keys; `model.pt` is a hard link to it where the file system allows) and "
-           "`last.pt` (the resumable checkpoint: fingerprint, epoch, model, optimizer, scheduler, RNG states, "
-           "history) lie beside it, so a killed or rerun training loses nothing. Once the last epoch is done, "
-           "`last.pt` drops the optimizer's state (twice the weights' size), which nothing can resume from: "
-           "`finished` is then true.",),
+           "`last.pt` (the resumable checkpoint, below) lie beside it, so a killed or rerun training loses "
+           "nothing.",),
+)
+
+RESUMABLE = ("model", "optimizer", "scheduler", "torch_rng", "numpy_rng")  # what a run resumes from
+
+CHECKPOINT = FileSpec(
+    "runs/{run}/last.pt",
+    "The training's checkpoint after its latest epoch (`torch.load(path, weights_only=True)`): a killed run "
+    "resumes from it, a finished one is restored from it and best.pt without training.",
+    keys=(
+        Key("fingerprint", "str", "the train stage's config sections (model, modality, target, train, dataset) "
+            "hashed: a checkpoint of another config is not resumed"),
+        Key("epoch", "int", "the epochs done"),
+        Key("finished", "bool", "the last epoch is done"),
+        Key("history", "list[object]", "history.csv's rows so far"),
+        Key("best_val", "float", "the best validation MSE so far (best.pt's)"),
+        Key("best_epoch", "int", "its epoch"),
+        Key("model", "dict[str, Tensor]", "the weights after `epoch`", required=False),
+        Key("optimizer", "object", "Adam's state", required=False),
+        Key("scheduler", "object", "the learning-rate schedule's state", required=False),
+        Key("torch_rng", "Tensor", "torch's CPU generator", required=False),
+        Key("numpy_rng", "str", "the batch order's generator (JSON)", required=False),
+    ),
+    writer="train",
+    notes=("Until the last epoch the checkpoint holds what a run resumes from (model, optimizer, scheduler, "
+           "torch_rng, numpy_rng). A finished one drops them, as nothing resumes from it: the epoch's weights "
+           "and Adam's state are three times the network's size (300 MB for a SE-ResNeXt50), and the kept "
+           "weights are best.pt's.",),
 )
 
 HISTORY = FileSpec(
@@ -123,7 +148,13 @@ METRICS = FileSpec(
     notes=("`metrics.{split}.json`: the same keys, for a test split other than test (issue 18).",),
 )
 
-SPECS = (MODEL, HISTORY, SUMMARY, PREDICTIONS, SPLIT_PREDICTIONS, METRICS)
+SPECS = (MODEL, CHECKPOINT, HISTORY, SUMMARY, PREDICTIONS, SPLIT_PREDICTIONS, METRICS)
+
+
+def _first_line(e: Exception, width: int = 160) -> str:
+    """torch.load's errors run to a page: their first line, cut to ``width``, for a one-line message."""
+    line = (str(e).strip().splitlines() or [type(e).__name__])[0]
+    return line if len(line) <= width else line[: width - 3] + "..."
 
 
 def save_torch(path: str | Path, obj: dict) -> Path:
@@ -137,6 +168,35 @@ def save_torch(path: str | Path, obj: dict) -> Path:
 def write_model(path: str | Path, model: dict) -> Path:
     MODEL.require_keys(model, path, "the model file")
     return save_torch(path, model)
+
+
+def write_checkpoint(path: str | Path, ck: dict) -> Path:
+    """``last.pt``: an unfinished run's with its resumable state, a finished one's without it."""
+    CHECKPOINT.require_keys(ck, path, "the checkpoint")
+    missing = [] if ck["finished"] else [k for k in RESUMABLE if k not in ck]
+    if missing:
+        raise ArtifactError(f"{path}: an unfinished run's checkpoint lacks {missing}")
+    return save_torch(path, {k: v for k, v in ck.items() if not (ck["finished"] and k in RESUMABLE)})
+
+
+def read_checkpoint(path: str | Path, device="cpu") -> dict:
+    """A ``last.pt``, weights-only, with its keys checked: ``finished`` (older checkpoints lack it: one
+    without an optimizer's state is finished), and an unfinished one's resumable state."""
+    path = Path(path)
+    try:
+        import torch
+
+        ck = torch.load(path, map_location=device, weights_only=True)
+    except Exception as e:  # a torn file cannot happen (atomic writes), a foreign one can
+        raise ArtifactError(f"{path}: unreadable checkpoint ({_first_line(e)}); delete it to start over") from None
+    if not isinstance(ck, dict):
+        raise ArtifactError(f"{path}: not a checkpoint of this project; delete it to start over")
+    ck.setdefault("finished", "optimizer" not in ck)
+    missing = [k for k in CHECKPOINT.required_keys if k not in ck]
+    missing += [] if ck["finished"] else [k for k in RESUMABLE if k not in ck]
+    if missing:
+        raise ArtifactError(f"{path}: not a checkpoint of this project (no {missing}); delete it to start over")
+    return ck
 
 
 def publish_model(run_dir: str | Path) -> Path:
@@ -159,7 +219,7 @@ def read_model(path: str | Path) -> dict:
     except FileNotFoundError:
         raise ArtifactError(f"{path}: not found (run the train stage)") from None
     except Exception as e:
-        raise ArtifactError(f"{path}: not a model file ({e})") from None
+        raise ArtifactError(f"{path}: not a model file ({_first_line(e)})") from None
     missing = [k for k in MODEL.required_keys if k not in ck]
     if missing:
         raise ArtifactError(f"{path}: not a model file of this project (no {missing})")

@@ -17,8 +17,8 @@ from tqdm import tqdm
 
 from ..artifacts.labels import COORDS
 from ..artifacts.layout import RunDir
-from ..artifacts.runs import HISTORY_COLUMNS, publish_model, save_torch, write_history, write_model, write_summary
-from ..errors import EegexpError
+from ..artifacts.runs import HISTORY_COLUMNS, publish_model, read_checkpoint, write_checkpoint, write_history, write_model, write_summary
+from ..errors import ArtifactError, EegexpError
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs
 from .models import make_model, precision_name, resolve_device, resolve_precision, weights_file
@@ -69,24 +69,24 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
     ckpt_path = out.last
     if ckpt_path.exists():
         try:
-            ck = torch.load(ckpt_path, map_location=device, weights_only=True)
-        except Exception as e:  # a torn file cannot happen (atomic writes), a foreign one can
-            raise TrainingError(f"{ckpt_path}: unreadable checkpoint ({e}); delete it to start over") from None
-        if ck.get("fingerprint") == fingerprint and "optimizer" not in ck and ck["epoch"] < int(tc.epochs):
-            log.warning("%s: a finished run's checkpoint (no optimizer state) before the last epoch; training "
-                        "from scratch", ckpt_path)
-        elif ck.get("fingerprint") == fingerprint:
-            model.load_state_dict(ck["model"])
-            if "optimizer" in ck:  # a finished run's last.pt has none (and no epoch left to train)
+            ck = read_checkpoint(ckpt_path, device)
+        except ArtifactError as e:
+            raise TrainingError(str(e)) from None
+        if ck["fingerprint"] != fingerprint:
+            log.warning("%s: checkpoint of another config; training from scratch", ckpt_path)
+        elif ck["finished"] and ck["epoch"] < int(tc.epochs):
+            log.warning("%s: a finished run's checkpoint (no state to resume from) before the last epoch; "
+                        "training from scratch", ckpt_path)
+        else:
+            if not ck["finished"]:
+                model.load_state_dict(ck["model"])
                 opt.load_state_dict(ck["optimizer"])
-            sched.load_state_dict(ck["scheduler"])
-            torch.set_rng_state(ck["torch_rng"].cpu())
-            rng.bit_generator.state = json.loads(ck["numpy_rng"])
+                sched.load_state_dict(ck["scheduler"])
+                torch.set_rng_state(ck["torch_rng"].cpu())
+                rng.bit_generator.state = json.loads(ck["numpy_rng"])
             history, best_val, best_epoch = ck["history"], ck["best_val"], ck["best_epoch"]
             start = ck["epoch"] + 1
             log.info("resuming %s after epoch %d", out, ck["epoch"])
-        else:
-            log.warning("%s: checkpoint of another config; training from scratch", ckpt_path)
 
     n_steps = math.ceil(len(train_idx) / int(tc.batch_size))
     if tc.max_steps_per_epoch:
@@ -135,14 +135,13 @@ def fit(run_dir: Path, ds: dict, model_cfg, modality: str, target: str, tc, weig
                 "in_chans": in_chans(modality), "n_outputs": n_outputs,
             })
         # the checkpoint first: history.csv never runs ahead of what a resumed run continues from. After
-        # the last epoch nothing resumes, so the optimizer's state (2x the weights, for Adam) is left out
-        finished = epoch == int(tc.epochs)
-        save_torch(ckpt_path, {
-            "fingerprint": fingerprint, "epoch": epoch, "model": model.state_dict(),
-            **({} if finished else {"optimizer": opt.state_dict()}), "finished": finished,
-            "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
-            "numpy_rng": json.dumps(rng.bit_generator.state), "history": history,
-            "best_val": best_val, "best_epoch": best_epoch,
+        # the last epoch nothing resumes, so the weights and the optimizer's state are left out (best.pt keeps
+        # the weights that count)
+        write_checkpoint(ckpt_path, {
+            "fingerprint": fingerprint, "epoch": epoch, "finished": epoch == int(tc.epochs),
+            "model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "torch_rng": torch.get_rng_state(), "numpy_rng": json.dumps(rng.bit_generator.state),
+            "history": history, "best_val": best_val, "best_epoch": best_epoch,
         })
         write_history(out.history, history)
     bar.close()

@@ -13,6 +13,7 @@ import torch
 
 from eegexp.artifacts.dataset import from_crop
 from eegexp.artifacts.dataset import read_dataset as load_dataset
+from eegexp.artifacts.runs import RESUMABLE
 from tests.helpers import ROOT, train_cfg
 
 
@@ -51,10 +52,11 @@ def test_training_writes_history_and_a_weights_only_model(study, tmp_path):
     assert ck["modality"] == "rgbd" and ck["target"] == "2d" and len(ck["norm"]["input_mean"]) == 4
     assert summary["best_epoch"] in (1, 2) and summary["mean_predictor_val_loss"] > 0
     # one copy of the best weights on disk (model.pt is best.pt's hard link), and the finished run's
-    # checkpoint holds no optimizer state: nothing can resume from it
+    # checkpoint holds neither weights nor optimizer state: nothing resumes from it
     assert (out / "model.pt").stat().st_ino == (out / "best.pt").stat().st_ino
     last = torch.load(out / "last.pt", weights_only=True)
-    assert last["finished"] and "optimizer" not in last and last["epoch"] == 2
+    assert last["finished"] and last["epoch"] == 2 and not set(RESUMABLE) & last.keys()
+    assert (out / "last.pt").stat().st_size < 100_000 < (out / "best.pt").stat().st_size
     # a rerun (Snakemake deletes model.pt, a declared output) restores it from best.pt, training nothing
     (out / "model.pt").unlink()
     with pytest.warns(UserWarning, match="random weights"):
@@ -129,18 +131,19 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
     pd.testing.assert_frame_equal(h.iloc[: len(before)], before)
     assert json.loads((out / "train.json").read_text())["epochs"] == 3
     # and the resumed run is the uninterrupted one: same seed, same CPU threads, the optimizer, the
-    # schedule and both random generators restored from last.pt
+    # schedule and both random generators restored from last.pt. Its losses are the same to the last bit,
+    # and so are the best weights (the last epoch's where it is the best)
     whole = tmp_path / "whole"
     r3 = subprocess.run([f"out_dir={whole}" if a == f"out_dir={out}" else a for a in args], cwd=ROOT, env=env,
                         capture_output=True, text=True)
     assert r3.returncode == 0, r3.stderr[-2000:]
-    a = torch.load(out / "last.pt", weights_only=True)["model"]
-    b = torch.load(whole / "last.pt", weights_only=True)["model"]
-    assert a.keys() == b.keys()
-    diff = {k: (a[k].double() - b[k].double()).abs().max().item() for k in a if a[k].is_floating_point()}
+    pd.testing.assert_frame_equal(h.drop(columns=["seconds"]), pd.read_csv(whole / "history.csv").drop(columns=["seconds"]),
+                                  check_exact=True)
+    a, b = (torch.load(d / "best.pt", weights_only=True) for d in (out, whole))
+    assert a["epoch"] == b["epoch"] and a["state_dict"].keys() == b["state_dict"].keys()
+    diff = {k: (v.double() - b["state_dict"][k].double()).abs().max().item()
+            for k, v in a["state_dict"].items() if v.is_floating_point()}
     assert max(diff.values()) == 0.0, sorted(diff.items(), key=lambda kv: -kv[1])[:5]
-    pd.testing.assert_frame_equal(h.drop(columns=["seconds"], errors="ignore"),
-                                  pd.read_csv(whole / "history.csv").drop(columns=["seconds"], errors="ignore"))
 
 
 def test_hydra_sweep_writes_the_run_layout(study, env):

@@ -70,6 +70,42 @@ def test_model_file_keys_are_checked_on_both_sides(tmp_path):
         runs.read_model(tmp_path / "other.pt")
 
 
+def test_a_checkpoint_keeps_its_resumable_state_until_the_last_epoch(tmp_path):
+    """last.pt: an unfinished run's must hold what a run resumes from; a finished one's is written
+    without it (the weights and Adam's state, three times the network); old and foreign files."""
+    import torch
+
+    head = {"fingerprint": "f", "epoch": 2, "history": [{"epoch": 1}, {"epoch": 2}], "best_val": 0.5, "best_epoch": 1}
+    state = {"model": {"w": torch.ones(1000)}, "optimizer": {"state": {}}, "scheduler": {"last_epoch": 2},
+             "torch_rng": torch.get_rng_state(), "numpy_rng": "{}"}
+    with pytest.raises(ArtifactError, match=r"last.pt: an unfinished run's checkpoint lacks \['optimizer'\]"):
+        runs.write_checkpoint(tmp_path / "last.pt",
+                              {**head, "finished": False, **{k: v for k, v in state.items() if k != "optimizer"}})
+    with pytest.raises(ArtifactError, match=r"last.pt: the checkpoint lacks \['finished'\]"):
+        runs.write_checkpoint(tmp_path / "last.pt", {**head, **state})
+    runs.write_checkpoint(tmp_path / "going.pt", {**head, **state, "finished": False})
+    going = runs.read_checkpoint(tmp_path / "going.pt")
+    assert going.keys() == {*head, *state, "finished"} and torch.equal(going["model"]["w"], torch.ones(1000))
+    runs.write_checkpoint(tmp_path / "done.pt", {**head, **state, "finished": True})
+    done = runs.read_checkpoint(tmp_path / "done.pt")
+    assert done == {**head, "finished": True}
+    assert (tmp_path / "done.pt").stat().st_size < (tmp_path / "going.pt").stat().st_size - 4000
+    # before the finished key: a checkpoint without an optimizer's state was a finished run's
+    runs.save_torch(tmp_path / "old.pt", {**head, "model": state["model"], "scheduler": {}})
+    assert runs.read_checkpoint(tmp_path / "old.pt")["finished"] is True
+    runs.save_torch(tmp_path / "torn.pt", {**head, "optimizer": {}})
+    with pytest.raises(ArtifactError, match=r"torn.pt: not a checkpoint of this project \(no \['model', 'scheduler', "
+                                            r"'torch_rng', 'numpy_rng'\]\); delete it to start over"):
+        runs.read_checkpoint(tmp_path / "torn.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(ArtifactError, match=r"junk.pt: unreadable checkpoint .*delete it to start over") as e:
+        runs.read_checkpoint(tmp_path / "junk.pt")
+    assert "\n" not in str(e.value)  # torch's page-long reason, cut to one line
+    runs.save_torch(tmp_path / "list.pt", [1, 2])
+    with pytest.raises(ArtifactError, match=r"list.pt: not a checkpoint of this project"):
+        runs.read_checkpoint(tmp_path / "list.pt")
+
+
 def test_handeye_must_hold_rigid_transforms(tmp_path):
     path = tmp_path / "handeye.json"
     path.write_text(json.dumps({"T_R_K": (2 * np.eye(4)).tolist(), "T_EF_CB": np.eye(4).tolist()}))
