@@ -2,6 +2,8 @@
 
 import gc
 import os
+import shutil
+import tempfile
 import threading
 from pathlib import Path
 
@@ -15,6 +17,35 @@ if "PYTEST_XDIST_WORKER" in os.environ:
     # they start; Snakemake's jobs get their rules' threads), or both workers' torch threads spin for
     # the same cores
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+# what the tests write at their peak, in the temporary folder: 1.5 GB (2.3 GB before a finished last.pt dropped
+# its weights), the shared trained study 0.9 GB of it;
+# sampled with du every 10 s through a clean `make test`
+TMP_PEAK = 1.6e9
+
+
+def _tmp_root(config) -> Path:
+    return Path(config.option.basetemp or tempfile.gettempdir())
+
+
+def pytest_report_header(config):
+    root = _tmp_root(config)
+    free = shutil.disk_usage(root if root.exists() else root.parent).free
+    return f"disk: {free / 1e9:.1f} GB free in {root} (the tests write up to {TMP_PEAK / 1e9:.1f} GB there)"
+
+
+def pytest_sessionstart(session):
+    """A disk too full for the whole suite's files (`make test`: pytest with no paths given) fails the
+    run at its start, in one line, instead of most of its tests in the middle with ENOSPC."""
+    config = session.config
+    if hasattr(config, "workerinput") or config.args_source != pytest.Config.ArgsSource.TESTPATHS:
+        return
+    root = _tmp_root(config)
+    free = shutil.disk_usage(root if root.exists() else root.parent).free
+    if free < TMP_PEAK:
+        raise pytest.UsageError(f"{root}: {free / 1e9:.2f} GB free, and the tests write up to "
+                                f"{TMP_PEAK / 1e9:.1f} GB there; free some space or pass --basetemp=DIR elsewhere")
 
 
 def pytest_unconfigure(config):
