@@ -25,13 +25,14 @@ if "PYTEST_XDIST_WORKER" in os.environ:
 TMP_PEAK = 1.6e9
 
 
-def _tmp_root(config) -> Path:
-    return Path(config.option.basetemp or tempfile.gettempdir())
+def _tmp_free(config) -> tuple[Path, int]:
+    """Where the tests write (``--basetemp`` or the temporary folder) and the bytes free there."""
+    root = Path(config.option.basetemp or tempfile.gettempdir())
+    return root, shutil.disk_usage(root if root.exists() else root.parent).free
 
 
 def pytest_report_header(config):
-    root = _tmp_root(config)
-    free = shutil.disk_usage(root if root.exists() else root.parent).free
+    root, free = _tmp_free(config)
     return f"disk: {free / 1e9:.1f} GB free in {root} (the tests write up to {TMP_PEAK / 1e9:.1f} GB there)"
 
 
@@ -41,8 +42,7 @@ def pytest_sessionstart(session):
     config = session.config
     if hasattr(config, "workerinput") or config.args_source != pytest.Config.ArgsSource.TESTPATHS:
         return
-    root = _tmp_root(config)
-    free = shutil.disk_usage(root if root.exists() else root.parent).free
+    root, free = _tmp_free(config)
     if free < TMP_PEAK:
         raise pytest.UsageError(f"{root}: {free / 1e9:.2f} GB free, and the tests write up to "
                                 f"{TMP_PEAK / 1e9:.1f} GB there; free some space or pass --basetemp=DIR elsewhere")

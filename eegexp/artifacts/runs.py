@@ -151,18 +151,27 @@ METRICS = FileSpec(
 SPECS = (MODEL, CHECKPOINT, HISTORY, SUMMARY, PREDICTIONS, SPLIT_PREDICTIONS, METRICS)
 
 
-def _first_line(e: Exception, width: int = 160) -> str:
-    """torch.load's errors run to a page: their first line, cut to ``width``, for a one-line message."""
-    line = (str(e).strip().splitlines() or [type(e).__name__])[0]
-    return line if len(line) <= width else line[: width - 3] + "..."
-
-
 def save_torch(path: str | Path, obj: dict) -> Path:
     buf = io.BytesIO()
     import torch  # here, not at import: the report and the docs read runs/ files without torch
 
     torch.save(obj, buf)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_torch(path: Path, device="cpu", unreadable: str = "not a torch file", advice: str = ""):
+    """``torch.load``, weights-only; a failure is one line, ``{path}: {unreadable} ({reason}){advice}``
+    (torch's reasons run to a page: their first line, cut to 160 characters)."""
+    try:
+        import torch  # here, not at import: the report and the docs read runs/ files without torch
+
+        return torch.load(path, map_location=device, weights_only=True)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: not found (run the train stage)") from None
+    except Exception as e:  # a torn file cannot happen (atomic writes), a foreign one can
+        line = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        reason = line if len(line) <= 160 else line[:157] + "..."
+        raise ArtifactError(f"{path}: {unreadable} ({reason}){advice}") from None
 
 
 def write_model(path: str | Path, model: dict) -> Path:
@@ -183,12 +192,7 @@ def read_checkpoint(path: str | Path, device="cpu") -> dict:
     """A ``last.pt``, weights-only, with its keys checked: ``finished`` (older checkpoints lack it: one
     without an optimizer's state is finished), and an unfinished one's resumable state."""
     path = Path(path)
-    try:
-        import torch
-
-        ck = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # a torn file cannot happen (atomic writes), a foreign one can
-        raise ArtifactError(f"{path}: unreadable checkpoint ({_first_line(e)}); delete it to start over") from None
+    ck = load_torch(path, device, "unreadable checkpoint", "; delete it to start over")
     if not isinstance(ck, dict):
         raise ArtifactError(f"{path}: not a checkpoint of this project; delete it to start over")
     ck.setdefault("finished", "optimizer" not in ck)
@@ -212,14 +216,7 @@ def publish_model(run_dir: str | Path) -> Path:
 def read_model(path: str | Path) -> dict:
     """A ``model.pt`` (or ``best.pt``), weights-only, with its keys checked."""
     path = Path(path)
-    try:
-        import torch
-
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ArtifactError(f"{path}: not found (run the train stage)") from None
-    except Exception as e:
-        raise ArtifactError(f"{path}: not a model file ({_first_line(e)})") from None
+    ck = load_torch(path, unreadable="not a model file")
     missing = [k for k in MODEL.required_keys if k not in ck]
     if missing:
         raise ArtifactError(f"{path}: not a model file of this project (no {missing})")
