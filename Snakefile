@@ -49,20 +49,17 @@ rule all:
         L.report.file("table1.md"),
 
 
-# no exit-time garbage collection over what the imports and the parse made (common.smk:
-# freeze_objects); what the run adds is frozen in onsuccess/onerror, which dry runs do not call
-freeze_objects()
+# the start-up and exit workarounds (eegexp/speedups.py): no exit-time garbage collection over what
+# the imports and the parse made (what the run adds is frozen in onsuccess/onerror, which dry runs do
+# not call), and the scheduler's rate-limit Timer, a non-daemon thread, cancelled once it is done
+freeze_at_exit()
 
 
-# Snakemake's scheduler arms a 1 s threading.Timer (its job rate limit, --max-jobs-per-timespan) on
-# every pass, and the Timer is not a daemon thread: Python's exit waited for it, a second at the end of
-# every run that executed a job (a report rebuild: 1.0 s of 7). The scheduler is done when these hooks
-# run, so nothing waits for the Timer any more.
 onsuccess:
     stop_rate_timers()
-    freeze_objects()
+    freeze_at_exit()
 
 
 onerror:
     stop_rate_timers()
-    freeze_objects()
+    freeze_at_exit()

@@ -18,8 +18,8 @@ import pandas as pd
 from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 
 from eegexp.artifacts import capture as cap
-from eegexp.io import read_png
-from eegexp.transfer import nearest_points
+from eegexp.core.io import read_png
+from eegexp.labels.transfer import nearest_points
 
 
 def main() -> None:

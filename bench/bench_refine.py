@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 
-from eegexp import geometry as geo
 from eegexp.artifacts import annotations, calibration
 from eegexp.artifacts import capture as cap
 from eegexp.artifacts.phantom import read_phantom
-from eegexp.refine import RefineSettings, register_session
-from eegexp.transfer import nearest_points, transfer_labels
+from eegexp.core import geometry as geo
+from eegexp.labels.registration import RefineSettings, register_session
+from eegexp.labels.transfer import nearest_points, transfer_labels
 
 
 def main() -> None:

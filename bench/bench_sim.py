@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
 
-from eegexp.acquisition import capture_frames
 from eegexp.artifacts.capture import write_image as write_png
-from eegexp.camera import register_color_to_depth
+from eegexp.capture.acquisition import capture_frames
+from eegexp.capture.planning import plan_session
+from eegexp.capture.sim.rig import make_sim_rig
 from eegexp.config.composition import compose
-from eegexp.planning import plan_session
-from eegexp.sim.rig import make_sim_rig
+from eegexp.core.camera import register_color_to_depth
 
 
 def bench_session(session: str, n: int, tmp: Path) -> dict:

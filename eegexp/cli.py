@@ -1,4 +1,4 @@
-"""``eegexp <stage> [key=value ...]``: runs a stage's Hydra app, like ``python -m eegexp.<stage>``."""
+"""``eegexp <stage> [key=value ...]``: runs a stage's Hydra app (also ``python -m eegexp <stage>``)."""
 
 from __future__ import annotations
 

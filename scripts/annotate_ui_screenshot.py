@@ -14,8 +14,8 @@ from pathlib import Path
 import pandas as pd
 from playwright.sync_api import sync_playwright
 
-from eegexp.annotation_tool.server import serve
-from eegexp.annotation_tool.session import AnnotationSession
+from eegexp.annotation.server import serve
+from eegexp.annotation.session import AnnotationSession
 from eegexp.config.composition import compose
 
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",

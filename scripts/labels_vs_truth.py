@@ -17,7 +17,7 @@ from pathlib import Path
 from eegexp.artifacts import capture as cap
 from eegexp.artifacts.labels import read_labels
 from eegexp.artifacts.layout import Layout
-from eegexp.quality import quality_table
+from eegexp.labels.quality import quality_table
 
 
 def main() -> None:

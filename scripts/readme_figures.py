@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 
 from eegexp.artifacts import capture as cap
-from eegexp.camera import register_color_to_depth
-from eegexp.io import read_png
+from eegexp.core.camera import register_color_to_depth
+from eegexp.core.io import read_png
 
 
 def main(session: str, frame: int, out: str) -> None:

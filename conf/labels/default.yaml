@@ -43,7 +43,7 @@ fused:                       # refine.model = fused
   model_voxel_mm: 2.0
   min_cos: 0.0               # a pixel is fused only where its surface faces the camera this well (0: every pixel, as
                              # before session 10; experiment=refined takes 0.5)
-electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.views)
+electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.labels.views)
 views:
   per_electrode: 25          # each electrode's most face-on training frames
   min_cos: 0.8

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import ArtifactError
-from ..io import read_csv, read_json, write_csv, write_json
+from ..core.errors import ArtifactError
+from ..core.io import read_csv, read_json, write_csv, write_json
 from .jsonfiles import Finite, Strict, fixed, read_model, validate_json
 from .spec import Column, FileSpec, Key
 from .tables import check_table
@@ -123,7 +123,7 @@ def read_reference_json(path: str | Path, names: list[str] | None = None) -> dic
 def read_reference(path: str | Path, names: list[str] | None = None) -> dict:
     """The reference annotation: frame, electrode names, positions (N, 3) and normals (N, 3) in K,
     in the cap's order where ``names`` is given (which the file must hold exactly), and ``frames`` (N,),
-    the frame each was marked in (K of that frame; :func:`eegexp.transfer.transfer_inputs` carries
+    the frame each was marked in (K of that frame; :func:`eegexp.labels.transfer.transfer_inputs` carries
     them to the reference frame)."""
     ref = read_model(path, ReferenceFile)
     els = {e.name: e for e in ref.electrodes}

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 from pydantic import model_validator
 
-from ..io import read_csv, write_csv, write_json
+from ..core.io import read_csv, write_csv, write_json
 from .jsonfiles import Rigid, Strict, read_model
 from .spec import Column, FileSpec, Key, pose_columns
 from .tables import check_table

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import geometry as geo
-from ..camera import RGBDCamera
-from ..errors import ArtifactError
-from ..io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
+from ..core import geometry as geo
+from ..core.camera import RGBDCamera
+from ..core.errors import ArtifactError
+from ..core.io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
 from .jsonfiles import Finite, Rigid, Strict, fixed, read_model
 from .layout import CaptureDir
 from .spec import Column, FileSpec, Key, pose_columns

@@ -12,8 +12,8 @@ import numpy as np
 from annotated_types import Len
 from pydantic import NonNegativeInt, PositiveFloat, PositiveInt
 
-from ..errors import ArtifactError
-from ..io import atomic_write_bytes, read_json, write_json
+from ..core.errors import ArtifactError
+from ..core.io import atomic_write_bytes, read_json, write_json
 from .jsonfiles import Strict, validate_json
 from .layout import DATASET_ARRAYS, DatasetDir
 from .spec import FileSpec, Key

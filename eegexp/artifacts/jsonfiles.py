@@ -11,9 +11,9 @@ from typing import Annotated, TypeVar
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
 
-from .. import geometry as geo
-from ..errors import ArtifactError, GeometryError
-from ..io import read_json
+from ..core import geometry as geo
+from ..core.errors import ArtifactError, GeometryError
+from ..core.io import read_json
 
 M = TypeVar("M", bound=BaseModel)
 

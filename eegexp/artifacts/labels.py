@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import ArtifactError
-from ..io import atomic_write_bytes, read_csv, write_csv
+from ..core.errors import ArtifactError
+from ..core.io import atomic_write_bytes, read_csv, write_csv
 from .spec import Column, FileSpec
 from .tables import check_table
 

@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 from pydantic import NonNegativeFloat, NonNegativeInt
 
-from ..errors import ArtifactError
-from ..io import read_csv, write_csv, write_json
+from ..core.errors import ArtifactError
+from ..core.io import read_csv, write_csv, write_json
 from .jsonfiles import Finite, Strict, read_model
 from .spec import Column, FileSpec, Key, pose_columns
 from .tables import check_table

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..io import atomic_write_text, write_csv
+from ..core.io import atomic_write_text, write_csv
 from .annotations import POINT
 from .spec import Column, FileSpec
 

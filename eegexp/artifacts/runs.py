@@ -14,8 +14,8 @@ from typing import Literal
 import pandas as pd
 from pydantic import NonNegativeFloat, NonNegativeInt, PositiveInt
 
-from ..errors import ArtifactError
-from ..io import atomic_link, atomic_write_bytes, read_csv, read_json, write_csv, write_json
+from ..core.errors import ArtifactError
+from ..core.io import atomic_link, atomic_write_bytes, read_csv, read_json, write_csv, write_json
 from .annotations import POINT
 from .jsonfiles import Finite, Strict
 from .jsonfiles import read_model as read_json_model
@@ -125,7 +125,7 @@ SPLIT_PREDICTIONS = FileSpec(
 
 METRICS = FileSpec(
     "runs/{run}/metrics.json",
-    "The run on the test frames with the paper's metrics (eegexp/metrics.py).",
+    "The run on the test frames with the paper's metrics (eegexp/core/metrics.py).",
     keys=(
         Key("run", "str", "run name"), Key("arch", "str", "architecture"),
         Key("short", "str", "its short name in Table 1 (model.short)"),

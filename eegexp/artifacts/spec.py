@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from ..errors import ArtifactError
+from ..core.errors import ArtifactError
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pandera.pandas as pa
 
-from ..errors import ArtifactError
+from ..core.errors import ArtifactError
 from .spec import Column, FileSpec
 
 _WHAT = {"int": "a whole number", "float": "a finite number", "bool": "true or false", "str": "a name"}

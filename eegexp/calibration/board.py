@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .. import geometry as geo
-from ..camera import PinholeCamera
+from ..core import geometry as geo
+from ..core.camera import PinholeCamera
 
 
 def board_corners(inner_corners: tuple[int, int], square_mm: float) -> np.ndarray:

@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from .. import geometry as geo
-from ..camera import PinholeCamera
+from ..core import geometry as geo
+from ..core.camera import PinholeCamera
 from .qr24 import CalibrationError, check_pairs, qr24
 
 METHODS = ("qr24", "qr24_refine", "shah", "li")

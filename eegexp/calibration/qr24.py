@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from .. import geometry as geo
-from ..errors import EegexpError
+from ..core import geometry as geo
+from ..core.errors import EegexpError
 
 
 class CalibrationError(EegexpError):

@@ -13,11 +13,11 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..artifacts.capture import POSE_COLUMNS
-from ..camera import RGBDCamera, register_color_to_depth
-from ..errors import ConfigError
+from ..core import geometry as geo
+from ..core.camera import RGBDCamera, register_color_to_depth
+from ..core.errors import ConfigError
 from .board import board_corners, board_pose, detect_corners
 from .methods import METHODS, held_out_errors, solve
 from .qr24 import CalibrationError

@@ -11,7 +11,7 @@ from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from . import schema  # noqa: F401  (registers the schema with Hydra's ConfigStore)
 from .tree import conf_dir, groups
 from .validation import check_overrides, validate

@@ -68,7 +68,7 @@ class CameraConf:
 
 @dataclass
 class URConf:
-    """A UR robot over ur-rtde (rig.backend=ur). SI units are converted in eegexp/rig/ur.py only."""
+    """A UR robot over ur-rtde (rig.backend=ur). SI units are converted in eegexp/capture/rig/ur.py only."""
 
     host: str = MISSING
     connect_timeout_s: float = _f(MISSING, gt=0)
@@ -230,9 +230,9 @@ class CalibrationConf:
     select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
 
 
-REFINE_METHODS = ("none", "icp", "colored")   # eegexp.refine
+REFINE_METHODS = ("none", "icp", "colored")   # eegexp.labels.registration
 PHANTOM_MODELS = ("reference", "fused")
-ELECTRODE_SOURCES = ("click", "views")        # eegexp.views
+ELECTRODE_SOURCES = ("click", "views")        # eegexp.labels.views
 PIXEL_METHODS = ("nearest", "project")
 REFERENCE_MODES = ("one", "per_electrode")        # issue 18: every electrode in one frame, or each in its own
 

@@ -16,7 +16,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.layout import Layout
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 
 CONF_ENV = "EEGEXP_CONF"
 

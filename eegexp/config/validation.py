@@ -12,7 +12,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from .schema import Config, dict_of_dataclass, optional_dataclass
 from .tree import head_sessions, phantom_of, reference_session
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_write_text
+from ..core.io import atomic_write_text
 
 
 def write_elc(path: Path, names: list[str], xyz: np.ndarray) -> Path:

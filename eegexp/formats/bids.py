@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..io import atomic_write_text, write_json
+from ..core.io import atomic_write_text, write_json
 
 
 def write_bids(tsv_path: Path, coordsystem_path: Path, names: list[str], xyz: np.ndarray, frame_name: str, description: str,

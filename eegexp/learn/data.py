@@ -17,8 +17,8 @@ from tqdm import tqdm
 
 from ..artifacts import capture as cap
 from ..artifacts.dataset import to_crop
-from ..camera import RGBDCamera, register_color_to_depth
-from ..errors import ArtifactError, ConfigError
+from ..core.camera import RGBDCamera, register_color_to_depth
+from ..core.errors import ArtifactError, ConfigError
 
 log = logging.getLogger("eegexp.dataset")
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import timm
 import torch
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 
 
 def resolve_device(name: str) -> torch.device:

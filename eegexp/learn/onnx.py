@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import ConfigError
-from ..io import atomic_write_bytes
+from ..core.errors import ConfigError
+from ..core.io import atomic_write_bytes
 
 
 def onnx_bytes(model: torch.nn.Module, x: torch.Tensor) -> bytes:

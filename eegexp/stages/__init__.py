@@ -8,14 +8,7 @@ imports a stage (the import-linter contracts in pyproject.toml hold that).
 
 from __future__ import annotations
 
-import ast
-import fnmatch
-import functools
-import gc
-import hashlib
-import json
 import logging
-import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,12 +19,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.layout import Layout
 from ..config import annotated_sessions, conf_dir, groups
-from ..errors import ConfigError, EegexpError
+from ..core.errors import ConfigError, EegexpError
+from ..speedups import compose_once, freeze_at_exit
 
 
 @dataclass(frozen=True)
 class Stage:
-    module: str                                   # eegexp.stages.<module>; python -m eegexp.<module>
+    module: str                                   # eegexp.stages.<module>
     help: str
     out_dir: Callable[[Layout, DictConfig], Path]  # where it writes when no out_dir is given
     reads: tuple[str, ...] = ()                   # the config it uses ({session}: the job's): a change reruns it
@@ -92,95 +86,6 @@ STAGES: dict[str, Stage] = {
         lambda L, c: L.annotations_of(_ui_session(L, c)).path),
 }
 BY_MODULE = {s.module: name for name, s in STAGES.items()}
-PACKAGE_DIR = Path(__file__).resolve().parent.parent
-
-
-def _module_file(module: str) -> Path | None:
-    """The source file of an ``eegexp.*`` module (a package's ``__init__.py``), None if there is none."""
-    parts = module.split(".")[1:]
-    if not parts:
-        return PACKAGE_DIR / "__init__.py"
-    rel = Path(*parts)
-    for p in (PACKAGE_DIR / rel.with_suffix(".py"), PACKAGE_DIR / rel / "__init__.py"):
-        if p.is_file():
-            return p
-    return None
-
-
-def _imports(module: str, path: Path) -> set[str]:
-    """The ``eegexp.*`` modules a source file imports (at any depth in the file). Each file is parsed
-    once per process and version of it (the workflow asks for every stage's closure at start)."""
-    st = path.stat()
-    return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size))
-
-
-@functools.cache
-def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[str]:
-    path = Path(path_)
-    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names if a.name.split(".")[0] == "eegexp")
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
-                base = ".".join(parts + ([base] if base else []))
-            if base.split(".")[0] != "eegexp":
-                continue
-            found.add(base)
-            found.update(f"{base}.{a.name}" for a in node.names)  # `from pkg import submodule`
-    return frozenset(found)
-
-
-# keys added after studies were run, whose default means "as before" (issue 18's phantoms, the
-# fusion's grazing-angle filter of session 10): at that default they are left out of the digests,
-# so adding them reran nothing
-AS_BEFORE = {"capture.sessions.*.phantom": None, "capture.sessions.*.reference_session": None,
-             "rig.sim.phantoms": {}, "dataset.split": None,
-             "dataset.splits": {"train": {"sessions": ["train"], "unseen": False},
-                                "test": {"sessions": ["test"], "unseen": False}},
-             "evaluate.split": "test", "labels.fused.min_cos": 0.0}
-
-
-def as_before(key: str, value: Any) -> Any:
-    """``value`` (the resolved config at ``key``) without the keys of :data:`AS_BEFORE` at their defaults."""
-    if isinstance(value, dict):
-        return {k: as_before(f"{key}.{k}", v) for k, v in value.items()
-                if not any(fnmatch.fnmatchcase(f"{key}.{k}", pat) and v == d for pat, d in AS_BEFORE.items())}
-    return value
-
-
-def config_digest(cfg: DictConfig, keys: tuple[str, ...], **fmt: str) -> str:
-    """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
-    for every spelling of one config (defaults spelled out, overrides reordered), different when a
-    value a stage uses changes."""
-    parts = {}
-    for k in keys:
-        key = k.format(**fmt)
-        node = OmegaConf.select(cfg, key, throw_on_missing=True)
-        parts[key] = as_before(key, OmegaConf.to_container(node, resolve=True)) if OmegaConf.is_config(node) else node
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def code_closure(module: str) -> list[Path]:
-    """The source files a module runs: its import closure inside eegexp, parent packages included.
-    A change to any of them can change what the module computes."""
-    seen: dict[str, Path] = {}
-    todo = [module]
-    while todo:
-        m = todo.pop()
-        if m in seen:
-            continue
-        parts = m.split(".")
-        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # importing a.b.c runs a and a.b
-        path = _module_file(m)
-        if path is None:
-            continue  # a name imported from a module, not a module itself
-        seen[m] = path
-        todo += sorted(_imports(m, path) - seen.keys())
-    return sorted(set(seen.values()))
 
 
 def _ui_session(L: Layout, cfg: DictConfig) -> str:
@@ -218,51 +123,6 @@ def _conf_path() -> str:
 CONF_PATH = _conf_path()
 
 
-_HYDRA_MODE_KEY = re.compile(r"^[+~]*hydra\.(mode|searchpath)\b")
-_PACKAGE = re.compile(r"(?m)^#\s*@package\s+(\S+)")
-
-
-def may_set_hydra_mode(argv: list[str], conf: Path) -> bool:
-    """Whether a command line or a file of the config tree ``conf`` might set Hydra's ``hydra.mode``
-    (or its search path, which might bring a file that does): an override of it, or a file that
-    holds it at its package (``@package`` header, else its folder: ``hydra/`` is Hydra's, the
-    primary config and ``_global_`` hold a ``hydra:`` block). eegexp's tree sets it nowhere: the
-    mode is -m/--multirun's."""
-    import yaml
-
-    if any(_HYDRA_MODE_KEY.match(a) for a in argv):
-        return True
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    for f in sorted(conf.rglob("*.yaml")):
-        text = f.read_text()
-        if "mode" not in text and "searchpath" not in text:
-            continue
-        header = _PACKAGE.search(text)
-        folder = ".".join(f.parent.relative_to(conf).parts)  # the default package: the file's group
-        package = folder if not header or header[1] == "_group_" else header[1].removeprefix("_global_").lstrip(".")
-        if package not in ("", "hydra"):
-            continue  # another package (hydra.launcher, model, ...): no hydra.mode there
-        node = yaml.load(text, Loader=loader)
-        if package == "" and isinstance(node, dict):
-            node = node.get("hydra")
-        if isinstance(node, dict) and ({"mode", "searchpath"} & node.keys()):
-            return True
-    return False
-
-
-def compose_once(argv: list[str]) -> None:
-    """Make Hydra's app start compose the config once, not twice. Before the composition for the run,
-    Hydra composes the whole tree once more only to read ``hydra.mode`` (``Hydra.get_mode``; 0.25 s
-    of every stage job, a quarter of a report's Python work). Where nothing can set it
-    (:func:`may_set_hydra_mode`), that composition's answer is None, its default, and Hydra takes the
-    mode from -m/--multirun: the answer is given without composing. Where something might set it,
-    or a Hydra without that step runs, Hydra composes as always."""
-    from hydra._internal.hydra import Hydra
-
-    if callable(getattr(Hydra, "get_mode", None)) and not may_set_hydra_mode(argv, Path(CONF_PATH)):
-        Hydra.get_mode = lambda self, config_name, overrides: None
-
-
 def run_app(name: str, app: Callable[[], None]) -> None:
     """A stage app's entry point: the command line's override keys checked against the schema first
     (a mistyped key is one line naming the nearest valid one, where Hydra would print a paragraph),
@@ -276,15 +136,11 @@ def run_app(name: str, app: Callable[[], None]) -> None:
     except ConfigError as e:
         print(f"eegexp {name}: error: {e}", file=sys.stderr)
         sys.exit(1)
-    compose_once(sys.argv[1:])
+    compose_once(sys.argv[1:], Path(CONF_PATH))
     try:
         app()
     finally:
-        # the process ends here. Python's exit would collect its cyclic garbage, passes over every object
-        # the imports made (torch, timm, pandas, pandera): 1.3 s of a training job's end, 0.3 s of a
-        # report's. Frozen (gc.freeze), the objects are left to the OS; atexit handlers, logging's flush
-        # and the finalizers of weakref.finalize (temporary folders) still run.
-        gc.freeze()
+        freeze_at_exit()  # the process ends here
 
 
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:

@@ -1,7 +1,7 @@
 """Annotate stage (paper 2.2): the electrodes marked once, in one reference frame (or, with
 ``labels.reference_mode=per_electrode``, each in the frame that shows it best: issue 18).
 
-``python -m eegexp.annotate out_dir=results/tiny/annotations``
+``python -m eegexp annotate out_dir=results/tiny/annotations``
 
 Clicks (u, v) in the registered color image become 3D points in K through the depth image
 (a click on a depth hole takes the depth of the nearest valid pixels within
@@ -21,9 +21,9 @@ from omegaconf import DictConfig
 
 from ..artifacts import annotations as art
 from ..artifacts.layout import AnnotationsDir, CaptureDir
-from ..errors import ArtifactError
-from ..sim.annotator import reference_clicks, reference_clicks_per_electrode, reference_fiducials
-from ..transfer import clicks_to_reference
+from ..capture.sim.annotator import reference_clicks, reference_clicks_per_electrode, reference_fiducials
+from ..core.errors import ArtifactError
+from ..labels.transfer import clicks_to_reference
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.annotate")

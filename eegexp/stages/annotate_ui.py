@@ -2,7 +2,7 @@
 
 ``eegexp annotate-ui results/tiny/capture/test``            manual labels of the test frames
 ``eegexp annotate-ui results/tiny/capture/train``           the reference annotation (one frame)
-``python -m eegexp.annotate_ui annotate_ui.mode=reference``  the same as a Hydra app
+``python -m eegexp annotate-ui annotate_ui.mode=reference``  the same as a Hydra app
 
 A small HTTP server bound to 127.0.0.1 (a free port unless ``annotate_ui.port`` is set)
 serves one page: the registered color frame (zoom with the wheel, pan by dragging with the
@@ -33,10 +33,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from ..annotation_tool.server import serve
-from ..annotation_tool.session import AnnotationSession
+from ..annotation.server import serve
+from ..annotation.session import AnnotationSession
 from ..artifacts.layout import AnnotationsDir, Layout
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from . import CONF_PATH, run_app, run_stage
 
 

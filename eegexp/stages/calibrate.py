@@ -1,6 +1,6 @@
 """Calibrate stage (paper 2.1, 3): the robot-camera calibration ``T_R_K`` (and ``T_EF_CB``).
 
-``python -m eegexp.calibrate calibration.capture_dir=results/tiny/capture/calib out_dir=results/tiny/calibration``
+``python -m eegexp calibrate calibration.capture_dir=results/tiny/capture/calib out_dir=results/tiny/calibration``
 
 Detects the checkerboard in every calibration frame (color registered into the depth frame
 K), solves PnP for ``T_K_CB``, splits the good frames into solving and held-out pairs

@@ -1,6 +1,6 @@
 """Capture stage (paper 2.1): move the flange through planned poses and record RGB-D frames.
 
-``python -m eegexp.capture session=train out_dir=results/tiny/capture/train``
+``python -m eegexp capture session=train out_dir=results/tiny/capture/train``
 
 Writes the session folder of :mod:`eegexp.artifacts.capture` (frames, frames.csv, camera.json,
 rig.json, journal.jsonl, and on the simulator truth/); an interrupted capture resumes.
@@ -14,18 +14,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from ..acquisition import (
-    capture_continuous,
-    capture_frames,
-    make_rig,
-    plan_fingerprint,
-    read_journal,
-    write_session,
-)
-from ..planning import check_plan, format_plan, plan_session
-from ..rig.hardware import Recording, replay_session_dir
-from ..rig.ur import RigError
-from . import CONF_PATH, as_before, run_app, run_stage
+from ..capture.acquisition import capture_continuous, capture_frames, make_rig, plan_fingerprint, read_journal, write_session
+from ..capture.planning import check_plan, format_plan, plan_session
+from ..capture.rig.hardware import Recording, replay_session_dir
+from ..capture.rig.ur import RigError
+from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.capture")
 
@@ -41,10 +34,8 @@ def _sections(cfg: DictConfig, session: str) -> dict:
     rig = c(cfg.rig)
     if rig.get("robot"):
         rig["robot"] = {k: v for k, v in rig["robot"].items() if k not in PATIENCE_KEYS}
-    # keys added since (issue 18's phantoms) at their defaults are left out: a session captured before resumes
-    return {"session_name": session, "seed": cfg.seed, "rig": as_before("rig", rig), "eeg_cap": c(cfg.eeg_cap),
-            "checkerboard": c(cfg.calibration.checkerboard),
-            "session": as_before(f"capture.sessions.{session}", c(cfg.capture.sessions[session]))}
+    return {"session_name": session, "seed": cfg.seed, "rig": rig, "eeg_cap": c(cfg.eeg_cap),
+            "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
 
 
 def capture(cfg: DictConfig, progress: bool = True) -> Path | None:

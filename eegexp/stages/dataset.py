@@ -1,8 +1,8 @@
 """Dataset stage (paper 2.3): registered color and depth cropped to the robot workspace, with
 2D and 3D targets, as memory-mapped arrays.
 
-``python -m eegexp.dataset session=train out_dir=results/tiny/dataset/train``, or a split of several
-sessions (issue 18): ``python -m eegexp.dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
+``python -m eegexp dataset session=train out_dir=results/tiny/dataset/train``, or a split of several
+sessions (issue 18): ``python -m eegexp dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
 
 One fixed window for every session: the extent of the *training* labels' pixels plus
 ``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``.
@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 from ..artifacts.dataset import write_dataset
 from ..artifacts.labels import read_labels
 from ..artifacts.layout import Layout
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from ..learn.data import build_dataset, build_split
 from . import CONF_PATH, run_app, run_stage
 

@@ -1,6 +1,6 @@
 """Evaluate stage (paper 2.3, Table 1): one trained run on the test session.
 
-``python -m eegexp.evaluate model=densenet121 modality=rgbd target=3d``
+``python -m eegexp evaluate model=densenet121 modality=rgbd target=3d``
 
 Predicts every test frame, and measures the predictions against the generated labels (all
 electrodes, as the paper does) and against the manual labels (where an annotation exists)
@@ -24,12 +24,12 @@ from ..artifacts import annotations, runs
 from ..artifacts.dataset import crop_box_of, from_crop, read_dataset, row_sessions
 from ..artifacts.labels import COORDS, UNITS, to_array
 from ..artifacts.layout import RunDir
-from ..errors import ArtifactError
+from ..core.errors import ArtifactError
+from ..core.metrics import regression_metrics
 from ..learn.data import planes
 from ..learn.inference import PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
-from ..metrics import regression_metrics
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.evaluate")

@@ -30,7 +30,6 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..artifacts.annotations import FIDUCIALS, fiducials_of, read_manual, read_reference_json
 from ..artifacts.calibration import read_handeye
@@ -38,9 +37,10 @@ from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, ExportDir, Layout
 from ..artifacts.phantom import read_registration
 from ..config import reference_session
-from ..errors import ArtifactError, ConfigError
+from ..core import geometry as geo
+from ..core.errors import ArtifactError, ConfigError
 from ..formats import write_bids, write_dig, write_elc
-from ..transfer import carry_marked, transfer_labels
+from ..labels.transfer import carry_marked, transfer_labels
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.export")

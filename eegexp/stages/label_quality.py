@@ -1,7 +1,7 @@
 """Label quality (paper Table 1, "Gen. Labels" rows): the generated labels of the test frames
 against the manual labels, and on the simulator against the truth.
 
-``python -m eegexp.label_quality out_dir=results/tiny/labels``
+``python -m eegexp label_quality out_dir=results/tiny/labels``
 
 Writes ``labels/quality.csv``: a row per (method, target, reference) with the paper's metrics.
 Pixel labels compare in px, 3D labels in mm (K). Where the labels go beyond the paper (issue 16:
@@ -30,8 +30,8 @@ from ..artifacts.labels import read_labels, to_array, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
 from ..config import uses_phantom
-from ..quality import quality_table
-from ..transfer import generate_labels, transfer_inputs
+from ..labels.quality import quality_table
+from ..labels.transfer import generate_labels, transfer_inputs
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.label_quality")

@@ -1,9 +1,9 @@
 """Labels stage (paper 2.2): the reference annotation carried to every frame of a session.
 
-``python -m eegexp.labels session=train out_dir=results/tiny/labels``
+``python -m eegexp labels session=train out_dir=results/tiny/labels``
 
 Eq. (1) and (2) with the hand-eye calibration and the frames' flange poses
-(:mod:`eegexp.transfer`); writes ``labels/{session}.parquet`` (:mod:`eegexp.artifacts.labels`).
+(:mod:`eegexp.labels.transfer`); writes ``labels/{session}.parquet`` (:mod:`eegexp.artifacts.labels`).
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
 from ..config import uses_phantom
-from ..refine import RefineSettings, register_session, settings_from
-from ..transfer import generate_labels, transfer_inputs
+from ..core import geometry as geo
+from ..labels.registration import RefineSettings, register_session, settings_from
+from ..labels.transfer import generate_labels, transfer_inputs
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.labels")

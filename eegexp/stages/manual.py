@@ -1,6 +1,6 @@
 """Manual stage (paper 2.2): the more accurate ground truth of the test frames.
 
-``python -m eegexp.manual out_dir=results/tiny/annotations``
+``python -m eegexp manual out_dir=results/tiny/annotations``
 
 The centre pixel of each visible electrode in every test frame, and its 3D point in K
 through the depth image (NaN where the depth around the click is missing), as
@@ -18,9 +18,9 @@ from omegaconf import DictConfig
 
 from ..artifacts import annotations as art
 from ..artifacts.layout import AnnotationsDir, CaptureDir
-from ..errors import ArtifactError
-from ..sim.annotator import manual_clicks
-from ..transfer import clicks_to_3d
+from ..capture.sim.annotator import manual_clicks
+from ..core.errors import ArtifactError
+from ..labels.transfer import clicks_to_3d
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.manual")

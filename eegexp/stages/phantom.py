@@ -1,13 +1,13 @@
 """Phantom stage (issue 16): a model of the phantom and its electrodes, from the training frames.
 
-``python -m eegexp.phantom out_dir=results/E/labels/phantom``
+``python -m eegexp phantom out_dir=results/E/labels/phantom``
 
 The model frame M is EF as the calibration sees it at the reference frame (where eq. (1) puts the
 clicks). ``labels.refine.model``: ``reference``, the reference frame's cropped cloud; ``fused``, a
 TSDF of ``labels.fused.frames`` training frames, fused at eq. (2)'s poses registered to the
 reference cloud, then (``labels.fused.rounds``) registered to the fusion and fused again.
 ``labels.electrodes``: ``click`` keeps eq. (1)'s electrodes; ``views`` finds each one again in its
-most face-on training frames (:mod:`eegexp.views`) and, on a fused model, at its dome's apex. The
+most face-on training frames (:mod:`eegexp.labels.views`) and, on a fused model, at its dome's apex. The
 registered poses also solve the camera pose again: ``calibration_check`` in phantom.json.
 """
 
@@ -20,13 +20,13 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from .. import geometry as geo
 from ..artifacts import capture as cap
 from ..artifacts.annotations import fiducials_of, read_reference_json
 from ..artifacts.layout import CaptureDir, PhantomDir
 from ..artifacts.phantom import write_phantom
-from ..errors import ArtifactError
-from ..refine import (
+from ..core import geometry as geo
+from ..core.errors import ArtifactError
+from ..labels.registration import (
     FuseSettings,
     RefineSettings,
     bounding_sphere,
@@ -37,8 +37,8 @@ from ..refine import (
     solve_T_R_K,
     transform_difference,
 )
-from ..transfer import transfer_inputs
-from ..views import ViewSettings, estimate_electrodes, select_views, snap_to_domes
+from ..labels.transfer import transfer_inputs
+from ..labels.views import ViewSettings, estimate_electrodes, select_views, snap_to_domes
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.phantom")

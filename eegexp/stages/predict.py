@@ -30,15 +30,15 @@ from ..artifacts import runs
 from ..artifacts.annotations import POINT_COLUMNS, write_points
 from ..artifacts.dataset import crop_box_of, from_crop
 from ..artifacts.layout import CaptureDir, predictions_csv
-from ..camera import RGBDCamera
-from ..errors import ArtifactError, ConfigError
+from ..capture.rig.hardware import make_camera
+from ..core.camera import RGBDCamera
+from ..core.errors import ArtifactError, ConfigError
+from ..labels.transfer import points_at_pixels
 from ..learn.data import crop_frame
 from ..learn.inference import example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import export_onnx, onnx_outputs
-from ..rig.hardware import make_camera
-from ..transfer import points_at_pixels
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.predict")

@@ -1,6 +1,6 @@
 """Report stage (paper Table 1, Fig. 2): built only from cached artifacts, in seconds.
 
-``python -m eegexp.report out_dir=results/tiny/report``
+``python -m eegexp report out_dir=results/tiny/report``
 
 Reads every ``runs/*/metrics.json``, ``labels/quality.csv`` (the "Gen. Labels" rows) and
 ``calibration/report.csv``; writes ``table1.{md,tex,html,csv}`` (the paper's layout, rows in
@@ -24,7 +24,7 @@ from ..artifacts.layout import ReportDir, RunDir, run_name
 from ..artifacts.report import LATENCY, SPLITS, write_table, write_text
 from ..artifacts.runs import read_metrics, read_predictions, read_summary
 from ..config.composition import group_option
-from ..errors import ArtifactError
+from ..core.errors import ArtifactError
 from ..reporting.figures import figures
 from ..reporting.splits import figure as split_figure
 from ..reporting.splits import frame_errors, render_md, split_tables

@@ -1,7 +1,7 @@
 """Train stage (paper 2.3): one CNN of the grid {arch} x {modality} x {target}.
 
-``python -m eegexp.train model=densenet121 modality=rgbd target=3d``
-``python -m eegexp.train -m model=densenet121,seresnext50 modality=rgb,d,rgbd target=2d,3d``
+``python -m eegexp train model=densenet121 modality=rgbd target=3d``
+``python -m eegexp train -m model=densenet121,seresnext50 modality=rgb,d,rgbd target=2d,3d``
 
 A timm model (``in_chans`` 3 / 1 / 4, ``num_classes`` N*2 or N*3) regresses the electrode
 positions from the cropped frame (:mod:`eegexp.learn.loop`). Writes, in
@@ -19,13 +19,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.dataset import read_dataset
 from ..learn.loop import fit
-from . import CONF_PATH, as_before, run_app, run_stage
+from . import CONF_PATH, run_app, run_stage
 
 RESUME_SECTIONS = ("model", "modality", "target", "train", "dataset")  # a checkpoint of other values restarts
 
 
 def _fingerprint(cfg: DictConfig) -> str:
-    parts = {k: as_before(k, OmegaConf.to_container(cfg[k], resolve=True)) for k in RESUME_SECTIONS}
+    parts = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in RESUME_SECTIONS}
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -205,11 +205,11 @@ def test_the_study_runs_through_the_slurm_profile_as_it_runs_here(slurm, cluster
 
 
 def test_the_sweep_submits_a_job_array_into_the_same_run_folders(slurm, cluster_study, trained_study):
-    """``python -m eegexp.train -m ... hydra/launcher=eegexp_slurm``: two runs of the tiny grid as one
+    """``python -m eegexp train -m ... hydra/launcher=eegexp_slurm``: two runs of the tiny grid as one
     SLURM job array, written where Snakemake writes them, equal to the local runs."""
     (results, _, _, _), (local, _) = cluster_study, trained_study
     before = {j["id"] for j in slurm_jobs(slurm)}
-    args = [PYTHON, "-m", "eegexp.train", "-m", f"paths.results={results}", *STUDY_OVERRIDES,
+    args = [PYTHON, "-m", "eegexp", "train", "-m", f"paths.results={results}", *STUDY_OVERRIDES,
             "hydra/launcher=eegexp_slurm", "hydra.launcher.cpus_per_task=1",  # both tasks at once on 2 cores
             "model=densenet121", "modality=d", "target=2d,3d",
             f"train.dataset_dir={results / 'tiny' / 'dataset' / 'train'}"]

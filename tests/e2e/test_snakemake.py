@@ -65,7 +65,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
 
     T_a, T_b = read_handeye(root / "calibration" / "handeye.json")  # checked on read: finite, rigid
     truth = json.loads((root / "capture" / "calib" / "truth" / "static.json").read_text())
-    from eegexp import geometry as geo
+    from eegexp.core import geometry as geo
 
     dt, dr = geo.pose_distance(T_a, np.array(truth["T_R_K"]))
     assert dt < 25.0 and dr < 2.0, (dt, dr)  # the camera where the simulator put it (14 frames, noisy)
@@ -94,7 +94,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
         r = run(["-n", "--config", *spelling, *snakemake_config(STUDY_OVERRIDES[::-1])])
         assert "Nothing to be done" in r.stdout + r.stderr, (spelling, r.stdout[-2000:])
     # an edit to code every stage imports reruns every job; an edit to the report's code only the report
-    assert planned_after_edit(ROOT / "eegexp" / "errors.py", *config) == ALL_JOBS
+    assert planned_after_edit(ROOT / "eegexp" / "core" / "errors.py", *config) == ALL_JOBS
     assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", *config) == {"report": 1, "all": 1}
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")

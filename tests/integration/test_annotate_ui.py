@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.annotation_tool.server import TOKEN_HEADER, serve
-from eegexp.annotation_tool.session import AnnotationSession, BadRequest
-from eegexp.errors import ArtifactError
+from eegexp.annotation.server import TOKEN_HEADER, serve
+from eegexp.annotation.session import AnnotationSession, BadRequest
+from eegexp.core.errors import ArtifactError
 from tests.helpers import ROOT
 
 NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
@@ -27,7 +27,7 @@ def truth_uv(capture_dir, frame):
 
 def reference_frame(capture_dir):
     """The frame the simulated annotator would pick: every electrode clearly on the depth."""
-    from eegexp.sim.annotator import reference_clicks
+    from eegexp.capture.sim.annotator import reference_clicks
 
     return reference_clicks(capture_dir, NAMES, None, 0.0, 0)[0]
 

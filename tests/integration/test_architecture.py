@@ -23,7 +23,7 @@ def lint(cwd):
 def test_the_contracts_hold():
     rc, out, broken = lint(ROOT)
     assert rc == 0 and not broken, out[-3000:]
-    assert "Contracts: 5 kept, 0 broken." in out
+    assert "Contracts: 6 kept, 0 broken." in out
 
 
 @pytest.fixture
@@ -41,22 +41,25 @@ def inject(copy, module, line):
 
 @pytest.mark.parametrize("module, line, expect", [
     # the rig reaching up to a stage app, inside a function: a library importing a stage, the rig
-    # importing a stage, a cycle (stages -> acquisition -> rig -> stages), and through the rig every
+    # importing (through the stage) what drives it, a cycle (stages -> acquisition -> rig -> stages), and through the rig every
     # stage that uses it reaching the capture stage
-    ("rig/ur.py", "def _hack():\n    import eegexp.stages.capture  # noqa", {
-        "Libraries import no stage app, CLI, config package or Hydra", "No stage app imports another stage app",
-        "The rig and the simulator import no stage and nothing that drives them",
-        "No import cycles in eegexp, at any depth"}),
+    ("capture/rig/ur.py", "def _hack():\n    import eegexp.stages.capture  # noqa", {
+        "Libraries import no stage app, CLI, workflow machinery, config package or Hydra",
+        "No stage app imports another stage app", "No import cycles in eegexp, at any depth",
+        "The rig and the simulator import nothing that drives them"}),
     # one stage app using another's code
     ("stages/report.py", "from .evaluate import evaluate  # noqa", {"No stage app imports another stage app"}),
     # a cycle between two libraries, hidden in a function
-    ("camera.py", "def _hack():\n    from .artifacts import capture  # noqa",
-     {"No import cycles in eegexp, at any depth"}),
+    ("core/camera.py", "def _hack():\n    from ..artifacts import capture  # noqa",
+     {"No import cycles in eegexp, at any depth", "Algorithms open no file and take no DictConfig"}),
+    # an algorithm reading its own inputs instead of being given them
+    ("calibration/board.py", "def _hack():\n    from ..artifacts.capture import read_frames  # noqa",
+     {"Algorithms open no file and take no DictConfig"}),
     # a library that knows Hydra
-    ("transfer.py", "import hydra  # noqa", {"Libraries import no stage app, CLI, config package or Hydra"}),
+    ("labels/transfer.py", "import hydra  # noqa", {"Libraries import no stage app, CLI, workflow machinery, config package or Hydra"}),
     # a stage writing a file around the artifact writers
-    ("stages/labels.py", "from ..io import write_csv  # noqa",
-     {"Only artifacts/, formats/ and learn.onnx use eegexp.io"}),
+    ("stages/labels.py", "from ..core.io import write_csv  # noqa",
+     {"Only artifacts/, formats/ and learn.onnx use eegexp.core.io"}),
 ])
 def test_a_violation_breaks_its_contract(copy, module, line, expect):
     inject(copy, module, line)

@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
-from eegexp import geometry as geo
-from eegexp.camera import PinholeCamera
+from eegexp.core import geometry as geo
+from eegexp.core.camera import PinholeCamera
 
 T_R_K_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [-392.8, 0.0, 1086.0])
 T_EF_CB_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [61.3, 140.0, 201.4])
@@ -69,7 +69,7 @@ def test_calibrate_fails_cleanly_on_a_missing_frame(calibrated, tmp_path):
     import shutil
 
     from eegexp.config.composition import compose
-    from eegexp.errors import ArtifactError
+    from eegexp.core.errors import ArtifactError
     from eegexp.stages.calibrate import calibrate
 
     root, _ = calibrated

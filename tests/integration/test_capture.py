@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp import geometry as geo
-from eegexp.acquisition import read_journal
 from eegexp.artifacts.capture import FRAME_COLUMNS, read_camera
+from eegexp.capture.acquisition import read_journal
+from eegexp.capture.planning import plan_session
 from eegexp.config.composition import compose
-from eegexp.errors import ArtifactError
-from eegexp.io import read_png
-from eegexp.planning import plan_session
+from eegexp.core import geometry as geo
+from eegexp.core.errors import ArtifactError
+from eegexp.core.io import read_png
 from eegexp.stages.capture import capture
 from tests.helpers import ROOT, small_capture_overrides
 
@@ -86,7 +86,7 @@ def test_rerun_of_a_finished_capture_recaptures_nothing(tmp_path):
 
 def test_killed_capture_resumes_without_loss_duplication_or_reordering(reference, tmp_path, env):
     out = tmp_path / "test"
-    args = [sys.executable, "-m", "eegexp.capture", *small_capture_overrides(out, n=4)]
+    args = [sys.executable, "-m", "eegexp", "capture", *small_capture_overrides(out, n=4)]
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / "journal.jsonl"
     deadline = time.time() + 120
@@ -143,7 +143,7 @@ def test_ctrl_c_stops_the_robot_and_keeps_what_was_captured(tmp_path, monkeypatc
 def test_plan_leaving_the_workspace_is_refused_before_any_move(tmp_path, env):
     out = tmp_path / "test"
     r = subprocess.run(
-        [sys.executable, "-m", "eegexp.capture", *small_capture_overrides(out, n=20),
+        [sys.executable, "-m", "eegexp", "capture", *small_capture_overrides(out, n=20),
          "capture.workspace.size=[900,500,300]"],
         cwd=ROOT, env=env, capture_output=True, text=True,
     )

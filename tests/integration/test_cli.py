@@ -9,7 +9,7 @@ from tests.helpers import ROOT
 def test_cli_reports_one_line_and_exit_1(tmp_path, env):
     out = tmp_path / "cap"
     r = subprocess.run(
-        [sys.executable, "-m", "eegexp.capture", f"out_dir={out}", "capture.sessions.train.n_frames=0"],
+        [sys.executable, "-m", "eegexp", "capture", f"out_dir={out}", "capture.sessions.train.n_frames=0"],
         capture_output=True, text=True, cwd=ROOT, env=env,
     )
     assert r.returncode == 1
@@ -23,7 +23,7 @@ def test_eegexp_console_script_dispatches(tmp_path, env):
     assert r.returncode == 0 and "capture" in r.stdout
     r = subprocess.run([sys.executable, "-m", "eegexp.cli", "teleport"], capture_output=True, text=True, env=env)
     assert r.returncode == 2 and "unknown stage" in r.stderr
-    # a stage through the dispatcher finds conf/ as `python -m eegexp.<stage>` does
+    # a stage through the dispatcher finds conf/ as `python -m eegexp <stage>` does
     r = subprocess.run([sys.executable, "-m", "eegexp.cli", "capture", "session=test", "--cfg", "job", "--resolve"],
                        capture_output=True, text=True, env=env, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -31,7 +31,7 @@ def test_eegexp_console_script_dispatches(tmp_path, env):
 
 
 def test_a_mistyped_key_on_the_command_line_is_one_line(env):
-    r = subprocess.run([sys.executable, "-m", "eegexp.labels", "+labels.serch_radius_px=3"], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "eegexp", "labels", "+labels.serch_radius_px=3"], capture_output=True,
                        text=True, env=env)
     assert r.returncode == 1
     assert r.stderr.strip() == ("eegexp labels: error: +labels.serch_radius_px: the config's sections take no new keys "

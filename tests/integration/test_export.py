@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp import geometry as geo
 from eegexp.config.composition import compose
-from eegexp.errors import ArtifactError
-from eegexp.geometry import head_transform
+from eegexp.core import geometry as geo
+from eegexp.core.errors import ArtifactError
+from eegexp.core.geometry import head_transform
 from eegexp.stages.export import export
 
 NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]

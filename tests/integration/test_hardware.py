@@ -10,20 +10,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp import geometry as geo
-from eegexp.camera import PinholeCamera, RGBDCamera
+from eegexp.capture.rig.base import Camera, Frame
+from eegexp.capture.rig.ur import PoseLog, RigError, T_from_ur, URRobot, interpolate_poses, probe_rtde, ur_from_T
 from eegexp.config.composition import compose
-from eegexp.errors import ConfigError, PlanError
-from eegexp.rig.base import Camera, Frame
-from eegexp.rig.ur import (
-    PoseLog,
-    RigError,
-    T_from_ur,
-    URRobot,
-    interpolate_poses,
-    probe_rtde,
-    ur_from_T,
-)
+from eegexp.core import geometry as geo
+from eegexp.core.camera import PinholeCamera, RGBDCamera
+from eegexp.core.errors import ConfigError, PlanError
 from tests.helpers import ROOT, snakemake
 from tests.helpers.rtde_server import circle
 
@@ -304,9 +296,9 @@ class FakeCamera(Camera):
 def fake_ur(monkeypatch):
     """rig=ur_kinect with the fakes: ``use(receive=None, **camera)`` (None: ur-rtde's real receive;
     ``follow``: the RTDE server process in follow mode that moveL drives)."""
-    import eegexp.acquisition as acquisition
-    import eegexp.rig.hardware as hw
-    import eegexp.rig.ur as ur
+    import eegexp.capture.acquisition as acquisition
+    import eegexp.capture.rig.hardware as hw
+    import eegexp.capture.rig.ur as ur
 
     FakeControl.calls = []
     FakeReceive.pose = [0.25, 0.0, 0.15, 0.0, 0.0, 0.0]
@@ -329,7 +321,7 @@ def fake_ur(monkeypatch):
 
 
 def test_stop_and_go_commands_the_plan_in_metres(tmp_path, fake_ur):
-    from eegexp.planning import plan_session
+    from eegexp.capture.planning import plan_session
     from eegexp.stages.capture import capture
 
     calls = fake_ur()
@@ -481,13 +473,13 @@ FOLLOW = ["session=test", "capture.sessions.test.n_frames=4", "rig.robot.settle_
 def test_stop_and_go_waits_until_the_flange_has_settled(tmp_path, fake_ur, rtde_server, caplog):
     import logging
 
-    from eegexp.planning import plan_session
+    from eegexp.capture.planning import plan_session
     from eegexp.stages.capture import capture
 
     p, _ = rtde_server("--mode", "follow")
     calls = fake_ur(receive=None, probe=False, follow=p, watch=True)
     cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}"])
-    caplog.set_level(logging.DEBUG, logger="eegexp.rig.ur")
+    caplog.set_level(logging.DEBUG, logger="eegexp.capture.rig.ur")
     capture(cfg, progress=False)
     plan = plan_session(cfg, "test")
     assert sum(c[0] == "moveL" for c in calls) == 4
@@ -536,7 +528,7 @@ def test_the_first_move_is_refused_from_outside_the_envelope_or_from_far_away(tm
 @pytest.mark.parametrize("failure", ["drop", "stall", "hang"])
 def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server,
                                                                                         failure):
-    from eegexp.planning import plan_session
+    from eegexp.capture.planning import plan_session
     from eegexp.stages.capture import capture
 
     # a drop: the stall limit above the reconnection's gap (1.1 s seen), so that the drop is what trips;
@@ -578,7 +570,7 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
 
 
 def test_a_connection_dropped_once_during_a_move_is_reconnected(tmp_path, fake_ur, rtde_server):
-    from eegexp.planning import plan_session
+    from eegexp.capture.planning import plan_session
     from eegexp.stages.capture import capture
 
     p, _ = rtde_server("--mode", "follow", "--drop-after", "0.8")
@@ -629,7 +621,7 @@ def test_replay_of_a_simulated_study_runs_the_pipeline_unchanged(study, tmp_path
 
 
 def test_missing_optional_camera_library_gives_the_install_command():
-    from eegexp.rig.hardware import make_camera
+    from eegexp.capture.rig.hardware import make_camera
 
     cfg = compose(UR + ["rig.camera.device=realsense"])
     try:
@@ -642,7 +634,7 @@ def test_missing_optional_camera_library_gives_the_install_command():
 
 
 def test_an_interrupted_replay_resumes_where_it_stopped(study, tmp_path, monkeypatch):
-    import eegexp.rig.hardware as hw
+    import eegexp.capture.rig.hardware as hw
     from eegexp.stages.capture import capture
 
     r, _ = study

@@ -6,11 +6,11 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from eegexp import geometry as geo
 from eegexp.artifacts import capture as cap
+from eegexp.capture.sim.phantom import CENTRE_NAMES, _fit_sphere, _fsaverage_scalp, head_phantom, montage_positions
 from eegexp.config.composition import compose
-from eegexp.errors import ConfigError
-from eegexp.sim.phantom import CENTRE_NAMES, _fit_sphere, _fsaverage_scalp, head_phantom, montage_positions
+from eegexp.core import geometry as geo
+from eegexp.core.errors import ConfigError
 
 SMALL = ["rig.sim.scene.head.length_mm=165", "rig.sim.scene.head.breadth_mm=135"]  # 5th percentile of women
 
@@ -82,8 +82,8 @@ def test_a_reference_that_spans_frames_carries_each_electrode_with_its_own_frame
     eq. (1) with that frame's pose: eq. (2) at that frame gives back exactly the point clicked there,
     and every frame's labels lie near the simulator's truth."""
     from eegexp.artifacts.annotations import read_reference_json
-    from eegexp.sim.annotator import reference_clicks_per_electrode
-    from eegexp.transfer import clicks_to_reference, transfer_inputs, transfer_labels
+    from eegexp.capture.sim.annotator import reference_clicks_per_electrode
+    from eegexp.labels.transfer import clicks_to_reference, transfer_inputs, transfer_labels
 
     root, _ = study
     train = root / "capture" / "train"
@@ -126,7 +126,7 @@ def truth_positions(capture_dir, frames, names):
 def test_geometry_of_the_carry_against_a_direct_computation(rng):
     """carry_to_reference_frame against eq. (1) per electrode, written out: inv(T_R_EF_i) T_R_K p_i must
     equal inv(T_R_EF_ref) T_R_K p'_i."""
-    from eegexp.transfer import carry_to_reference_frame
+    from eegexp.labels.transfer import carry_to_reference_frame
 
     def rand_T():
         return geo.make_T(geo.rotvec_to_matrix(rng.normal(size=3) * 0.4), rng.normal(size=3) * 200)
@@ -149,9 +149,9 @@ def test_the_annotation_tool_marks_each_electrode_in_a_frame_of_its_own(study, t
     """The tool's reference mode with labels.reference_mode=per_electrode: one electrode list, any frame
     per electrode; a mark elsewhere moves the electrode; the file it writes is the simulated annotator's
     kind (each electrode's frame), and it is reloaded as it was."""
-    from eegexp.annotation_tool.session import AnnotationSession
+    from eegexp.annotation.session import AnnotationSession
     from eegexp.artifacts.annotations import read_reference
-    from eegexp.sim.annotator import reference_clicks_per_electrode
+    from eegexp.capture.sim.annotator import reference_clicks_per_electrode
 
     root, _ = study
     train = root / "capture" / "train"
@@ -186,9 +186,9 @@ def test_the_phantom_carries_each_marked_electrode_by_its_frames_registration(st
     millimetres off; the registrations' carry much less (the clouds say how each frame moved)."""
     import shutil
 
-    from eegexp.sim.annotator import reference_clicks_per_electrode
+    from eegexp.capture.sim.annotator import reference_clicks_per_electrode
+    from eegexp.labels.transfer import clicks_to_reference, transfer_inputs
     from eegexp.stages.phantom import phantom
-    from eegexp.transfer import clicks_to_reference, transfer_inputs
 
     root, base = study
     work = tmp_path / "tiny"
@@ -234,10 +234,10 @@ def test_a_reference_that_spans_frames_in_a_browser(study, tmp_path, browser):
     moved to another frame by picking it in the list; the file names each electrode's frame."""
     import threading
 
-    from eegexp.annotation_tool.server import serve
-    from eegexp.annotation_tool.session import AnnotationSession
+    from eegexp.annotation.server import serve
+    from eegexp.annotation.session import AnnotationSession
     from eegexp.artifacts.annotations import read_reference
-    from eegexp.sim.annotator import reference_clicks_per_electrode
+    from eegexp.capture.sim.annotator import reference_clicks_per_electrode
     from tests.integration.test_annotate_ui import _click, _wait_current
 
     root, _ = study

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.errors import ArtifactError
+from eegexp.core.errors import ArtifactError
 
 
 def test_reference_annotation_file(study):
@@ -85,7 +85,7 @@ def test_a_click_that_slips_off_its_electrode_is_made_again(study, tmp_path):
     view) is clicked again, until its depth is the electrode's; the other clicks are the draws of before."""
     import cv2
 
-    from eegexp.sim.annotator import reference_clicks
+    from eegexp.capture.sim.annotator import reference_clicks
 
     r, _ = study
     cap = tmp_path / "train"

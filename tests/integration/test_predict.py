@@ -36,7 +36,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
     positions equal the evaluate stage's; a PNG input gives the same; ONNX Runtime agrees. The
     models are the shared study's DenseNet121 RGBD runs, evaluated here under every runtime."""
     from eegexp.config.composition import compose
-    from eegexp.errors import ArtifactError, ConfigError
+    from eegexp.core.errors import ArtifactError, ConfigError
     from eegexp.learn.onnx import export_onnx, onnx_outputs
     from eegexp.stages.evaluate import evaluate
     from eegexp.stages.predict import predict

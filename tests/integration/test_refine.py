@@ -11,9 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp import geometry as geo
 from eegexp.artifacts import annotations, calibration
 from eegexp.artifacts import capture as cap
+from eegexp.core import geometry as geo
 from tests.helpers import NAMES
 
 # labels/{session}.parquet of the shared study as the paper's method wrote them before issue 16
@@ -45,7 +45,7 @@ def setup(study):
     """The shared study's phantom model as experiment=refined builds it (a TSDF of its 12 training frames
     at their poses registered to the reference frame's cloud), its electrodes in M, and eq. (2)'s poses of
     the test frames."""
-    from eegexp.refine import FuseSettings, RefineSettings, bounding_sphere, fuse_model, model_from_frame, register_session
+    from eegexp.labels.registration import FuseSettings, RefineSettings, bounding_sphere, fuse_model, model_from_frame, register_session
 
     root, _ = study
     T_R_K, _ = calibration.read_handeye(root / "calibration" / "handeye.json")
@@ -72,7 +72,7 @@ def setup(study):
 
 
 def _cloud(setup, frame, T_init, depth=None):
-    from eegexp.refine import crop_cloud
+    from eegexp.labels.registration import crop_cloud
 
     center = geo.transform_points(geo.inv(T_init), setup["el_M"]).mean(0)
     depth = cap.read_depth(setup["test"], frame) if depth is None else depth
@@ -82,7 +82,7 @@ def _cloud(setup, frame, T_init, depth=None):
 def test_a_frame_perturbed_by_3_mm_and_1_deg_is_registered_back(setup):
     """The same frame from eq. (2)'s pose and from that pose moved 3 mm and turned 1 deg: both land on
     one pose, within 0.5 mm (at every electrode) and 0.1 deg."""
-    from eegexp.refine import correction_size, register_cloud
+    from eegexp.labels.registration import correction_size, register_cloud
 
     pc = setup["model"].o3d()
     T0 = setup["T_init"][1]
@@ -102,7 +102,7 @@ def test_a_frame_perturbed_by_3_mm_and_1_deg_is_registered_back(setup):
 
 
 def test_frames_without_depth_or_half_out_of_view_are_flagged_and_keep_eq2(setup):
-    from eegexp.refine import register_cloud
+    from eegexp.labels.registration import register_cloud
 
     pc = setup["model"].o3d()
     T0 = setup["T_init"][2]
@@ -124,7 +124,7 @@ def test_the_fused_model_lies_on_the_true_scalp(setup, study, compose_cfg):
     frame is EF only as the calibration sees it): its points lie within 1 mm of the true surface on average."""
     import open3d as o3d
 
-    from eegexp.sim.phantom import head_phantom
+    from eegexp.capture.sim.phantom import head_phantom
 
     _, base = study
     model = setup["model"]
@@ -192,7 +192,7 @@ def test_refined_labels_through_the_stages(study, tmp_path, compose_cfg):
 
 def test_the_camera_pose_is_solved_again_from_registered_poses():
     """Y A_j = B_j X on exact synthetic poses: the camera pose and the model's offset on the flange, recovered."""
-    from eegexp.refine import solve_T_R_K, transform_difference
+    from eegexp.labels.registration import solve_T_R_K, transform_difference
 
     rng = np.random.default_rng(3)
     Y = geo.make_T(geo.rotvec_to_matrix(rng.normal(size=3)), rng.normal(size=3) * 500)

@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from eegexp import geometry as geo
-from eegexp.camera import register_color_to_depth
-from eegexp.planning import plan_session
-from eegexp.sim.rig import make_sim_rig
+from eegexp.capture.planning import plan_session
+from eegexp.capture.sim.rig import make_sim_rig
+from eegexp.core import geometry as geo
+from eegexp.core.camera import register_color_to_depth
 
 # the simulator hides a factory-calibration error on purpose; the geometry checks switch it off
 EXACT_FACTORY_CALIBRATION = [

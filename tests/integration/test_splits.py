@@ -7,51 +7,36 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from omegaconf import OmegaConf
 
 from eegexp.artifacts.dataset import from_crop, read_dataset, row_sessions, write_dataset
 from eegexp.artifacts.labels import read_labels
 from eegexp.artifacts.layout import Layout
 from eegexp.config.composition import compose
-from eegexp.errors import ConfigError
+from eegexp.core.errors import ConfigError
+from eegexp.core.metrics import regression_metrics
 from eegexp.learn.data import build_dataset, build_split
-from eegexp.metrics import regression_metrics
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
-from eegexp.stages import STAGES, config_digest
-from eegexp.stages.capture import _sections, capture
-from eegexp.stages.train import _fingerprint
+from eegexp.stages import STAGES
+from eegexp.stages.capture import capture
+from eegexp.workflow import config_digest
 from tests.helpers import job_counts, snakemake
 
 HEADS = ["experiment=heads"]
 
 
-def test_tiny_and_paper_compute_what_they_computed_before_the_phantoms():
-    """Every stage's config digest (what decides a rerun) of experiment=tiny and =paper, for every session,
-    is the one of the last commit before this issue's sessions and splits (ec3f959): the new keys at
-    their defaults change nothing, so no study of before reruns for them."""
-    golden = {"tiny": "b024986284015197", "paper": "6bb217c3238fde3d"}
-    for name, want in golden.items():
-        cfg = compose([f"experiment={name}"])
-        assert list(cfg.capture.sessions) == ["calib", "train", "test"]
-        assert {s: list(sp.sessions) for s, sp in cfg.dataset.splits.items()} == {"train": ["train"], "test": ["test"]}
-        parts = [f"{n}:{s}:" + config_digest(cfg, st.reads, session=s) for n, st in STAGES.items()
-                 for s in ("calib", "train", "test")]
-        assert hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16] == want, name
-
-
-def test_a_finished_training_or_capture_of_before_the_phantoms_resumes():
-    """The fingerprint a training's last.pt must match to resume (train's config sections, the dataset's
-    included) is the one of ec3f959 for tiny and paper runs: the new dataset.split(s) keys at their
-    defaults do not restart a finished training."""
-    golden = {("tiny", "rgbd-3d"): "f75cbfdcb964190c", ("tiny", "rgb-2d"): "c385d97acc8b8ca5",
-              ("paper", "rgbd-3d"): "1c1f8e1e3ca4c64d", ("paper", "rgb-2d"): "49aa7350e71b554a"}
-    for (name, run), want in golden.items():
-        modality, target = run.split("-")
-        assert _fingerprint(compose([f"experiment={name}", f"modality={modality}", f"target={target}"])) == want
-    # and a capture's plan sections (its journal's fingerprint): a real rig's session of before resumes
-    for overrides, session, want in ((["rig=ur_kinect"], "train", "fe668d12dc7e8c68"), ([], "test", "0fe985df8643954c"),
-                                     (["experiment=paper"], "calib", "c44ece7589af84e1")):
-        sections = _sections(compose(["experiment=tiny", *overrides]), session)
-        assert hashlib.sha256(json.dumps(sections, sort_keys=True).encode()).hexdigest()[:16] == want
+def test_a_digest_hashes_the_config_values_as_they_are():
+    """A job's config digest is the hash of the resolved values it reads, every key included, the ones at
+    their defaults too (a phantom of None, the default splits): nothing is left out to spare old studies."""
+    cfg = compose(["experiment=tiny"])
+    reads = STAGES["capture"].reads
+    nodes = {k.format(session="train"): OmegaConf.select(cfg, k.format(session="train")) for k in reads}
+    values = {k: OmegaConf.to_container(n, resolve=True) if OmegaConf.is_config(n) else n for k, n in nodes.items()}
+    assert "phantom" in values["capture.sessions.train"] and values["capture.sessions.train"]["phantom"] is None
+    want = hashlib.sha256(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    assert config_digest(cfg, reads, session="train") == want
+    del values["capture.sessions.train"]["phantom"]  # a key at its default left out: another digest
+    assert hashlib.sha256(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:16] != want
 
 
 @pytest.mark.parametrize("override, message", [
@@ -135,9 +120,9 @@ def test_refined_labels_model_each_phantom_from_its_own_annotation(tmp_path):
     counts = job_counts(r.stdout)
     assert counts["phantom"] == 1 and counts["phantom_session"] == 5 and counts["labels"] == 10
     L = Layout(tmp_path / "heads")
-    labels_b_test = next(line for line in r.stdout.splitlines() if "eegexp.labels" in line and "session=b_test" in line)
+    labels_b_test = next(line for line in r.stdout.splitlines() if "-m eegexp labels " in line and "session=b_test" in line)
     assert f"labels.phantom={L.phantom_dir_of('b').path} " in labels_b_test
-    labels_test = next(line for line in r.stdout.splitlines() if "eegexp.labels" in line and "session=test " in line)
+    labels_test = next(line for line in r.stdout.splitlines() if "-m eegexp labels " in line and "session=test " in line)
     assert f"labels.phantom={L.phantom} " in labels_test
 
 

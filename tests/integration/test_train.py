@@ -108,7 +108,7 @@ def test_nan_loss_stops_with_a_clear_error(study, tmp_path):
 def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
     r, base = study
     out = tmp_path / "resume"
-    args = [sys.executable, "-m", "eegexp.train", *base, "model=densenet121", "modality=d", "target=3d",
+    args = [sys.executable, "-m", "eegexp", "train", *base, "model=densenet121", "modality=d", "target=3d",
             f"out_dir={out}", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=3"]
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     hist = out / "history.csv"
@@ -148,7 +148,7 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
 
 def test_hydra_sweep_writes_the_run_layout(study, env):
     r, base = study
-    args = [sys.executable, "-m", "eegexp.train", "-m", *base, "experiment_name=sweep", "model=densenet121",
+    args = [sys.executable, "-m", "eegexp", "train", "-m", *base, "experiment_name=sweep", "model=densenet121",
             "modality=rgb,d", "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1"]
     res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]

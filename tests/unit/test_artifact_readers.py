@@ -13,10 +13,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from eegexp import geometry as geo
 from eegexp.artifacts import annotations, calibration, capture
-from eegexp.camera import PinholeCamera, RGBDCamera
-from eegexp.errors import ArtifactError
+from eegexp.core import geometry as geo
+from eegexp.core.camera import PinholeCamera, RGBDCamera
+from eegexp.core.errors import ArtifactError
 from tests.helpers import NAMES
 
 SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

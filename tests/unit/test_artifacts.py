@@ -9,7 +9,7 @@ import pytest
 
 from eegexp.artifacts import annotations, calibration, capture, dataset, docs, labels, runs
 from eegexp.artifacts.layout import SESSIONS, Layout, run_name
-from eegexp.errors import ArtifactError
+from eegexp.core.errors import ArtifactError
 
 
 def test_docs_artifacts_md_is_written_from_the_code():

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from eegexp import geometry as geo
 from eegexp.calibration import (
     CalibrationError,
     board_corners,
@@ -15,7 +14,8 @@ from eegexp.calibration import (
     qr24,
     refine_reprojection,
 )
-from eegexp.camera import KINECT_V2_DEPTH, PinholeCamera
+from eegexp.core import geometry as geo
+from eegexp.core.camera import KINECT_V2_DEPTH, PinholeCamera
 
 T_R_K_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [-392.8, 0.0, 1086.0])
 T_EF_CB_TRUE = geo.make_T(Rotation.from_rotvec([-1.8, 1.8, -0.66]).as_matrix(), [61.3, 140.0, 201.4])

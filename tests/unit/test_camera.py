@@ -1,4 +1,4 @@
-"""Camera models and color-to-depth registration (eegexp/camera.py) against an analytic scene."""
+"""Camera models and color-to-depth registration (eegexp/core/camera.py) against an analytic scene."""
 
 import json
 
@@ -6,17 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from eegexp import geometry as geo
 from eegexp.artifacts.capture import read_camera
-from eegexp.camera import (
-    KINECT_V2_COLOR,
-    KINECT_V2_DEPTH,
-    PinholeCamera,
-    RGBDCamera,
-    kinect_v2,
-    register_color_to_depth,
-)
-from eegexp.errors import ArtifactError
+from eegexp.core import geometry as geo
+from eegexp.core.camera import KINECT_V2_COLOR, KINECT_V2_DEPTH, PinholeCamera, RGBDCamera, kinect_v2, register_color_to_depth
+from eegexp.core.errors import ArtifactError
 
 
 def test_project_matches_opencv(rng):
@@ -150,9 +143,9 @@ def test_undistort_without_distortion_is_linear():
 
 
 def test_facing_keeps_the_pixels_that_see_their_surface_face_on():
-    """The fusion's grazing-angle filter (eegexp.refine.facing) on a plane tilted 60 deg: against the
+    """The fusion's grazing-angle filter (eegexp.labels.registration.facing) on a plane tilted 60 deg: against the
     cosine of each pixel's line of sight with the plane's known normal, and holes make no normals."""
-    from eegexp.refine import facing
+    from eegexp.labels.registration import facing
 
     cam = KINECT_V2_DEPTH
     th = np.radians(60.0)

@@ -7,7 +7,7 @@ from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 from eegexp.config.composition import compose
-from eegexp.errors import ConfigError
+from eegexp.core.errors import ConfigError
 
 
 def test_tiny_and_paper_compose():
@@ -140,12 +140,13 @@ def test_the_annotation_tool_writes_a_phantoms_reference_where_its_rule_reads_it
 
 
 def test_hydra_mode_is_found_wherever_a_file_or_override_could_set_it(tmp_path):
-    """A stage app skips Hydra's extra composition (eegexp.stages.compose_once) only where nothing can set
+    """A stage app skips Hydra's extra composition (eegexp.speedups.compose_once) only where nothing can set
     hydra.mode: the real tree, and a tree whose only `mode:` keys are other packages'; any file that holds
     hydra.mode at its package, or an override of it or of the search path, keeps Hydra's own."""
     from pathlib import Path
 
-    from eegexp.stages import CONF_PATH, may_set_hydra_mode
+    from eegexp.speedups import may_set_hydra_mode
+    from eegexp.stages import CONF_PATH
 
     assert not may_set_hydra_mode(["experiment=paper", "hydra/launcher=eegexp_slurm", "hydra.launcher.cpus_per_task=1"],
                                   Path(CONF_PATH))

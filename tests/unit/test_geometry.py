@@ -1,12 +1,12 @@
-"""Geometry (eegexp/geometry.py) against scipy and OpenCV."""
+"""Geometry (eegexp/core/geometry.py) against scipy and OpenCV."""
 
 import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from eegexp import geometry as geo
-from eegexp.errors import GeometryError
+from eegexp.core import geometry as geo
+from eegexp.core.errors import GeometryError
 
 
 def random_T(rng, n=None):

@@ -63,7 +63,7 @@ def test_local_imagenet_weights_load_and_adapt_the_first_conv(tmp_path):
 def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
     from omegaconf import OmegaConf
 
-    from eegexp.errors import ConfigError
+    from eegexp.core.errors import ConfigError
 
     with pytest.warns(UserWarning, match="does not exist"):
         make_model(OmegaConf.create({"name": "densenet121", "pretrained_file": str(tmp_path / "no.pth")}), 4, 24)

@@ -1,10 +1,10 @@
-"""The paper's metrics (eegexp/metrics.py) against hand computations."""
+"""The paper's metrics (eegexp/core/metrics.py) against hand computations."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.metrics import regression_metrics
+from eegexp.core.metrics import regression_metrics
 
 
 def test_against_an_independent_computation(rng):

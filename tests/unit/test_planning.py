@@ -1,14 +1,14 @@
-"""Pose planning and the plan checks (eegexp/planning.py)."""
+"""Pose planning and the plan checks (eegexp/capture/planning.py)."""
 
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp import geometry as geo
+from eegexp.capture.planning import check_plan, check_start, move_samples, plan_session
 from eegexp.config.composition import compose
-from eegexp.errors import ArtifactError, ConfigError, PlanError
-from eegexp.planning import check_plan, check_start, move_samples, plan_session
+from eegexp.core import geometry as geo
+from eegexp.core.errors import ArtifactError, ConfigError, PlanError
 from tests.helpers import small_capture_overrides
 
 
@@ -90,7 +90,7 @@ def test_plan_file(tmp_path):
 
 
 def test_short_path_order_keeps_the_poses_and_shortens_the_moves(rng):
-    from eegexp.planning import plan_session, short_path_order
+    from eegexp.capture.planning import plan_session, short_path_order
 
     p = rng.uniform(-250, 250, (60, 3))
     o = short_path_order(p)

@@ -66,7 +66,7 @@ def test_table1_from_metrics(tmp_path):
 def test_a_missing_run_is_named_or_an_empty_row(tmp_path, caplog):
     import pytest
 
-    from eegexp.errors import ArtifactError
+    from eegexp.core.errors import ArtifactError
     from eegexp.stages.report import check_grid
 
     grid = OmegaConf.create({"archs": ["densenet121"], "modalities": ["rgb", "d"], "targets": ["2d"]})
@@ -142,7 +142,7 @@ def test_the_note_above_table1_says_how_the_models_were_trained(tmp_path):
     assert "pipeline check" not in render(table, paper_table(), "md")  # no note, none shown
     import pytest
 
-    from eegexp.errors import ArtifactError
+    from eegexp.core.errors import ArtifactError
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**summaries(2, 24, False)["densenet121-rgb-2d"], "epochs": "2"}))
@@ -153,7 +153,7 @@ def test_the_note_above_table1_says_how_the_models_were_trained(tmp_path):
 DRAWING_SCRIPT = r"""
 import os, sys, threading
 from pathlib import Path
-from eegexp.errors import ArtifactError
+from eegexp.core.errors import ArtifactError
 from eegexp.reporting.figures import Drawing
 
 def pid_figure(path):  # a figure function: writes the id of the process that ran it

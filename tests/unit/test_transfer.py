@@ -1,18 +1,13 @@
-"""The label transfer (eegexp/transfer.py): eq. (1)-(2), the nearest-point search, depth at a click."""
+"""The label transfer (eegexp/labels/transfer.py): eq. (1)-(2), the nearest-point search, depth at a click."""
 
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from eegexp import geometry as geo
-from eegexp.camera import KINECT_V2_DEPTH
-from eegexp.transfer import (
-    depth_at_click,
-    nearest_points,
-    surface_normal,
-    transfer_labels,
-)
+from eegexp.core import geometry as geo
+from eegexp.core.camera import KINECT_V2_DEPTH
+from eegexp.labels.transfer import depth_at_click, nearest_points, surface_normal, transfer_labels
 
 
 def test_transfer_labels_against_eq_1_and_2_written_out(rng):
@@ -46,9 +41,9 @@ def _kdtree_nearest(depth, cam, pts):
 def test_window_search_equals_kdtree(case, rng):
     cam = KINECT_V2_DEPTH
     if case == "sim":
+        from eegexp.capture.planning import plan_session
+        from eegexp.capture.sim.rig import make_sim_rig
         from eegexp.config.composition import compose
-        from eegexp.planning import plan_session
-        from eegexp.sim.rig import make_sim_rig
 
         cfg = compose([])
         rig = make_sim_rig(cfg, "test")

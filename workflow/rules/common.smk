@@ -1,19 +1,13 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
-import gc
-import hashlib
-import importlib.util
-import json
-import os
 import shlex
 import sys
-import threading
-from functools import lru_cache
 from pathlib import Path
 
 from eegexp.artifacts.layout import Layout, run_name
 from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
-from eegexp.stages import STAGES, code_closure, config_digest
-from omegaconf import OmegaConf
+from eegexp.speedups import freeze_at_exit, stop_rate_timers
+from eegexp.stages import STAGES
+from eegexp.workflow import WorkflowCache, stage_closure
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
 # stage apps compose one tree: --config experiment=paper paths='{results: /data}'
@@ -24,76 +18,10 @@ RUN = "{arch}-{modality}-{target}"  # a run of the grid, as wildcards (artifacts
 
 CONDA_ENV = "../envs/eegexp.yaml"
 
-# What every start of Snakemake computes from the config tree and the code, kept on disk: composing
-# the config (0.6 s), each job's config digest (0.3 s each, a dozen in a grid) and each stage's code
-# closure (0.4 s for all) would otherwise cost every `snakemake` call, a dry run or a report rebuild,
-# a second and more. Each entry is keyed by everything it is computed from: the composed config and
-# the digests by the overrides, every file of conf/, the config code, the registry and Hydra's
-# version; the closures by the content of every eegexp source file. A change to any of those
-# recomputes them; a failed composition is never kept, so a bad override fails as before. With the
-# cache current, Hydra is never imported (compose below imports it on a miss): 0.25 s of every start.
-# One file an entry, so that two Snakemake starts of different configs at once (two test workers,
-# two experiments) never write over each other's entries; the newest KEEP files are kept.
-CACHE_DIR = Path(".snakemake") / "eegexp" / "workflow_cache"
-KEEP = 10
-_base = Path(workflow.basedir)
-
-
-def _key(parts, *texts):
-    h = hashlib.sha256()
-    for t in texts:
-        h.update(t.encode())
-    for p in parts:
-        h.update(p.as_posix().encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()
-
-
-TREE_KEY = _key(
-    [*sorted((_base / "conf").rglob("*.yaml")), *sorted((_base / "eegexp" / "config").glob("*.py")),
-     _base / "eegexp" / "artifacts" / "layout.py", _base / "eegexp" / "stages" / "__init__.py",
-     Path(importlib.util.find_spec("hydra").origin)],  # Hydra's __init__, its __version__ (found, not imported)
-    json.dumps(OVERRIDES),
-)
-CODE_KEY = f"code-{_key(sorted((_base / 'eegexp').rglob('*.py')))}"
-
-
-def _load(key):
-    try:
-        return json.loads((CACHE_DIR / f"{key}.json").read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-_tree = _load(TREE_KEY)
-_code = _load(CODE_KEY)
-
-
-def compose(overrides):
-    """The config tree composed by Hydra with ``overrides`` (validated), from this workflow's conf/."""
-    from eegexp.config.composition import compose as hydra_compose  # Hydra's import, only where the cache has no entry
-
-    return hydra_compose(overrides, config_dir=_base / "conf")
-
-
-def _save_cache():
-    CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    for key, entry in ((TREE_KEY, _tree), (CODE_KEY, _code)):
-        tmp = CACHE_DIR / f"{key}.{os.getpid()}.tmp"
-        tmp.write_text(json.dumps(entry))
-        os.replace(tmp, CACHE_DIR / f"{key}.json")
-    for old in sorted(CACHE_DIR.glob("*.json"), key=lambda f: f.stat().st_mtime)[:-KEEP]:
-        old.unlink(missing_ok=True)
-
-
-if "config" in _tree:
-    CFG = OmegaConf.create(_tree["config"])
-else:
-    CFG = compose(OVERRIDES)  # validated: a bad override stops here
-    _tree["config"] = OmegaConf.to_container(CFG, resolve=False)
-    _tree.setdefault("digests", {})
-    _save_cache()
-DIGESTS = _tree.setdefault("digests", {})
+# the composed tree, the jobs' config digests and the stages' code closures, kept across starts
+# (eegexp/workflow.py): with the cache current, a start composes nothing and imports no Hydra
+CACHE = WorkflowCache(Path(workflow.basedir), OVERRIDES, Path(".snakemake") / "eegexp" / "workflow_cache")
+CFG = CACHE.config()  # validated: a bad override stops here
 ROOT = CFG.paths.root
 L = Layout(ROOT)  # every path of the study (eegexp/artifacts/layout.py)
 
@@ -140,16 +68,11 @@ class Command:
 
 def stage(name):
     """The command line of a stage's Hydra app (the STAGES registry) with this run's overrides."""
-    return Command(f"{PYTHON} -m eegexp.{STAGES[name].module} {HYDRA_ARGS}")
+    return Command(f"{PYTHON} -m eegexp {name} {HYDRA_ARGS}")
 
 
 WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target",
                       "split": "evaluate.split"}
-
-
-@lru_cache(maxsize=None)
-def _job_cfg(extra):
-    return compose([*OVERRIDES, *extra])
 
 
 def job_config(name):
@@ -159,21 +82,14 @@ def job_config(name):
     def digest(wildcards):
         wc = dict(wildcards.items())
         extra = tuple(f"{WILDCARD_OVERRIDES[k]}={v}" for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
-        key = json.dumps([name, extra, sorted(wc.items())])
-        if key not in DIGESTS:
-            DIGESTS[key] = config_digest(_job_cfg(extra), STAGES[name].reads, **wc)
-            _save_cache()
-        return DIGESTS[key]
+        return CACHE.digest(name, STAGES[name].reads, extra, wc)
 
     return digest
 
 
 def stage_code(name):
     """The source files a stage runs (its import closure): a change to any reruns its jobs."""
-    if name not in _code:
-        _code[name] = [str(p) for p in code_closure(f"eegexp.stages.{STAGES[name].module}")]
-        _save_cache()
-    return _code[name]
+    return CACHE.code(name, lambda: stage_closure(STAGES[name].module))
 
 
 def grid_runs():
@@ -189,18 +105,3 @@ def run_outputs(name):
 
 def capture_outputs(sessions=SESSIONS):
     return [L.capture(s).frames_csv for s in sessions]
-
-
-def stop_rate_timers():
-    """Cancel the pending non-daemon threading.Timers of this process (the Snakefile's onsuccess/onerror)."""
-    for t in threading.enumerate():
-        if isinstance(t, threading.Timer) and not t.daemon:
-            t.cancel()
-
-
-def freeze_objects():
-    """Move every object this process holds now to the garbage collector's permanent generation
-    (``gc.freeze``): neither a collection during the run nor the one at Python's exit passes over
-    them again. Snakemake's exit spent 0.3 s in that last collection over its imports and this
-    Snakefile's (a dry run 1.95 -> 1.65 s). Cyclic garbage among them is left to the OS at exit."""
-    gc.freeze()

@@ -1,6 +1,6 @@
 # @package hydra.launcher
 # The training sweep as a SLURM job array, from the same command (pip install -e '.[cluster]'):
-#   python -m eegexp.train -m experiment=paper model=densenet121,seresnext50 modality=rgb,d,rgbd \
+#   python -m eegexp train -m experiment=paper model=densenet121,seresnext50 modality=rgb,d,rgbd \
 #       target=2d,3d hydra/launcher=eegexp_slurm
 # one array task per run of the grid, one GPU each. Site settings are placeholders.
 defaults:

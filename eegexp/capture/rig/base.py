@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import RGBDCamera
+from ...core.camera import RGBDCamera
 
 
 @dataclass

@@ -19,8 +19,8 @@ import mne
 import numpy as np
 import open3d as o3d
 
-from ..artifacts.annotations import FIDUCIALS
-from ..errors import ConfigError
+from ...artifacts.annotations import FIDUCIALS
+from ...core.errors import ConfigError
 
 PART_SCALP, PART_CAP, PART_BOARD_BLACK, PART_BOARD_WHITE = 0, 1, 2, 3
 PART_ELECTRODE0 = 10  # electrode i has part id PART_ELECTRODE0 + i

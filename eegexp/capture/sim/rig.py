@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import geometry as geo
-from ..camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
-from ..errors import ConfigError
+from ...core import geometry as geo
+from ...core.camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
+from ...core.errors import ConfigError
 from ..rig.base import Camera, Frame, Rig, Robot
 from .phantom import PART_ELECTRODE0, checkerboard, head_phantom
 from .render import RayCaster, color_sensor, depth_sensor, electrode_truth

@@ -20,9 +20,9 @@ from ..artifacts import capture as cap
 from ..artifacts.annotations import FIDUCIALS, POINT_COLUMNS
 from ..artifacts.labels import read_labels
 from ..artifacts.layout import CaptureDir, progress_file
-from ..camera import register_color_to_depth
-from ..errors import ArtifactError
-from ..transfer import clicks_to_reference, depth_at_click
+from ..core.camera import register_color_to_depth
+from ..core.errors import ArtifactError
+from ..labels.transfer import clicks_to_reference, depth_at_click
 
 log = logging.getLogger("eegexp.annotate_ui")
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import geometry as geo
-from .artifacts.capture import read_plan
-from .errors import ConfigError, PlanError
+from ..artifacts.capture import read_plan
+from ..core import geometry as geo
+from ..core.errors import ConfigError, PlanError
 
 
 def plan_session(cfg, session: str) -> np.ndarray:

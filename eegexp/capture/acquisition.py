@@ -25,11 +25,11 @@ import open3d
 import pandas as pd
 from tqdm import tqdm
 
-from . import __version__
-from . import geometry as geo
-from .artifacts import capture as cap
-from .artifacts.layout import CaptureDir
-from .errors import ArtifactError, ConfigError
+from .. import __version__
+from ..artifacts import capture as cap
+from ..artifacts.layout import CaptureDir
+from ..core import geometry as geo
+from ..core.errors import ArtifactError, ConfigError
 from .planning import check_start
 from .rig import Rig
 from .rig.hardware import make_replay_rig, make_ur_rig

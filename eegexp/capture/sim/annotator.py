@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import geometry as geo
-from ..artifacts import capture as cap
-from ..errors import ConfigError
+from ...artifacts import capture as cap
+from ...core import geometry as geo
+from ...core.errors import ConfigError
 
 
 def read_truth(capture_dir: Path) -> pd.DataFrame:

@@ -2,7 +2,7 @@
 
 The interfaces are in :mod:`.base`; the backends are the UR robot (:mod:`.ur`), the hardware
 cameras and the replay of recorded sessions (:mod:`.hardware`), and the simulator
-(:mod:`eegexp.sim.rig`). ``eegexp.acquisition.make_rig`` picks one by ``rig.backend``.
+(:mod:`eegexp.capture.sim.rig`). ``eegexp.capture.acquisition.make_rig`` picks one by ``rig.backend``.
 """
 
 from .base import Camera, Frame, Rig, Robot

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from .. import geometry as geo
-from ..camera import PinholeCamera
+from ...core import geometry as geo
+from ...core.camera import PinholeCamera
 from .phantom import SceneMesh
 
 PART_WALL = -1

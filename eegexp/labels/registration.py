@@ -11,7 +11,7 @@ pin where a near-spherical head lets plain ICP slide. A fit is accepted only wit
 fitness, inlier RMSE and the size of the correction; otherwise the frame keeps eq. (2) and says why.
 
 The model is the frame in which everything lives: the electrodes (from the click, or estimated
-from many views: :mod:`eegexp.views`), the fiducials, and each frame's refined pose. Open3D is
+from many views: :mod:`eegexp.labels.views`), the fiducials, and each frame's refined pose. Open3D is
 imported where it is used, so worker processes set their thread count first.
 """
 
@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from . import geometry as geo
-from .artifacts import capture as cap
-from .artifacts.phantom import PhantomModel
-from .camera import PinholeCamera, RGBDCamera, register_color_to_depth
+from ..artifacts import capture as cap
+from ..artifacts.phantom import PhantomModel
+from ..core import geometry as geo
+from ..core.camera import PinholeCamera, RGBDCamera, register_color_to_depth
 
 # why a frame kept its eq. (2) pose (the registration table's `reason`; "" = refined)
 REASONS = ("no_depth", "fitness", "coverage", "rmse", "correction")

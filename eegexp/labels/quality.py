@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .artifacts.labels import COORDS, to_array
-from .metrics import regression_metrics
+from ..artifacts.labels import COORDS, to_array
+from ..core.metrics import regression_metrics
 
 
 def quality_table(generated: pd.DataFrame, references: dict[str, pd.DataFrame], names: list[str]) -> pd.DataFrame:

@@ -15,14 +15,14 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from . import geometry as geo
-from .artifacts import capture as cap
-from .artifacts.annotations import POINT_COLUMNS, read_reference
-from .artifacts.calibration import read_handeye
-from .artifacts.labels import LABEL_COLUMNS
-from .artifacts.layout import CaptureDir
-from .camera import PinholeCamera
-from .errors import ArtifactError
+from ..artifacts import capture as cap
+from ..artifacts.annotations import POINT_COLUMNS, read_reference
+from ..artifacts.calibration import read_handeye
+from ..artifacts.labels import LABEL_COLUMNS
+from ..artifacts.layout import CaptureDir
+from ..core import geometry as geo
+from ..core.camera import PinholeCamera
+from ..core.errors import ArtifactError
 
 
 def transfer_labels(T_R_EF_ref: np.ndarray, T_R_K: np.ndarray, electrodes_K_ref: np.ndarray,

@@ -1,6 +1,6 @@
 """Hardware and replay backends behind the ``Robot`` / ``Camera`` / ``Rig`` interfaces.
 
-- ``rig.backend=ur``: a UR robot over ur-rtde (``eegexp/rig/ur.py``) with a camera by
+- ``rig.backend=ur``: a UR robot over ur-rtde (``eegexp/capture/rig/ur.py``) with a camera by
   ``rig.camera.device``: ``kinect_v2`` (pylibfreenect2), ``realsense`` (pyrealsense2) or
   ``replay``. The optional libraries are imported only when used; a missing one is a one-line
   error with the install command.
@@ -21,16 +21,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import geometry as geo
-from ..artifacts import capture as cap
-from ..artifacts.capture import POSE_COLUMNS
-from ..artifacts.layout import CaptureDir
-from ..camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
-from ..errors import ArtifactError
+from ...artifacts import capture as cap
+from ...artifacts.capture import POSE_COLUMNS
+from ...artifacts.layout import CaptureDir
+from ...core import geometry as geo
+from ...core.camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
+from ...core.errors import ArtifactError
 from .base import Camera, Frame, Rig, Robot
 from .ur import RigError, URRobot, import_optional
 
-log = logging.getLogger("eegexp.rig")
+log = logging.getLogger("eegexp.capture.rig")
 
 
 # --- replay ------------------------------------------------------------------------------------

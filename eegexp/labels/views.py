@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry as geo
-from .camera import RGBDCamera, register_color_to_depth
-from .refine import crop_window
+from ..core import geometry as geo
+from ..core.camera import RGBDCamera, register_color_to_depth
+from .registration import crop_window
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,11 @@ import time
 
 import numpy as np
 
-from .. import geometry as geo
-from ..errors import EegexpError
+from ...core import geometry as geo
+from ...core.errors import EegexpError
 from .base import Robot
 
-log = logging.getLogger("eegexp.rig.ur")
+log = logging.getLogger("eegexp.capture.rig.ur")
 
 RTDE_PORT = 30004
 MM_PER_M = 1000.0

@@ -37,7 +37,7 @@ from urllib.parse import unquote, urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from .session import MAX_BODY, AnnotationSession, BadRequest
 
 log = logging.getLogger("eegexp.annotate_ui")

@@ -1,0 +1,183 @@
+"""What the Snakemake workflow computes from the code and the config, apart from the stage registry
+(:mod:`eegexp.stages`): each stage's code closure, each job's config digest, and the cache that keeps
+both (and the composed tree) across Snakemake starts.
+
+A job reruns exactly when what it reads changes: its input files (Snakemake's own check), the config
+it reads (``Stage.reads``, hashed after resolution, so spelling does not matter) and the source files
+it runs (the import closure of its stage app). ``workflow/rules/common.smk`` turns these into each
+rule's params.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import importlib.util
+import json
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _module_file(module: str) -> Path | None:
+    """The source file of an ``eegexp.*`` module (a package's ``__init__.py``), None if there is none."""
+    parts = module.split(".")[1:]
+    if not parts:
+        return PACKAGE_DIR / "__init__.py"
+    rel = Path(*parts)
+    for p in (PACKAGE_DIR / rel.with_suffix(".py"), PACKAGE_DIR / rel / "__init__.py"):
+        if p.is_file():
+            return p
+    return None
+
+
+def _imports(module: str, path: Path) -> set[str]:
+    """The ``eegexp.*`` modules a source file imports (at any depth in the file). Each file is parsed
+    once per process and version of it (the workflow asks for every stage's closure at start)."""
+    st = path.stat()
+    return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size))
+
+
+@functools.cache
+def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[str]:
+    path = Path(path_)
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "eegexp")
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            if base.split(".")[0] != "eegexp":
+                continue
+            found.add(base)
+            found.update(f"{base}.{a.name}" for a in node.names)  # `from pkg import submodule`
+    return frozenset(found)
+
+
+def code_closure(*modules: str) -> list[Path]:
+    """The source files the modules run: their import closure inside eegexp, parent packages included.
+    A change to any of them can change what the modules compute."""
+    seen: dict[str, Path] = {}
+    todo = list(modules)
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        parts = m.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # importing a.b.c runs a and a.b
+        path = _module_file(m)
+        if path is None:
+            continue  # a name imported from a module, not a module itself
+        seen[m] = path
+        todo += sorted(_imports(m, path) - seen.keys())
+    return sorted(set(seen.values()))
+
+
+def stage_closure(module: str) -> list[Path]:
+    """The source files a stage's job runs: ``python -m eegexp <stage>`` (the CLI) and the stage app."""
+    return code_closure("eegexp.__main__", f"eegexp.stages.{module}")
+
+
+def config_digest(cfg: DictConfig, keys: Iterable[str], **fmt: str) -> str:
+    """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
+    for every spelling of one config (defaults spelled out, overrides reordered), different when a
+    value a stage uses changes."""
+    parts = {}
+    for k in keys:
+        key = k.format(**fmt)
+        node = OmegaConf.select(cfg, key, throw_on_missing=True)
+        parts[key] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _key(paths: Iterable[Path], *texts: str) -> str:
+    h = hashlib.sha256()
+    for t in texts:
+        h.update(t.encode())
+    for p in paths:
+        h.update(p.as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+class WorkflowCache:
+    """What every start of Snakemake computes from the config tree and the code, kept on disk.
+
+    Composing the config (0.6 s), each job's config digest (0.3 s each, a dozen in a grid) and each
+    stage's code closure (0.4 s for all) would otherwise cost every ``snakemake`` call, a dry run or a
+    report rebuild, a second and more. Each entry is keyed by everything it is computed from: the
+    composed config and the digests by the overrides, every file of conf/, the config code, the
+    registry and Hydra's version; the closures by the content of every eegexp source file. A change
+    to any of those recomputes them; a failed composition is never kept, so a bad override fails as
+    before. With the cache current Hydra is never imported (``compose`` imports it on a miss).
+    One file an entry, so that two Snakemake starts of different configs at once (two test workers,
+    two experiments) never write over each other's entries; the newest ``keep`` files are kept.
+    """
+
+    def __init__(self, base: Path, overrides: list[str], folder: Path, keep: int = 10):
+        self.base, self.overrides, self.folder, self.keep = Path(base), list(overrides), Path(folder), keep
+        package = self.base / "eegexp"
+        self.tree_key = _key(
+            [*sorted((self.base / "conf").rglob("*.yaml")), *sorted((package / "config").glob("*.py")),
+             package / "artifacts" / "layout.py", package / "stages" / "__init__.py",
+             Path(importlib.util.find_spec("hydra").origin)],  # Hydra's __init__, its __version__ (found, not imported)
+            json.dumps(self.overrides))
+        self.code_key = f"code-{_key(sorted(package.rglob('*.py')))}"
+        self._tree, self._code = self._load(self.tree_key), self._load(self.code_key)
+        self._composed: dict[tuple[str, ...], DictConfig] = {}
+
+    def _load(self, key: str) -> dict:
+        try:
+            return json.loads((self.folder / f"{key}.json").read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def _save(self) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for key, entry in ((self.tree_key, self._tree), (self.code_key, self._code)):
+            tmp = self.folder / f"{key}.{os.getpid()}.tmp"
+            tmp.write_text(json.dumps(entry))
+            os.replace(tmp, self.folder / f"{key}.json")
+        for old in sorted(self.folder.glob("*.json"), key=lambda f: f.stat().st_mtime)[:-self.keep]:
+            old.unlink(missing_ok=True)
+
+    def compose(self, extra: tuple[str, ...] = ()) -> DictConfig:
+        """The config tree composed by Hydra with the overrides and ``extra`` (validated), from ``base/conf``."""
+        if extra not in self._composed:
+            from .config.composition import compose  # Hydra's import, only where the cache has no entry
+
+            self._composed[extra] = compose([*self.overrides, *extra], config_dir=self.base / "conf")
+        return self._composed[extra]
+
+    def config(self) -> DictConfig:
+        """The composed tree of the overrides (unresolved), from the cache where it is current."""
+        if "config" not in self._tree:
+            self._tree["config"] = OmegaConf.to_container(self.compose(), resolve=False)  # a bad override stops here
+            self._save()
+        return OmegaConf.create(self._tree["config"])
+
+    def digest(self, stage: str, reads: Iterable[str], extra: tuple[str, ...], wildcards: dict[str, str]) -> str:
+        """:func:`config_digest` of a job of ``stage``: the tree composed with the job's ``extra`` overrides."""
+        digests = self._tree.setdefault("digests", {})
+        key = json.dumps([stage, list(extra), sorted(wildcards.items())])
+        if key not in digests:
+            digests[key] = config_digest(self.compose(extra), reads, **wildcards)
+            self._save()
+        return digests[key]
+
+    def code(self, stage: str, closure: Callable[[], list[Path]]) -> list[str]:
+        """The source files of ``stage`` (``closure()``, from the cache where it is current)."""
+        if stage not in self._code:
+            self._code[stage] = [str(p) for p in closure()]
+            self._save()
+        return self._code[stage]
+
