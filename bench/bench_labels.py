@@ -5,7 +5,7 @@
 SESSION_DIR is a capture session of the simulator (default: results/tiny/capture/train;
 made there by `snakemake` first). Decode-bound limit: frames per second of just reading the
 depth PNGs. Labels: reading them and finding the nearest cloud point of every electrode
-(the window search), as the stage does. Goal (issue 4): labels >= 50 % of the limit.
+(the window search), as the stage does. Goal: labels >= 50 % of the limit.
 """
 
 from __future__ import annotations

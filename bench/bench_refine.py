@@ -1,4 +1,4 @@
-"""Benchmark the label refinement (issue 16) in frames per second, against eq. (2) alone, in one run.
+"""Benchmark the label refinement in frames per second, against eq. (2) alone, in one run.
 
     python bench/bench_refine.py STUDY_DIR [--frames 200] [--workers 1 2]
 

@@ -4,7 +4,7 @@
 
 Reports frames per second for rendering a color+depth pair (ray casting, sensor models),
 for render + both PNGs written one after the other, for the capture stage itself (PNG
-writes overlap the next frame's render), and the time of one color-to-depth registration. Goal (issue 2): >= 5 rendered pairs per second.
+writes overlap the next frame's render), and the time of one color-to-depth registration. Goal: >= 5 rendered pairs per second.
 """
 
 from __future__ import annotations

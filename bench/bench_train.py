@@ -9,8 +9,8 @@ All time Adam steps of the same model on the same batch size at the paper's crop
 the loss in fp32, as the train stage does), interleaved so that drifts in machine load hit
 all alike. "pipeline": batches read from memory-mapped dataset arrays and normalized as the
 train stage does (eegexp.learn.data.planes + make_inputs). "pure": one in-memory tensor,
-forward + backward + step only. Goals: the data path costs < 10 % (issue 5); bf16 halves a
-step on a CPU with bf16 units (issue 17).
+forward + backward + step only. Goals: the data path costs < 10 %; bf16 halves a
+step on a CPU with bf16 units.
 """
 
 from __future__ import annotations

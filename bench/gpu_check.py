@@ -1,4 +1,4 @@
-"""One GPU check of the training loop and the grid's cost (issue 17), for a bare GPU machine.
+"""One GPU check of the training loop and the grid's cost, for a bare GPU machine.
 
     bash bench/gpu_check.sh WHEELS_DIR [--out gpu_check.csv]   # on the GPU machine
     bash bench/gpu_check.sh --dry                               # here: everything but CUDA, tiny

@@ -1,4 +1,4 @@
-"""Label quality of the 8- and 32-electrode caps on heads of each adult size, against the truth (issue 18).
+"""Label quality of the 8- and 32-electrode caps on heads of each adult size, against the truth.
 
     .venv/bin/python scripts/heads_label_quality.py [--results results/heads_labels] [--train 300] [--test 100]
 
@@ -8,7 +8,7 @@ cap (``sim_8ch`` with the paper's one-frame reference; ``biosemi32`` with a refe
 frames, ``labels.reference_mode=per_electrode``; and ``sim_8ch`` with one as well), Snakemake runs
 the DAG of ``experiment=paper`` up to ``labels/quality.csv`` with smaller train and test sessions
 (the 50-frame calibration session as in the paper); then, on the same captures, the 32-electrode
-cap's labels by ``experiment=refined``'s methods (issue 16: registered frames, electrodes from many
+cap's labels by ``experiment=refined``'s methods (registered frames, electrodes from many
 views, projected pixels). The labels against the simulator's truth are collected into
 ``{results}/label_quality.csv`` and a Markdown table, ``{results}/label_quality.md``.
 """
@@ -70,7 +70,7 @@ def main() -> None:
     for head in HEADS:
         for cap in CAPS:
             row(run(results, head, cap, args.train, args.test), head, cap, "paper")
-    for head in HEADS:  # the same captures, the best labels of issue 16
+    for head in HEADS:  # the same captures, the best labels (experiment=refined's methods)
         row(run(results, head, "32 (per electrode)", args.train, args.test, refined=True), head, "32 (per electrode)",
             "refined+views+projected")
     df = pd.DataFrame(rows)

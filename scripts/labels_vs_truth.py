@@ -1,5 +1,5 @@
 """The generated labels of every head session of a simulated study against the simulator's truth
-(issue 18: how good each phantom's labels are, its own reference annotation included).
+(how good each phantom's labels are, its own reference annotation included).
 
     .venv/bin/python scripts/labels_vs_truth.py results/heads
 

@@ -1,4 +1,4 @@
-# A 32-channel cap as EEG labs use it (issue 18): BioSemi's 32-electrode layout of the 10-10
+# A 32-channel cap as EEG labs use it: BioSemi's 32-electrode layout of the 10-10
 # system, placed by MNE's fsaverage 10-05 montage (its 10-10 montage lacks AF3, AF4, PO3, PO4).
 # No frame shows all of it: the reference needs an electrode per frame (labels.reference_mode:
 # per_electrode).

@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's future work (issue 18): do RGB, D or RGBD generalize to a head of a size the networks
+# The paper's future work: do RGB, D or RGBD generalize to a head of a size the networks
 # never saw? Six phantoms on one shared calibration, each its own capture session: four are trained
 # on (their held-out sessions are the "test" split, seen phantoms), two are only tested on (the
 # "unseen" split: the smallest and the largest head, outside the trained sizes). Each phantom has its
@@ -72,4 +72,4 @@ train:
   val_fraction: 0.15
 evaluate:
   latency_runs: 5
-  runtimes: [torch]        # the runtimes' comparison is #17's; here the splits are the question
+  runtimes: [torch]        # the runtimes are compared elsewhere; here the splits are the question

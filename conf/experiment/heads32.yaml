@@ -1,5 +1,5 @@
 # @package _global_
-# experiment=heads with BioSemi's 32-electrode cap (issue 18): no frame shows all of it, so each
+# experiment=heads with BioSemi's 32-electrode cap: no frame shows all of it, so each
 # electrode is marked in the frame of its phantom's session that shows it best
 # (labels.reference_mode=per_electrode), and the unseen phantoms' sessions have 80 frames as well,
 # enough for a clear view of every electrode. The grid: DenseNet121 on RGB, RGBD and D, 3D targets.

@@ -1,5 +1,5 @@
 # @package _global_
-# experiment=heads at the paper's settings, for a GPU (issue 18): the same six phantoms and splits,
+# experiment=heads at the paper's settings, for a GPU: the same six phantoms and splits,
 # 750 training frames per trained phantom (3000 in all, the paper's), 150 test frames per seen
 # phantom and 300 per unseen one, the full-resolution crop, both architectures, the paper's
 # schedule (300 epochs, Adam 1e-5 from ImageNet weights: weights_dir=...). The paper's grid took

@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's study with the best labels (issue 16): every frame registered to a fused model of the
+# The paper's study with the best labels: every frame registered to a fused model of the
 # phantom (colored ICP; fused from the pixels that face their camera), the electrodes from many views
 # and snapped to their domes, pixel labels projected at sub-pixel precision. Everything else as experiment=paper.
 defaults:
@@ -10,6 +10,6 @@ labels:
     method: colored
     model: fused
   fused:
-    min_cos: 0.5     # fused only from the pixels that face their camera (the head's sides at grazing angles: issue 16)
+    min_cos: 0.5     # fused only from the pixels that face their camera (the head's sides at grazing angles)
   electrodes: views
   pixel: project

@@ -16,7 +16,7 @@ manual_noise_px: 0.5         # simulated manual test labels
 manual_min_cos: 0.5          # the simulated person marks electrodes seen within 60 deg of face-on
 min_visible_fraction: 0.5     # below it the labels stage warns, naming the calibration (91 % on the simulator)
 
-# Beyond the paper (issue 16): labels better than the calibration allows. The paper's choices are
+# Beyond the paper: labels better than the calibration allows. The paper's choices are
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.
 phantom: ${layout:phantom}   # labels/phantom/: the phantom's model and its electrodes (eegexp.stages.phantom)
 refine:                      # each frame's cloud registered to a model of the phantom, from eq. (2)
@@ -41,8 +41,8 @@ fused:                       # refine.model = fused
   sdf_trunc_mm: 5.0
   rounds: 2                  # fuse, register the frames to the fusion, fuse again at the registered poses
   model_voxel_mm: 2.0
-  min_cos: 0.0               # a pixel is fused only where its surface faces the camera this well (0: every pixel, as
-                             # before session 10; experiment=refined takes 0.5)
+  min_cos: 0.0               # a pixel is fused only where its surface faces the camera this well (0: every pixel;
+                             # experiment=refined takes 0.5)
 electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.labels.views)
 views:
   per_electrode: 25          # each electrode's most face-on training frames

@@ -49,7 +49,7 @@ sim:
     T_EF_H: [-130.228, 0.0, 109.274, -0.7887559, -0.7887559, 1.4229533]
     T_EF_CB: [61.2816, 140.0, 201.4253, -1.8167669, 1.8167669, -0.6612882]  # board faces the camera at the nominal pose
     head_subdivisions: 2
-    # the phantom's size and shape (issue 18); the defaults keep fsaverage's own head, a large one:
+    # the phantom's size and shape; the defaults keep fsaverage's own head, a large one:
     # its cranium is 169 mm wide and 210 mm long (above the Fpz-T7-T8-Oz plane). Adults span about
     # 135-165 mm in breadth and 165-205 mm in length (5th percentile of women to 95th of men, British
     # adults aged 19-65, in the online anthropometry tables of City University of Hong Kong:

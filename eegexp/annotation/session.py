@@ -46,7 +46,7 @@ class AnnotationSession:
         self.capture_dir = Path(capture_dir)
         self.out = Path(out)
         self.mode = mode
-        # a reference that spans frames (issue 18, labels.reference_mode=per_electrode): each electrode and
+        # a reference that spans frames (labels.reference_mode=per_electrode): each electrode and
         # fiducial marked once, in any frame; marking it again elsewhere moves it there
         self.spans = bool(spans_frames) and mode == "reference"
         self.electrodes = list(electrodes)

@@ -32,7 +32,7 @@ META = FileSpec(
     keys=(
         Key("session", "str", "the capture session; the split's name where the rows come from several"),
         Key("frames", "list[int]", "frame number of each array row"),
-        Key("sessions", "list[str]", "the capture session of each array row, where there are several (issue 18)",
+        Key("sessions", "list[str]", "the capture session of each array row, where there are several",
             required=False),
         Key("electrodes", "list[str]", "electrode of each target row"),
         Key("crop_box", "object", "u0, v0, width, height (px in K): the window, fixed by the train labels"),

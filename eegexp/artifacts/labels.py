@@ -42,7 +42,7 @@ QUALITY = FileSpec(
     "simulator, the truth); one row per method, target and reference.",
     columns=(
         Column("method", "str", "", "how the labels were made: paper (eq. (2), the click, the nearest point's "
-               "pixel), refined, refined+views, ...+projected (issue 16), or manual (the manual labels)"),
+               "pixel), refined, refined+views, ...+projected, or manual (the manual labels)"),
         Column("used", "bool", "", "the labels the dataset uses (labels/test.parquet)"),
         Column("target", "str", "", "2d (px) or 3d (mm)"),
         Column("reference", "str", "", "manual, truth, or truth (manual labels)"),

@@ -228,7 +228,7 @@ class ReportDir(Folder):
 
     @property
     def splits_md(self) -> Path:
-        """Every test split's block (issue 18), where the study has splits beyond test."""
+        """Every test split's block, where the study has splits beyond test."""
         return self.path / "splits.md"
 
     @property
@@ -318,7 +318,7 @@ class Layout:
 
     def annotations_of(self, session: str) -> AnnotationsDir:
         """The folder of a session's own reference annotation: ``annotations/`` for train (the paper's),
-        ``annotations/{session}/`` for a session of another phantom (issue 18)."""
+        ``annotations/{session}/`` for a session of another phantom."""
         return self.annotations if session == "train" else AnnotationsDir(self.annotations.path / session)
 
     def reference_of(self, session: str) -> Path:
@@ -352,7 +352,7 @@ class Layout:
 
     def phantom_dir_of(self, session: str) -> PhantomDir:
         """The phantom model made from a session's own reference annotation: ``labels/phantom/`` for
-        train, ``labels/phantom.{session}/`` for a session of another phantom (issue 18)."""
+        train, ``labels/phantom.{session}/`` for a session of another phantom."""
         return self.label_dir.phantom if session == "train" else PhantomDir(self.label_dir.path / f"phantom.{session}")
 
     @property

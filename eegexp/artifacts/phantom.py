@@ -1,4 +1,4 @@
-"""The phantom's model and each frame's registration to it (issue 16; ``labels/phantom/``,
+"""The phantom's model and each frame's registration to it (``labels/phantom/``,
 ``labels/{session}.registration.csv``).
 
 The model frame M is the flange frame EF as the calibration sees it at the reference frame's pose
@@ -26,7 +26,7 @@ from .tables import check_table
 MODEL = FileSpec(
     "labels/phantom/model.ply",
     "The phantom's surface in the model frame M (mm): points with normals (outwards) and colors, a PLY "
-    "point cloud (Open3D's `read_point_cloud`). Another phantom's, from its own annotated session (issue 18), "
+    "point cloud (Open3D's `read_point_cloud`). Another phantom's, from its own annotated session, "
     "is in `labels/phantom.{session}/`, with its phantom.json.",
     writer="phantom",
     notes=("labels.refine.model = reference: the reference frame's cropped cloud; fused: a TSDF of "
@@ -119,7 +119,7 @@ class PhantomElectrode(Strict):
     n_views: NonNegativeInt
     spread_mm: Finite | None = None
     dome_mm: Finite | None = None
-    marked_frame: int | None = None  # absent in phantoms made before issue 18
+    marked_frame: int | None = None  # absent in the phantom files of older versions
     carried_by: Literal["reference frame", "registration", "calibration"] | None = None
 
 

@@ -51,7 +51,7 @@ LATENCY = FileSpec(
 )
 SPLITS = FileSpec(
     "report/splits.{md,csv}, report/figures/splits.png",
-    "Where dataset.splits has test splits beyond test (experiment=heads, issue 18): one row per test split and "
+    "Where dataset.splits has test splits beyond test (experiment=heads): one row per test split and "
     "run, each MAE with its bootstrap interval (phantoms, then frames, resampled), and in splits.md the verdict "
     "(each modality against the best one on the same frames) and the per-electrode errors; the figure: each "
     "input's MAE per split with its interval.",

@@ -115,7 +115,7 @@ PREDICTIONS = FileSpec(
 
 SPLIT_PREDICTIONS = FileSpec(
     "runs/{run}/predictions.{split}.parquet",
-    "The network's output on a test split of several sessions (issue 18; `predictions.parquet` where the test "
+    "The network's output on a test split of several sessions (`predictions.parquet` where the test "
     "split spans sessions): the columns of `predictions.parquet` and the session of each row.",
     columns=(Column("session", "str", "", "the capture session of the frame"), *POINT),
     writer="evaluate",
@@ -145,7 +145,7 @@ METRICS = FileSpec(
             "the split has several", required=False),
     ),
     writer="evaluate",
-    notes=("`metrics.{split}.json`: the same keys, for a test split other than test (issue 18).",),
+    notes=("`metrics.{split}.json`: the same keys, for a test split other than test.",),
 )
 
 SPECS = (MODEL, CHECKPOINT, HISTORY, SUMMARY, PREDICTIONS, SPLIT_PREDICTIONS, METRICS)

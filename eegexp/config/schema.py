@@ -117,7 +117,7 @@ class SimCameraConf:
 
 @dataclass
 class HeadConf:
-    """The phantom's size and shape (issue 18): fsaverage's scalp scaled about the head's centre to a
+    """The phantom's size and shape: fsaverage's scalp scaled about the head's centre to a
     cranial breadth and length (null: fsaverage's own, 169 x 210 mm), and smoothly deformed."""
 
     length_mm: Optional[float] = _f(None, gt=100, lt=300)
@@ -146,7 +146,7 @@ class SimSceneConf:
 
 @dataclass
 class PhantomConf:
-    """One phantom of a population (issue 18): its head, and its cap's and skin's colours where they
+    """One phantom of a population: its head, and its cap's and skin's colours where they
     differ from the scene's. A capture session names it (``capture.sessions.<s>.phantom``)."""
 
     head: HeadConf = field(default_factory=HeadConf)
@@ -234,7 +234,7 @@ REFINE_METHODS = ("none", "icp", "colored")   # eegexp.labels.registration
 PHANTOM_MODELS = ("reference", "fused")
 ELECTRODE_SOURCES = ("click", "views")        # eegexp.labels.views
 PIXEL_METHODS = ("nearest", "project")
-REFERENCE_MODES = ("one", "per_electrode")        # issue 18: every electrode in one frame, or each in its own
+REFERENCE_MODES = ("one", "per_electrode")        # every electrode in one frame, or each in its own
 
 
 @dataclass
@@ -349,7 +349,7 @@ class GridConf:
 
 @dataclass
 class SplitConf:
-    """A split of the grid's data (issue 18): the capture sessions whose frames it holds."""
+    """A split of the grid's data: the capture sessions whose frames it holds."""
 
     sessions: list[str] = _f(MISSING, minlen=1)
     unseen: bool = False  # its phantoms are none of the training split's (checked)

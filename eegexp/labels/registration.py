@@ -1,4 +1,4 @@
-"""Labels better than the calibration allows (issue 16): each frame's own point cloud says where
+"""Labels better than the calibration allows: each frame's own point cloud says where
 the phantom is.
 
 The phantom is rigid and fixed to the flange, so eq. (2)'s pose of it in frame j,

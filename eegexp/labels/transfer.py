@@ -173,7 +173,7 @@ def check_camera_sees_workspace(T_R_K: np.ndarray, workspace_center_R, where: st
 
 def carry_to_reference_frame(T_R_K: np.ndarray, T_R_EF_ref: np.ndarray, T_R_EF_marked: np.ndarray,
                              points_K: np.ndarray, normals_K: np.ndarray | None = None):
-    """Electrodes marked each in a frame of its own (issue 18) as the reference frame would see them:
+    """Electrodes marked each in a frame of its own as the reference frame would see them:
     eq. (1) with the pose of the frame each was marked in (``T_R_EF_marked`` (N, 4, 4)), then eq. (2)
     with the reference frame's. Eq. (1) with the reference frame's pose then puts every electrode
     exactly where eq. (1) with its own frame's pose does, so every consumer of a one-frame reference
@@ -266,7 +266,7 @@ def generate_labels(capture_dir: Path, T_R_K: np.ndarray, reference: dict, T_R_E
                     refined: dict | None = None, pixel: str = "nearest") -> pd.DataFrame:
     """Labels of every frame of a capture session (a row per frame and electrode).
 
-    The paper's: eq. (1) and (2), and the nearest cloud point's pixel. ``refined`` (issue 16): the
+    The paper's: eq. (1) and (2), and the nearest cloud point's pixel. ``refined``: the
     electrodes ``points_M``/``normals_M`` (N, 3) in the phantom's model frame and each frame's pose
     ``T_M_K`` (F, 4, 4), in the frames' order; the labels are then ``inv(T_M_K) p_M``. ``pixel``:
     ``nearest`` (the paper) or ``project``, the 3D label projected into the image (sub-pixel)."""

@@ -1,4 +1,4 @@
-"""Each electrode's place on the phantom from many views, not one click (issue 16).
+"""Each electrode's place on the phantom from many views, not one click.
 
 The reference annotation is one click per electrode in one frame: its error (the click, the depth
 under it, an electrode seen at a grazing angle) rides into every label. Here each electrode is

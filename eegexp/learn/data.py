@@ -103,7 +103,7 @@ def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.Data
 
 def build_split(name: str, parts: list[tuple[Path, pd.DataFrame]], train_labels: pd.DataFrame, names: list[str],
                 margin_px: int, scale: float, progress: bool = True) -> tuple[dict, dict]:
-    """A split of several sessions (issue 18): each session's arrays (:func:`build_dataset`, in one crop
+    """A split of several sessions: each session's arrays (:func:`build_dataset`, in one crop
     window fixed by ``train_labels``) one after another, and a meta whose ``sessions`` names each row's.
     A split of one session is that session's dataset, exactly."""
     built = [build_dataset(Path(c), lab, train_labels, names, margin_px, scale, progress) for c, lab in parts]

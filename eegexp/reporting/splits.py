@@ -1,4 +1,4 @@
-"""The test splits side by side (issue 18): a Table-1-like block per split (the seen phantoms' test
+"""The test splits side by side: a Table-1-like block per split (the seen phantoms' test
 sessions, the unseen phantoms, ...), each MAE with a bootstrap interval, the per-phantom MAEs, the
 modalities compared on the same frames, and the per-electrode errors.
 

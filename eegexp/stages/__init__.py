@@ -91,7 +91,7 @@ BY_MODULE = {s.module: name for name, s in STAGES.items()}
 def _ui_session(L: Layout, cfg: DictConfig) -> str:
     """The session whose annotations folder the annotation tool writes by default: the session of
     ``annotate_ui.capture_dir`` where that is this study's session with a reference annotation of its
-    own (another phantom's, issue 18) and the tool marks a reference; else train's (``annotations/``)."""
+    own (another phantom's) and the tool marks a reference; else train's (``annotations/``)."""
     ui = cfg.annotate_ui
     if not ui.capture_dir or ui.mode == "manual":
         return "train"

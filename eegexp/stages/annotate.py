@@ -1,5 +1,5 @@
 """Annotate stage (paper 2.2): the electrodes marked once, in one reference frame (or, with
-``labels.reference_mode=per_electrode``, each in the frame that shows it best: issue 18).
+``labels.reference_mode=per_electrode``, each in the frame that shows it best).
 
 ``python -m eegexp annotate out_dir=results/tiny/annotations``
 
@@ -44,7 +44,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
         log.info("reference annotation by %s, frame %s: %s", ref.get("annotator"), ref.get("frame"), out)
         return out
     frames = None
-    if lc.reference_mode == "per_electrode":  # each electrode in the frame that shows it best (issue 18)
+    if lc.reference_mode == "per_electrode":  # each electrode in the frame that shows it best
         frame, frames, clicks = reference_clicks_per_electrode(capture_dir.path, names, lc.annotation_noise_px,
                                                                int(cfg.seed), int(lc.depth_search_px))
     else:

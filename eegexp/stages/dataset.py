@@ -2,7 +2,7 @@
 2D and 3D targets, as memory-mapped arrays.
 
 ``python -m eegexp dataset session=train out_dir=results/tiny/dataset/train``, or a split of several
-sessions (issue 18): ``python -m eegexp dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
+sessions: ``python -m eegexp dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
 
 One fixed window for every session: the extent of the *training* labels' pixels plus
 ``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``.

@@ -79,7 +79,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     meta = ds["meta"]
     names, frames = meta["electrodes"], np.asarray(meta["frames"])
     sessions = row_sessions(meta)
-    spanning = meta.get("sessions") is not None  # a split of several sessions (issue 18)
+    spanning = meta.get("sessions") is not None  # a split of several sessions
     if names != ck["electrodes"]:
         raise ArtifactError(f"{ec.dataset_dir}: electrodes {names} differ from the model's {ck['electrodes']}")
     pred = predict_arrays(model, ck, ds, device)

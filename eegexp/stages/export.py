@@ -61,7 +61,7 @@ def _table(path: Path) -> pd.DataFrame:
 def load_positions(source: Path, frame: int | None, names: list[str],
                    ec: DictConfig | None = None) -> tuple[int, np.ndarray, dict | None]:
     """(frame, positions (N, 3) in K, mm, in ``names``' order, fiducials in K or None) of a source.
-    A reference annotation whose electrodes were marked in frames of their own (issue 18) is carried
+    A reference annotation whose electrodes were marked in frames of their own is carried
     to its reference frame through the calibration (``ec``'s handeye and reference session)."""
     if not source.exists():
         raise ArtifactError(f"export.source: {source} does not exist")
@@ -95,7 +95,7 @@ def load_positions(source: Path, frame: int | None, names: list[str],
 
 def in_reference_frame(ref: dict, names: list[str], source: Path, ec: DictConfig | None):
     """A reference annotation's electrodes (N, 3) and fiducials (or None) in K of its reference frame.
-    Those marked in frames of their own (issue 18) are carried there through the calibration
+    Those marked in frames of their own are carried there through the calibration
     (``ec``'s handeye and reference session), as the labels stage carries them."""
     els = {e["name"]: e for e in ref.get("electrodes", [])}
     points = [(n, els[n]) for n in names] + [(f["name"], f) for f in ref.get("fiducials", [])]
@@ -126,7 +126,7 @@ def source_session_dir(source: Path, cfg: DictConfig) -> Path:
 
 def fiducials_at(frame: int, ec: DictConfig, capture_dir: Path, registration: Path | None = None) -> dict:
     """The reference annotation's fiducials carried to ``frame`` of ``capture_dir``: by eq. (1)-(2), or by
-    the frame's refined pose where ``registration`` (the labels' registration table, issue 16) accepted one."""
+    the frame's refined pose where ``registration`` (the labels' registration table) accepted one."""
     ref = read_reference_json(ec.reference) if Path(ec.reference).exists() else None
     fid = None if ref is None else in_reference_frame(ref, [], Path(ec.reference), ec)[1]
     if fid is None:

@@ -4,8 +4,8 @@ against the manual labels, and on the simulator against the truth.
 ``python -m eegexp label_quality out_dir=results/tiny/labels``
 
 Writes ``labels/quality.csv``: a row per (method, target, reference) with the paper's metrics.
-Pixel labels compare in px, 3D labels in mm (K). Where the labels go beyond the paper (issue 16:
-``labels.refine``, ``labels.electrodes``, ``labels.pixel``), every method is measured side by side
+Pixel labels compare in px, 3D labels in mm (K). Where the labels go beyond the paper
+(``labels.refine``, ``labels.electrodes``, ``labels.pixel``), every method is measured side by side
 from the same inputs: ``paper`` (eq. (2), the click, the nearest point's pixel), ``refined``
 (each frame's registered pose, the click), ``refined+views`` (and the electrodes from many views),
 then ``+projected`` (the pixel label projected); ``used`` marks the labels the dataset takes. And

@@ -1,4 +1,4 @@
-"""Phantom stage (issue 16): a model of the phantom and its electrodes, from the training frames.
+"""Phantom stage: a model of the phantom and its electrodes, from the training frames.
 
 ``python -m eegexp phantom out_dir=results/E/labels/phantom``
 

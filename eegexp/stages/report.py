@@ -97,7 +97,7 @@ def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, d
     lat = [{"run": name, **r} for name, m in metrics.items() for r in m.get("runtimes", [])]
     write_table(out.file("latency.csv"), pd.DataFrame(lat, columns=[c.name for c in LATENCY.columns]))
     test_splits = [s for s in cfg.dataset.splits if s != "train"]
-    if len(test_splits) > 1:  # seen and unseen phantoms (issue 18): a block per split
+    if len(test_splits) > 1:  # seen and unseen phantoms: a block per split
         split_report(cfg, runs_dir, out, test_splits, note)
     return len(table)
 

@@ -25,7 +25,7 @@ CFG = CACHE.config()  # validated: a bad override stops here
 ROOT = CFG.paths.root
 L = Layout(ROOT)  # every path of the study (eegexp/artifacts/layout.py)
 
-# the study's sessions (calib, train, test, and the sessions of other phantoms: issue 18), the ones with a
+# the study's sessions (calib, train, test, and the sessions of other phantoms), the ones with a
 # reference annotation of their own, and the splits of the grid's data (dataset.splits)
 SESSIONS = list(CFG.capture.sessions)
 HEAD_SESSIONS = head_sessions(CFG)

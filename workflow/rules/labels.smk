@@ -22,7 +22,7 @@ rule annotate:
         "{params.cmd} labels.reference_capture_dir={params.capture} out_dir={params.out} > {log} 2>&1"
 
 
-# a session of another phantom has a reference annotation of its own (issue 18): annotations/{session}/
+# a session of another phantom has a reference annotation of its own: annotations/{session}/
 use rule annotate as annotate_session with:
     input:
         frames=L.capture("{session}").frames_csv,
@@ -92,7 +92,7 @@ rule phantom:
         " labels.reference={input.reference} labels.workers={threads} out_dir={params.out} > {log} 2>&1"
 
 
-# the phantom of another phantom's session, from its own reference annotation (issue 18)
+# the phantom of another phantom's session, from its own reference annotation
 use rule phantom as phantom_session with:
     input:
         frames=L.capture("{session}").frames_csv,

@@ -35,7 +35,7 @@ rule evaluate:
         " evaluate.manual={input.manual} {params.split} out_dir={params.out} > {log} 2>&1"
 
 
-# the other test splits (issue 18: unseen phantoms, ...): metrics.{split}.json, predictions.{split}.parquet
+# the other test splits (unseen phantoms, ...): metrics.{split}.json, predictions.{split}.parquet
 use rule evaluate as evaluate_split with:
     input:
         model=L.run(RUN).model,
@@ -66,7 +66,7 @@ rule report:
         history=run_outputs("history"),  # the training curves
         summaries=run_outputs("summary"),  # how each run was trained: the note above Table 1
         quality=L.label_quality,
-        # the other test splits (issue 18): their Table-1-like blocks
+        # the other test splits: their Table-1-like blocks
         split_metrics=[L.run(r).metrics_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
         split_predictions=[L.run(r).predictions_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
         split_datasets=[L.dataset(s).meta for s in TEST_SPLITS if s != "test"],

@@ -109,7 +109,7 @@ def _click_depth(depth: np.ndarray, u: float, v: float, search_px: int) -> float
 
 def reference_clicks_per_electrode(capture_dir: Path, names: list[str], noise_px: float, seed: int,
                                    search_px: int = 5) -> tuple[int, list[int], np.ndarray]:
-    """A reference that spans frames (issue 18): each electrode clicked in the frame that shows it most
+    """A reference that spans frames: each electrode clicked in the frame that shows it most
     face-on, among those where it is visible and the depth its click gets (the click with its noise, a
     hole's depth searched within ``search_px`` as the annotation does) agrees with its true depth: a
     click that slips off the scalp onto the wall behind is one a person sees and makes again. Returns

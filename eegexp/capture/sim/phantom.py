@@ -1,8 +1,8 @@
 """Objects the simulated camera sees: the head phantom with its EEG cap, and the checkerboard.
 
 The head is the fsaverage scalp surface that MNE ships, in its own frame ``H`` (fsaverage
-surface RAS: x right, y anterior, z superior; mm), at its own size or (``rig.sim.scene.head``,
-issue 18) scaled per axis about the head's centre to a given cranial length and breadth, plus a
+surface RAS: x right, y anterior, z superior; mm), at its own size or (``rig.sim.scene.head``)
+scaled per axis about the head's centre to a given cranial length and breadth, plus a
 smooth random deformation along the normal. Electrodes are small domes at real 10-20 positions
 (an MNE standard montage, scaled with the head and projected onto its scalp). The checkerboard lives in
 ``CB``: origin at the first inner corner, x along a row of corners, y along a column,
