@@ -24,7 +24,8 @@ from eegexp.artifacts import annotations, calibration
 from eegexp.artifacts import capture as cap
 from eegexp.artifacts.phantom import read_phantom
 from eegexp.core import geometry as geo
-from eegexp.labels.registration import RefineSettings, register_session
+from eegexp.labels.registration import register_session
+from eegexp.labels.settings import RefineSettings
 from eegexp.labels.transfer import nearest_points, transfer_labels
 
 

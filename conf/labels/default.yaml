@@ -19,30 +19,9 @@ min_visible_fraction: 0.5     # below it the labels stage warns, naming the cali
 # Beyond the paper: labels better than the calibration allows. The paper's choices are
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.
 phantom: ${layout:phantom}   # labels/phantom/: the phantom's model and its electrodes (eegexp.stages.phantom)
-refine:                      # each frame's cloud registered to a model of the phantom, from eq. (2)
-  method: none               # none: eq. (2) as in the paper; icp: point-to-plane ICP, Tukey kernel; colored: then colored ICP
-  model: fused               # reference: the reference frame's cloud; fused: a TSDF of many training frames
-  voxel_mm: 3.0              # the frame's cloud, voxel-averaged
-  crop_margin_mm: 30.0       # the crop: a sphere this far beyond the farthest transferred electrode
-  max_correspondence_mm: 8.0
-  robust_k_mm: 2.0           # Tukey's k
-  max_iterations: 30
-  colored_max_correspondence_mm: 4.0
-  lambda_geometric: 0.9      # colored ICP's weight of geometry against color
-  min_points: 300            # fewer cropped points: flagged no_depth
-  min_fitness: 0.6           # accepted only with: this share of the frame's points matched,
-  min_coverage: 0.6          # ... this share of the model's camera-facing points matched (half out of view: flagged),
-  max_rmse_mm: 3.0           # ... inlier RMSE at most this,
-  max_correction_mm: 10.0    # ... and no electrode moved farther than this,
-  max_correction_deg: 5.0    # ... nor turned more than this from eq. (2)
-fused:                       # refine.model = fused
-  frames: 60                 # training frames fused, evenly spaced
-  voxel_mm: 1.5
-  sdf_trunc_mm: 5.0
-  rounds: 2                  # fuse, register the frames to the fusion, fuse again at the registered poses
-  model_voxel_mm: 2.0
-  min_cos: 0.0               # a pixel is fused only where its surface faces the camera this well (0: every pixel;
-                             # experiment=refined takes 0.5)
+# refine (each frame's cloud registered to a model of the phantom, from eq. (2)), fused (the model as a
+# TSDF of many training frames) and views (each electrode found again in many frames): their keys, defaults
+# (the paper's: no registration) and meanings are declared once, in eegexp/labels/settings.py
 electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.labels.views)
 views:
   per_electrode: 25          # each electrode's most face-on training frames

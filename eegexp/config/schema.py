@@ -17,16 +17,17 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from ..core.settings import setting
+from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
+
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim", "ur", "replay")
 CAMERA_DEVICES = ("sim", "kinect_v2", "realsense", "replay")
 
 
 def _f(default: Any = MISSING, **checks: Any):
-    """A dataclass field with range metadata."""
-    if isinstance(default, list):
-        return field(default_factory=lambda d=default: list(d), metadata=checks)
-    return field(default=default, metadata=checks)
+    """A dataclass field with range metadata (MISSING: its value is in conf/)."""
+    return setting(default, **checks)
 
 
 @dataclass
@@ -230,53 +231,9 @@ class CalibrationConf:
     select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
 
 
-REFINE_METHODS = ("none", "icp", "colored")   # eegexp.labels.registration
-PHANTOM_MODELS = ("reference", "fused")
 ELECTRODE_SOURCES = ("click", "views")        # eegexp.labels.views
 PIXEL_METHODS = ("nearest", "project")
 REFERENCE_MODES = ("one", "per_electrode")        # every electrode in one frame, or each in its own
-
-
-@dataclass
-class RefineConf:
-    method: str = _f(MISSING, choices=REFINE_METHODS)
-    model: str = _f(MISSING, choices=PHANTOM_MODELS)
-    voxel_mm: float = _f(MISSING, gt=0)
-    crop_margin_mm: float = _f(MISSING, ge=0)
-    max_correspondence_mm: float = _f(MISSING, gt=0)
-    robust_k_mm: float = _f(MISSING, gt=0)
-    max_iterations: int = _f(MISSING, ge=1)
-    colored_max_correspondence_mm: float = _f(MISSING, gt=0)
-    lambda_geometric: float = _f(MISSING, ge=0, le=1)
-    min_points: int = _f(MISSING, ge=3)
-    min_fitness: float = _f(MISSING, ge=0, le=1)
-    min_coverage: float = _f(MISSING, ge=0, le=1)
-    max_rmse_mm: float = _f(MISSING, gt=0)
-    max_correction_mm: float = _f(MISSING, gt=0)
-    max_correction_deg: float = _f(MISSING, gt=0)
-
-
-@dataclass
-class FusedConf:
-    frames: int = _f(MISSING, ge=1)
-    voxel_mm: float = _f(MISSING, gt=0)
-    sdf_trunc_mm: float = _f(MISSING, gt=0)
-    rounds: int = _f(MISSING, ge=1)
-    model_voxel_mm: float = _f(MISSING, gt=0)
-    min_cos: float = _f(MISSING, ge=0, le=1)
-
-
-@dataclass
-class ViewsConf:
-    per_electrode: int = _f(MISSING, ge=1)
-    min_cos: float = _f(MISSING, ge=0, le=1)
-    search_mm: float = _f(MISSING, gt=0)
-    min_pixels: int = _f(MISSING, ge=1)
-    min_whiteness: float = _f(MISSING, ge=0, le=1)
-    inlier_mm: float = _f(MISSING, gt=0)
-    min_views: int = _f(MISSING, ge=1)
-    rounds: int = _f(MISSING, ge=1)
-    snap: bool = MISSING
 
 
 @dataclass
@@ -297,10 +254,10 @@ class LabelsConf:
     manual_min_cos: float = _f(MISSING, ge=0, le=1)
     min_visible_fraction: float = _f(MISSING, ge=0, le=1)
     phantom: str = MISSING
-    refine: RefineConf = field(default_factory=RefineConf)
-    fused: FusedConf = field(default_factory=FusedConf)
+    refine: RefineSettings = field(default_factory=RefineSettings)  # declared with the algorithm that uses it
+    fused: FuseSettings = field(default_factory=FuseSettings)
     electrodes: str = _f(MISSING, choices=ELECTRODE_SOURCES)
-    views: ViewsConf = field(default_factory=ViewsConf)
+    views: ViewSettings = field(default_factory=ViewSettings)
     pixel: str = _f(MISSING, choices=PIXEL_METHODS)
     workers: int = _f(MISSING, ge=1)
 

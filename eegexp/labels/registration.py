@@ -30,34 +30,10 @@ from ..artifacts import capture as cap
 from ..artifacts.phantom import PhantomModel
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera, RGBDCamera, register_color_to_depth
+from .settings import FuseSettings, RefineSettings
 
 # why a frame kept its eq. (2) pose (the registration table's `reason`; "" = refined)
 REASONS = ("no_depth", "fitness", "coverage", "rmse", "correction")
-
-
-def settings_from(cls, section):
-    """A settings dataclass from its config section: the fields it declares, by name."""
-    return cls(**{k: section[k] for k in cls.__dataclass_fields__})
-
-
-@dataclass(frozen=True)
-class RefineSettings:
-    """labels.refine of the config (conf/labels/default.yaml says what each is)."""
-
-    method: str = "icp"  # icp or colored
-    voxel_mm: float = 3.0
-    crop_margin_mm: float = 30.0
-    max_correspondence_mm: float = 8.0
-    robust_k_mm: float = 2.0
-    max_iterations: int = 30
-    colored_max_correspondence_mm: float = 4.0
-    lambda_geometric: float = 0.9
-    min_points: int = 300
-    min_fitness: float = 0.6
-    min_coverage: float = 0.6
-    max_rmse_mm: float = 3.0
-    max_correction_mm: float = 10.0
-    max_correction_deg: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -277,18 +253,6 @@ def register_session(capture_dir: str | Path, frames: np.ndarray, T_EF_K_init: n
 
 
 # --- the fused model ------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class FuseSettings:
-    """labels.fused of the config (conf/labels/default.yaml)."""
-
-    frames: int = 60
-    voxel_mm: float = 1.5
-    sdf_trunc_mm: float = 5.0
-    rounds: int = 2
-    model_voxel_mm: float = 2.0
-    min_cos: float = 0.0
-
 
 def _undistort_maps(camera: PinholeCamera):
     import cv2

@@ -11,28 +11,12 @@ only starts the estimate; two rounds re-predict from the last one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera, register_color_to_depth
 from .registration import crop_window
-
-
-@dataclass(frozen=True)
-class ViewSettings:
-    """labels.views of the config (conf/labels/default.yaml)."""
-
-    per_electrode: int = 25
-    min_cos: float = 0.8
-    search_mm: float = 9.0
-    min_pixels: int = 4
-    min_whiteness: float = 0.85
-    inlier_mm: float = 2.0
-    min_views: int = 3
-    rounds: int = 2
-    snap: bool = True
+from .settings import ViewSettings
 
 
 def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -21,6 +21,8 @@ from ..artifacts.layout import Layout
 from ..config import annotated_sessions, conf_dir, groups
 from ..core.errors import ConfigError, EegexpError
 from ..speedups import compose_once, freeze_at_exit
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,11 @@ def run_app(name: str, app: Callable[[], None]) -> None:
         app()
     finally:
         freeze_at_exit()  # the process ends here
+
+
+def settings(cls: type[T], node: DictConfig) -> T:
+    """A section of the composed config as the settings dataclass that declares it (the algorithm's own)."""
+    return cls(**OmegaConf.to_container(node, resolve=True))
 
 
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:

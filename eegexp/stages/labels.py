@@ -23,9 +23,10 @@ from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
 from ..config import uses_phantom
 from ..core import geometry as geo
-from ..labels.registration import RefineSettings, register_session, settings_from
+from ..labels.registration import register_session
+from ..labels.settings import RefineSettings
 from ..labels.transfer import generate_labels, transfer_inputs
-from . import CONF_PATH, run_app, run_stage
+from . import CONF_PATH, run_app, run_stage, settings
 
 log = logging.getLogger("eegexp.labels")
 
@@ -45,7 +46,7 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
         model, ph = read_phantom(lc.phantom, names)
         if lc.refine.method != "none":
             regs = register_session(capture_dir, frames["frame"].to_numpy(), T_M_K, ph["points"], model,
-                                    cap.read_camera(capture_dir), settings_from(RefineSettings, lc.refine), int(lc.workers),
+                                    cap.read_camera(capture_dir), settings(RefineSettings, lc.refine), int(lc.workers),
                                     progress, desc=f"refine {cfg.session}")
             T_M_K = np.array([g.T_EF_K for g in regs])
         refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}

@@ -13,6 +13,7 @@ registered poses also solve the camera pose again: ``calibration_check`` in phan
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -26,28 +27,19 @@ from ..artifacts.layout import CaptureDir, PhantomDir
 from ..artifacts.phantom import write_phantom
 from ..core import geometry as geo
 from ..core.errors import ArtifactError
-from ..labels.registration import (
-    FuseSettings,
-    RefineSettings,
-    bounding_sphere,
-    fuse_model,
-    model_from_frame,
-    register_session,
-    settings_from,
-    solve_T_R_K,
-    transform_difference,
-)
+from ..labels.registration import bounding_sphere, fuse_model, model_from_frame, register_session, solve_T_R_K, transform_difference
+from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
 from ..labels.transfer import transfer_inputs
-from ..labels.views import ViewSettings, estimate_electrodes, select_views, snap_to_domes
-from . import CONF_PATH, run_app, run_stage
+from ..labels.views import estimate_electrodes, select_views, snap_to_domes
+from . import CONF_PATH, run_app, run_stage, settings
 
 log = logging.getLogger("eegexp.phantom")
 
 
 def registration_settings(lc) -> RefineSettings:
     """labels.refine; registering with ``icp`` where the labels use no refinement (the model needs some)."""
-    s = settings_from(RefineSettings, lc.refine)
-    return s if s.method != "none" else RefineSettings(**{**s.__dict__, "method": "icp"})
+    s = settings(RefineSettings, lc.refine)
+    return s if s.method != "none" else dataclasses.replace(s, method="icp")
 
 
 def phantom(cfg: DictConfig, progress: bool = True) -> Path:
@@ -78,7 +70,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         return lambda j: (cap.read_depth(session, int(fr[j])), cap.read_color(session, int(fr[j])))
 
     if lc.refine.model == "fused":
-        f = settings_from(FuseSettings, lc.fused)
+        f = settings(FuseSettings, lc.fused)
         idx = np.unique(np.linspace(0, len(all_frames) - 1, min(int(f.frames), len(all_frames))).astype(int))
         fr = all_frames[idx]
         for r in range(int(f.rounds)):
@@ -114,7 +106,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     est = {"points_EF": el_M, "n_views": np.zeros(len(names), int), "spread_mm": np.full(len(names), np.nan)}
     dome = np.full(len(names), np.nan)
     if lc.electrodes == "views":
-        v = settings_from(ViewSettings, lc.views)
+        v = settings(ViewSettings, lc.views)
         idx = select_views(T_init, el_M, n_M, v)
         fr = all_frames[idx]
         regs = register_session(session.path, fr, T_init[idx], el_M, model, camera, s, workers, progress,

@@ -45,7 +45,8 @@ def setup(study):
     """The shared study's phantom model as experiment=refined builds it (a TSDF of its 12 training frames
     at their poses registered to the reference frame's cloud), its electrodes in M, and eq. (2)'s poses of
     the test frames."""
-    from eegexp.labels.registration import FuseSettings, RefineSettings, bounding_sphere, fuse_model, model_from_frame, register_session
+    from eegexp.labels.registration import bounding_sphere, fuse_model, model_from_frame, register_session
+    from eegexp.labels.settings import FuseSettings, RefineSettings
 
     root, _ = study
     T_R_K, _ = calibration.read_handeye(root / "calibration" / "handeye.json")
