@@ -62,7 +62,8 @@ def main() -> None:
         s = RefineSettings(method=method)
         for w in args.workers:
             t = time.perf_counter()
-            regs = register_session(session, frames, T_init, ph["points"], model, camera, s, w, progress=False)
+            regs = register_session(cap.session_frames(session), frames, T_init, ph["points"], model, s, w,
+                                    progress=False)
             fps = n / (time.perf_counter() - t)
             rows.append({"what": f"registration, {method}", "workers": w, "frames": n, "fps": round(fps, 1),
                          "accepted": sum(g.accepted for g in regs), "vs_eq2": round(fps / base, 3)})

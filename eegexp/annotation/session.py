@@ -120,7 +120,7 @@ class AnnotationSession:
                 counts = {f: sum(where[n] == f for n in self.electrodes) for f in self.frames}
                 frame = max(self.frames, key=lambda f: (counts[f], -f))
             clicks = np.array([[self._mark(where[n], n)["u"], self._mark(where[n], n)["v"]] for n in self.electrodes])
-            ref = clicks_to_reference(self.capture_dir, frame, self.electrodes, clicks, self.search_px,
+            ref = clicks_to_reference(cap.session_frames(self.capture_dir), frame, self.electrodes, clicks, self.search_px,
                                       "annotation tool (eegexp annotate-ui)",
                                       frames=[where[n] for n in self.electrodes] if self.spans else None)
             fid = [{"name": n, "u": m["u"], "v": m["v"], "x": m["x"], "y": m["y"], "z": m["z"],

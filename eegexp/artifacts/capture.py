@@ -8,6 +8,7 @@ annotators.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
@@ -17,6 +18,7 @@ import pandas as pd
 
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera
+from ..core.data import SessionFrames
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
 from .jsonfiles import Finite, Rigid, Strict, fixed, read_model
@@ -205,6 +207,20 @@ def pose_of(frames: pd.DataFrame, frame: int, where: str) -> np.ndarray:
     if row.empty:
         raise ArtifactError(f"{where}: frame {frame} is not in the session")
     return poses(row)[0]
+
+
+def session_frames(folder: str | Path | CaptureDir) -> SessionFrames:
+    """A session as the algorithms take it: ``frames.csv`` read and checked, the camera, the frames'
+    image readers bound to the folder."""
+    cd = session(folder)
+    frames = read_frames(cd)
+    return SessionFrames(cd.path.name, frames["frame"].to_numpy(), poses(frames), read_camera(cd),
+                         functools.partial(read_depth, cd.path), functools.partial(read_color, cd.path),
+                         functools.partial(_depth_name, cd.path))
+
+
+def _depth_name(folder: Path, frame: int) -> str:
+    return str(CaptureDir(folder).depth_png(frame))
 
 
 def pose_table(T: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:

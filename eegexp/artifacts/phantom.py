@@ -9,7 +9,6 @@ refinement needs lives in it: the surface, the electrodes, the fiducials, each f
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -17,6 +16,7 @@ import numpy as np
 import pandas as pd
 from pydantic import NonNegativeFloat, NonNegativeInt
 
+from ..core.data import PhantomModel
 from ..core.errors import ArtifactError
 from ..core.io import read_csv, write_csv, write_json
 from .jsonfiles import Finite, Strict, read_model
@@ -78,29 +78,6 @@ REGISTRATION = FileSpec(
     unique=("frame",),
     notes=("The pose columns are the labels' `T_M_K` (refined, or eq. (2)'s where not accepted).",),
 )
-
-@dataclass
-class PhantomModel:
-    """A surface model of the phantom in its own frame (EF as the calibration sees it; mm):
-    points, unit normals, RGB colors in [0, 1]."""
-
-    points: np.ndarray
-    normals: np.ndarray
-    colors: np.ndarray
-    kind: str = "reference"  # reference (one frame's cloud) or fused (TSDF)
-
-    def o3d(self):
-        import open3d as o3d
-
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
-        pc.normals = o3d.utility.Vector3dVector(self.normals)
-        pc.colors = o3d.utility.Vector3dVector(self.colors)
-        return pc
-
-    @classmethod
-    def from_o3d(cls, pc, kind: str) -> PhantomModel:
-        return cls(np.asarray(pc.points).copy(), np.asarray(pc.normals).copy(), np.asarray(pc.colors).copy(), kind)
-
 
 SPECS = (MODEL, ELECTRODES, REGISTRATION)
 REGISTRATION_COLUMNS = REGISTRATION.column_names

@@ -3,6 +3,7 @@ the DAG: ``predict/`` and ``export/``."""
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 import pandas as pd
@@ -97,3 +98,9 @@ def write_text(path: str | Path, text: str) -> Path:
 def write_table(path: str | Path, table: pd.DataFrame) -> Path:
     """table1.csv or latency.csv."""
     return write_csv(path, table)
+
+
+def read_paper_table() -> pd.DataFrame:
+    """The paper's Table 1, shipped as data (eegexp/data/paper_table1.csv)."""
+    with resources.files("eegexp").joinpath("data/paper_table1.csv").open() as f:
+        return pd.read_csv(f)

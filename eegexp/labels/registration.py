@@ -21,15 +21,13 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from ..artifacts import capture as cap
-from ..artifacts.phantom import PhantomModel
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera, RGBDCamera, register_color_to_depth
+from ..core.data import PhantomModel, SessionFrames
 from .settings import FuseSettings, RefineSettings
 
 # why a frame kept its eq. (2) pose (the registration table's `reason`; "" = refined)
@@ -208,24 +206,24 @@ def _init_worker(model: PhantomModel, camera: RGBDCamera, threads: int | None = 
     _WORKER["camera"] = camera
 
 
-def _register_frames(capture_dir: str, jobs: list[tuple], electrodes_EF: np.ndarray, s: RefineSettings,
+def _register_frames(session: SessionFrames, jobs: list[tuple], electrodes_EF: np.ndarray, s: RefineSettings,
                      radius_mm: float) -> list[Registration]:
     model_pc, camera = _WORKER["model"], _WORKER["camera"]
     out = []
     for frame, T_init, center in jobs:
-        depth = cap.read_depth(capture_dir, frame)
-        color = cap.read_color(capture_dir, frame) if s.method == "colored" else None
+        depth = session.load_depth(frame)
+        color = session.load_color(frame) if s.method == "colored" else None
         pts, rgb = crop_cloud(depth, camera, center, radius_mm, color)
         out.append(register_cloud(model_pc, pts, rgb, T_init, electrodes_EF, s, frame))
     return out
 
 
-def register_session(capture_dir: str | Path, frames: np.ndarray, T_EF_K_init: np.ndarray, electrodes_EF: np.ndarray,
-                     model: PhantomModel, camera: RGBDCamera, s: RefineSettings, workers: int = 1,
+def register_session(session: SessionFrames, frames: np.ndarray, T_EF_K_init: np.ndarray, electrodes_EF: np.ndarray,
+                     model: PhantomModel, s: RefineSettings, workers: int = 1,
                      progress: bool = True, desc: str = "refine") -> list[Registration]:
-    """Register every frame of a session to the model, ``workers`` processes side by side (1: here).
+    """Register frames of a session to the model, ``workers`` processes side by side (1: here).
 
-    ``frames`` (F,), ``T_EF_K_init`` (F, 4, 4) eq. (2)'s poses; the crop of frame j is a sphere
+    ``frames`` (F,) of the session, ``T_EF_K_init`` (F, 4, 4) eq. (2)'s poses; the crop of frame j is a sphere
     around its transferred electrodes (``labels.refine.crop_margin_mm`` beyond the farthest)."""
     el_K = geo.transform_points(geo.inv(np.asarray(T_EF_K_init)), np.broadcast_to(electrodes_EF, (len(frames),)
                                                                                  + electrodes_EF.shape))
@@ -234,15 +232,15 @@ def register_session(capture_dir: str | Path, frames: np.ndarray, T_EF_K_init: n
     bar = tqdm(total=len(jobs), desc=desc, unit="frame", disable=not progress, mininterval=1.0)
     results: list[Registration] = []
     if workers <= 1 or len(jobs) < 8:
-        _init_worker(model, camera)
+        _init_worker(model, session.camera)
         for k in range(0, len(jobs), 16):
-            results += _register_frames(str(capture_dir), jobs[k:k + 16], electrodes_EF, s, radius)
+            results += _register_frames(session, jobs[k:k + 16], electrodes_EF, s, radius)
             bar.update(len(jobs[k:k + 16]))
     else:
         chunk = max(4, min(32, len(jobs) // (4 * workers)))
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker,
-                                 initargs=(model, camera, 1)) as pool:
-            futures = [pool.submit(_register_frames, str(capture_dir), jobs[k:k + chunk], electrodes_EF, s, radius)
+                                 initargs=(model, session.camera, 1)) as pool:
+            futures = [pool.submit(_register_frames, session, jobs[k:k + chunk], electrodes_EF, s, radius)
                        for k in range(0, len(jobs), chunk)]
             for fu in futures:
                 part = fu.result()

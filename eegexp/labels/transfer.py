@@ -9,19 +9,16 @@ and the surface normal there.
 
 from __future__ import annotations
 
-from pathlib import Path
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ..artifacts import capture as cap
-from ..artifacts.annotations import POINT_COLUMNS, read_reference
-from ..artifacts.calibration import read_handeye
-from ..artifacts.labels import LABEL_COLUMNS
-from ..artifacts.layout import CaptureDir
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera
+from ..core.data import SessionFrames
 from ..core.errors import ArtifactError
 
 
@@ -186,52 +183,67 @@ def carry_to_reference_frame(T_R_K: np.ndarray, T_R_EF_ref: np.ndarray, T_R_EF_m
     return points, np.einsum("nij,nj->ni", T[:, :3, :3], normals_K)
 
 
-def carry_marked(T_R_K: np.ndarray, frames: pd.DataFrame, reference_frame: int, marked: list[int],
-                 names: list[str], points_K: np.ndarray, where: str, normals_K: np.ndarray | None = None):
-    """:func:`carry_to_reference_frame` for points ``names`` marked in the frames ``marked`` of a session
-    (its frames.csv, ``frames``): their flange poses looked up (a missing frame names the point and ``where``)."""
-    T_marked = np.stack([cap.pose_of(frames, int(f), f"{where}: {n}") for n, f in zip(names, marked)])
-    return carry_to_reference_frame(T_R_K, cap.pose_of(frames, int(reference_frame), where), T_marked, points_K,
+def carry_marked(T_R_K: np.ndarray, session: SessionFrames, reference_frame: int, marked, names: list[str],
+                 points_K: np.ndarray, where: str, normals_K: np.ndarray | None = None):
+    """:func:`carry_to_reference_frame` for points ``names`` marked in the frames ``marked`` of a session:
+    their flange poses looked up (a missing frame names the point and ``where``)."""
+    T_marked = np.stack([session.pose_of(int(f), f"{where}: {n}") for n, f in zip(names, marked)])
+    return carry_to_reference_frame(T_R_K, session.pose_of(int(reference_frame), where), T_marked, points_K,
                                     normals_K)
 
 
-def transfer_inputs(handeye: Path, reference: Path, reference_capture_dir: Path, names: list[str],
-                    workspace_center_R) -> tuple[np.ndarray, dict, np.ndarray]:
-    """What eq. (1) and (2) start from, read and checked: ``T_R_K`` (the calibration, which must see the
-    workspace), the reference annotation in the cap's order, and the reference frame's flange pose.
-    Electrodes marked in other frames are carried to the reference frame
-    (:func:`carry_to_reference_frame`; ``marked_K`` and ``marked_normals_K`` keep them as marked)."""
-    T_R_K, _ = read_handeye(handeye)
-    check_camera_sees_workspace(T_R_K, workspace_center_R, str(handeye))
-    ref = read_reference(reference, names)
-    frames = cap.read_frames(reference_capture_dir)
-    T_R_EF_ref = cap.pose_of(frames, ref["frame"], str(reference))
-    if np.any(ref["frames"] != ref["frame"]):
-        ref["marked_K"], ref["marked_normals_K"] = ref["points_K"], ref["normals_K"]
-        ref["points_K"], ref["normals_K"] = carry_marked(T_R_K, frames, ref["frame"], ref["frames"], ref["names"],
-                                                         ref["points_K"], str(reference), ref["normals_K"])
-    return T_R_K, ref, T_R_EF_ref
+@dataclass(frozen=True)
+class Reference:
+    """The reference annotation as eq. (1) takes it, in the cap's order: each electrode's position and
+    normal (N, 3) in K of the reference frame ``frame``. A reference that spans frames (``frames`` (N,),
+    the frame each electrode was marked in) is carried there (:func:`carry_marked`); ``marked_K`` and
+    ``marked_normals_K`` keep the electrodes as marked, in K of their own frames (None: all in ``frame``)."""
+
+    names: list[str]
+    frame: int
+    frames: np.ndarray
+    points_K: np.ndarray
+    normals_K: np.ndarray
+    marked_K: np.ndarray | None = None
+    marked_normals_K: np.ndarray | None = None
+
+
+def prepare_reference(T_R_K: np.ndarray, annotation: dict, session: SessionFrames, where: str,
+                      workspace_center_R, handeye: str) -> tuple[Reference, np.ndarray]:
+    """What eq. (1) and (2) start from, checked: the reference annotation (``annotation``: the mapping the
+    artifact reader gives, with names, frame, frames, points_K, normals_K) as a :class:`Reference` carried
+    to its reference frame, and that frame's flange pose ``T_R_EF_ref``. ``T_R_K`` (the calibration in
+    ``handeye``) must see the workspace."""
+    check_camera_sees_workspace(T_R_K, workspace_center_R, handeye)
+    frame, frames = int(annotation["frame"]), np.asarray(annotation["frames"], dtype=int)
+    T_R_EF_ref = session.pose_of(frame, where)
+    ref = Reference(list(annotation["names"]), frame, frames, annotation["points_K"], annotation["normals_K"])
+    if np.any(frames != frame):
+        points, normals = carry_marked(T_R_K, session, frame, frames, ref.names, ref.points_K, where, ref.normals_K)
+        ref = dataclasses.replace(ref, points_K=points, normals_K=normals, marked_K=ref.points_K,
+                                  marked_normals_K=ref.normals_K)
+    return ref, T_R_EF_ref
 
 
 # --- annotations: clicks to 3D ------------------------------------------------------------
 
-def clicks_to_reference(capture_dir: Path, frame: int, names: list[str], clicks: np.ndarray, search_px: int,
+def clicks_to_reference(session: SessionFrames, frame: int, names: list[str], clicks: np.ndarray, search_px: int,
                         annotator: str, frames: list[int] | None = None) -> dict:
     """The reference annotation from clicks: 3D (K, mm) via the frame's depth, normals, provenance.
     ``frames``: the frame each electrode was clicked in (a reference that spans frames; ``frame`` is
     then the reference frame, where the fiducials are); None: all in ``frame``."""
-    camera = cap.read_camera(capture_dir).depth
+    camera = session.camera.depth
     depths: dict[int, np.ndarray] = {}
     electrodes = []
     for i, (name, uv) in enumerate(zip(names, clicks)):
         fr = int(frame if frames is None else frames[i])
         if fr not in depths:
-            depths[fr] = cap.read_depth(capture_dir, fr)
+            depths[fr] = session.load_depth(fr)
         depth = depths[fr]
         try:
             p, searched = depth_at_click(depth, camera, uv, search_px)
         except ValueError as e:
-            raise ArtifactError(f"{CaptureDir(capture_dir).depth_png(fr)}: electrode {name}: {e}") from None
+            raise ArtifactError(f"{session.describe(fr)}: electrode {name}: {e}") from None
         n = surface_normal(depth, camera, uv)
         electrodes.append({
             "name": name, "u": float(uv[0]), "v": float(uv[1]),
@@ -240,53 +252,54 @@ def clicks_to_reference(capture_dir: Path, frame: int, names: list[str], clicks:
             **({} if frames is None or fr == int(frame) else {"frame": fr}),
         })
     return {
-        "session": Path(capture_dir).name, "frame": int(frame), "annotator": annotator,
+        "session": session.name, "frame": int(frame), "annotator": annotator,
         "units": "px (u, v in the registered image); mm (x, y, z in K)", "orientation": "identity",
         "electrodes": electrodes,
     }
 
 
-def clicks_to_3d(capture_dir: Path, clicks: pd.DataFrame, search_px: int) -> pd.DataFrame:
-    """Add x, y, z (K, mm) to manual clicks (frame, electrode, u, v) through each frame's depth."""
-    camera = cap.read_camera(capture_dir).depth
+def clicks_to_3d(session: SessionFrames, clicks: pd.DataFrame, search_px: int) -> pd.DataFrame:
+    """Manual clicks (frame, electrode, u, v) with x, y, z (K, mm) added through each frame's depth."""
+    camera = session.camera.depth
     xyz = np.full((len(clicks), 3), np.nan)
     for fr, idx in clicks.groupby("frame").groups.items():
         rows = [clicks.index.get_loc(k) for k in idx]
-        xyz[rows] = points_at_pixels(cap.read_depth(capture_dir, int(fr)), camera,
-                                     clicks.loc[idx, ["u", "v"]].to_numpy(float), search_px)
+        xyz[rows] = points_at_pixels(session.load_depth(int(fr)), camera, clicks.loc[idx, ["u", "v"]].to_numpy(float),
+                                     search_px)
     out = clicks.copy()
     out[["x", "y", "z"]] = xyz
-    return out[POINT_COLUMNS]
+    return out
 
 
 # --- a session's labels ------------------------------------------------------------------
 
-def generate_labels(capture_dir: Path, T_R_K: np.ndarray, reference: dict, T_R_EF_ref: np.ndarray,
+def generate_labels(session: SessionFrames, T_R_K: np.ndarray, reference: Reference, T_R_EF_ref: np.ndarray,
                     visible_max_distance_mm: float, radius: int, progress: bool = True,
                     refined: dict | None = None, pixel: str = "nearest") -> pd.DataFrame:
-    """Labels of every frame of a capture session (a row per frame and electrode).
+    """Labels of every frame of a capture session: a row per frame and electrode with its 3D label
+    (x, y, z; K, mm), its pixel label (u, v), whether it is visible and its distance to the nearest
+    cloud point (``distance_mm``).
 
     The paper's: eq. (1) and (2), and the nearest cloud point's pixel. ``refined``: the
     electrodes ``points_M``/``normals_M`` (N, 3) in the phantom's model frame and each frame's pose
     ``T_M_K`` (F, 4, 4), in the frames' order; the labels are then ``inv(T_M_K) p_M``. ``pixel``:
     ``nearest`` (the paper) or ``project``, the 3D label projected into the image (sub-pixel)."""
-    frames = cap.read_frames(capture_dir)
-    camera = cap.read_camera(capture_dir).depth
-    T_R_EF = cap.poses(frames)
+    camera = session.camera.depth
+    T_R_EF = session.T_R_EF
     if refined is None:
-        labels_K = transfer_labels(T_R_EF_ref, T_R_K, reference["points_K"], T_R_EF)
+        labels_K = transfer_labels(T_R_EF_ref, T_R_K, reference.points_K, T_R_EF)
         # the electrodes' normals ride along: rotation of eq. (2) times eq. (1)
         R = (geo.inv(T_R_K)[None] @ T_R_EF @ (geo.inv(T_R_EF_ref) @ T_R_K)[None])[:, :3, :3]
-        normals = np.einsum("fij,nj->fni", R, reference["normals_K"])
+        normals = np.einsum("fij,nj->fni", R, reference.normals_K)
     else:
         T_K_M = geo.inv(np.asarray(refined["T_M_K"], dtype=float))
         labels_K = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["points_M"]) + T_K_M[:, None, :3, 3]
         normals = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["normals_M"])
-    names = reference["names"]
+    names = reference.names
     recs = []
-    for j, fr in enumerate(tqdm(frames["frame"].to_numpy(), desc=f"labels {capture_dir.name}", unit="frame",
+    for j, fr in enumerate(tqdm(session.frames, desc=f"labels {session.name}", unit="frame",
                                 disable=not progress, mininterval=1.0)):
-        depth = cap.read_depth(capture_dir, int(fr))
+        depth = session.load_depth(int(fr))
         near, uv = nearest_points(depth, camera, labels_K[j], radius)
         if pixel == "project":
             uv = camera.project(labels_K[j])
@@ -295,4 +308,5 @@ def generate_labels(capture_dir: Path, T_R_K: np.ndarray, reference: dict, T_R_E
         visible = (dist <= visible_max_distance_mm) & (facing | ~np.isfinite(normals[j]).all(1))
         for i, name in enumerate(names):
             recs.append((int(fr), name, *labels_K[j, i], *uv[i], bool(visible[i]), float(dist[i])))
-    return pd.DataFrame.from_records(recs, columns=LABEL_COLUMNS)
+    return pd.DataFrame.from_records(recs, columns=["frame", "electrode", "x", "y", "z", "u", "v", "visible",
+                                                    "distance_mm"])

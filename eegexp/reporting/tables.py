@@ -4,18 +4,11 @@ typeset (Markdown, LaTeX, HTML) with the paper's numbers beside ours."""
 from __future__ import annotations
 
 import html
-from importlib import resources
 
 import numpy as np
 import pandas as pd
 
 METRICS = ["mae", "mae_std", "rmae_e3", "rmae_e3_std", "acc"]
-
-
-def paper_table() -> pd.DataFrame:
-    """The paper's Table 1, shipped as data (eegexp/data/paper_table1.csv)."""
-    with resources.files("eegexp").joinpath("data/paper_table1.csv").open() as f:
-        return pd.read_csv(f)
 
 
 def _metrics_row(m: dict | None) -> dict:

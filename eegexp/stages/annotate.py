@@ -20,6 +20,7 @@ import hydra
 from omegaconf import DictConfig
 
 from ..artifacts import annotations as art
+from ..artifacts import capture as cap
 from ..artifacts.layout import AnnotationsDir, CaptureDir
 from ..capture.sim.annotator import reference_clicks, reference_clicks_per_electrode, reference_fiducials
 from ..core.errors import ArtifactError
@@ -50,7 +51,7 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
     else:
         frame, clicks = reference_clicks(capture_dir.path, names, lc.reference_frame, lc.annotation_noise_px,
                                          int(cfg.seed), int(lc.depth_search_px))
-    ref = clicks_to_reference(capture_dir.path, frame, names, clicks, int(lc.depth_search_px),
+    ref = clicks_to_reference(cap.session_frames(capture_dir), frame, names, clicks, int(lc.depth_search_px),
                               f"simulated (truth + {lc.annotation_noise_px} px noise)", frames=frames)
     fid = reference_fiducials(capture_dir.path, frame)
     if fid:

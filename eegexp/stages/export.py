@@ -105,7 +105,7 @@ def in_reference_frame(ref: dict, names: list[str], source: Path, ec: DictConfig
         if ec is None:
             raise ConfigError(f"export: {source} marks points in frames of their own; carrying them to frame "
                               f"{ref['frame']} needs the calibration (export.handeye)")
-        xyz = carry_marked(read_handeye(ec.handeye)[0], cap.read_frames(ec.reference_capture_dir), ref["frame"], marked,
+        xyz = carry_marked(read_handeye(ec.handeye)[0], cap.session_frames(ec.reference_capture_dir), ref["frame"], marked,
                            [n for n, _ in points], xyz, str(source))
     fid = fiducials_of({"fiducials": [{"name": n, "x": p[0], "y": p[1], "z": p[2]}
                                       for (n, _), p in zip(points[len(names):], xyz[len(names):])]})

@@ -31,8 +31,9 @@ from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
 from ..config import uses_phantom
 from ..labels.quality import quality_table
-from ..labels.transfer import generate_labels, transfer_inputs
+from ..labels.transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage
+from .inputs import transfer_inputs
 
 log = logging.getLogger("eegexp.label_quality")
 
@@ -107,13 +108,13 @@ def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names:
     """The test session's labels by each method of :func:`variants`, from the same inputs: the
     registration table's poses (the labels stage's registrations) and the phantom's electrodes."""
     lc = cfg.labels
-    T_R_K, reference, T_R_EF_ref = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
-                                                   cfg.capture.workspace.center)
+    T_R_K, reference, T_R_EF_ref, _ = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
+                                                      cfg.capture.workspace.center)
     _, ph = read_phantom(lc.phantom, names)
-    frames = cap.read_frames(test)
-    reg = reg.set_index("frame").loc[frames["frame"].to_numpy()]
+    session = cap.session_frames(test)
+    reg = reg.set_index("frame").loc[session.frames]
     T_M_K_used = cap.poses(reg.reset_index(), "")
-    T_M_K_eq2 = np.linalg.inv(cap.poses(frames)) @ T_R_K
+    T_M_K_eq2 = np.linalg.inv(session.T_R_EF) @ T_R_K
     click = {"points_M": np.array([[e["click_x"], e["click_y"], e["click_z"]] for e in _ordered(ph, names)]),
              "normals_M": ph["normals"]}
     out = {}
@@ -124,7 +125,7 @@ def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names:
         else:
             el = {"points_M": ph["points"], "normals_M": ph["normals"]} if electrodes == "views" else click
             refined = {"T_M_K": T_M_K_used if refine != "none" else T_M_K_eq2, **el}
-        out[name] = generate_labels(test.path, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
+        out[name] = generate_labels(session, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
                                     int(lc.search_radius_px), progress, refined=refined, pixel=pixel)
     return out
 

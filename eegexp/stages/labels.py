@@ -25,8 +25,9 @@ from ..config import uses_phantom
 from ..core import geometry as geo
 from ..labels.registration import register_session
 from ..labels.settings import RefineSettings
-from ..labels.transfer import generate_labels, transfer_inputs
+from ..labels.transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage, settings
+from .inputs import transfer_inputs
 
 log = logging.getLogger("eegexp.labels")
 
@@ -34,32 +35,31 @@ log = logging.getLogger("eegexp.labels")
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
-    T_R_K, reference, T_R_EF_ref = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
-                                                   cfg.capture.workspace.center)
-    capture_dir = Path(lc.capture_dir)
-    frames = cap.read_frames(capture_dir)
-    T_R_EF = cap.poses(frames)
+    T_R_K, reference, T_R_EF_ref, _ = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
+                                                      cfg.capture.workspace.center)
+    session = cap.session_frames(lc.capture_dir)  # read once: frames.csv, the camera; images on demand
+    T_R_EF = session.T_R_EF
     T_M_K = geo.inv(T_R_EF) @ T_R_K  # eq. (2) in the model frame M (EF as the calibration sees it)
     regs = None
     refined = None
     if uses_phantom(lc):
         model, ph = read_phantom(lc.phantom, names)
         if lc.refine.method != "none":
-            regs = register_session(capture_dir, frames["frame"].to_numpy(), T_M_K, ph["points"], model,
-                                    cap.read_camera(capture_dir), settings(RefineSettings, lc.refine), int(lc.workers),
-                                    progress, desc=f"refine {cfg.session}")
+            regs = register_session(session, session.frames, T_M_K, ph["points"], model,
+                                    settings(RefineSettings, lc.refine), int(lc.workers), progress,
+                                    desc=f"refine {cfg.session}")
             T_M_K = np.array([g.T_EF_K for g in regs])
         refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}
-    df = generate_labels(capture_dir, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
+    df = generate_labels(session, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
                          int(lc.search_radius_px), progress, refined=refined, pixel=str(lc.pixel))
     out_dir = LabelsDir(cfg.out_dir)
     out = out_dir.labels(cfg.session)
-    write_registration(out_dir.registration(cfg.session), registration_table(frames, T_R_EF, T_R_EF_ref, T_M_K, regs,
+    write_registration(out_dir.registration(cfg.session), registration_table(session.frames, T_R_EF, T_R_EF_ref, T_M_K, regs,
                                                                              str(lc.refine.method)))
     write_labels(out, df)
     visible = float(df["visible"].mean())
     log.info("labels of %d frames x %d electrodes (%.0f %% visible) -> %s", df["frame"].nunique(),
-             len(reference["names"]), 100 * visible, out)
+             len(reference.names), 100 * visible, out)
     if regs is not None:
         n_ok = sum(g.accepted for g in regs)
         why = Counter(g.reason for g in regs if not g.accepted)
@@ -74,10 +74,10 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
     return out
 
 
-def registration_table(frames, T_R_EF, T_R_EF_ref, T_M_K, regs, method: str) -> pd.DataFrame:
+def registration_table(frames: np.ndarray, T_R_EF, T_R_EF_ref, T_M_K, regs, method: str) -> pd.DataFrame:
     """The registration table (labels/{session}.registration.csv) of a session's frames."""
     rot = geo.rotation_angle_deg(np.einsum("ji,fjk->fik", T_R_EF_ref[:3, :3], T_R_EF[:, :3, :3]))
-    rows = {"frame": frames["frame"].to_numpy(), "method": method}
+    rows = {"frame": frames, "method": method}
     if regs is None:
         rows.update(accepted=False, reason="off", fitness=np.nan, coverage=np.nan, rmse_mm=np.nan, n_points=0,
                     correction_mm=0.0, correction_deg=0.0)

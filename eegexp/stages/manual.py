@@ -17,6 +17,7 @@ import hydra
 from omegaconf import DictConfig
 
 from ..artifacts import annotations as art
+from ..artifacts import capture as cap
 from ..artifacts.layout import AnnotationsDir, CaptureDir
 from ..capture.sim.annotator import manual_clicks
 from ..core.errors import ArtifactError
@@ -37,7 +38,7 @@ def manual(cfg: DictConfig, progress: bool = True) -> Path:
         return out
     clicks = manual_clicks(capture_dir.path, list(cfg.eeg_cap.electrodes), lc.manual_noise_px, int(cfg.seed),
                            lc.manual_min_cos)
-    df = clicks_to_3d(capture_dir.path, clicks, int(lc.depth_search_px))
+    df = clicks_to_3d(cap.session_frames(capture_dir), clicks, int(lc.depth_search_px))
     art.write_points(out, df)
     log.info("manual labels: %d clicks in %d frames (%d without depth) -> %s", len(df), df["frame"].nunique(),
              int(df["z"].isna().sum()), out)

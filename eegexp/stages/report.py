@@ -21,14 +21,14 @@ from ..artifacts.calibration import read_report
 from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
-from ..artifacts.report import LATENCY, SPLITS, write_table, write_text
+from ..artifacts.report import LATENCY, SPLITS, read_paper_table, write_table, write_text
 from ..artifacts.runs import read_metrics, read_predictions, read_summary
 from ..config.composition import group_option
 from ..core.errors import ArtifactError
 from ..reporting.figures import figures
 from ..reporting.splits import figure as split_figure
 from ..reporting.splits import frame_errors, render_md, split_tables
-from ..reporting.tables import calibration_html, calibration_md, collect, paper_table, render, training_note
+from ..reporting.tables import calibration_html, calibration_md, collect, render, training_note
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.report")
@@ -82,7 +82,7 @@ def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, d
     summaries = {name: read_summary(RunDir(runs_dir / name).summary) for name in metrics}
     meta = read_dataset(cfg.evaluate.dataset_dir)["meta"]  # the test set: the training crop and scale
     note = training_note(summaries, meta["scale"], meta["input_size"])
-    paper = paper_table()
+    paper = read_paper_table()
     merged = table.merge(paper.drop(columns=["arch", "modality"]), on=["target", "row"], how="left",
                          suffixes=("", "_paper"))
     paper_cols = {c: f"paper_{c}" for c in paper.columns if c.startswith(("gen_", "man_"))}

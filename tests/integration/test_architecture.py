@@ -56,7 +56,8 @@ def inject(copy, module, line):
     ("calibration/board.py", "def _hack():\n    from ..artifacts.capture import read_frames  # noqa",
      {"Algorithms open no file and take no DictConfig"}),
     # a library that knows Hydra
-    ("labels/transfer.py", "import hydra  # noqa", {"Libraries import no stage app, CLI, workflow machinery, config package or Hydra"}),
+    ("labels/transfer.py", "import hydra  # noqa", {"Libraries import no stage app, CLI, workflow machinery, config package or Hydra",
+                                                     "Algorithms open no file and take no DictConfig"}),
     # a stage writing a file around the artifact writers
     ("stages/labels.py", "from ..core.io import write_csv  # noqa",
      {"Only artifacts/, formats/ and learn.onnx use eegexp.core.io"}),
@@ -66,3 +67,54 @@ def test_a_violation_breaks_its_contract(copy, module, line, expect):
     rc, out, broken = lint(copy)
     assert rc != 0
     assert broken == expect, out[-3000:]
+
+
+FILE_CALLS = {"open", "read_text", "read_bytes", "write_text", "write_bytes", "load", "save", "savez", "imread",
+              "imwrite", "read_csv", "read_parquet", "to_csv", "to_parquet", "read_point_cloud", "write_point_cloud",
+              "mkdir", "unlink", "rename", "replace"}
+
+
+def algorithm_modules() -> list[str]:
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    return next(c for c in contracts if c["name"] == "Algorithms open no file and take no DictConfig")["source_modules"]
+
+
+def file_calls(path) -> list[str]:
+    """The calls in a source file whose name is one of the file-opening ones (``open(...)``, ``x.read_text()``,
+    ``np.load(...)``, ...), as ``line: name``; a string's ``.replace`` is told apart by its receiver."""
+    import ast
+
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+            if name == "replace" and isinstance(f, ast.Attribute) and not (isinstance(f.value, ast.Name) and f.value.id == "os"):
+                continue  # str.replace, dataclasses.replace: not os.replace
+            if name in FILE_CALLS and not (name in ("load", "save") and isinstance(f, ast.Attribute)
+                                           and isinstance(f.value, ast.Name) and f.value.id in ("json", "pickle")):
+                found.append(f"{node.lineno}: {name}")
+            elif name in ("load", "save") and isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) \
+                    and f.value.id in ("json", "pickle"):
+                found.append(f"{node.lineno}: {f.value.id}.{name}")
+    return found
+
+
+def test_the_algorithms_open_no_file():
+    """Beside the contract on imports: no algorithm module calls what opens, writes or deletes a file
+    (the stage apps read through eegexp.artifacts and hand the algorithms data)."""
+    modules = algorithm_modules()
+    assert "eegexp.labels.transfer" in modules and "eegexp.labels.registration" in modules
+    for m in modules:
+        path = ROOT / (m.replace(".", "/") + ".py")
+        assert path.is_file(), m
+        assert file_calls(path) == [], (m, file_calls(path))
+
+
+def test_a_file_call_is_found(tmp_path):
+    p = tmp_path / "m.py"
+    p.write_text("import numpy as np\nfrom pathlib import Path\n\ndef f(x):\n    y = x.replace('a', 'b')\n"
+                 "    return np.load(Path('a.npy')), Path('b').read_text(), open('c')\n")
+    assert file_calls(p) == ["6: load", "6: read_text", "6: open"]

@@ -83,7 +83,8 @@ def test_a_reference_that_spans_frames_carries_each_electrode_with_its_own_frame
     and every frame's labels lie near the simulator's truth."""
     from eegexp.artifacts.annotations import read_reference_json
     from eegexp.capture.sim.annotator import reference_clicks_per_electrode
-    from eegexp.labels.transfer import clicks_to_reference, transfer_inputs, transfer_labels
+    from eegexp.labels.transfer import clicks_to_reference, transfer_labels
+    from eegexp.stages.inputs import transfer_inputs
 
     root, _ = study
     train = root / "capture" / "train"
@@ -95,19 +96,19 @@ def test_a_reference_that_spans_frames_carries_each_electrode_with_its_own_frame
     for name, f in zip(names, frames):  # each in the frame that shows it most face-on
         rows = truth[(truth["electrode"] == name) & truth["visible"].astype(bool)]
         assert rows.loc[rows["frame"] == f, "cos_view"].iloc[0] == pytest.approx(rows["cos_view"].max(), abs=0.05)
-    ref = clicks_to_reference(train, ref_frame, names, clicks, 3, "test", frames=frames)
+    ref = clicks_to_reference(cap.session_frames(train), ref_frame, names, clicks, 3, "test", frames=frames)
     path = tmp_path / "reference.json"
     path.write_text(json.dumps(ref))
     assert [e.get("frame", ref_frame) for e in read_reference_json(path, names)["electrodes"]] == frames
 
-    T_R_K, carried, T_R_EF_ref = transfer_inputs(root / "calibration" / "handeye.json", path, train, names,
-                                                 compose([]).rig.limits.workspace.center)
+    T_R_K, carried, T_R_EF_ref, _ = transfer_inputs(root / "calibration" / "handeye.json", path, train, names,
+                                                    compose([]).rig.limits.workspace.center)
     poses = cap.poses(cap.read_frames(train))
     ids = cap.read_frames(train)["frame"].to_numpy()
-    labels = transfer_labels(T_R_EF_ref, T_R_K, carried["points_K"], poses)  # (F, N, 3)
+    labels = transfer_labels(T_R_EF_ref, T_R_K, carried.points_K, poses)  # (F, N, 3)
     for i, f in enumerate(frames):
         j = int(np.flatnonzero(ids == f)[0])
-        np.testing.assert_allclose(labels[j, i], carried["marked_K"][i], atol=1e-6)
+        np.testing.assert_allclose(labels[j, i], carried.marked_K[i], atol=1e-6)
     # a one-frame transfer of the same points (each taken as if in the reference frame) is far off
     wrong = transfer_labels(T_R_EF_ref, T_R_K, carried["marked_K"], poses)
     true_K = truth_positions(train, ids, names)
@@ -187,7 +188,8 @@ def test_the_phantom_carries_each_marked_electrode_by_its_frames_registration(st
     import shutil
 
     from eegexp.capture.sim.annotator import reference_clicks_per_electrode
-    from eegexp.labels.transfer import clicks_to_reference, transfer_inputs
+    from eegexp.labels.transfer import clicks_to_reference
+    from eegexp.stages.inputs import transfer_inputs
     from eegexp.stages.phantom import phantom
 
     root, base = study
@@ -205,7 +207,7 @@ def test_the_phantom_carries_each_marked_electrode_by_its_frames_registration(st
     ref_frame, frames, clicks = reference_clicks_per_electrode(train, names, noise_px=0.0, seed=0)
     (work / "annotations").mkdir()
     ref_path = work / "annotations" / "reference.json"
-    ref_path.write_text(json.dumps(clicks_to_reference(train, ref_frame, names, clicks, 3, "test", frames=frames)))
+    ref_path.write_text(json.dumps(clicks_to_reference(cap.session_frames(train), ref_frame, names, clicks, 3, "test", frames=frames)))
     over = [*base, f"paths.results={tmp_path}", "labels.reference_mode=per_electrode", "labels.refine.method=icp",
             "labels.refine.model=reference"]
     phantom(compose_cfg(*over, f"out_dir={work / 'labels' / 'phantom'}"), progress=False)
@@ -218,8 +220,8 @@ def test_the_phantom_carries_each_marked_electrode_by_its_frames_registration(st
     # the truth in M: the electrodes' true positions in K at the reference frame, through T_EF_K_ref
     T_EF_K_ref = np.asarray(rec["T_EF_K_ref"])
     true_M = geo.transform_points(T_EF_K_ref, truth_positions(train, [ref_frame], names)[0])
-    _, carried, _ = transfer_inputs(work / "calibration" / "handeye.json", ref_path, train, names, c)
-    by_cal = geo.transform_points(T_EF_K_ref, carried["points_K"])  # the calibration's carry
+    _, carried, _, _ = transfer_inputs(work / "calibration" / "handeye.json", ref_path, train, names, c)
+    by_cal = geo.transform_points(T_EF_K_ref, carried.points_K)  # the calibration's carry
     idx = [names.index(n) for n in by_reg]
     clicked = np.array([[els[n]["click_x"], els[n]["click_y"], els[n]["click_z"]] for n in by_reg])
     err_reg = np.linalg.norm(clicked - true_M[idx], axis=1)

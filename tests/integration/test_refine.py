@@ -61,7 +61,7 @@ def setup(study):
     first = model_from_frame(cap.read_depth(train, ref["frame"]), cap.read_color(train, ref["frame"]), camera,
                              T_M_K_ref, center, radius, 2.0)
     fr = frames["frame"].to_numpy()
-    regs = register_session(train, fr, geo.inv(cap.poses(frames)) @ T_R_K, el_M, first, camera, s, 1, False)
+    regs = register_session(cap.session_frames(train), fr, geo.inv(cap.poses(frames)) @ T_R_K, el_M, first, s, 1, False)
     T = np.array([g.T_EF_K for g in regs])
     centers = geo.transform_points(geo.inv(T), np.broadcast_to(el_M, (len(T),) + el_M.shape)).mean(1)
     model = fuse_model(lambda j: (cap.read_depth(train, int(fr[j])), cap.read_color(train, int(fr[j]))), T, centers,

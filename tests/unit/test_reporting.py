@@ -7,8 +7,9 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
+from eegexp.artifacts.report import read_paper_table as paper_table
 from eegexp.artifacts.runs import read_metrics
-from eegexp.reporting.tables import collect, paper_table, render
+from eegexp.reporting.tables import collect, render
 
 SHORTS = {"densenet121": "DN", "seresnext50": "SR"}  # conf/model/*.yaml's short names
 PAPER_GRID = OmegaConf.create({"archs": ["densenet121", "seresnext50"], "modalities": ["rgb", "rgbd", "d"],
