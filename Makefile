@@ -48,6 +48,7 @@ lint: setup
 	$(BIN)/ruff check eegexp tests bench scripts
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m eegexp.artifacts.docs --check
+	$(BIN)/python scripts/check_history.py
 	$(BIN)/snakemake --lint
 
 # docs/artifacts.md's tables are written from eegexp/artifacts/

@@ -230,9 +230,9 @@ class SimRig(Rig):
         return d
 
     def code_fingerprint(self) -> str:
-        pkg = Path(__file__).resolve().parent.parent
+        pkg = Path(__file__).resolve().parents[2]  # eegexp/: the simulator and the core it renders with
         h = hashlib.sha256()
-        for p in sorted([*pkg.joinpath("sim").glob("*.py"), pkg / "camera.py", pkg / "geometry.py"]):
+        for p in sorted([*pkg.joinpath("capture", "sim").glob("*.py"), pkg / "core" / "camera.py", pkg / "core" / "geometry.py"]):
             h.update(p.read_bytes())
         return h.hexdigest()[:16]
 
