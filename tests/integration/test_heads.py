@@ -110,7 +110,7 @@ def test_a_reference_that_spans_frames_carries_each_electrode_with_its_own_frame
         j = int(np.flatnonzero(ids == f)[0])
         np.testing.assert_allclose(labels[j, i], carried.marked_K[i], atol=1e-6)
     # a one-frame transfer of the same points (each taken as if in the reference frame) is far off
-    wrong = transfer_labels(T_R_EF_ref, T_R_K, carried["marked_K"], poses)
+    wrong = transfer_labels(T_R_EF_ref, T_R_K, carried.marked_K, poses)
     true_K = truth_positions(train, ids, names)
     err = np.linalg.norm(labels - true_K, axis=2)
     assert np.median(err) < 4.0 and err.max() < 12.0, (np.median(err), err.max())
