@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
-from omegaconf import OmegaConf
 
 from eegexp.learn.inference import PAPER_INPUT, RUNTIMES, make_runner
 from eegexp.learn.models import make_model
+from eegexp.learn.settings import ModelSettings
 
 
 def main() -> None:
@@ -40,7 +40,7 @@ def main() -> None:
     for name in args.models:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # random weights; the legacy ONNX exporter
-            model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), 4, 24).eval()
+            model = make_model(ModelSettings(name=name), 4, 24).eval()
             calib = torch.randn(8, 4, *PAPER_INPUT, generator=torch.Generator().manual_seed(1)).numpy()
             runners = {rt: make_runner(model, rt, cpu, x, calib) for rt in RUNTIMES}
         times = {rt: [] for rt in runners}

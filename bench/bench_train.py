@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 import torch
 from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
-from omegaconf import OmegaConf
 
 from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.artifacts.dataset import write_dataset
 from eegexp.learn.data import planes as _arrays
 from eegexp.learn.inputs import make_inputs
 from eegexp.learn.models import make_model, precision_name, resolve_precision
+from eegexp.learn.settings import ModelSettings
 
 
 def fake_dataset(folder: Path, n: int, h: int, w: int) -> None:
@@ -61,7 +61,7 @@ def main() -> None:
     runs = {}
     for p in args.precisions:  # one model and optimizer per precision, from the same weights
         torch.manual_seed(0)
-        model = make_model(OmegaConf.create({"name": args.model, "pretrained_file": None}), 4, 24).to(device)
+        model = make_model(ModelSettings(name=args.model), 4, 24).to(device)
         runs[p] = (model, torch.optim.Adam(model.parameters(), lr=1e-5), resolve_precision(p, device))
 
     def step(p, x):

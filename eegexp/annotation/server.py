@@ -137,128 +137,135 @@ class AnnotationServer(ThreadingHTTPServer):
             log.exception("request from %s failed", client_address)
 
 
-def make_handler(session: AnnotationSession, request_timeout_s: float = REQUEST_TIMEOUT_S):
-    class Handler(BaseHTTPRequestHandler):
-        server: AnnotationServer
-        server_version = "eegexp-annotate"
-        timeout = request_timeout_s  # on the socket: every read of a request (line, headers, body)
+class AnnotationHandler(BaseHTTPRequestHandler):
+    """The annotation page's requests, for one session (:func:`make_handler` binds it)."""
 
-        def log_message(self, fmt, *args):  # requests to the debug log, not the terminal
-            log.debug("%s %s", self.address_string(), fmt % args)
+    server: AnnotationServer
+    server_version = "eegexp-annotate"
+    session: AnnotationSession
+    timeout = REQUEST_TIMEOUT_S  # on the socket: every read of a request (line, headers, body)
 
-        def _send(self, status: int, body: bytes, ctype: str) -> None:
-            self.send_response(status)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("X-Frame-Options", "DENY")  # no other page may frame it (clickjacking)
-            self.send_header("Cross-Origin-Resource-Policy", "same-origin")
-            self.end_headers()
-            if self.command != "HEAD":
-                self.wfile.write(body)
+    def log_message(self, fmt, *args):  # requests to the debug log, not the terminal
+        log.debug("%s %s", self.address_string(), fmt % args)
 
-        def _json(self, obj, status: int = 200) -> None:
-            self._send(status, json.dumps(obj).encode(), "application/json")
+    def _send(self, status: int, body: bytes, ctype: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.send_header("X-Frame-Options", "DENY")  # no other page may frame it (clickjacking)
+        self.send_header("Cross-Origin-Resource-Policy", "same-origin")
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
 
-        def _error(self, status: int, message: str) -> None:
-            self._json({"error": message}, status)
+    def _json(self, obj, status: int = 200) -> None:
+        self._send(status, json.dumps(obj).encode(), "application/json")
 
-        def _dispatch(self, fn) -> None:
-            try:
-                self._check_host()
-                fn()
-            except Refused as e:
-                log.warning("refused %s %s: %s", self.command, self.path[:80], e)
-                self.close_connection = True
-                self._error(e.status, str(e))
-            except BadRequest as e:
-                self._error(HTTPStatus.BAD_REQUEST, str(e))
-            except (ConnectionError, TimeoutError) as e:  # the client went away or stopped sending
-                log.debug("%s %s: client gone: %s", self.command, self.path[:80], e)
-                self.close_connection = True
-            except Exception as e:  # the page shows it; the server keeps running
-                log.exception("request %s failed", self.path)
-                self._error(HTTPStatus.INTERNAL_SERVER_ERROR, f"{type(e).__name__}: {e}")
+    def _error(self, status: int, message: str) -> None:
+        self._json({"error": message}, status)
 
-        def do_GET(self):
-            self._dispatch(self._get)
+    def _dispatch(self, fn) -> None:
+        try:
+            self._check_host()
+            fn()
+        except Refused as e:
+            log.warning("refused %s %s: %s", self.command, self.path[:80], e)
+            self.close_connection = True
+            self._error(e.status, str(e))
+        except BadRequest as e:
+            self._error(HTTPStatus.BAD_REQUEST, str(e))
+        except (ConnectionError, TimeoutError) as e:  # the client went away or stopped sending
+            log.debug("%s %s: client gone: %s", self.command, self.path[:80], e)
+            self.close_connection = True
+        except Exception as e:  # the page shows it; the server keeps running
+            log.exception("request %s failed", self.path)
+            self._error(HTTPStatus.INTERNAL_SERVER_ERROR, f"{type(e).__name__}: {e}")
 
-        def do_HEAD(self):
-            self._dispatch(self._get)
+    def do_GET(self):
+        self._dispatch(self._get)
 
-        def do_POST(self):
-            self._dispatch(self._post)
+    def do_HEAD(self):
+        self._dispatch(self._get)
 
-        # --- checks -------------------------------------------------------------------------
+    def do_POST(self):
+        self._dispatch(self._post)
 
-        def _check_host(self) -> None:
-            host = self.headers.get("Host")
-            if host not in self.server.hosts:
-                raise Refused(HTTPStatus.FORBIDDEN, f"Host {host!r} is not this server "
-                                                    f"(one of {', '.join(sorted(self.server.hosts))})")
+    # --- checks -------------------------------------------------------------------------
 
-        def _check_state_change(self) -> None:
-            origin = self.headers.get("Origin")
-            if origin is not None and origin not in self.server.origins:
-                raise Refused(HTTPStatus.FORBIDDEN, f"Origin {origin!r} is not this server's")
-            if self.headers.get("Sec-Fetch-Site") not in (None, "same-origin", "none"):
-                raise Refused(HTTPStatus.FORBIDDEN, f"a {self.headers['Sec-Fetch-Site']} request may not change the annotation")
-            if not hmac.compare_digest(self.headers.get(TOKEN_HEADER, "").encode(), self.server.token.encode()):
-                raise Refused(HTTPStatus.FORBIDDEN, f"the {TOKEN_HEADER} header is missing or wrong (reload the page)")
-            ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
-            if ctype != "application/json":
-                raise Refused(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, f"Content-Type {ctype or 'none'!r}: application/json is expected")
+    def _check_host(self) -> None:
+        host = self.headers.get("Host")
+        if host not in self.server.hosts:
+            raise Refused(HTTPStatus.FORBIDDEN, f"Host {host!r} is not this server "
+                                                f"(one of {', '.join(sorted(self.server.hosts))})")
 
-        # --- routes -------------------------------------------------------------------------
+    def _check_state_change(self) -> None:
+        origin = self.headers.get("Origin")
+        if origin is not None and origin not in self.server.origins:
+            raise Refused(HTTPStatus.FORBIDDEN, f"Origin {origin!r} is not this server's")
+        if self.headers.get("Sec-Fetch-Site") not in (None, "same-origin", "none"):
+            raise Refused(HTTPStatus.FORBIDDEN, f"a {self.headers['Sec-Fetch-Site']} request may not change the annotation")
+        if not hmac.compare_digest(self.headers.get(TOKEN_HEADER, "").encode(), self.server.token.encode()):
+            raise Refused(HTTPStatus.FORBIDDEN, f"the {TOKEN_HEADER} header is missing or wrong (reload the page)")
+        ctype = self.headers.get("Content-Type", "").split(";")[0].strip().lower()
+        if ctype != "application/json":
+            raise Refused(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, f"Content-Type {ctype or 'none'!r}: application/json is expected")
 
-        def _get(self):
-            # fixed routes only: no path of the request ever reaches the file system
-            path = urlsplit(self.path).path
-            for rx, name in ROUTES_GET.items():  # noqa: B007 (name is used after the loop)
-                m = rx.fullmatch(path)
-                if m:
-                    break
-            else:
-                return self._error(HTTPStatus.NOT_FOUND, f"not found: {path}")
-            if name == "favicon":
-                return self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
-            if name == "page":
-                return self._send(200, page_html(self.server.token), "text/html; charset=utf-8")
-            if name == "session":
-                return self._json(session.summary())
-            frame = session.check_frame(unquote(m["frame"]))
-            if name == "frame":
-                return self._json(session.frame_state(frame))
-            if name == "hints":
-                return self._json(session.hints.get(frame, []))
-            if name == "color":
-                return self._send(200, session.color_png(frame), "image/png")
-            return self._send(200, session.depth_bytes(frame), "application/octet-stream")
+    # --- routes -------------------------------------------------------------------------
 
-        def _post(self):
-            path = urlsplit(self.path).path
-            if path not in ROUTES_POST:
-                return self._error(HTTPStatus.NOT_FOUND, f"not found: {path}")
-            self._check_state_change()
-            try:
-                n = int(self.headers.get("Content-Length", "0"))
-            except ValueError:
-                raise BadRequest("bad Content-Length") from None
-            if not 0 < n <= MAX_BODY:
-                self.close_connection = True  # the body is not read
-                raise BadRequest(f"a request body of 1 to {MAX_BODY} bytes is expected")
-            raw = self.rfile.read(n)
-            if len(raw) < n:
-                raise ConnectionError(f"the client sent {len(raw)} of {n} bytes")
-            body = parse_body(ROUTES_POST[path], raw)
-            if isinstance(body, MarkBody):
-                return self._json(session.mark(body.frame, body.electrode, body.u, body.v))
-            if isinstance(body, SkipBody):
-                return self._json(session.skip(body.frame, body.electrode))
-            return self._json(session.undo(body.frame))
+    def _get(self):
+        # fixed routes only: no path of the request ever reaches the file system
+        path = urlsplit(self.path).path
+        for rx, name in ROUTES_GET.items():  # noqa: B007 (name is used after the loop)
+            m = rx.fullmatch(path)
+            if m:
+                break
+        else:
+            return self._error(HTTPStatus.NOT_FOUND, f"not found: {path}")
+        if name == "favicon":
+            return self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
+        if name == "page":
+            return self._send(200, page_html(self.server.token), "text/html; charset=utf-8")
+        if name == "session":
+            return self._json(self.session.summary())
+        frame = self.session.check_frame(unquote(m["frame"]))
+        if name == "frame":
+            return self._json(self.session.frame_state(frame))
+        if name == "hints":
+            return self._json(self.session.hints.get(frame, []))
+        if name == "color":
+            return self._send(200, self.session.color_png(frame), "image/png")
+        return self._send(200, self.session.depth_bytes(frame), "application/octet-stream")
 
-    return Handler
+    def _post(self):
+        path = urlsplit(self.path).path
+        if path not in ROUTES_POST:
+            return self._error(HTTPStatus.NOT_FOUND, f"not found: {path}")
+        self._check_state_change()
+        try:
+            n = int(self.headers.get("Content-Length", "0"))
+        except ValueError:
+            raise BadRequest("bad Content-Length") from None
+        if not 0 < n <= MAX_BODY:
+            self.close_connection = True  # the body is not read
+            raise BadRequest(f"a request body of 1 to {MAX_BODY} bytes is expected")
+        raw = self.rfile.read(n)
+        if len(raw) < n:
+            raise ConnectionError(f"the client sent {len(raw)} of {n} bytes")
+        body = parse_body(ROUTES_POST[path], raw)
+        if isinstance(body, MarkBody):
+            return self._json(self.session.mark(body.frame, body.electrode, body.u, body.v))
+        if isinstance(body, SkipBody):
+            return self._json(self.session.skip(body.frame, body.electrode))
+        return self._json(self.session.undo(body.frame))
+
+
+
+def make_handler(session: AnnotationSession, request_timeout_s: float = REQUEST_TIMEOUT_S) -> type[AnnotationHandler]:
+    """The request handler class of a server for ``session``, each read of a request waiting at most
+    ``request_timeout_s``."""
+    return type("Handler", (AnnotationHandler,), {"session": session, "timeout": request_timeout_s})
 
 
 def serve(session: AnnotationSession, port: int = 0, request_timeout_s: float = REQUEST_TIMEOUT_S) -> AnnotationServer:

@@ -19,6 +19,7 @@ from omegaconf import MISSING
 
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
+from ..learn.settings import ModelSettings, TrainSettings
 
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim", "ur", "replay")
@@ -263,14 +264,6 @@ class LabelsConf:
 
 
 @dataclass
-class ModelConf:
-    arch: str = MISSING
-    name: str = MISSING
-    short: str = MISSING
-    pretrained_file: Optional[str] = None
-
-
-@dataclass
 class ModalityConf:
     name: str = _f(MISSING, choices=("rgb", "d", "rgbd"))   # its channels: eegexp.learn.inputs.in_chans
 
@@ -278,23 +271,6 @@ class ModalityConf:
 @dataclass
 class TargetConf:
     name: str = _f(MISSING, choices=("2d", "3d"))           # its coordinates: eegexp.artifacts.labels.COORDS
-
-
-@dataclass
-class TrainConf:
-    epochs: int = _f(MISSING, ge=1)
-    batch_size: int = _f(MISSING, ge=1)
-    lr: float = _f(MISSING, gt=0)
-    lr_step_epochs: int = _f(MISSING, ge=1)
-    lr_gamma: float = _f(MISSING, gt=0, le=1)
-    loss: str = _f(MISSING, choices=("mse",))
-    val_fraction: float = _f(MISSING, gt=0, lt=1)
-    device: str = MISSING
-    precision: str = _f("auto", choices=("auto", "fp32", "bf16"))  # auto: bf16 autocast where the chip has bf16 units
-    channels_last: bool = MISSING
-    max_steps_per_epoch: Optional[int] = _f(None, ge=1)
-    dataset_dir: str = MISSING
-    seed: int = _f(MISSING, ge=0)
 
 
 @dataclass
@@ -401,10 +377,10 @@ class Config:
     capture: CaptureConf = field(default_factory=CaptureConf)
     calibration: CalibrationConf = field(default_factory=CalibrationConf)
     labels: LabelsConf = field(default_factory=LabelsConf)
-    model: ModelConf = field(default_factory=ModelConf)
+    model: ModelSettings = field(default_factory=ModelSettings)  # declared with the learning code
     modality: ModalityConf = field(default_factory=ModalityConf)
     target: TargetConf = field(default_factory=TargetConf)
-    train: TrainConf = field(default_factory=TrainConf)
+    train: TrainSettings = field(default_factory=TrainSettings)
 
 
 def optional_dataclass(tp) -> type | None:

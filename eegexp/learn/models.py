@@ -10,6 +10,7 @@ import timm
 import torch
 
 from ..core.errors import ConfigError
+from .settings import ModelSettings
 
 
 def resolve_device(name: str) -> torch.device:
@@ -57,35 +58,35 @@ def precision_name(dtype: torch.dtype | None) -> str:
     return {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[dtype]
 
 
-def weights_file(model_cfg, weights_dir: str | None) -> str | None:
+def weights_file(model: ModelSettings, weights_dir: str | None) -> str | None:
     """The local ImageNet weights of a model: ``model.pretrained_file``, else ``{weights_dir}/{name}.pth``."""
-    if model_cfg.pretrained_file:
-        return str(model_cfg.pretrained_file)
+    if model.pretrained_file:
+        return str(model.pretrained_file)
     if weights_dir:
         for ext in (".pth", ".safetensors", ".bin"):
-            p = Path(weights_dir) / f"{model_cfg.name}{ext}"
+            p = Path(weights_dir) / f"{model.name}{ext}"
             if p.is_file():
                 return str(p)
-        return str(Path(weights_dir) / f"{model_cfg.name}.pth")
+        return str(Path(weights_dir) / f"{model.name}.pth")
     return None
 
 
-def make_model(model_cfg, in_chans: int, n_outputs: int, weights_dir: str | None = None) -> torch.nn.Module:
+def make_model(model: ModelSettings, in_chans: int, n_outputs: int, weights_dir: str | None = None) -> torch.nn.Module:
     """``timm.create_model`` with ImageNet weights from a local file when one is given and exists,
     else random initialization with one warning."""
-    if not timm.is_model(model_cfg.name):
-        raise ConfigError(f"model.name: {model_cfg.name!r} is not a timm model (timm.list_models() lists them)")
-    file = weights_file(model_cfg, weights_dir)
+    if not timm.is_model(model.name):
+        raise ConfigError(f"model.name: {model.name!r} is not a timm model (timm.list_models() lists them)")
+    file = weights_file(model, weights_dir)
     kwargs = dict(in_chans=in_chans, num_classes=n_outputs)
     if file and Path(file).is_file():
         # timm adapts the first convolution to 1 or 4 input channels
-        return timm.create_model(model_cfg.name, pretrained=True, pretrained_cfg_overlay=dict(file=str(file)), **kwargs)
+        return timm.create_model(model.name, pretrained=True, pretrained_cfg_overlay=dict(file=str(file)), **kwargs)
     reason = f"the weights file {file!r} does not exist" if file else "no model.pretrained_file or weights_dir given"
     warnings.warn(
-        f"{model_cfg.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
+        f"{model.name}: {reason}; starting from random weights. The paper's setting needs ImageNet "
         "weights (docs/workflow.md: 'Pretrained weights').", stacklevel=2,
     )
-    return timm.create_model(model_cfg.name, pretrained=False, **kwargs)
+    return timm.create_model(model.name, pretrained=False, **kwargs)
 
 
 def model_from_checkpoint(ck: dict, device: torch.device) -> torch.nn.Module:

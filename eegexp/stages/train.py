@@ -18,8 +18,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.dataset import read_dataset
-from ..learn.loop import fit
-from . import CONF_PATH, run_app, run_stage
+from ..learn.loop import RunSpec, fit
+from ..learn.settings import ModelSettings, TrainSettings
+from . import CONF_PATH, run_app, run_stage, settings
 
 RESUME_SECTIONS = ("model", "modality", "target", "train", "dataset")  # a checkpoint of other values restarts
 
@@ -32,8 +33,9 @@ def _fingerprint(cfg: DictConfig) -> str:
 def train(cfg: DictConfig, progress: bool = True) -> dict:
     """Train one run of the grid; resumes from ``last.pt`` when one of the same config is there."""
     ds = read_dataset(cfg.train.dataset_dir)
-    return fit(cfg.out_dir, ds, cfg.model, cfg.modality.name, cfg.target.name, cfg.train, cfg.weights_dir,
-               OmegaConf.to_container(cfg, resolve=True), _fingerprint(cfg), progress)
+    run = RunSpec(settings(ModelSettings, cfg.model), str(cfg.modality.name), str(cfg.target.name), cfg.weights_dir)
+    return fit(cfg.out_dir, ds, run, settings(TrainSettings, cfg.train), OmegaConf.to_container(cfg, resolve=True),
+               _fingerprint(cfg), progress)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

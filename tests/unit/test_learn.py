@@ -10,6 +10,7 @@ from eegexp.artifacts.dataset import from_crop, to_crop
 from eegexp.learn.data import crop_box, in_chans
 from eegexp.learn.inputs import make_inputs
 from eegexp.learn.models import make_model
+from eegexp.learn.settings import ModelSettings
 
 
 def test_crop_round_trip_lands_on_the_label(rng):
@@ -29,10 +30,9 @@ def test_crop_round_trip_lands_on_the_label(rng):
 @pytest.mark.parametrize("target", ["2d", "3d"])
 @pytest.mark.parametrize("name", ["densenet121", "seresnext50_32x4d"])
 def test_model_output_shapes(modality, target, name, recwarn):
-    from omegaconf import OmegaConf
 
     dims = 2 if target == "2d" else 3
-    model = make_model(OmegaConf.create({"name": name, "pretrained_file": None}), in_chans(modality), 8 * dims)
+    model = make_model(ModelSettings(name=name), in_chans(modality), 8 * dims)
     assert any("random weights" in str(w.message) for w in recwarn)
     rgb = np.random.default_rng(0).integers(0, 255, (2, 64, 72, 3), dtype=np.uint8)
     depth = np.full((2, 64, 72), 900, np.uint16)
@@ -49,11 +49,10 @@ def test_model_output_shapes(modality, target, name, recwarn):
 
 def test_local_imagenet_weights_load_and_adapt_the_first_conv(tmp_path):
     import timm
-    from omegaconf import OmegaConf
 
     ref = timm.create_model("densenet121", pretrained=False)
     torch.save(ref.state_dict(), tmp_path / "densenet121.pth")
-    cfg = OmegaConf.create({"name": "densenet121", "pretrained_file": None})
+    cfg = ModelSettings(name="densenet121")
     m = make_model(cfg, 4, 24, weights_dir=str(tmp_path))
     assert m.features.conv0.weight.shape[1] == 4
     w = ref.features.denseblock1.denselayer1.conv1.weight
@@ -61,11 +60,10 @@ def test_local_imagenet_weights_load_and_adapt_the_first_conv(tmp_path):
 
 
 def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
-    from omegaconf import OmegaConf
 
     from eegexp.core.errors import ConfigError
 
     with pytest.warns(UserWarning, match="does not exist"):
-        make_model(OmegaConf.create({"name": "densenet121", "pretrained_file": str(tmp_path / "no.pth")}), 4, 24)
+        make_model(ModelSettings(name="densenet121", pretrained_file=str(tmp_path / "no.pth")), 4, 24)
     with pytest.raises(ConfigError, match="model.name"):
-        make_model(OmegaConf.create({"name": "no_such_net_42", "pretrained_file": None}), 3, 16)
+        make_model(ModelSettings(name="no_such_net_42"), 3, 16)

@@ -1,0 +1,43 @@
+"""The settings of the learning code, each declared once: the schema of conf/ takes these dataclasses as
+the ``model`` and ``train`` sections, so their defaults are the config's (the paper's DenseNet121 and
+schedule, 2.3), ``conf/model/*.yaml`` and ``conf/train/*.yaml`` only choose other values, and the stage
+apps hand the library instances of them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+from ..core.settings import setting
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+@dataclass
+class ModelSettings:
+    """``model``: the network of a run (``model=densenet121``, ``model=seresnext50``)."""
+
+    arch: str = setting("densenet121")  # the grid's name for it (run folders)
+    name: str = setting("densenet121")  # the timm model; any timm model name works
+    short: str = setting("DN")  # its abbreviation in Table 1
+    pretrained_file: Optional[str] = setting(None)  # local ImageNet weights; none: random init with a warning
+
+
+@dataclass
+class TrainSettings:
+    """``train``: the training schedule. The defaults are the paper's: MSE, Adam 1e-5, batch 10,
+    300 epochs, the learning rate halved every 50."""
+
+    epochs: int = setting(300, ge=1)
+    batch_size: int = setting(10, ge=1)
+    lr: float = setting(1.0e-5, gt=0)
+    lr_step_epochs: int = setting(50, ge=1)
+    lr_gamma: float = setting(0.5, gt=0, le=1)
+    loss: str = setting("mse", choices=("mse",))
+    val_fraction: float = setting(0.1, gt=0, lt=1)
+    device: str = setting("auto")  # auto: cuda when there is one (with channels_last), else cpu
+    precision: str = setting("auto", choices=PRECISIONS)  # auto: bf16 autocast where the chip has bf16 units
+    channels_last: bool = setting(True)  # on a GPU
+    max_steps_per_epoch: Optional[int] = setting(None, ge=1)
+    dataset_dir: str = setting("")  # the training dataset (conf/train/*.yaml: the study's)
+    seed: int = setting(0, ge=0)
