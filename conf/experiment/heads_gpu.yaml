@@ -30,7 +30,7 @@ dataset:
   scale: 1.0
 grid:
   archs: [densenet121, seresnext50]
-train:                     # the paper's schedule (conf/train/paper.yaml; heads' CPU values are replaced)
+train:                     # the paper's schedule (eegexp/learn/settings.py; heads' CPU values are replaced)
   epochs: 300
   batch_size: 10
   lr: 1.0e-5
