@@ -5,16 +5,12 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_bytes, read_csv, write_csv
 from .spec import Column, FileSpec
 from .tables import check_table
-
-COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels or mm in K
-UNITS = {"2d": "px", "3d": "mm"}
 
 LABELS = FileSpec(
     "labels/{session}.parquet",
@@ -117,13 +113,3 @@ def read_quality(path: str | Path) -> pd.DataFrame:
     df = check_table(read_csv(path), QUALITY.subset(["method", "used", "target", "reference", "mae", "mae_std", "rmae",
                                                      "rmae_std", "acc"]), path)
     return df[df["used"] | (df["method"] == "manual")].reset_index(drop=True)
-
-
-def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:
-    """(frames, N, k) array from a long table (frame, electrode, cols...); NaN where a row is missing."""
-    out = np.full((len(frames), len(names), len(cols)), np.nan)
-    fi = {f: i for i, f in enumerate(frames)}
-    ei = {n: j for j, n in enumerate(names)}
-    sub = df[df["frame"].isin(fi) & df["electrode"].isin(ei)]
-    out[sub["frame"].map(fi).to_numpy(), sub["electrode"].map(ei).to_numpy()] = sub[cols].to_numpy(dtype=float)
-    return out

@@ -270,7 +270,7 @@ class ModalityConf:
 
 @dataclass
 class TargetConf:
-    name: str = _f(MISSING, choices=("2d", "3d"))           # its coordinates: eegexp.artifacts.labels.COORDS
+    name: str = _f(MISSING, choices=("2d", "3d"))           # its coordinates: eegexp.core.data.COORDS
 
 
 @dataclass

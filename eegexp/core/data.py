@@ -9,9 +9,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from .camera import RGBDCamera
 from .errors import ArtifactError
+
+COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels, or mm in K
+UNITS = {"2d": "px", "3d": "mm"}
+
+
+def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:
+    """(frames, N, k) array from a long table (frame, electrode, cols...); NaN where a row is missing."""
+    out = np.full((len(frames), len(names), len(cols)), np.nan)
+    fi = {f: i for i, f in enumerate(frames)}
+    ei = {n: j for j, n in enumerate(names)}
+    sub = df[df["frame"].isin(fi) & df["electrode"].isin(ei)]
+    out[sub["frame"].map(fi).to_numpy(), sub["electrode"].map(ei).to_numpy()] = sub[cols].to_numpy(dtype=float)
+    return out
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..artifacts.labels import COORDS, to_array
+from ..core.data import COORDS, to_array
 from ..core.metrics import regression_metrics
 
 

@@ -16,9 +16,9 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from ..artifacts.labels import COORDS
 from ..artifacts.layout import RunDir
 from ..artifacts.runs import HISTORY_COLUMNS, publish_model, read_checkpoint, write_checkpoint, write_history, write_model, write_summary
+from ..core.data import COORDS
 from ..core.errors import ArtifactError, EegexpError
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs

@@ -22,8 +22,8 @@ from omegaconf import DictConfig
 
 from ..artifacts import annotations, runs
 from ..artifacts.dataset import crop_box_of, from_crop, read_dataset, row_sessions
-from ..artifacts.labels import COORDS, UNITS, to_array
 from ..artifacts.layout import RunDir
+from ..core.data import COORDS, UNITS, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
 from ..learn.data import planes

@@ -26,10 +26,11 @@ from omegaconf import DictConfig
 
 from ..artifacts import annotations
 from ..artifacts import capture as cap
-from ..artifacts.labels import read_labels, to_array, write_quality
+from ..artifacts.labels import read_labels, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
 from ..config import uses_phantom
+from ..core.data import to_array
 from ..labels.quality import quality_table
 from ..labels.transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage
