@@ -123,7 +123,7 @@ def read_reference_json(path: str | Path, names: list[str] | None = None) -> dic
 def read_reference(path: str | Path, names: list[str] | None = None) -> dict:
     """The reference annotation: frame, electrode names, positions (N, 3) and normals (N, 3) in K,
     in the cap's order where ``names`` is given (which the file must hold exactly), and ``frames`` (N,),
-    the frame each was marked in (K of that frame; :func:`eegexp.labels.transfer.transfer_inputs` carries
+    the frame each was marked in (K of that frame; :func:`eegexp.labels.transfer.prepare_reference` carries
     them to the reference frame)."""
     ref = read_model(path, ReferenceFile)
     els = {e.name: e for e in ref.electrodes}
