@@ -14,6 +14,7 @@ from .data import batches, in_chans, planes
 from .inputs import make_inputs
 
 RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino")
+ONNX_RUNTIMES = ("onnxruntime", "onnxruntime_int8", "openvino")  # the ones that run the network exported to ONNX
 PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are compared with its 34 ms
 
 
@@ -35,10 +36,11 @@ class TorchRunner:
 
 
 def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, example: torch.Tensor,
-                calibration: np.ndarray | None = None):
+                calibration: np.ndarray | None = None, onnx: bytes | None = None):
     """A callable (B, C, h, w) -> outputs for ``runtime`` (one of :data:`RUNTIMES`); ONNX Runtime
     runs on the CPU from the network exported with ``example``'s channels (any batch and size);
-    ``onnxruntime_int8`` needs ``calibration`` inputs (F, C, h, w) of training frames."""
+    ``onnxruntime_int8`` needs ``calibration`` inputs (F, C, h, w) of training frames. ``onnx``: that
+    export made already (``learn.onnx.onnx_bytes``), so several runtimes share one."""
     if runtime == "torch":
         return TorchRunner(model, device)
     if runtime == "torch_bf16":
@@ -48,11 +50,11 @@ def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, exam
 
         if runtime == "onnxruntime_int8" and calibration is None:
             raise ValueError("onnxruntime_int8 needs calibration inputs (training frames)")
-        return OrtRunner(model, example, calibration=calibration if runtime == "onnxruntime_int8" else None)
+        return OrtRunner(model, example, calibration=calibration if runtime == "onnxruntime_int8" else None, onnx=onnx)
     if runtime == "openvino":
         from .onnx import OpenVinoRunner
 
-        return OpenVinoRunner(model, example)
+        return OpenVinoRunner(model, example, onnx=onnx)
     raise ValueError(f"unknown runtime {runtime!r} (one of {', '.join(RUNTIMES)})")
 
 

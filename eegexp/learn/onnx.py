@@ -41,14 +41,14 @@ def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
     return _session(str(path)).run(["output"], {"input": x.astype(np.float32)})[0]
 
 
-def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) -> bytes:
+def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray, onnx: bytes | None = None) -> bytes:
     """The network quantized to int8 by ONNX Runtime's static quantization (QDQ: weights int8 per
     channel, activations uint8; the final Linear, the regression head, kept in fp32), its ranges
     calibrated on ``calibration`` (F, C, h, w): inputs of frames the model trained on, never the
-    test frames."""
+    test frames. ``onnx``: the network already exported (:func:`onnx_bytes`), else exported here."""
     import tempfile
 
-    import onnx
+    import onnx as onnx_lib
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -62,12 +62,12 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) 
 
     with tempfile.TemporaryDirectory() as d:
         fp32, pre, q = Path(d, "fp32.onnx"), Path(d, "pre.onnx"), Path(d, "int8.onnx")
-        fp32.write_bytes(onnx_bytes(model, x))
+        fp32.write_bytes(onnx if onnx is not None else onnx_bytes(model, x))
         quant_pre_process(str(fp32), str(pre))
         # the regression head (timm's final Linear: a Gemm) stays fp32: quantized, its outputs have 256
         # levels over their calibrated range, which cost a trained 2D model (experiment=learn) +51 % MAE
         # with 16 calibration frames; with the head in fp32 the change was -1.4 %, at the same latency
-        head = [n.name for n in onnx.load(str(pre)).graph.node if n.op_type in ("Gemm", "MatMul")]
+        head = [n.name for n in onnx_lib.load(str(pre)).graph.node if n.op_type in ("Gemm", "MatMul")]
         quantize_static(str(pre), str(q), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=head)
         return q.read_bytes()
@@ -76,14 +76,18 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray) 
 class OrtRunner:
     """A network under ONNX Runtime (CPU, all graph optimizations), called like the torch module:
     a (B, C, h, w) float tensor in, the outputs as a float tensor out. With ``calibration`` the
-    network is quantized to int8 first (:func:`int8_onnx`; ``onnxruntime_int8``)."""
+    network is quantized to int8 first (:func:`int8_onnx`; ``onnxruntime_int8``). ``onnx``: the network
+    already exported, else exported here."""
 
     input_device = torch.device("cpu")
 
     def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None,
-                 calibration: np.ndarray | None = None):
+                 calibration: np.ndarray | None = None, onnx: bytes | None = None):
         self.runtime = "onnxruntime" if calibration is None else "onnxruntime_int8"
-        onnx = onnx_bytes(model, x) if calibration is None else int8_onnx(model, x, calibration)
+        if calibration is not None:
+            onnx = int8_onnx(model, x, calibration, onnx)
+        elif onnx is None:
+            onnx = onnx_bytes(model, x)
         self.session = _session(onnx, threads)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
@@ -101,7 +105,7 @@ class OpenVinoRunner:
     input_device = torch.device("cpu")
     runtime = "openvino"
 
-    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None):
+    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None, onnx: bytes | None = None):
         try:
             import openvino as ov
         except ImportError:
@@ -112,7 +116,7 @@ class OpenVinoRunner:
         self.core = ov.Core()
         with tempfile.TemporaryDirectory() as d:
             path = Path(d, "model.onnx")
-            path.write_bytes(onnx_bytes(model, x))
+            path.write_bytes(onnx if onnx is not None else onnx_bytes(model, x))
             self.model = self.core.read_model(str(path))
         self.config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads())}
         self.compiled: dict[tuple[int, ...], object] = {}

@@ -27,9 +27,10 @@ from ..core.data import COORDS, UNITS, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
 from ..learn.data import planes
-from ..learn.inference import PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
+from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
+from ..learn.onnx import onnx_bytes
 from . import CONF_PATH, run_app, run_stage
 
 log = logging.getLogger("eegexp.evaluate")
@@ -54,9 +55,11 @@ def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: li
     MAE on the test frames against the generated labels, beside PyTorch's (fp32)."""
     cpu = torch.device("cpu")
     example = example_input(ck)
-    rows, base = [], None
+    rows, base, onnx = [], None, None
     for rt in runtimes:
-        runner = make_runner(model, rt, cpu, example, calibration)
+        if rt in ONNX_RUNTIMES and onnx is None:
+            onnx = onnx_bytes(model, example)  # exported once for every runtime that runs it
+        runner = make_runner(model, rt, cpu, example, calibration, onnx)
         mae = float(regression_metrics(predict_arrays(runner, ck, ds, cpu), generated, names)["mae"])
         ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
         rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",
