@@ -1,0 +1,85 @@
+"""The time of a whole study's DAG from an empty results folder (``make demo``'s snakemake), and where it
+goes: each rule's wall and CPU seconds, summed over its jobs (Snakemake's ``benchmark:`` files).
+
+    python bench/bench_dag.py --results R                          # this checkout, experiment=tiny under R
+    python bench/bench_dag.py --results R --other ../old --other-results R0 [--other-python ../old/.venv/bin/python]
+
+With ``--other`` the two checkouts run in turns (``--rounds`` each), each into its own results folder,
+so a machine that slows down for a while slows both; the table gives the medians and their ratio.
+Each round deletes the study first: it measures a first run, not a rebuild (bench_report.py does that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+def run_dag(checkout: Path, results: Path, experiment: str, python: str) -> tuple[float, dict[str, tuple[float, float]]]:
+    """One run of the DAG: its wall seconds, and per rule (wall, CPU) seconds summed over the jobs."""
+    study = results / experiment
+    shutil.rmtree(study, ignore_errors=True)
+    cmd = [python, "-m", "snakemake", "--cores", "2", "-q", "--config", f"experiment={experiment}",
+           f"paths={{results: {results}}}"]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=checkout, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode:
+        sys.exit(f"{checkout}: the DAG failed:\n{r.stderr[-3000:]}")
+    rules: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])
+    for tsv in sorted((study / "benchmarks").glob("*.tsv")):
+        lines = tsv.read_text().splitlines()
+        row = dict(zip(lines[0].split("\t"), lines[-1].split("\t")))  # the header, the job's last run
+        rule = tsv.name.split(".")[0]
+        rules[rule][0] += float(row["s"])
+        rules[rule][1] += float(row["cpu_time"])
+    return wall, {k: (v[0], v[1]) for k, v in rules.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", type=Path, required=True, help="where this checkout's study is made (deleted first)")
+    ap.add_argument("--experiment", default="tiny")
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--other", type=Path, help="another checkout, run in turns with this one")
+    ap.add_argument("--other-results", type=Path, help="where the other checkout's study is made")
+    ap.add_argument("--other-python", default=sys.executable, help="the Python (its venv) of the other checkout")
+    ap.add_argument("--out", type=Path, default=RESULTS / "dag.json")
+    a = ap.parse_args()
+    versions = {"this": (HERE, a.results.resolve(), sys.executable)}
+    if a.other:
+        if not a.other_results:
+            ap.error("--other needs --other-results (each checkout makes its own study)")
+        versions["other"] = (a.other.resolve(), a.other_results.resolve(), a.other_python)
+    walls: dict[str, list[float]] = {k: [] for k in versions}
+    rules: dict[str, dict[str, tuple[float, float]]] = {}
+    for i in range(a.rounds):
+        for name, (checkout, results, python) in versions.items():
+            wall, rules[name] = run_dag(checkout, results, a.experiment, python)
+            walls[name].append(wall)
+            print(f"round {i + 1}: {name:5s} {wall:6.1f} s", flush=True)
+    med = {k: statistics.median(v) for k, v in walls.items()}
+    names = sorted({r for v in rules.values() for r in v}, key=lambda r: -rules["this"].get(r, (0, 0))[1])
+    print(f"\n| rule | {' | '.join(f'{v}: wall / CPU (s)' for v in versions)} |\n|---|{'---|' * len(versions)}")
+    for r in names:
+        print(f"| {r} | " + " | ".join(f"{rules[v].get(r, (0, 0))[0]:.1f} / {rules[v].get(r, (0, 0))[1]:.1f}"
+                                        for v in versions) + " |")
+    print("| the DAG, wall | " + " | ".join(f"{med[v]:.1f}" for v in versions) + " |")
+    if "other" in med:
+        print(f"\nthis / other: {med['this'] / med['other']:.2f}")
+    report([{"version": v, "checkout": str(versions[v][0]), "rounds": a.rounds, "dag_s": round(med[v], 1),
+             "cpu_s": round(sum(c for _, c in rules[v].values()), 1)} for v in versions], a.out)
+
+
+if __name__ == "__main__":
+    main()
