@@ -4,8 +4,8 @@ goes: each rule's wall and CPU seconds, summed over its jobs (Snakemake's ``benc
     python bench/bench_dag.py --results R                          # this checkout, experiment=tiny under R
     python bench/bench_dag.py --results R --other ../old --other-results R0 [--other-python ../old/.venv/bin/python]
 
-With ``--other`` the two checkouts run in turns (``--rounds`` each), each into its own results folder,
-so a machine that slows down for a while slows both; the table gives the medians and their ratio.
+With ``--other`` the two checkouts run in turns (``--rounds`` each, the order reversed every other
+round), each into its own results folder, so a machine that slows down for a while slows both; the table gives the medians and their ratio.
 Each round deletes the study first: it measures a first run, not a rebuild (bench_report.py does that).
 """
 
@@ -64,7 +64,8 @@ def main() -> None:
     walls: dict[str, list[float]] = {k: [] for k in versions}
     rules: dict[str, dict[str, tuple[float, float]]] = {}
     for i in range(a.rounds):
-        for name, (checkout, results, python) in versions.items():
+        order = list(versions.items())
+        for name, (checkout, results, python) in order if i % 2 == 0 else order[::-1]:  # ABBA: a drift hits both
             wall, rules[name] = run_dag(checkout, results, a.experiment, python)
             walls[name].append(wall)
             print(f"round {i + 1}: {name:5s} {wall:6.1f} s", flush=True)

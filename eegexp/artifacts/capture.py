@@ -214,7 +214,8 @@ def session_frames(folder: str | Path | CaptureDir) -> SessionFrames:
     image readers bound to the folder."""
     cd = session(folder)
     frames = read_frames(cd)
-    return SessionFrames(cd.path.name, frames["frame"].to_numpy(), poses(frames), read_camera(cd),
+    return SessionFrames(cd.path.name, frames["frame"].to_numpy(), frames[POSE_COLUMNS].to_numpy(dtype=float),
+                         read_camera(cd),
                          functools.partial(read_depth, cd.path), functools.partial(read_color, cd.path),
                          functools.partial(_depth_name, cd.path))
 

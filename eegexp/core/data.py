@@ -5,12 +5,14 @@ artifact readers make them (``eegexp.artifacts.capture.session_frames``); an alg
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from . import geometry as geo
 from .camera import RGBDCamera
 from .errors import ArtifactError
 
@@ -30,24 +32,30 @@ def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[
 
 @dataclass(frozen=True)
 class SessionFrames:
-    """A capture session as the algorithms see it: its frames (ids, flange poses ``T_R_EF`` (F, 4, 4), mm),
-    its cameras, and each frame's images on demand. The loaders are picklable callables of a frame id
-    (the artifact readers bound to the session's folder), so worker processes load their own frames."""
+    """A capture session as the algorithms see it: its frames (ids, flange poses, mm), its cameras, and
+    each frame's images on demand. The loaders are picklable callables of a frame id (the artifact
+    readers bound to the session's folder), so worker processes load their own frames."""
 
     name: str
     frames: np.ndarray  # (F,) frame ids, increasing
-    T_R_EF: np.ndarray  # (F, 4, 4)
+    poses: np.ndarray  # (F, 6) the flange poses as on disk: x, y, z (mm), rotation vector (rad)
     camera: RGBDCamera
     load_depth: Callable[[int], np.ndarray]  # uint16 mm (H, W), 0 = no measurement
     load_color: Callable[[int], np.ndarray]  # uint8 RGB (H, W, 3)
     describe: Callable[[int], str]  # a frame's depth image, as a message names it
+
+    @functools.cached_property
+    def T_R_EF(self) -> np.ndarray:
+        """The flange poses (F, 4, 4), made on first use (rotations need scipy, which a stage that reads
+        only the images never imports)."""
+        return geo.pose_to_T(self.poses)
 
     def pose_of(self, frame: int, where: str) -> np.ndarray:
         """``T_R_EF`` (4, 4) of one frame; a frame the session lacks is an error naming ``where``."""
         hit = np.flatnonzero(self.frames == int(frame))
         if not len(hit):
             raise ArtifactError(f"{where}: frame {int(frame)} is not in the session")
-        return self.T_R_EF[hit[0]]
+        return geo.pose_to_T(self.poses[hit[0]])
 
 
 @dataclass
