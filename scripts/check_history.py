@@ -1,5 +1,5 @@
 """Refuse development history in the product: a file of the package, its config, workflow, docs,
-benches or scripts that cites an issue or session number or a commit hash. History goes to
+benches, scripts or tests that cites an issue or session number or a commit hash. History goes to
 CHANGELOG.md; a comment or a doc says what a thing is and why.
 
     python scripts/check_history.py [ROOT]     # exit 1 with one line per finding
@@ -19,7 +19,9 @@ PATTERNS = {
     "an issue reference": re.compile(r"(?<![\w&\"':])#\d{1,4}\b(?![;}\w])"),  # not a colour (#333;, "#888")
     "a commit hash": re.compile(r"(?<![#\w])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,10}\b"),
 }
-PRODUCT = ("README.md", "Snakefile", "Makefile", "pyproject.toml", "docs", "eegexp", "conf", "workflow", "bench", "scripts")
+PRODUCT = ("README.md", "Snakefile", "Makefile", "pyproject.toml", "docs", "eegexp", "conf", "workflow", "bench", "scripts",
+           "tests")
+OWN = ("scripts/check_history.py", "tests/unit/test_history.py")  # this check and its test: they spell the patterns out
 SKIP_SUFFIXES = {".png", ".jpg", ".svg", ".npz", ".parquet", ".pt", ".onnx"}
 
 
@@ -33,8 +35,8 @@ def product_files(root: Path) -> list[Path]:
 def findings(root: Path) -> list[str]:
     found = []
     for path in product_files(root):
-        if path.resolve() == Path(__file__).resolve():
-            continue  # its own patterns
+        if path.relative_to(root).as_posix() in OWN:
+            continue
         try:
             lines = path.read_text().splitlines()
         except UnicodeDecodeError:

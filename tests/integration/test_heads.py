@@ -1,4 +1,4 @@
-"""Issue 18: phantoms of other sizes and shapes, a 32-electrode cap, and references that span frames."""
+"""Phantoms of other sizes and shapes, a 32-electrode cap, and references that span frames."""
 
 import json
 

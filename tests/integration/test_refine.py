@@ -1,4 +1,4 @@
-"""Labels beyond the calibration (issue 16): each frame registered to a model of the phantom, the
+"""Labels beyond the calibration: each frame registered to a model of the phantom, the
 electrodes from many views, projected pixels; on the shared study's frames, against the simulator's
 truth where it has one."""
 
@@ -16,11 +16,10 @@ from eegexp.artifacts import capture as cap
 from eegexp.core import geometry as geo
 from tests.helpers import NAMES
 
-# labels/{session}.parquet of the shared study as the paper's method wrote them before issue 16
-# (commit 19f88ec): the default labels must stay these bytes. Floating point follows the CPU's vector
-# units (numpy, OpenCV and Open3D pick their kernels by it), so each CPU family writes its own bytes:
-# an Intel Xeon (Sapphire Rapids) the first, an AMD EPYC the second (commit 622d219, its code and
-# inputs otherwise unchanged: session 10 checked every stage's output on both commits there)
+# labels/{session}.parquet of the shared study as the paper's method writes them, from before the
+# labels beyond the calibration existed: the default labels must stay these bytes. Floating point
+# follows the CPU's vector units (numpy, OpenCV and Open3D pick their kernels by it), so each CPU
+# family writes its own bytes: an Intel Xeon (Sapphire Rapids) the first, an AMD EPYC the second
 PAPER_LABELS_SHA256 = {
     "test": ("9a953983dffc169684dfcff6ede36bd03503205d89d909778bbd6e3993d52dfb",
              "6d3d9b1d5e01d1ff7ad45fa5a637592ddd25f55f4e3aa61347e8d90bdbf0f24f"),

@@ -1,4 +1,4 @@
-"""Issue 18's second half: phantoms as their own capture sessions on one calibration, a reference
+"""Many phantoms: phantoms as their own capture sessions on one calibration, a reference
 annotation per phantom, splits of several sessions, and the report's block per test split."""
 
 import hashlib

@@ -1,4 +1,4 @@
-"""The product cites no issue, session or commit: scripts/check_history.py holds on the checkout and
+"""The product (its tests too) cites no issue, session or commit; CHANGELOG.md may: scripts/check_history.py holds on the checkout and
 refuses each kind of citation, naming the file and line."""
 
 import subprocess
@@ -20,8 +20,7 @@ def _repo(tmp_path, text):
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "a.md").write_text(text)
-    (tmp_path / "tests").mkdir()
-    (tmp_path / "tests" / "t.py").write_text("# not product: issue 3\n")
+    (tmp_path / "CHANGELOG.md").write_text("# history belongs here: issue 3, session 4\n")
     return tmp_path
 
 
