@@ -11,7 +11,6 @@ Each round deletes the study first: it measures a first run, not a rebuild (benc
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import statistics
 import subprocess
@@ -20,9 +19,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
-
-HERE = Path(__file__).resolve().parents[1]
+from common import RESULTS, report, two_checkouts  # bench/common.py (the scripts run from bench/)
 
 
 def run_dag(checkout: Path, results: Path, experiment: str, python: str) -> tuple[float, dict[str, tuple[float, float]]]:
@@ -47,20 +44,7 @@ def run_dag(checkout: Path, results: Path, experiment: str, python: str) -> tupl
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="where this checkout's study is made (deleted first)")
-    ap.add_argument("--experiment", default="tiny")
-    ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--other", type=Path, help="another checkout, run in turns with this one")
-    ap.add_argument("--other-results", type=Path, help="where the other checkout's study is made")
-    ap.add_argument("--other-python", default=sys.executable, help="the Python (its venv) of the other checkout")
-    ap.add_argument("--out", type=Path, default=RESULTS / "dag.json")
-    a = ap.parse_args()
-    versions = {"this": (HERE, a.results.resolve(), sys.executable)}
-    if a.other:
-        if not a.other_results:
-            ap.error("--other needs --other-results (each checkout makes its own study)")
-        versions["other"] = (a.other.resolve(), a.other_results.resolve(), a.other_python)
+    a, versions = two_checkouts(__doc__, rounds=1, out=RESULTS / "dag.json")
     walls: dict[str, list[float]] = {k: [] for k in versions}
     rules: dict[str, dict[str, tuple[float, float]]] = {}
     for i in range(a.rounds):

@@ -17,7 +17,6 @@ checkout's code (``cp -a R R0 && find R0 -exec touch -d "$(date '+%F %T')" {} +`
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import statistics
 import subprocess
@@ -25,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import RESULTS, report  # bench/common.py (the scripts run from bench/)
+from common import RESULTS, report, two_checkouts  # bench/common.py (the scripts run from bench/)
 
 HERE = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(HERE))
@@ -55,21 +54,7 @@ def rebuild(checkout: Path, results: Path, experiment: str, python: str) -> tupl
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, required=True, help="the results root of this checkout's study")
-    ap.add_argument("--experiment", default="tiny")
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--other", type=Path, help="another checkout, rebuilt in turns with this one")
-    ap.add_argument("--other-results", type=Path, help="the results root of the other checkout's study")
-    ap.add_argument("--other-python", default=sys.executable,
-                    help="the Python (its venv) the other checkout runs with; default: this one's")
-    ap.add_argument("--out", type=Path, default=RESULTS / "report_rebuild.json")
-    a = ap.parse_args()
-    versions = {"this": (HERE, a.results.resolve(), sys.executable)}
-    if a.other:
-        if not a.other_results:
-            ap.error("--other needs --other-results (each checkout rebuilds its own study)")
-        versions["other"] = (a.other.resolve(), a.other_results.resolve(), a.other_python)
+    a, versions = two_checkouts(__doc__, rounds=5, out=RESULTS / "report_rebuild.json")
     times: dict[str, list[tuple[float, float, float]]] = {k: [] for k in versions}
     for i in range(a.rounds):
         for name, (checkout, results, python) in versions.items():
