@@ -26,6 +26,7 @@ include: "workflow/rules/calibrate.smk"
 include: "workflow/rules/labels.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/localize.smk"
 
 
 # light jobs run where snakemake runs (a cluster's login node), not as cluster jobs
@@ -47,6 +48,7 @@ rule all:
         [L.labels(s) for s in HEAD_SESSIONS],
         L.label_quality,
         L.report.file("table1.md"),
+        [L.localize(s).summary for s in CFG.localize.sessions],
 
 
 # the start-up and exit workarounds (eegexp/speedups.py): no exit-time garbage collection over what

@@ -90,6 +90,28 @@ export:
   handeye: ${labels.handeye}                            # carries the fiducials to other frames
   capture_dir: null        # the session of a table (null: from its name; predictions: the test session)
 
+# a subject's montage (eegexp localize): a trained network on every frame of a session, the frames registered
+# to each other from their depth and colour, each electrode fused with its uncertainty, in the head frame;
+# BIDS, .elc, .sfp and -dig.fif. The fusion's settings: localize.method (eegexp/localize/settings.py)
+localize:
+  sessions: [test]         # the DAG's montages, localize/{session}/ each
+  run: densenet121-rgbd-3d # the run of the grid whose model.pt localizes
+  model: null              # a model.pt instead (null: runs/${localize.run}/model.pt)
+  input: ${layout:capture,${session}}   # an RGB-D session folder: frames.csv, frames/, camera.json
+  frames: null             # its frames (null: all)
+  source: network          # network; labels: the session's generated labels (the floor the fusion allows)
+  labels: null             # source=labels: a labels parquet (null: labels/{session}.parquet of the study)
+  runtime: onnxruntime     # what runs the network: torch, torch_bf16, onnxruntime or openvino
+  registration: images     # images: from depth and colour, no robot pose; flange: seeded by the rig's poses and
+  #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
+  handeye: ${labels.handeye}
+  fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K; none: K
+  fiducials_file: null     # an annotation of one frame of the session with NAS, LPA, RPA (the annotation tool's reference.json)
+  subject: null            # the BIDS sub- label (null: the session folder's name)
+  bids_session: null       # the BIDS ses- label (null: none)
+  formats: [bids, elc, sfp, fif]
+  workers: 1               # processes registering frames side by side
+
 paths:
   results: results
   root: ${paths.results}/${experiment_name}

@@ -138,7 +138,7 @@ def train_study(root: Path) -> bool:
 
     config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
     r = snakemake(["-n", "--config", *config])
-    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "all": 1}, r.stdout[-3000:]
+    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "localize": 1, "all": 1}, r.stdout[-3000:]
     r = snakemake(["--cores", "2", *JOB_THREADS, "--config", *config])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return True

@@ -17,3 +17,7 @@ dataset:
 evaluate:
   latency_runs: 5          # a pipeline check: the latency table's medians from 5 runs, not 20
   calibration_frames: 8
+localize:
+  sessions: [train]        # its 24 frames: 8 test frames show a lateral electrode too rarely to fuse
+  source: labels           # the tiny grid's networks have not learned enough to find the head: the montage
+  #                          from the generated labels (experiment=learn: the network's)

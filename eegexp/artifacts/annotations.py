@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..core.data import FIDUCIALS
 from ..core.errors import ArtifactError
 from ..core.io import read_csv, read_json, write_csv, write_json
 from .jsonfiles import Finite, Strict, fixed, read_model, validate_json
 from .spec import Column, FileSpec, Key
 from .tables import check_table
-
-FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points: MNE's head frame
 
 POINT = (
     Column("frame", "int", "", "frame number of the session"),

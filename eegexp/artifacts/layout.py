@@ -266,6 +266,55 @@ class ExportDir(Folder):
         return self.path / "electrodes-dig.fif"
 
 
+@dataclass(frozen=True)
+class LocalizeDir(Folder):
+    """``localize/{session}/``: a subject's montage from a session's frames."""
+
+    @property
+    def montage(self) -> Path:
+        return self.path / "montage.csv"
+
+    @property
+    def registration(self) -> Path:
+        return self.path / "registration.csv"
+
+    @property
+    def views(self) -> Path:
+        return self.path / "views.csv"
+
+    @property
+    def summary(self) -> Path:
+        return self.path / "montage.json"
+
+    @property
+    def accuracy(self) -> Path:
+        return self.path / "accuracy.json"
+
+    @property
+    def bids_root(self) -> Path:
+        return self.path / "bids"
+
+    @property
+    def elc(self) -> Path:
+        return self.path / "montage.elc"
+
+    @property
+    def sfp(self) -> Path:
+        return self.path / "montage.sfp"
+
+    @property
+    def dig_fif(self) -> Path:
+        return self.path / "montage-dig.fif"
+
+    @property
+    def markdown(self) -> Path:
+        return self.path / "montage.md"
+
+    @property
+    def figure(self) -> Path:
+        return self.path / "montage.png"
+
+
 def predictions_csv(folder: Path) -> Path:
     """The CSV ``eegexp predict`` writes in its folder (``predict/`` by default)."""
     return Path(folder) / "predictions.csv"
@@ -387,6 +436,10 @@ class Layout:
     def export(self) -> ExportDir:
         return ExportDir(self.root / "export")
 
+    def localize(self, session: str) -> LocalizeDir:
+        """A subject's montage from a session's frames (``eegexp localize``)."""
+        return LocalizeDir(self.root / "localize" / session)
+
     def multirun_dir(self, job: str) -> Path:
         return self.root / "multirun" / job
 
@@ -397,9 +450,10 @@ class Layout:
         return self.root / "benchmarks" / (f"{rule}.{key}.tsv" if key else f"{rule}.tsv")
 
     # --- the whole study -----------------------------------------------------------------------------
-    def study_outputs(self, runs: list[str], phantom: bool = False) -> list[Path]:
+    def study_outputs(self, runs: list[str], phantom: bool = False, localize: tuple[str, ...] = ()) -> list[Path]:
         """Every file the DAG declares for a study with these runs (the Snakefile's outputs); ``phantom``:
-        with the phantom stage's (labels.refine or labels.electrodes beyond the paper)."""
+        with the phantom stage's (labels.refine or labels.electrodes beyond the paper); ``localize``: the
+        sessions whose montage it makes (localize.sessions)."""
         out: list[Path] = []
         for s in SESSIONS:
             c = self.capture(s)
@@ -414,4 +468,5 @@ class Layout:
             rd = self.run(r)
             out += [rd.model, rd.history, rd.summary, rd.metrics, rd.predictions]
         out += [self.report.file(n) for n in REPORT_FILES] + [self.report.figure(n) for n in FIGURES]
+        out += [p for s in localize for p in (self.localize(s).montage, self.localize(s).summary)]
         return out

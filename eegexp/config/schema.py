@@ -20,6 +20,7 @@ from omegaconf import MISSING
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
 from ..learn.settings import ModelSettings, TrainSettings
+from ..localize.settings import LocalizeSettings
 
 TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim", "ur", "replay")
@@ -356,6 +357,27 @@ class ExportConf:
 
 
 @dataclass
+class LocalizeConf:
+    sessions: list[str] = _f(["test"])  # the DAG's montages: localize/{session}/
+    run: str = "densenet121-rgbd-3d"
+    model: Optional[str] = None
+    input: str = MISSING
+    frames: Optional[list[int]] = None
+    source: str = _f("network", choices=("network", "labels"))
+    labels: Optional[str] = None
+    runtime: str = _f("onnxruntime", choices=("torch", "torch_bf16", "onnxruntime", "openvino"))
+    registration: str = _f("images", choices=("images", "flange", "truth"))
+    handeye: str = MISSING
+    fiducials: str = _f("auto", choices=("auto", "none"))
+    fiducials_file: Optional[str] = None
+    subject: Optional[str] = None
+    bids_session: Optional[str] = None
+    formats: list[str] = _f(["bids", "elc", "sfp", "fif"], minlen=1)
+    workers: int = _f(1, ge=1)
+    method: LocalizeSettings = field(default_factory=LocalizeSettings)  # declared with the algorithm
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -371,6 +393,7 @@ class Config:
     annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
     predict: PredictConf = field(default_factory=PredictConf)
     export: ExportConf = field(default_factory=ExportConf)
+    localize: LocalizeConf = field(default_factory=LocalizeConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     eeg_cap: EegCapConf = field(default_factory=EegCapConf)

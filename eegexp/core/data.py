@@ -18,6 +18,7 @@ from .errors import ArtifactError
 
 COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels, or mm in K
 UNITS = {"2d": "px", "3d": "mm"}
+FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points: MNE's head frame
 
 
 def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:

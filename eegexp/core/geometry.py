@@ -205,3 +205,16 @@ def head_transform(nas: np.ndarray, lpa: np.ndarray, rpa: np.ndarray) -> np.ndar
     T[:3, :3] = np.stack([x, y, z])
     T[:3, 3] = -T[:3, :3] @ origin
     return T
+
+
+def rigid_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """``T_dst_src`` (4, 4): the rotation and translation that bring points ``src`` (N, 3) closest to ``dst``
+    (N, 3) in the least-squares sense (Kabsch; N >= 3, not all on a line)."""
+    src, dst = np.asarray(src, dtype=float), np.asarray(dst, dtype=float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[0] < 3:
+        raise GeometryError(f"rigid_fit: needs two (N >= 3, 3) point sets of one shape, got {src.shape}, {dst.shape}")
+    cs, cd = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return make_T(R, cd - R @ cs)

@@ -83,6 +83,13 @@ STAGES: dict[str, Stage] = {
     "export": Stage(
         "export", "Electrode positions for EEG software: BIDS electrodes.tsv, ASA .elc, MNE -dig.fif (K or head frame).",
         lambda L, c: L.export.path),
+    "localize": Stage(
+        "localize", "A subject's montage: a trained run on a session's frames, registered, fused, in the head frame; "
+        "BIDS, .elc, .sfp, -dig.fif.",
+        lambda L, c: L.localize(Path(c.localize.input).name).path,
+        reads=("eeg_cap", "localize.frames", "localize.source", "localize.runtime", "localize.registration",
+               "localize.fiducials", "localize.fiducials_file", "localize.subject", "localize.bids_session",
+               "localize.formats", "localize.method")),
     "annotate-ui": Stage(
         "annotate_ui", "The annotation tool: a local web page to mark the reference frame or the manual labels.",
         lambda L, c: L.annotations_of(_ui_session(L, c)).path),

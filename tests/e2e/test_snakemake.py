@@ -82,6 +82,9 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     assert len(hist) == 2 and hist["val_loss"].notna().all()
     metrics = json.loads((root / "runs" / "seresnext50-d-3d" / "metrics.json").read_text())
     assert metrics["generated"]["mae"] > 0 and metrics["manual"]["mae"] > 0 and metrics["latency_ms"]["cpu"] > 0
+    montage = json.loads((root / "localize" / "train" / "montage.json").read_text())  # from the generated labels
+    assert montage["registered"] >= 9 and montage["source"] == "labels" and "montage-dig.fif" in montage["files"]
+    assert json.loads((root / "localize" / "train" / "accuracy.json").read_text())["electrodes"]["mean"] < 6.0
     md = (root / "report" / "table1.md").read_text()
     assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + 14
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours
@@ -108,7 +111,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
 
 
 ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
-            "train": 12, "evaluate": 12, "report": 1, "all": 1}
+            "train": 12, "evaluate": 12, "report": 1, "localize": 1, "all": 1}
 
 
 def planned_after_edit(path, *config) -> dict[str, int]:
@@ -186,11 +189,12 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
     g = compose(["experiment=tiny", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
-    assert planned == {str(p) for p in Layout(dry_results / "tiny").study_outputs(runs)}
+    assert planned == {str(p) for p in Layout(dry_results / "tiny").study_outputs(runs, localize=("train",))}
     # the labels beyond the paper add the phantom stage, and nothing else
     r = run(["--summary", "--config", "experiment=refined", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr[-2000:]
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
     g = compose(["experiment=refined", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
-    assert planned == {str(p) for p in Layout(dry_results / "refined").study_outputs(runs, phantom=True)}
+    assert planned == {str(p) for p in Layout(dry_results / "refined").study_outputs(runs, phantom=True,
+                                                                                    localize=("test",))}

@@ -1,0 +1,93 @@
+"""Many views of each electrode, one position: a robust fusion and how sure it is.
+
+A view is one frame's prediction of the electrode carried into the model frame by that frame's
+registration. Per electrode: the median of its views, then the views within ``inlier_k`` robust standard
+deviations of it (1.4826 times the median distance, per axis; at least ``inlier_min_mm``) kept, and their
+mean. What a position's uncertainty says: ``spread_mm``, the kept views' RMS distance from it;
+``ci95_mm``, the radius of the 95 % confidence ball of their mean, were the views independent and
+isotropic (they are not quite: the same network sees similar frames alike, so read it as a lower bound);
+``n_views`` kept and ``n_rejected``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import geometry as geo
+from ..core.camera import PinholeCamera
+
+CHI2_3_95 = 7.814727903251178  # the 95 % quantile of chi-squared, 3 degrees of freedom
+
+
+@dataclass(frozen=True)
+class Fused:
+    """Per electrode (N): the fused position (mm, M; NaN: no view) and its uncertainty; per view (F, N)
+    whether it was kept."""
+
+    points: np.ndarray
+    n_views: np.ndarray
+    n_rejected: np.ndarray
+    spread_mm: np.ndarray
+    ci95_mm: np.ndarray
+    kept: np.ndarray
+
+
+def fuse_views(views: np.ndarray, inlier_k: float, inlier_min_mm: float) -> Fused:
+    """Fuse ``views`` (F, N, 3), NaN where a frame gives no view of an electrode."""
+    F, N, _ = views.shape
+    points = np.full((N, 3), np.nan)
+    n_views, n_rej = np.zeros(N, int), np.zeros(N, int)
+    spread, ci = np.full(N, np.nan), np.full(N, np.nan)
+    kept = np.zeros((F, N), bool)
+    for i in range(N):
+        have = np.flatnonzero(np.isfinite(views[:, i]).all(1))
+        if not len(have):
+            continue
+        v = views[have, i]
+        med = np.median(v, axis=0)
+        d = np.linalg.norm(v - med, axis=1)
+        sigma = 1.4826 * np.median(d) / np.sqrt(3.0)  # per axis, from the median distance (chi with 3 d.o.f.)
+        cut = max(float(inlier_k) * sigma * np.sqrt(3.0), float(inlier_min_mm))
+        ok = d <= cut
+        points[i] = v[ok].mean(0)
+        kept[have[ok], i] = True
+        n_views[i], n_rej[i] = int(ok.sum()), int((~ok).sum())
+        rms = float(np.sqrt(np.mean(np.sum((v[ok] - points[i]) ** 2, axis=1))))
+        spread[i] = rms
+        ci[i] = np.sqrt(CHI2_3_95) * (rms / np.sqrt(3.0)) / np.sqrt(n_views[i]) if n_views[i] > 1 else np.nan
+    return Fused(points, n_views, n_rej, spread, ci, kept)
+
+
+def on_surface(points_K: np.ndarray, depth_mm: np.ndarray, camera: PinholeCamera, tolerance_mm: float) -> np.ndarray:
+    """Which predicted points (N, 3; K of the frame) the frame saw: in the image, with a depth measured at their
+    pixel within ``tolerance_mm`` of their own (an electrode behind the head, or under an occluder, has not)."""
+    p = np.asarray(points_K, dtype=float)
+    out = np.zeros(len(p), bool)
+    fin = np.isfinite(p).all(1) & (p[:, 2] > 0) if len(p) else np.zeros(0, bool)
+    if not fin.any():
+        return out
+    uv = np.rint(camera.project(p[fin])).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    z = np.zeros(len(uv))
+    z[inside] = np.asarray(depth_mm, dtype=float)[uv[inside, 1], uv[inside, 0]]
+    out[np.flatnonzero(fin)] = inside & (z > 0) & (np.abs(z - p[fin, 2]) <= tolerance_mm)
+    return out
+
+
+def to_model_frame(points_K: np.ndarray, T_M_K: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """Each frame's points (F, N, 3) in M by its pose (F, 4, 4); NaN where ``use`` (F, N) is False."""
+    out = np.einsum("fij,fnj->fni", T_M_K[:, :3, :3], np.nan_to_num(points_K)) + T_M_K[:, None, :3, 3]
+    out[~use] = np.nan
+    return out
+
+
+def rigid_residuals(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per point, the distance left once ``estimate`` (N, 3) is aligned rigidly to ``truth``: the shape's
+    error, apart from the frame's."""
+    fin = np.isfinite(estimate).all(1) & np.isfinite(truth).all(1)
+    out = np.full(len(estimate), np.nan)
+    T = geo.rigid_fit(estimate[fin], truth[fin])
+    out[fin] = np.linalg.norm(geo.transform_points(T, estimate[fin]) - truth[fin], axis=1)
+    return out

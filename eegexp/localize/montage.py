@@ -1,0 +1,144 @@
+"""A subject's montage from many frames: each frame's predicted electrodes (and fiducials) registered
+into one frame, fused, and put in the head frame.
+
+:func:`localize` is the whole step on data: a session's frames and the per-frame predictions in, a
+:class:`Montage` out. The head frame is MNE's (BIDS "CapTrak"): x from LPA through RPA, y through the
+nasion perpendicular to x, z up, the origin on the LPA-RPA line; from the fused fiducials where the
+predictions have them, else from fiducials given in the model frame (clicks on one frame); without
+either the montage stays in K of the reference frame, and says so.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core import geometry as geo
+from ..core.data import FIDUCIALS, SessionFrames
+from ..core.errors import ArtifactError
+from .fuse import Fused, fuse_views, on_surface, to_model_frame
+from .register import FramePoses, register_frames
+from .settings import LocalizeSettings
+
+log = logging.getLogger("eegexp.localize")
+
+
+@dataclass
+class Montage:
+    """Electrode positions (N, 3; mm) in ``frame`` ("head" or "K": K of the reference frame), their
+    uncertainty, the fiducials where known, and how they were found."""
+
+    names: list[str]
+    points: np.ndarray
+    n_views: np.ndarray
+    n_rejected: np.ndarray
+    spread_mm: np.ndarray
+    ci95_mm: np.ndarray
+    frame: str
+    fiducials: dict[str, np.ndarray] | None  # in ``frame``
+    fiducials_from: str  # "predicted", "given" or "" (none)
+    T_frame_M: np.ndarray  # the model frame M (K of the reference frame) into ``frame``
+    poses: FramePoses
+    views_M: np.ndarray  # (F, N + fiducials, 3) every view, in M (NaN: none)
+    kept: np.ndarray  # (F, N + fiducials) the views the fusion kept
+    fiducial_views: dict[str, int] = field(default_factory=dict)  # views each fused fiducial has
+
+    @property
+    def description(self) -> str:
+        """How the positions were found and in which frame, as the files describe it."""
+        ref = int(self.poses.frames[self.poses.reference])
+        head = ("in MNE's head frame (CapTrak: x from LPA through RPA, y through the nasion, z up, origin on the "
+                f"LPA-RPA line), its fiducials {self.fiducials_from}" if self.frame == "head" else
+                f"in the depth camera frame K of frame {ref} (x right, y down, z along the optical axis): no fiducials, "
+                "so no head frame")
+        return (f"Electrodes predicted by a network in each of {len(self.poses.frames)} RGB-D frames, "
+                f"{self.poses.summary()} into frame {ref} ({self.poses.method}); per electrode the median of its "
+                f"views, outliers beyond a robust residual cut rejected, the mean of the rest; {head}.")
+
+
+def views_in_model(session: SessionFrames, points_K: np.ndarray, poses: FramePoses, s: LocalizeSettings) -> np.ndarray:
+    """Each registered frame's points (F, M, 3) in M; NaN where the frame was not registered or (views
+    ``surface``) its depth does not show the point."""
+    use = np.isfinite(points_K).all(-1) & poses.accepted[:, None]
+    if s.views == "surface":
+        for j in np.flatnonzero(poses.accepted):
+            use[j] &= on_surface(points_K[j], session.load_depth(int(poses.frames[j])), session.camera.depth,
+                                 s.surface_mm)
+    return to_model_frame(points_K, poses.T_M_K, use)
+
+
+def check_views(names: list[str], fused: Fused, min_views: int, n_frames: int, where: str) -> None:
+    """Every point named has at least ``min_views`` kept views; else one line naming them, with how many."""
+    few = [(n, int(k)) for n, k in zip(names, fused.n_views) if k < min_views]
+    if few:
+        listed = ", ".join(f"{n} ({k} view{'s' if k != 1 else ''})" for n, k in few)
+        raise ArtifactError(f"{where}: {listed} seen in fewer than localize.method.min_views={min_views} of the "
+                            f"{n_frames} registered frames; capture more frames that show them")
+
+
+def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: LocalizeSettings,
+             poses: FramePoses | None = None, seeds: np.ndarray | None = None,
+             fiducials_K: tuple[int, dict[str, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
+             progress: bool = True, where: str = "") -> Montage:
+    """The montage of ``session`` from each frame's points ``points_K`` (F, len(names), 3; K of the frame, mm;
+    NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
+
+    ``poses``: the frames' poses in M known already (else registered from the images, ``seeds`` to start
+    from); ``fiducials_K``: (frame, {NAS, LPA, RPA} in K of that frame), marked on one frame, for points
+    without them; ``head``: False keeps K.
+    ``where`` names the session in messages."""
+    where = where or session.name
+    points_K = np.asarray(points_K, dtype=float)
+    if points_K.shape[:2] != (len(session.frames), len(names)):
+        raise ValueError(f"points_K {points_K.shape} does not match {len(session.frames)} frames x {len(names)} names")
+    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+    if poses is None:
+        if len(session.frames) < s.min_frames:
+            raise ArtifactError(f"{where}: {len(session.frames)} frame(s); a montage needs at least "
+                                f"localize.method.min_frames={s.min_frames} registered frames")
+        poses = register_frames(session, points_K[:, el], s, seeds, workers, progress, where)
+    n_reg = int(poses.accepted.sum())
+    if n_reg < s.min_frames:
+        raise ArtifactError(f"{where}: {poses.summary()}; a montage needs at least localize.method.min_frames="
+                            f"{s.min_frames} (frames without depth, or not overlapping the head)")
+    views = views_in_model(session, points_K, poses, s)
+    fused = fuse_views(views, s.inlier_k, s.inlier_min_mm)
+    check_views([names[i] for i in el], _take(fused, el), s.min_views, n_reg, where)
+    have = [n for n in FIDUCIALS if n in names]
+    fid_M, fid_from = None, ""
+    if head and len(have) == len(FIDUCIALS):
+        idx = [names.index(n) for n in FIDUCIALS]
+        check_views(list(FIDUCIALS), _take(fused, idx), s.min_views, n_reg, where)
+        fid_M, fid_from = {n: fused.points[names.index(n)] for n in FIDUCIALS}, "predicted by the network and fused"
+    elif head and fiducials_K is not None:
+        fid_M, fid_from = carry_fiducials(poses, *fiducials_K, where), f"marked on frame {int(fiducials_K[0])}"
+    if fid_M is not None:
+        T = geo.head_transform(fid_M["NAS"], fid_M["LPA"], fid_M["RPA"])
+        frame, fid = "head", {n: geo.transform_points(T, p) for n, p in fid_M.items()}
+    else:
+        T, frame, fid = np.eye(4), "K", None
+        if head:
+            log.warning("%s: no fiducials (NAS, LPA, RPA) predicted or given: the montage stays in K of frame %d",
+                        where, int(poses.frames[poses.reference]))
+    sub = _take(fused, el)
+    return Montage([names[i] for i in el], geo.transform_points(T, sub.points), sub.n_views, sub.n_rejected,
+                   sub.spread_mm, sub.ci95_mm, frame, fid, fid_from, T, poses, views, fused.kept,
+                   {n: int(fused.n_views[names.index(n)]) for n in have})
+
+
+def carry_fiducials(poses: FramePoses, frame: int, fid_K: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    """Fiducials marked in K of ``frame`` carried into M by that frame's registration."""
+    hit = np.flatnonzero(poses.frames == int(frame))
+    if not len(hit):
+        raise ArtifactError(f"{where}: the fiducials were marked on frame {int(frame)}, which is not a frame localized")
+    j = int(hit[0])
+    if not poses.accepted[j]:
+        raise ArtifactError(f"{where}: the fiducials were marked on frame {int(frame)}, whose registration failed "
+                            f"({poses.reason[j]}); mark them on another frame")
+    return {n: geo.transform_points(poses.T_M_K[j], np.asarray(fid_K[n], dtype=float)) for n in FIDUCIALS}
+
+
+def _take(f: Fused, idx: list[int]) -> Fused:
+    return Fused(f.points[idx], f.n_views[idx], f.n_rejected[idx], f.spread_mm[idx], f.ci95_mm[idx], f.kept[:, idx])

@@ -1,0 +1,37 @@
+"""Each frame's electrodes as a trained network sees them: the network on every frame of a session,
+its outputs as 3D points in K of the frame (a 3D model's directly; a 2D model's pixels with the depth
+under them)."""
+
+from __future__ import annotations
+
+import numpy as np
+from tqdm import tqdm
+
+from ..core.data import SessionFrames
+from ..labels.transfer import points_at_pixels
+from ..learn.data import crop_frame
+from ..learn.inference import predict_arrays
+
+
+def network_points(runner, ck: dict, session: SessionFrames, box: tuple[int, int, int, int], search_px: int,
+                   batch: int = 16, progress: bool = True) -> np.ndarray:
+    """(F, N, 3) points (K of each frame, mm; NaN where a 2D model's pixel has no depth) of ``ck["electrodes"]``
+    in every frame of ``session``, ``runner`` (:func:`eegexp.learn.inference.make_runner`) running the
+    network on the model's crop ``box`` (u0, v0, w, h) of each frame, ``batch`` frames at a time."""
+    size = tuple(ck["input_size"])
+    out = []
+    bar = tqdm(total=len(session.frames), desc="localize: predict", unit="frame", disable=not progress, mininterval=1.0)
+    for k in range(0, len(session.frames), batch):
+        ids = [int(f) for f in session.frames[k:k + batch]]
+        depths = [session.load_depth(f) for f in ids]
+        crops = [crop_frame(session.load_color(f), d, session.camera, box, size) for f, d in zip(ids, depths)]
+        ds = {"rgb": np.stack([c for c, _ in crops]), "depth": np.stack([d for _, d in crops])}
+        pred = predict_arrays(runner, ck, ds, getattr(runner, "input_device", None), batch_size=batch)
+        for p, depth in zip(pred, depths):
+            if ck["target"] == "2d":
+                out.append(points_at_pixels(depth, session.camera.depth, p + np.array(box[:2], float), search_px))
+            else:
+                out.append(p)
+        bar.update(len(ids))
+    bar.close()
+    return np.stack(out)

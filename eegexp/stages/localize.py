@@ -1,0 +1,289 @@
+"""Localize: a subject's montage from an RGB-D session and a trained network, in the files EEG software loads.
+
+``eegexp localize localize.input=results/tiny/capture/test``  (the model of ``localize.run``)
+``eegexp localize localize.model=runs/densenet121-rgbd-3d/model.pt localize.input=my_recording localize.subject=07``
+
+Every frame through the network; the frames registered to each other from their depth and colour (no
+robot pose needed; ``localize.registration=flange`` seeds them with a rig's); each electrode's views
+fused (outliers rejected) with its uncertainty; the head frame from the fiducials (predicted where the
+model learned them, else marked on one frame: ``localize.fiducials``), else K of the reference frame.
+Writes, in ``out_dir`` (``localize/{session}/``): the BIDS electrodes.tsv/.json and coordsystem.json under
+``bids/sub-<label>/[ses-<label>/]eeg/``, ``montage.elc``, ``montage.sfp``, ``montage-dig.fif``, a table and a
+figure, each frame's registration and views; on the simulator its error against the truth
+(accuracy.json); montage.json last.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import re
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from ..artifacts import capture as cap
+from ..artifacts import localize as art
+from ..artifacts import runs
+from ..artifacts.annotations import fiducials_of, read_reference_json
+from ..artifacts.calibration import read_handeye
+from ..artifacts.dataset import crop_box_of
+from ..artifacts.labels import read_parquet
+from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
+from ..core import geometry as geo
+from ..core.data import FIDUCIALS, SessionFrames, to_array
+from ..core.errors import ArtifactError, ConfigError
+from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
+from ..localize.fuse import rigid_residuals
+from ..localize.montage import Montage, localize
+from ..localize.register import given_poses, reference_index
+from ..localize.settings import LocalizeSettings
+from ..reporting.montage import montage_figure, montage_markdown
+from . import CONF_PATH, run_app, run_stage, settings
+
+log = logging.getLogger("eegexp.localize")
+
+FORMATS = ("bids", "elc", "sfp", "fif")
+
+
+# --- inputs ----------------------------------------------------------------------------------------
+
+def session_of(lc: DictConfig) -> SessionFrames:
+    """The session to localize, restricted to ``localize.frames``."""
+    folder = Path(lc.input)
+    if not CaptureDir(folder).frames_csv.exists():
+        raise ArtifactError(f"localize.input: {folder} is not an RGB-D session folder (no frames.csv)")
+    session = cap.session_frames(folder)
+    if lc.frames is None:
+        return session
+    want = [int(f) for f in lc.frames]
+    missing = sorted(set(want) - set(session.frames.tolist()))
+    if missing:
+        raise ConfigError(f"localize.frames: {missing} are not frames of {folder}")
+    keep = np.isin(session.frames, want)
+    return dataclasses.replace(session, frames=session.frames[keep], poses=session.poses[keep])
+
+
+def network_points(cfg: DictConfig, session: SessionFrames, s: LocalizeSettings, progress: bool):
+    """(names, points (F, N, 3) in K of each frame, model path) from the trained network."""
+    import torch
+
+    from ..learn.inference import example_input, make_runner
+    from ..learn.models import model_from_checkpoint
+    from ..localize.predictions import network_points as predict
+
+    lc = cfg.localize
+    path = Path(lc.model) if lc.model else Layout(Path(cfg.paths.root)).run(lc.run).model
+    ck = runs.read_model(path)
+    box = crop_box_of(ck)
+    H, W = session.camera.depth.shape
+    if box[0] + box[2] > W or box[1] + box[3] > H:
+        raise ArtifactError(f"localize.input: {W}x{H} frames are smaller than the crop {box} of {path} (another camera?)")
+    device = torch.device("cpu")
+    runner = make_runner(model_from_checkpoint(ck, device), lc.runtime, device, example_input(ck))
+    pts = predict(runner, ck, session, box, int(s.depth_search_px), progress=progress)
+    return list(ck["electrodes"]), pts, str(path)
+
+
+def label_points(cfg: DictConfig, session: SessionFrames):
+    """(names, points, None) from the session's generated labels: what the fusion allows with perfect views."""
+    path = Path(cfg.localize.labels) if cfg.localize.labels else Layout(Path(cfg.paths.root)).labels(session.name)
+    df = read_parquet(path, ["frame", "electrode", "x", "y", "z"])
+    names = [n for n in df["electrode"].unique().tolist()]
+    order = [n for n in cfg.eeg_cap.electrodes if n in names] + [n for n in FIDUCIALS if n in names]
+    return order, to_array(df, session.frames, order, ["x", "y", "z"]), None
+
+
+def truth_poses(folder: Path, session: SessionFrames, ref: int) -> np.ndarray:
+    """``T_M_K`` (F, 4, 4) from the simulator's true head poses: K of frame j into K of the reference frame."""
+    tp = cap.read_truth_poses(folder).set_index("frame")
+    missing = sorted(set(session.frames.tolist()) - set(tp.index))
+    if missing:
+        raise ArtifactError(f"{CaptureDir(folder).truth_poses}: frames {missing[:5]} missing")
+    T_K_H = geo.pose_to_T(tp.loc[session.frames, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    return T_K_H[ref] @ geo.inv(T_K_H)
+
+
+def flange_seeds(cfg: DictConfig, session: SessionFrames, ref: int) -> np.ndarray:
+    """``T_M_K`` (F, 4, 4) by eq. (2): ``inv(T_R_K) T_R_EF^ref inv(T_R_EF^j) T_R_K``."""
+    T_R_K, _ = read_handeye(cfg.localize.handeye)
+    T = session.T_R_EF
+    return geo.inv(T_R_K) @ T[ref] @ geo.inv(T) @ T_R_K
+
+
+def clicked_fiducials(lc: DictConfig) -> tuple[int, dict] | None:
+    """(frame, NAS/LPA/RPA in K) of ``localize.fiducials_file``, an annotation of one frame of the session."""
+    if not lc.fiducials_file:
+        return None
+    ref = read_reference_json(lc.fiducials_file)
+    fid = fiducials_of(ref)
+    if fid is None:
+        raise ArtifactError(f"localize.fiducials_file: {lc.fiducials_file} has no NAS, LPA and RPA")
+    return int(ref["frame"]), fid
+
+
+# --- outputs ---------------------------------------------------------------------------------------
+
+def montage_table(m: Montage) -> pd.DataFrame:
+    rows = [{"name": n, "kind": "electrode", "x": p[0], "y": p[1], "z": p[2], "n_views": int(k), "n_rejected": int(r),
+             "spread_mm": sp, "ci95_mm": ci}
+            for n, p, k, r, sp, ci in zip(m.names, m.points, m.n_views, m.n_rejected, m.spread_mm, m.ci95_mm)]
+    for n, p in (m.fiducials or {}).items():
+        rows.append({"name": n, "kind": "fiducial", "x": p[0], "y": p[1], "z": p[2],
+                     "n_views": m.fiducial_views.get(n, 0), "n_rejected": 0, "spread_mm": np.nan, "ci95_mm": np.nan})
+    return pd.DataFrame(rows)
+
+
+def registration_table(m: Montage) -> pd.DataFrame:
+    p = m.poses
+    pose = np.full((len(p.frames), 6), np.nan)
+    ok = np.isfinite(p.T_M_K).all((1, 2))
+    if ok.any():
+        pose[ok] = geo.T_to_pose(p.T_M_K[ok])
+    df = pd.DataFrame({"frame": p.frames, "accepted": p.accepted, "reason": p.reason, "fitness": p.fitness,
+                       "rmse_mm": p.rmse_mm})
+    df[["x", "y", "z", "rx", "ry", "rz"]] = pose
+    return df
+
+
+def views_table(m: Montage, names: list[str]) -> pd.DataFrame:
+    f, i = np.nonzero(np.isfinite(m.views_M).all(-1))
+    p = m.views_M[f, i]
+    return pd.DataFrame({"frame": m.poses.frames[f], "name": np.asarray(names)[i], "x": p[:, 0], "y": p[:, 1],
+                         "z": p[:, 2], "kept": m.kept[f, i]})
+
+
+def write_files(out: LocalizeDir, m: Montage, subject: str, ses: str | None, formats: list[str]) -> list[Path]:
+    head = m.frame == "head"
+    stem = bids_stem(subject, ses, "CapTrak" if head else "Other")
+    made: list[Path] = []
+    if "bids" in formats:
+        folder = bids_folder(out.bids_root, subject, ses)
+        folder.mkdir(parents=True, exist_ok=True)
+        extra = {"n_views": Extra(m.n_views, "frames whose view of the electrode the fusion kept"),
+                 "spread": Extra(np.round(m.spread_mm, 3), "RMS distance of the kept views from the position", "mm"),
+                 "ci95": Extra(np.round(m.ci95_mm, 3), "radius of the position's 95 % confidence ball (independent, "
+                               "isotropic views: a lower bound)", "mm")}
+        made += write_bids(folder / f"{stem}_electrodes.tsv", folder / f"{stem}_coordsystem.json", m.names, m.points,
+                           m.frame, "MNE head frame (CapTrak): x from LPA through RPA, y through the nasion, z up, "
+                           "origin on the LPA-RPA line" if head else m.description, m.fiducials, extra, m.description)
+    if "elc" in formats:
+        made.append(write_elc(out.elc, m.names, m.points, m.fiducials))
+    if "sfp" in formats:
+        made.append(write_sfp(out.sfp, m.names, m.points, m.fiducials))
+    if "fif" in formats:
+        made.append(write_dig(out.dig_fif, m.names, m.points, m.fiducials, head))
+    return made
+
+
+# --- against the simulator's truth -----------------------------------------------------------------
+
+def _stats(e: np.ndarray) -> dict:
+    e = e[np.isfinite(e)]
+    return {"mean": float(e.mean()), "median": float(np.median(e)), "p95": float(np.percentile(e, 95)),
+            "max": float(e.max()), "n": int(len(e))}
+
+
+def accuracy(folder: Path, m: Montage, session: SessionFrames, one_frame_M: np.ndarray) -> dict:
+    """The montage against the truth in the true head frame (or in M where the montage has no head frame)."""
+    static = cap.read_truth_static(folder) or {}
+    if "electrodes_H" not in static:
+        raise ArtifactError(f"{CaptureDir(folder).truth_static}: no electrodes (not a head session)")
+    ref = m.poses.reference
+    tp = cap.read_truth_poses(folder).set_index("frame")  # M is K of the reference frame: T_M_H its T_K_H
+    T_M_H = geo.pose_to_T(tp.loc[int(session.frames[ref]), ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    el_H = dict(zip(static["electrode_names"], np.asarray(static["electrodes_H"], dtype=float)))
+    true_M = geo.transform_points(T_M_H, np.array([el_H[n] for n in m.names]))
+    fid_true_M = dict(zip(static["fiducial_names"], geo.transform_points(T_M_H, np.asarray(static["fiducials_H"], float))))
+    T_true = geo.head_transform(fid_true_M["NAS"], fid_true_M["LPA"], fid_true_M["RPA"]) if m.frame == "head" else np.eye(4)
+    truth = geo.transform_points(T_true, true_M)
+    err = np.linalg.norm(m.points - truth, axis=1)
+    rig = rigid_residuals(m.points, truth)
+    one = geo.transform_points(m.T_frame_M, one_frame_M)
+    rec = {"frame": m.frame,
+           "electrodes": {**_stats(err), **{f"rigid_{k}": v for k, v in _stats(rig).items() if k != "n"}},
+           "per_electrode": {n: {"error_mm": float(a), "rigid_error_mm": float(b)} for n, a, b in zip(m.names, err, rig)},
+           "one_frame": {**_stats(np.linalg.norm(one - truth, axis=1)),
+                         **{f"rigid_{k}": v for k, v in _stats(rigid_residuals(one, truth)).items() if k != "n"}}}
+    if m.fiducials is not None:
+        T_M_frame = geo.inv(m.T_frame_M)
+        rec["fiducials"] = {n: float(np.linalg.norm(geo.transform_points(T_M_frame, p) - fid_true_M[n]))
+                            for n, p in m.fiducials.items()}
+        dR = m.T_frame_M[:3, :3] @ T_true[:3, :3].T
+        rec["head_frame"] = {"rotation_deg": float(geo.rotation_angle_deg(dR)),
+                             "offset_mm": float(np.linalg.norm(geo.inv(m.T_frame_M)[:3, 3] - geo.inv(T_true)[:3, 3]))}
+    return rec
+
+
+# --- the stage -------------------------------------------------------------------------------------
+
+def run(cfg: DictConfig, progress: bool = True) -> Path:
+    lc = cfg.localize
+    s = settings(LocalizeSettings, lc.method)
+    unknown = sorted(set(lc.formats) - set(FORMATS))
+    if unknown:
+        raise ConfigError(f"localize.formats: {unknown} unknown (known: {list(FORMATS)})")
+    subject = bids_label(lc.subject or re.sub(r"[^A-Za-z0-9]", "", Path(lc.input).name) or "01", "localize.subject")
+    ses = bids_label(lc.bids_session, "localize.bids_session") if lc.bids_session else None
+    session = session_of(lc)
+    clicks = clicked_fiducials(lc)
+    t0 = time.perf_counter()
+    names, points, model = network_points(cfg, session, s, progress) if lc.source == "network" else \
+        label_points(cfg, session)
+    t1 = time.perf_counter()
+    ref = reference_index(points[:, [i for i, n in enumerate(names) if n not in FIDUCIALS]])
+    poses, seeds = None, None
+    if lc.registration == "truth":
+        if not CaptureDir(lc.input).has_truth:
+            raise ConfigError(f"localize.registration=truth: {lc.input} has no simulator truth")
+        poses = given_poses(session.frames, truth_poses(Path(lc.input), session, ref), ref, "the simulator's true poses")
+    elif lc.registration == "flange":
+        seeds = flange_seeds(cfg, session, ref)
+    m = localize(session, points, names, s, poses=poses, seeds=seeds, fiducials_K=clicks,
+                 head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input))
+    t2 = time.perf_counter()
+    out = LocalizeDir(cfg.out_dir)
+    out.path.mkdir(parents=True, exist_ok=True)
+    table = montage_table(m)
+    art.write_montage_table(out.montage, table)
+    art.write_registration(out.registration, registration_table(m))
+    art.write_views(out.views, views_table(m, names))
+    made = write_files(out, m, subject, ses, list(lc.formats))
+    title = f"sub-{subject}" + (f" ses-{ses}" if ses else "") + f": {len(m.names)} electrodes from {len(session.frames)} frames"
+    kept = m.views_M[m.kept]
+    art.write_text(out.markdown, montage_markdown(table, title, m.description))
+    art.write_figure(out.figure, montage_figure(table, geo.transform_points(m.T_frame_M, kept) if len(kept) else kept,
+                                                 title, m.frame))
+    if CaptureDir(lc.input).has_truth:
+        acc = accuracy(Path(lc.input), m, session, points[ref][[names.index(n) for n in m.names]])
+        art.write_accuracy(out.accuracy, acc)
+        e = acc["electrodes"]
+        log.info("against the truth (%s frame): mean %.2f mm, median %.2f, p95 %.2f; one frame %.2f mm", m.frame,
+                 e["mean"], e["median"], e["p95"], acc["one_frame"]["mean"])
+    record = {"subject": subject, "bids_session": ses, "frame": m.frame, "description": m.description,
+              "source": lc.source, "model": model, "registration": lc.registration,
+              "reference_frame": int(m.poses.frames[m.poses.reference]), "frames": len(session.frames),
+              "registered": int(m.poses.accepted.sum()), "fiducials_from": m.fiducials_from,
+              "T_frame_M": m.T_frame_M.tolist(), "files": [str(p.relative_to(out.path)) for p in made],
+              "seconds": {"predict": round(t1 - t0, 2), "register_fuse": round(t2 - t1, 2)}}
+    art.write_summary(out.summary, record)
+    print(f"eegexp localize: {len(m.names)} electrodes of sub-{subject} in the {m.frame} frame from "
+          f"{m.poses.summary()} (predict {t1 - t0:.1f} s, register and fuse {t2 - t1:.1f} s) -> {out.path}")
+    return out.summary
+
+
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
+def app(cfg: DictConfig) -> None:
+    run_stage("localize", run, cfg)
+
+
+def main() -> None:
+    run_app("localize", app)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""Localize on the simulator: frames registered from their depth and colour alone against the true poses,
+the stage end to end on the generated labels (the fusion's floor) with its files, and bad input refused."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import mne
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.artifacts import capture as cap
+from eegexp.config.composition import compose
+from eegexp.core import geometry as geo
+from eegexp.core.data import to_array
+from eegexp.core.io import write_png
+from eegexp.localize.register import reference_index, register_frames, seed_poses
+from eegexp.localize.settings import LocalizeSettings
+
+NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
+
+
+def _truth_points(folder, frames):
+    tr = cap.read_truth_electrodes(folder, ["frame", "electrode", "x", "y", "z", "u", "v"])
+    return to_array(tr, frames, NAMES, ["x", "y", "z"])
+
+
+def _true_T_M_K(folder, frames, ref):
+    tp = cap.read_truth_poses(folder).set_index("frame")
+    T_K_H = geo.pose_to_T(tp.loc[frames, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    return T_K_H[ref] @ geo.inv(T_K_H)
+
+
+def test_frames_register_to_each_other_without_robot_poses(study, rng):
+    """Noisy electrode points (2 mm per axis) seed the poses; the depth refines them: the head's points land
+    where the true poses put them, 1.5 mm in the median frame (the seeds: 2.5), within 3 mm in every frame."""
+    r, _ = study
+    folder = r / "capture" / "train"
+    session = cap.session_frames(folder)
+    truth = _truth_points(folder, session.frames)
+    noisy = truth + rng.normal(0, 2.0, truth.shape)
+    poses = register_frames(session, noisy, LocalizeSettings(), progress=False)
+    assert poses.reference == reference_index(noisy)
+    want = _true_T_M_K(folder, session.frames, poses.reference)
+    assert poses.accepted.sum() >= 0.75 * len(session.frames), poses.summary()
+    seeds = seed_poses(noisy, poses.reference)
+
+    def error(T):
+        """Each frame's true electrodes carried into M by T and by the truth: the mean distance (mm), once the
+        one rigid motion of M that fits all frames best is taken out (the head frame of the fused fiducials
+        moves with M: only the frames' poses relative to each other matter)."""
+        ok = np.flatnonzero(poses.accepted)
+        a = np.stack([geo.transform_points(T[j], truth[j]) for j in ok])
+        b = np.stack([geo.transform_points(want[j], truth[j]) for j in ok])
+        G = geo.rigid_fit(a.reshape(-1, 3), b.reshape(-1, 3))
+        return np.linalg.norm(geo.transform_points(G, a) - b, axis=-1).mean(1)
+
+    err, err_seed = error(poses.T_M_K), error(seeds)
+    assert np.median(err) < 1.5 and err.max() < 3.0 and np.median(err) < 0.7 * np.median(err_seed), (err, err_seed)
+
+
+def _cfg(base, out, *extra):
+    return compose(base + [f"out_dir={out}", *extra])
+
+
+def test_localize_the_generated_labels_end_to_end(study, tmp_path):
+    """The stage on a session's generated labels, no robot pose: the files, read back by MNE, and a montage as
+    close to the truth as one frame's labels are (their own error, from the calibration and the click, 3 mm
+    here: what the fusion and the registration add is small)."""
+    from eegexp.stages.localize import run
+
+    r, base = study
+    run(_cfg(base, tmp_path, "localize.source=labels", f"localize.input={r / 'capture' / 'train'}",
+             "localize.subject=07"), progress=False)
+    rec = json.loads((tmp_path / "montage.json").read_text())
+    assert rec["frame"] == "K" and rec["registered"] >= 9 and rec["source"] == "labels"
+    acc = json.loads((tmp_path / "accuracy.json").read_text())
+    assert acc["electrodes"]["mean"] < acc["one_frame"]["mean"] + 0.5 < 5.0, acc
+    table = pd.read_csv(tmp_path / "montage.csv")
+    assert table["name"].tolist() == NAMES and (table["n_views"] >= 3).all()
+    tsv = tmp_path / "bids" / "sub-07" / "eeg" / "sub-07_space-Other_electrodes.tsv"
+    coord = json.loads(tsv.with_name("sub-07_space-Other_coordsystem.json").read_text())
+    assert coord["EEGCoordinateSystem"] == "Other" and "no fiducials" in coord["EEGCoordinateSystemDescription"]
+    pos = mne.channels.read_custom_montage(tsv, head_size=None).get_positions()["ch_pos"]
+    np.testing.assert_allclose([pos[n] for n in NAMES], table[["x", "y", "z"]].to_numpy(), atol=1e-3)
+    for name in ("montage.elc", "montage.sfp"):
+        mont = mne.channels.read_custom_montage(tmp_path / name, head_size=None).get_positions()["ch_pos"]
+        assert list(mont) == NAMES
+    dig = mne.channels.read_dig_fif(tmp_path / "montage-dig.fif").get_positions()["ch_pos"]
+    np.testing.assert_allclose(np.array([dig[n] for n in NAMES]) * 1000, table[["x", "y", "z"]].to_numpy(), atol=1e-3)
+    assert (tmp_path / "montage.png").stat().st_size > 10_000 and "| Fz |" in (tmp_path / "montage.md").read_text()
+    reg = pd.read_csv(tmp_path / "registration.csv")
+    assert len(reg) == 12 and reg["accepted"].sum() == rec["registered"]
+
+
+def _cli(base, out, *extra):
+    return subprocess.run([sys.executable, "-m", "eegexp", "localize", *base, f"out_dir={out}", *extra],
+                          capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("case", ["too_few_frames", "no_depth"])
+def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
+    r, base = study
+    folder = r / "capture" / "test"
+    extra = ["localize.source=labels", f"localize.labels={r / 'labels' / 'test.parquet'}"]
+    if case == "too_few_frames":
+        extra += [f"localize.input={folder}", "localize.frames=[0,1]"]
+        want = "2 frame(s); a montage needs at least localize.method.min_frames=3"
+    else:  # the session's depth images all empty
+        blind = tmp_path / "blind"
+        shutil.copytree(folder, blind, ignore=shutil.ignore_patterns("truth"))
+        for f in cap.frame_ids(blind):
+            write_png(blind / "frames" / f"{f:06d}_depth.png", np.zeros_like(cap.read_depth(blind, f)))
+        extra += [f"localize.input={blind}"]
+        want = "no depth around the head"
+    out = tmp_path / "out"
+    p = _cli(base, out, *extra)
+    assert p.returncode == 1, p.stdout + p.stderr
+    err = p.stderr.strip().splitlines()
+    assert len(err) == 1 and want in err[0], p.stderr
+    assert not [p for p in out.rglob("*") if p.is_file() and ".hydra" not in p.parts]  # nothing but Hydra's record

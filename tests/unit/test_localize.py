@@ -1,0 +1,128 @@
+"""The fusion of many views into one montage, and the files a montage is written to, read back by MNE."""
+
+import json
+
+import mne
+import numpy as np
+import pandas as pd
+import pytest
+
+from eegexp.core import geometry as geo
+from eegexp.formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
+from eegexp.localize.fuse import fuse_views, rigid_residuals, to_model_frame
+from eegexp.localize.register import reference_index, seed_poses
+
+NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
+
+
+def _head(rng, n=8):
+    d = rng.normal(size=(n, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.3  # the upper half of a head of radius ~90 mm
+    return 90.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _poses(rng, F):
+    return np.stack([geo.make_T(geo.rotvec_to_matrix(rng.normal(0, 0.3, 3)), rng.normal(0, 40, 3) + [0, 0, 600])
+                     for _ in range(F)])
+
+
+def test_fusion_recovers_known_electrodes_within_the_noise(rng):
+    """Noisy views of known electrodes from known poses: the fused points within the error the noise allows,
+    the spread the noise's, and a wild view rejected."""
+    truth = _head(rng)
+    F, sigma = 40, 1.5
+    T_K_M = _poses(rng, F)
+    pts_K = geo.transform_points(T_K_M, np.broadcast_to(truth, (F, *truth.shape))) + rng.normal(0, sigma, (F, len(truth), 3))
+    pts_K[7, 2] += [25.0, -30.0, 10.0]  # one wild view of FC2
+    views = to_model_frame(pts_K, geo.inv(T_K_M), np.ones((F, len(truth)), bool))
+    f = fuse_views(views, inlier_k=3.0, inlier_min_mm=3.0)
+    err = np.linalg.norm(f.points - truth, axis=1)
+    # the mean of ~40 views: per axis sigma / sqrt(40); the 3D error's expectation ~ 1.6 sigma / sqrt(40) = 0.38
+    assert err.max() < 4 * sigma / np.sqrt(F) * np.sqrt(3)
+    assert not f.kept[7, 2] and f.n_rejected[2] >= 1 and f.n_views[2] <= F - 1
+    assert np.all(np.abs(f.spread_mm / (sigma * np.sqrt(3)) - 1) < 0.25)  # the RMS 3D spread of sigma per axis
+    assert np.all(f.ci95_mm > err * 0.3) and np.all(f.ci95_mm < 2.0)
+
+
+def test_fusion_without_the_cut_is_pulled_by_the_outlier(rng):
+    """The same scene, the cut made wide: the wild view moves FC2 by about its share, which the robust cut avoids."""
+    truth = _head(rng)
+    views = truth[None] + rng.normal(0, 1.0, (20, len(truth), 3))
+    views[3, 2] += 200.0
+    wide = fuse_views(views, inlier_k=1e6, inlier_min_mm=1e6)
+    robust = fuse_views(views, inlier_k=3.0, inlier_min_mm=3.0)
+    assert np.linalg.norm(wide.points[2] - truth[2]) > 5.0
+    assert np.linalg.norm(robust.points[2] - truth[2]) < 1.0
+
+
+def test_missing_views_are_counted_not_invented(rng):
+    views = np.full((6, 2, 3), np.nan)
+    views[:2, 0] = [[1.0, 2.0, 3.0], [1.2, 2.0, 3.0]]
+    f = fuse_views(views, 3.0, 3.0)
+    assert f.n_views.tolist() == [2, 0] and np.isnan(f.points[1]).all() and np.isfinite(f.points[0]).all()
+
+
+def test_seed_poses_from_predictions_ignore_a_bad_electrode(rng):
+    truth = _head(rng)
+    T_K_M = _poses(rng, 5)
+    pts = geo.transform_points(T_K_M, np.broadcast_to(truth, (5, *truth.shape))) + rng.normal(0, 0.5, (5, len(truth), 3))
+    pts[2, 4] += 40.0  # one badly predicted electrode
+    pts[4, :6] = np.nan  # a frame with two electrodes only: no seed
+    ref = reference_index(pts)
+    assert ref in (1, 2)  # complete, nearest the middle
+    T = seed_poses(pts, ref)
+    want = T_K_M[ref] @ geo.inv(T_K_M)
+    for j in (0, 1, 2, 3):  # where each puts the head's points (a pose's origin is the camera's, 600 mm away)
+        d = np.linalg.norm(geo.transform_points(T[j], pts[j]) - geo.transform_points(want[j], pts[j]), axis=1)
+        assert d.max() < 2.5, (j, d)
+    assert np.isnan(T[4]).all()
+
+
+def test_rigid_residuals_remove_the_frame_error(rng):
+    truth = _head(rng)
+    moved = geo.transform_points(geo.make_T(geo.rotvec_to_matrix([0.1, 0, 0.05]), [5, -3, 2]), truth)
+    assert np.linalg.norm(moved - truth, axis=1).mean() > 5
+    assert np.nanmax(rigid_residuals(moved, truth)) < 1e-6
+
+
+def test_montage_files_read_back_by_mne(tmp_path, rng):
+    """.elc, .sfp, -dig.fif and the BIDS table read back by MNE: names and positions as written; the BIDS
+    names carry the entities, the sidecars describe the extra columns and the processing."""
+    xyz = _head(rng)
+    fid = {"NAS": np.array([0.0, 95.0, 0.0]), "LPA": np.array([-75.0, 0.0, 0.0]), "RPA": np.array([75.0, 0.0, 0.0])}
+    folder = bids_folder(tmp_path / "bids", "07", "a1")
+    folder.mkdir(parents=True)
+    stem = bids_stem("07", "a1", "CapTrak")
+    assert folder == tmp_path / "bids" / "sub-07" / "ses-a1" / "eeg" and stem == "sub-07_ses-a1_space-CapTrak"
+    extra = {"n_views": Extra(np.arange(len(NAMES)), "views kept"), "spread": Extra(np.full(len(NAMES), 1.25), "RMS", "mm")}
+    made = write_bids(folder / f"{stem}_electrodes.tsv", folder / f"{stem}_coordsystem.json", NAMES, xyz, "head",
+                      "CapTrak", fid, extra, "fused over 8 frames")
+    assert [p.name for p in made] == [f"{stem}_electrodes.tsv", f"{stem}_electrodes.json", f"{stem}_coordsystem.json"]
+    tsv = pd.read_csv(made[0], sep="\t")
+    assert tsv.columns.tolist() == ["name", "x", "y", "z", "type", "material", "n_views", "spread"]
+    assert json.loads(made[1].read_text())["spread"] == {"Description": "RMS", "Units": "mm"}
+    coord = json.loads(made[2].read_text())
+    assert coord["EEGCoordinateSystem"] == "CapTrak" and coord["EEGCoordinateProcessingDescription"] == "fused over 8 frames"
+    bids = mne.channels.read_custom_montage(made[0], head_size=None).get_positions()["ch_pos"]
+    np.testing.assert_allclose(np.array([bids[n] for n in NAMES]), xyz, atol=1e-3)
+    for path, writer in ((tmp_path / "m.elc", write_elc), (tmp_path / "m.sfp", write_sfp)):
+        writer(path, NAMES, xyz, fid)
+        mont = mne.channels.read_custom_montage(path, head_size=None)
+        pos = mont.get_positions()
+        scale = 1000.0 if path.suffix == ".elc" else 1.0  # .elc: MNE converts mm to m; .sfp has no unit
+        assert list(pos["ch_pos"]) == NAMES
+        np.testing.assert_allclose(np.array([pos["ch_pos"][n] for n in NAMES]) * scale, xyz, atol=1e-3)
+        np.testing.assert_allclose(pos["nasion"] * scale, fid["NAS"], atol=1e-3)
+        np.testing.assert_allclose(pos["lpa"] * scale, fid["LPA"], atol=1e-3)
+        np.testing.assert_allclose(pos["rpa"] * scale, fid["RPA"], atol=1e-3)
+    write_dig(tmp_path / "m-dig.fif", NAMES, xyz, fid, True)
+    dig = mne.channels.read_dig_fif(tmp_path / "m-dig.fif").get_positions()
+    assert dig["coord_frame"] == "head" and list(dig["ch_pos"]) == NAMES
+    np.testing.assert_allclose(np.array([dig["ch_pos"][n] for n in NAMES]) * 1000, xyz, atol=1e-3)
+    np.testing.assert_allclose(dig["nasion"] * 1000, fid["NAS"], atol=1e-3)
+
+
+def test_bids_labels_are_letters_and_digits():
+    assert bids_label("sub07", "localize.subject") == "sub07"
+    with pytest.raises(Exception, match="localize.subject: 'sub_07' is not a BIDS label"):
+        bids_label("sub_07", "localize.subject")
