@@ -105,7 +105,8 @@ localize:
   registration: images     # images: from depth and colour, no robot pose; flange: seeded by the rig's poses and
   #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
   handeye: ${labels.handeye}
-  fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K; none: K
+  fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K;
+  #                          head: the same, but an error where there are none; none: K
   fiducials_file: null     # an annotation of one frame of the session with NAS, LPA, RPA (the annotation tool's reference.json)
   subject: null            # the BIDS sub- label (null: the session folder's name)
   bids_session: null       # the BIDS ses- label (null: none)

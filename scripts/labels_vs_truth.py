@@ -34,7 +34,8 @@ def main() -> None:
         static = json.loads(c.truth_static.read_text())
         names = list(static["electrode_names"])
         truth = cap.read_truth_electrodes(c, ["frame", "electrode", "x", "y", "z", "u", "v"])
-        gen = read_labels(labels, names)
+        gen = read_labels(labels)
+        gen = gen[gen["electrode"].isin(names)]  # the fiducials the labels may carry have no true labels here
         q = quality_table(gen, {"truth": truth}, names).set_index("target")
         rows.append(f"| {session} | {static.get('phantom') or '-'} | {gen['frame'].nunique()} | {q.loc['2d', 'mae']:.2f} | "
                     f"{q.loc['3d', 'mae']:.2f} | {q.loc['3d', 'dist_mean']:.2f} |")

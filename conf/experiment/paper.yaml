@@ -12,3 +12,5 @@ calibration:
   n_solve: 40
   n_eval: 10
   select: qr24               # the paper's method
+labels:
+  fiducials: false           # the paper's networks learn the 8 electrodes alone (localize: the montage in K)

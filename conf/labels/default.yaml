@@ -15,6 +15,8 @@ annotation_noise_px: 1.0     # simulated reference clicks
 manual_noise_px: 0.5         # simulated manual test labels
 manual_min_cos: 0.5          # the simulated person marks electrodes seen within 60 deg of face-on
 min_visible_fraction: 0.5     # below it the labels stage warns, naming the calibration (91 % on the simulator)
+fiducials: true              # the reference annotation's NAS, LPA, RPA labelled in every frame (pixel: projected) and
+                             # learned beside the electrodes, which alone Table 1 counts; the head frame of localize
 
 # Beyond the paper: labels better than the calibration allows. The paper's choices are
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.

@@ -15,10 +15,12 @@ from .tables import check_table
 LABELS = FileSpec(
     "labels/{session}.parquet",
     "The reference annotation carried to every frame of a session by eq. (1) and (2): one row per frame "
-    "and electrode, hidden electrodes included (as in the paper).",
+    "and electrode, hidden electrodes included (as in the paper); where labels.fiducials, the reference's "
+    "NAS, LPA and RPA as well, after the electrodes (their pixels projected; no normal, so visible means near "
+    "the cloud).",
     columns=(
         Column("frame", "int", "", "frame number"),
-        Column("electrode", "str", "", "electrode name"),
+        Column("electrode", "str", "", "electrode name (or NAS, LPA, RPA)"),
         Column("x", "float", "mm", "3D label in K"), Column("y", "float", "mm", "3D label in K"),
         Column("z", "float", "mm", "3D label in K"),
         Column("u", "float", "px", "pixel label: the nearest cloud point, projected (column; empty: no depth "
@@ -89,7 +91,8 @@ def write_labels(path: str | Path, labels: pd.DataFrame) -> Path:
 
 
 def read_labels(path: str | Path, names: list[str] | None = None) -> pd.DataFrame:
-    """A labels table, checked (:data:`LABELS`); with ``names`` every frame has exactly the cap's electrodes."""
+    """A labels table, checked (:data:`LABELS`); with ``names`` (``eegexp.config.target_names``: the cap's
+    electrodes, and the fiducials where the labels carry them) every frame has exactly those."""
     path = Path(path)
     if not path.exists():
         raise ArtifactError(f"{path}: not found (run the labels stage)")

@@ -131,8 +131,10 @@ METRICS = FileSpec(
         Key("short", "str", "its short name in Table 1 (model.short)"),
         Key("modality", "str", "rgb, d or rgbd"), Key("target", "str", "2d or 3d"),
         Key("unit", "str", "px or mm"), Key("test_frames", "int", "frames evaluated"),
-        Key("generated", "object", "vs the generated labels: mae, mae_std, rmae, rmae_std, acc, dist_mean, "
-            "dist_p95, per_electrode, n_values, n_outputs"),
+        Key("generated", "object", "vs the generated labels, the electrodes (Table 1's): mae, mae_std, rmae, "
+            "rmae_std, acc, dist_mean, dist_p95, per_electrode, n_values, n_outputs"),
+        Key("fiducials", "object", "the fiducials a model learned beside them (labels.fiducials) vs their generated "
+            "labels: the same fields, per_electrode per fiducial", required=False),
         Key("manual", "object", "vs the manual labels (the same fields)", required=False),
         Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
         Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino) on the CPU: "

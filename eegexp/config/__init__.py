@@ -7,7 +7,17 @@ never does (0.25 s). Import ``compose`` and ``validate`` from their modules, whi
 named in an import is also what the workflow's code closures see (``eegexp.stages.code_closure``).
 """
 
-from .tree import annotated_sessions, conf_dir, groups, head_sessions, overrides_from_mapping, phantom_of, reference_session, uses_phantom
+from .tree import (
+                   annotated_sessions,
+                   conf_dir,
+                   groups,
+                   head_sessions,
+                   overrides_from_mapping,
+                   phantom_of,
+                   reference_session,
+                   target_names,
+                   uses_phantom,
+)
 
 __all__ = ["annotated_sessions", "conf_dir", "groups", "head_sessions", "overrides_from_mapping", "phantom_of",
-           "reference_session", "uses_phantom"]
+           "reference_session", "target_names", "uses_phantom"]

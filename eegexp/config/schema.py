@@ -262,6 +262,7 @@ class LabelsConf:
     views: ViewSettings = field(default_factory=ViewSettings)
     pixel: str = _f(MISSING, choices=PIXEL_METHODS)
     workers: int = _f(MISSING, ge=1)
+    fiducials: bool = MISSING  # NAS, LPA, RPA labelled and learned beside the electrodes (the head frame of localize)
 
 
 @dataclass
@@ -368,7 +369,7 @@ class LocalizeConf:
     runtime: str = _f("onnxruntime", choices=("torch", "torch_bf16", "onnxruntime", "openvino"))
     registration: str = _f("images", choices=("images", "flange", "truth"))
     handeye: str = MISSING
-    fiducials: str = _f("auto", choices=("auto", "none"))
+    fiducials: str = _f("auto", choices=("auto", "head", "none"))
     fiducials_file: Optional[str] = None
     subject: Optional[str] = None
     bids_session: Optional[str] = None

@@ -112,3 +112,11 @@ def phantom_of(cfg: DictConfig, session: str) -> str:
 def uses_phantom(labels_cfg) -> bool:
     """Whether the labels need the phantom stage's model: a refinement, or electrodes from many views."""
     return labels_cfg.refine.method != "none" or labels_cfg.electrodes == "views"
+
+
+def target_names(cfg: DictConfig) -> list[str]:
+    """What the labels and the networks hold per frame: the cap's electrodes, then the fiducials where
+    ``labels.fiducials`` (eegexp.core.data.FIDUCIALS)."""
+    from ..core.data import FIDUCIALS
+
+    return [*cfg.eeg_cap.electrodes, *(FIDUCIALS if cfg.labels.fiducials else ())]

@@ -21,6 +21,12 @@ UNITS = {"2d": "px", "3d": "mm"}
 FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points: MNE's head frame
 
 
+def electrode_index(names: list[str]) -> list[int]:
+    """The positions in ``names`` (a dataset's or a model's targets) of the electrodes: all but the fiducials,
+    which a model may learn beside them (``labels.fiducials``) but Table 1 does not count."""
+    return [i for i, n in enumerate(names) if n not in FIDUCIALS]
+
+
 def to_array(df: pd.DataFrame, frames: np.ndarray, names: list[str], cols: list[str]) -> np.ndarray:
     """(frames, N, k) array from a long table (frame, electrode, cols...); NaN where a row is missing."""
     out = np.full((len(frames), len(names), len(cols)), np.nan)

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera
-from ..core.data import SessionFrames
+from ..core.data import FIDUCIALS, SessionFrames
 from ..core.errors import ArtifactError
 
 
@@ -225,6 +225,27 @@ def prepare_reference(T_R_K: np.ndarray, annotation: dict, session: SessionFrame
     return ref, T_R_EF_ref
 
 
+def with_fiducials(ref: Reference, annotation: dict, T_R_K: np.ndarray, session: SessionFrames, where: str) -> Reference:
+    """``ref`` with the annotation's NAS, LPA, RPA after its electrodes, as targets like them (no normal: they
+    need not face the camera to be labelled); those marked in frames of their own carried to the reference
+    frame as the electrodes are. ``annotation``: the reference file's mapping (its ``fiducials`` list)."""
+    fids = {f["name"]: f for f in annotation.get("fiducials", [])}
+    missing = [n for n in FIDUCIALS if n not in fids]
+    if missing:
+        raise ArtifactError(f"{where}: no fiducial(s) {missing}; mark them with the annotation tool (eegexp annotate-ui, "
+                            "reference mode), or set labels.fiducials=false to learn the electrodes alone")
+    raw = np.array([[fids[n]["x"], fids[n]["y"], fids[n]["z"]] for n in FIDUCIALS], dtype=float)
+    marked = np.array([int(fids[n].get("frame", ref.frame)) for n in FIDUCIALS])
+    pts = raw if np.all(marked == ref.frame) else carry_marked(T_R_K, session, ref.frame, marked, list(FIDUCIALS), raw,
+                                                               where)
+    nan = np.full((len(FIDUCIALS), 3), np.nan)
+    return dataclasses.replace(
+        ref, names=[*ref.names, *FIDUCIALS], frames=np.concatenate([ref.frames, marked]),
+        points_K=np.vstack([ref.points_K, pts]), normals_K=np.vstack([ref.normals_K, nan]),
+        marked_K=None if ref.marked_K is None else np.vstack([ref.marked_K, raw]),
+        marked_normals_K=None if ref.marked_normals_K is None else np.vstack([ref.marked_normals_K, nan]))
+
+
 # --- annotations: clicks to 3D ------------------------------------------------------------
 
 def clicks_to_reference(session: SessionFrames, frame: int, names: list[str], clicks: np.ndarray, search_px: int,
@@ -283,7 +304,9 @@ def generate_labels(session: SessionFrames, T_R_K: np.ndarray, reference: Refere
     The paper's: eq. (1) and (2), and the nearest cloud point's pixel. ``refined``: the
     electrodes ``points_M``/``normals_M`` (N, 3) in the phantom's model frame and each frame's pose
     ``T_M_K`` (F, 4, 4), in the frames' order; the labels are then ``inv(T_M_K) p_M``. ``pixel``:
-    ``nearest`` (the paper) or ``project``, the 3D label projected into the image (sub-pixel)."""
+    ``nearest`` (the paper) or ``project``, the 3D label projected into the image (sub-pixel); the
+    fiducials' pixels are always projected (a landmark off the surface seen, or hidden: its projection is
+    where it is, the nearest cloud point would be a point of the silhouette)."""
     camera = session.camera.depth
     T_R_EF = session.T_R_EF
     if refined is None:
@@ -296,6 +319,7 @@ def generate_labels(session: SessionFrames, T_R_K: np.ndarray, reference: Refere
         labels_K = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["points_M"]) + T_K_M[:, None, :3, 3]
         normals = np.einsum("fij,nj->fni", T_K_M[:, :3, :3], refined["normals_M"])
     names = reference.names
+    fid = np.isin(names, FIDUCIALS)
     recs = []
     for j, fr in enumerate(tqdm(session.frames, desc=f"labels {session.name}", unit="frame",
                                 disable=not progress, mininterval=1.0)):
@@ -303,6 +327,8 @@ def generate_labels(session: SessionFrames, T_R_K: np.ndarray, reference: Refere
         near, uv = nearest_points(depth, camera, labels_K[j], radius)
         if pixel == "project":
             uv = camera.project(labels_K[j])
+        elif fid.any():
+            uv[fid] = camera.project(labels_K[j][fid])
         dist = np.linalg.norm(near - labels_K[j], axis=1)
         facing = np.sum(normals[j] * -labels_K[j], axis=1) > 0
         visible = (dist <= visible_max_distance_mm) & (facing | ~np.isfinite(normals[j]).all(1))

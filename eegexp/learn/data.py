@@ -18,6 +18,7 @@ from tqdm import tqdm
 from ..artifacts import capture as cap
 from ..artifacts.dataset import to_crop
 from ..core.camera import RGBDCamera, register_color_to_depth
+from ..core.data import FIDUCIALS
 from ..core.errors import ArtifactError, ConfigError
 
 log = logging.getLogger("eegexp.dataset")
@@ -78,7 +79,8 @@ def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.Data
     """The arrays of a session's frames (registered, cropped, scaled) and their targets, and the
     meta that describes them (:mod:`eegexp.artifacts.dataset`)."""
     camera = cap.read_camera(capture_dir)
-    box = crop_box(train_labels, margin_px, camera.depth.shape)
+    box = crop_box(train_labels[~train_labels["electrode"].isin(FIDUCIALS)], margin_px, camera.depth.shape)  # the
+    #   electrodes' window (the fiducials, at the ears, would widen it; their targets may lie outside)
     frames, uv, xyz, visible = label_arrays(labels, names)
     good = np.isfinite(uv).all((1, 2)) & np.isfinite(xyz).all((1, 2))
     for f in frames[~good]:

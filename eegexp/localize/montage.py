@@ -43,7 +43,9 @@ class Montage:
     poses: FramePoses
     views_M: np.ndarray  # (F, N + fiducials, 3) every view, in M (NaN: none)
     kept: np.ndarray  # (F, N + fiducials) the views the fusion kept
-    fiducial_views: dict[str, int] = field(default_factory=dict)  # views each fused fiducial has
+    fiducial_stats: dict[str, tuple] = field(default_factory=dict)  # fused fiducials: (n_views, n_rejected,
+    #                                                                spread_mm, ci95_mm)
+    points_from: str = "predicted by a network"  # what the views are
 
     @property
     def description(self) -> str:
@@ -53,19 +55,21 @@ class Montage:
                 f"LPA-RPA line), its fiducials {self.fiducials_from}" if self.frame == "head" else
                 f"in the depth camera frame K of frame {ref} (x right, y down, z along the optical axis): no fiducials, "
                 "so no head frame")
-        return (f"Electrodes predicted by a network in each of {len(self.poses.frames)} RGB-D frames, "
+        return (f"Electrodes {self.points_from} in each of {len(self.poses.frames)} RGB-D frames, "
                 f"{self.poses.summary()} into frame {ref} ({self.poses.method}); per electrode the median of its "
                 f"views, outliers beyond a robust residual cut rejected, the mean of the rest; {head}.")
 
 
-def views_in_model(session: SessionFrames, points_K: np.ndarray, poses: FramePoses, s: LocalizeSettings) -> np.ndarray:
+def views_in_model(session: SessionFrames, points_K: np.ndarray, poses: FramePoses, s: LocalizeSettings,
+                   electrodes: np.ndarray) -> np.ndarray:
     """Each registered frame's points (F, M, 3) in M; NaN where the frame was not registered or (views
-    ``surface``) its depth does not show the point."""
+    ``surface``) its depth does not show the point, for the ``electrodes`` (M,) bool: the fiducials are
+    landmarks a network places whether the frame shows them or not (the ears, the nasion below the cap)."""
     use = np.isfinite(points_K).all(-1) & poses.accepted[:, None]
     if s.views == "surface":
         for j in np.flatnonzero(poses.accepted):
-            use[j] &= on_surface(points_K[j], session.load_depth(int(poses.frames[j])), session.camera.depth,
-                                 s.surface_mm)
+            seen = on_surface(points_K[j], session.load_depth(int(poses.frames[j])), session.camera.depth, s.surface_mm)
+            use[j] &= seen | ~electrodes
     return to_model_frame(points_K, poses.T_M_K, use)
 
 
@@ -81,14 +85,14 @@ def check_views(names: list[str], fused: Fused, min_views: int, n_frames: int, w
 def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: LocalizeSettings,
              poses: FramePoses | None = None, seeds: np.ndarray | None = None,
              fiducials_K: tuple[int, dict[str, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
-             progress: bool = True, where: str = "") -> Montage:
+             progress: bool = True, where: str = "", points_from: str = "predicted by a network") -> Montage:
     """The montage of ``session`` from each frame's points ``points_K`` (F, len(names), 3; K of the frame, mm;
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
     ``poses``: the frames' poses in M known already (else registered from the images, ``seeds`` to start
     from); ``fiducials_K``: (frame, {NAS, LPA, RPA} in K of that frame), marked on one frame, for points
     without them; ``head``: False keeps K.
-    ``where`` names the session in messages."""
+    ``where`` names the session in messages, ``points_from`` says what the points are."""
     where = where or session.name
     points_K = np.asarray(points_K, dtype=float)
     if points_K.shape[:2] != (len(session.frames), len(names)):
@@ -103,7 +107,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     if n_reg < s.min_frames:
         raise ArtifactError(f"{where}: {poses.summary()}; a montage needs at least localize.method.min_frames="
                             f"{s.min_frames} (frames without depth, or not overlapping the head)")
-    views = views_in_model(session, points_K, poses, s)
+    views = views_in_model(session, points_K, poses, s, ~np.isin(names, FIDUCIALS))
     fused = fuse_views(views, s.inlier_k, s.inlier_min_mm)
     check_views([names[i] for i in el], _take(fused, el), s.min_views, n_reg, where)
     have = [n for n in FIDUCIALS if n in names]
@@ -111,7 +115,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     if head and len(have) == len(FIDUCIALS):
         idx = [names.index(n) for n in FIDUCIALS]
         check_views(list(FIDUCIALS), _take(fused, idx), s.min_views, n_reg, where)
-        fid_M, fid_from = {n: fused.points[names.index(n)] for n in FIDUCIALS}, "predicted by the network and fused"
+        fid_M, fid_from = {n: fused.points[names.index(n)] for n in FIDUCIALS}, f"{points_from} and fused"
     elif head and fiducials_K is not None:
         fid_M, fid_from = carry_fiducials(poses, *fiducials_K, where), f"marked on frame {int(fiducials_K[0])}"
     if fid_M is not None:
@@ -125,7 +129,8 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     sub = _take(fused, el)
     return Montage([names[i] for i in el], geo.transform_points(T, sub.points), sub.n_views, sub.n_rejected,
                    sub.spread_mm, sub.ci95_mm, frame, fid, fid_from, T, poses, views, fused.kept,
-                   {n: int(fused.n_views[names.index(n)]) for n in have})
+                   {n: (int(fused.n_views[i]), int(fused.n_rejected[i]), float(fused.spread_mm[i]), float(fused.ci95_mm[i]))
+                    for n in have for i in [names.index(n)]} if fid_from.endswith("fused") else {}, points_from)
 
 
 def carry_fiducials(poses: FramePoses, frame: int, fid_K: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:

@@ -134,7 +134,7 @@ def register_frames(session: SessionFrames, points_K: np.ndarray, s: LocalizeSet
     for j, g in zip(idx, regs):
         reason[j], fitness[j], rmse[j] = g.reason, g.fitness, g.rmse_mm
     how = ("flange poses" if seeds is not None else "each frame's predicted electrodes") + \
-        f", then {rs.method} ICP of the depth ({int(s.rounds)} round(s))"
+        f", then {'colored ' if s.colored else ''}ICP of the depth ({int(s.rounds)} round{'s' if s.rounds > 1 else ''})"
     return FramePoses(frames.copy(), T, reason == "", reason.astype(str), fitness, rmse, ref, how)
 
 

@@ -40,7 +40,8 @@ class LocalizeSettings:
     max_correction_mm: float = setting(40.0, gt=0)
     max_correction_deg: float = setting(25.0, gt=0)
     min_frames: int = setting(3, ge=1)  # fewer registered frames: an error
-    # the fusion: a view counts where the depth under it agrees with it (surface; all: every prediction);
+    # the fusion: a view of an electrode counts where the depth under it agrees with it (surface; all: every
+    # prediction; a fiducial's always);
     # per electrode the median of its views, those within inlier_k robust standard deviations (at least
     # inlier_min_mm) of it kept, their mean
     views: str = setting("surface", choices=VIEW_TESTS)

@@ -20,6 +20,7 @@ from ..artifacts.capture import read_camera, read_depth
 from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.layout import ReportDir, RunDir
 from ..artifacts.runs import read_history, read_predictions
+from ..core.data import electrode_index
 
 
 def _reference(runs: dict) -> str:
@@ -146,7 +147,8 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         return []
     ds = read_dataset(dataset_dir)
     meta = ds["meta"]
-    names, frames = meta["electrodes"], meta["frames"]
+    el = electrode_index(meta["electrodes"])  # the paper's figure: the electrodes (not the fiducials learned too)
+    names, frames = [meta["electrodes"][i] for i in el], meta["frames"]
     box = crop_box_of(meta)
     session = Path(test_capture_dir).name  # a test split of several sessions: a frame of the manual labels' one
     k = next((i for i, s in enumerate(row_sessions(meta)) if s == session), 0)
@@ -165,7 +167,7 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         ax.imshow(img, extent=(-0.5 / s, (img.shape[1] - 0.5) / s, (img.shape[0] - 0.5) / s, -0.5 / s))
         pred = read_predictions(RunDir(runs_dir / best["2d"]).predictions, ["u", "v"])
         p = of_frame(pred).set_index("electrode").loc[names, ["u", "v"]].to_numpy() - box[:2]
-        gen = np.asarray(ds["targets_2d"][k])
+        gen = np.asarray(ds["targets_2d"][k])[el]
         if len(man):
             mu = man[["u", "v"]].to_numpy() - box[:2]
             ax.scatter(mu[:, 0], mu[:, 1], marker="x", c="lime", s=40, label="manual")
@@ -179,7 +181,7 @@ def qualitative(runs_dir: Path, out: ReportDir, metrics: dict, dataset_dir: Path
         depth = read_depth(test_capture_dir, int(fr))
         cloud = cam.backproject(depth)[box[1] : box[1] + box[3], box[0] : box[0] + box[2]].reshape(-1, 3)
         cloud = cloud[np.isfinite(cloud).all(1)]
-        gen3 = np.asarray(ds["targets_3d"][k])
+        gen3 = np.asarray(ds["targets_3d"][k])[el]
         near = cloud[np.linalg.norm(cloud - gen3.mean(0), axis=1) < 150][::3]
         ax.scatter(near[:, 0], near[:, 2], -near[:, 1], s=0.3, c="grey", alpha=0.4)
         pred3 = read_predictions(RunDir(runs_dir / best["3d"]).predictions, ["x", "y", "z"])

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..artifacts.dataset import crop_box_of, from_crop, row_sessions
+from ..core.data import electrode_index
 
 N_BOOT = 2000
 LEVEL = 0.95
@@ -23,6 +24,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     px or mm in K) against the generated labels, and the row's session."""
     meta = ds["meta"]
     names, frames, sessions = meta["electrodes"], meta["frames"], row_sessions(meta)
+    el = electrode_index(names)  # the fiducials a model learned beside them are not counted
     cols = ["u", "v"] if target == "2d" else ["x", "y", "z"]
     key = ["session", "frame", "electrode"] if "session" in pred else ["frame", "electrode"]
     p = pred.set_index(key)[cols]
@@ -31,7 +33,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     truth = np.asarray(ds[f"targets_{target}"], dtype=float)
     if target == "2d":
         truth = from_crop(truth, crop_box_of(meta))
-    return np.nanmean(np.abs(got - truth), axis=(1, 2)), np.asarray(sessions)
+    return np.nanmean(np.abs(got - truth)[:, el], axis=(1, 2)), np.asarray(sessions)
 
 
 def _resample(sessions: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:

@@ -58,15 +58,16 @@ STAGES: dict[str, Stage] = {
         "labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
         lambda L, c: L.label_dir.path,
         reads=("labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine", "labels.electrodes",
-               "labels.pixel")),
+               "labels.pixel", "labels.fiducials")),
     "label_quality": Stage(
         "label_quality", "Generated labels against the manual ones (and the simulator's truth).",
         lambda L, c: L.label_dir.path,
         reads=("eeg_cap", "labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine.method",
-               "labels.electrodes", "labels.pixel")),
+               "labels.electrodes", "labels.pixel", "labels.fiducials")),
     "dataset": Stage(
         "dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
-        lambda L, c: L.dataset(c.session).path, reads=("eeg_cap", "dataset.margin_px", "dataset.scale")),
+        lambda L, c: L.dataset(c.session).path,
+        reads=("eeg_cap", "labels.fiducials", "dataset.margin_px", "dataset.scale")),
     "train": Stage(
         "train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
         lambda L, c: L.run(c.run_name).path, reads=("model", "modality", "target", "train", "weights_dir")),

@@ -21,6 +21,7 @@ from omegaconf import DictConfig
 from ..artifacts.dataset import write_dataset
 from ..artifacts.labels import read_labels
 from ..artifacts.layout import Layout
+from ..config import target_names
 from ..core.errors import ConfigError
 from ..learn.data import build_dataset, build_split
 from . import CONF_PATH, run_app, run_stage
@@ -36,7 +37,7 @@ def split_sessions(cfg: DictConfig, split: str) -> list[str]:
 
 def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     dc = cfg.dataset
-    names = list(cfg.eeg_cap.electrodes)
+    names = target_names(cfg)
     if dc.split is None:  # one session, its paths given
         arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels, names),
                                      read_labels(dc.train_labels, names), names, int(dc.margin_px), float(dc.scale),

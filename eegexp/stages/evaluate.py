@@ -3,9 +3,9 @@
 ``python -m eegexp evaluate model=densenet121 modality=rgbd target=3d``
 
 Predicts every test frame, and measures the predictions against the generated labels (all
-electrodes, as the paper does) and against the manual labels (where an annotation exists)
-with the paper's metrics (MAE, rMAE, aCC) plus per-electrode Euclidean distances; times
-inference at batch 1 after a warm-up (median of ``evaluate.latency_runs``) on the device
+electrodes, as the paper does; the fiducials a model learned beside them apart, in ``fiducials``)
+and against the manual labels (where an annotation exists) with the paper's metrics (MAE, rMAE,
+aCC) plus per-electrode Euclidean distances; times inference at batch 1 after a warm-up (median of ``evaluate.latency_runs``) on the device
 used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json``.
 """
 
@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 from ..artifacts import annotations, runs
 from ..artifacts.dataset import crop_box_of, from_crop, read_dataset, row_sessions
 from ..artifacts.layout import RunDir
-from ..core.data import COORDS, UNITS, to_array
+from ..core.data import COORDS, UNITS, electrode_index, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
 from ..learn.data import planes
@@ -50,9 +50,10 @@ def calibration_inputs(ck: dict, dataset_dir: str, n: int) -> np.ndarray:
 
 
 def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: list[str], runtimes: list[str],
-                     runs: int, calibration: np.ndarray | None = None) -> list[dict]:
+                     runs: int, calibration: np.ndarray | None = None, el: list[int] | None = None) -> list[dict]:
     """Each runtime on the CPU: its batch-1 latency at the paper's crop (:data:`PAPER_INPUT`) and its
-    MAE on the test frames against the generated labels, beside PyTorch's (fp32)."""
+    MAE on the test frames against the generated labels (``generated`` and ``names``: the outputs ``el``
+    of the model's, the electrodes), beside PyTorch's (fp32)."""
     cpu = torch.device("cpu")
     example = example_input(ck)
     rows, base, onnx = [], None, None
@@ -60,7 +61,8 @@ def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: li
         if rt in ONNX_RUNTIMES and onnx is None:
             onnx = onnx_bytes(model, example)  # exported once for every runtime that runs it
         runner = make_runner(model, rt, cpu, example, calibration, onnx)
-        mae = float(regression_metrics(predict_arrays(runner, ck, ds, cpu), generated, names)["mae"])
+        pred = predict_arrays(runner, ck, ds, cpu)
+        mae = float(regression_metrics(pred if el is None else pred[:, el], generated, names)["mae"])
         ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
         rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",
                      "latency_ms": ms, "mae": mae})
@@ -88,16 +90,22 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     pred = predict_arrays(model, ck, ds, device)
     target = ck["target"]
     generated = np.asarray(ds[f"targets_{target}"], dtype=float)
+    el = electrode_index(names)  # Table 1's: the electrodes; the fiducials apart
+    fid = [i for i in range(len(names)) if i not in el]
+    enames = [names[i] for i in el]
     res = {"run": run.name, "arch": ck["arch"], "short": cfg.model.short, "modality": ck["modality"],
            "target": target, "unit": UNITS[target], "test_frames": int(len(frames)),
-           "generated": _clean(regression_metrics(pred, generated, names))}
+           "generated": _clean(regression_metrics(pred[:, el], generated[:, el], enames))}
+    if fid:
+        res["fiducials"] = _clean(regression_metrics(pred[:, fid], generated[:, fid], [names[i] for i in fid]))
     if ec.split != "test":
         res["split"] = str(ec.split)
     if spanning:
         res["sessions"] = sorted(set(sessions))
         rows = np.asarray(sessions)
-        res["per_session"] = {s: {k: v for k, v in _clean(regression_metrics(pred[rows == s], generated[rows == s],
-                                                                             names)).items()
+        res["per_session"] = {s: {k: v for k, v in _clean(regression_metrics(pred[rows == s][:, el],
+                                                                             generated[rows == s][:, el],
+                                                                             enames)).items()
                                   if k in ("mae", "dist_mean", "n_values")} for s in res["sessions"]}
     pred_img = from_crop(pred, crop_box_of(meta)) if target == "2d" else pred  # image pixels, like the manual labels
     cols = COORDS[target]
@@ -105,8 +113,9 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     if spanning or meta["session"] != "test":  # the manual labels are the test session's (the manual stage)
         log.info("%s: split %s is not the test session; no manual labels to compare", run.name, ec.split)
     elif manual_path.exists():
-        manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols], names), frames, names, cols)
-        res["manual"] = _clean(regression_metrics(pred_img, manual, names))
+        manual = to_array(annotations.read_manual(manual_path, ["frame", "electrode", *cols], enames), frames, enames,
+                          cols)
+        res["manual"] = _clean(regression_metrics(pred_img[:, el], manual, enames))
     else:
         log.warning("%s: no manual labels; only the generated ones are compared", manual_path)
     res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
@@ -115,8 +124,8 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     if ec.split == "test":  # the runtimes' latency and accuracy change, once per run
         calib = calibration_inputs(ck, ec.calibration_dataset_dir, int(ec.calibration_frames)) \
             if "onnxruntime_int8" in ec.runtimes else None
-        res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated, names, list(ec.runtimes),
-                                           int(ec.latency_runs), calib)
+        res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated[:, el], enames, list(ec.runtimes),
+                                           int(ec.latency_runs), calib, el)
     res["device"] = str(device)
     res["torch_threads"] = torch.get_num_threads()
     recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})

@@ -29,7 +29,7 @@ from ..artifacts import capture as cap
 from ..artifacts.labels import read_labels, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
-from ..config import uses_phantom
+from ..config import target_names, uses_phantom
 from ..core.data import to_array
 from ..labels.quality import quality_table
 from ..labels.transfer import generate_labels
@@ -67,7 +67,8 @@ def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     out_dir = LabelsDir(cfg.out_dir)
     names = list(cfg.eeg_cap.electrodes)
-    generated = read_labels(out_dir.labels("test"), names)
+    generated = read_labels(out_dir.labels("test"), target_names(cfg))
+    generated = generated[generated["electrode"].isin(names)]  # the fiducials' labels: no manual or true ones
     refs = {"manual": annotations.read_manual(lc.manual, names=names)}
     test = CaptureDir(lc.manual_capture_dir)
     if test.has_truth:  # simulator: how close the generated (and the manual) labels come to the truth

@@ -18,6 +18,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from ..artifacts import capture as cap
+from ..artifacts.annotations import read_reference_json
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
@@ -25,7 +26,7 @@ from ..config import uses_phantom
 from ..core import geometry as geo
 from ..labels.registration import register_session
 from ..labels.settings import RefineSettings
-from ..labels.transfer import generate_labels
+from ..labels.transfer import generate_labels, with_fiducials
 from . import CONF_PATH, run_app, run_stage, settings
 from .inputs import transfer_inputs
 
@@ -35,9 +36,12 @@ log = logging.getLogger("eegexp.labels")
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
-    T_R_K, reference, T_R_EF_ref, _ = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
-                                                      cfg.capture.workspace.center)
-    session = cap.session_frames(lc.capture_dir)  # read once: frames.csv, the camera; images on demand
+    T_R_K, reference, T_R_EF_ref, ref_session = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir,
+                                                                names, cfg.capture.workspace.center)
+    if lc.fiducials:  # NAS, LPA, RPA: targets beside the electrodes
+        reference = with_fiducials(reference, read_reference_json(lc.reference), T_R_K, ref_session, str(lc.reference))
+    same = Path(lc.capture_dir).resolve() == Path(lc.reference_capture_dir).resolve()
+    session = ref_session if same else cap.session_frames(lc.capture_dir)  # frames.csv, the camera; images on demand
     T_R_EF = session.T_R_EF
     T_M_K = geo.inv(T_R_EF) @ T_R_K  # eq. (2) in the model frame M (EF as the calibration sees it)
     regs = None
@@ -50,6 +54,11 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
                                     desc=f"refine {cfg.session}")
             T_M_K = np.array([g.T_EF_K for g in regs])
         refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}
+        if lc.fiducials:  # into the model frame by eq. (1) at the reference pose, as the phantom's clicks
+            n = len(names)
+            refined["points_M"] = np.vstack([ph["points"], geo.transform_points(geo.inv(T_R_EF_ref) @ T_R_K,
+                                                                                 reference.points_K[n:])])
+            refined["normals_M"] = np.vstack([ph["normals"], reference.normals_K[n:]])
     df = generate_labels(session, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
                          int(lc.search_radius_px), progress, refined=refined, pixel=str(lc.pixel))
     out_dir = LabelsDir(cfg.out_dir)
@@ -57,9 +66,9 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
     write_registration(out_dir.registration(cfg.session), registration_table(session.frames, T_R_EF, T_R_EF_ref, T_M_K, regs,
                                                                              str(lc.refine.method)))
     write_labels(out, df)
-    visible = float(df["visible"].mean())
-    log.info("labels of %d frames x %d electrodes (%.0f %% visible) -> %s", df["frame"].nunique(),
-             len(reference.names), 100 * visible, out)
+    visible = float(df.loc[df["electrode"].isin(names), "visible"].mean())
+    log.info("labels of %d frames x %d electrodes%s (%.0f %% visible) -> %s", df["frame"].nunique(), len(names),
+             " and the fiducials" if lc.fiducials else "", 100 * visible, out)
     if regs is not None:
         n_ok = sum(g.accepted for g in regs)
         why = Counter(g.reason for g in regs if not g.accepted)

@@ -68,14 +68,8 @@ def session_of(lc: DictConfig) -> SessionFrames:
     return dataclasses.replace(session, frames=session.frames[keep], poses=session.poses[keep])
 
 
-def network_points(cfg: DictConfig, session: SessionFrames, s: LocalizeSettings, progress: bool):
-    """(names, points (F, N, 3) in K of each frame, model path) from the trained network."""
-    import torch
-
-    from ..learn.inference import example_input, make_runner
-    from ..learn.models import model_from_checkpoint
-    from ..localize.predictions import network_points as predict
-
+def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
+    """The checkpoint that localizes (``localize.model``, else ``localize.run``'s), checked against the session."""
     lc = cfg.localize
     path = Path(lc.model) if lc.model else Layout(Path(cfg.paths.root)).run(lc.run).model
     ck = runs.read_model(path)
@@ -83,19 +77,28 @@ def network_points(cfg: DictConfig, session: SessionFrames, s: LocalizeSettings,
     H, W = session.camera.depth.shape
     if box[0] + box[2] > W or box[1] + box[3] > H:
         raise ArtifactError(f"localize.input: {W}x{H} frames are smaller than the crop {box} of {path} (another camera?)")
+    return ck, path
+
+
+def network_points(ck: dict, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool) -> np.ndarray:
+    """Each frame's points (F, N, 3) in K of the frame, from the trained network under ``runtime``."""
+    import torch
+
+    from ..learn.inference import example_input, make_runner
+    from ..learn.models import model_from_checkpoint
+    from ..localize.predictions import network_points as predict
+
     device = torch.device("cpu")
-    runner = make_runner(model_from_checkpoint(ck, device), lc.runtime, device, example_input(ck))
-    pts = predict(runner, ck, session, box, int(s.depth_search_px), progress=progress)
-    return list(ck["electrodes"]), pts, str(path)
+    runner = make_runner(model_from_checkpoint(ck, device), runtime, device, example_input(ck))
+    return predict(runner, ck, session, crop_box_of(ck), int(s.depth_search_px), progress=progress)
 
 
-def label_points(cfg: DictConfig, session: SessionFrames):
-    """(names, points, None) from the session's generated labels: what the fusion allows with perfect views."""
+def label_table(cfg: DictConfig, session: SessionFrames) -> tuple[list[str], pd.DataFrame, Path]:
+    """(names, table, path) of the session's generated labels: the cap's electrodes, then the fiducials they have."""
     path = Path(cfg.localize.labels) if cfg.localize.labels else Layout(Path(cfg.paths.root)).labels(session.name)
     df = read_parquet(path, ["frame", "electrode", "x", "y", "z"])
-    names = [n for n in df["electrode"].unique().tolist()]
-    order = [n for n in cfg.eeg_cap.electrodes if n in names] + [n for n in FIDUCIALS if n in names]
-    return order, to_array(df, session.frames, order, ["x", "y", "z"]), None
+    have = set(df["electrode"])
+    return [n for n in cfg.eeg_cap.electrodes if n in have] + [n for n in FIDUCIALS if n in have], df, path
 
 
 def truth_poses(folder: Path, session: SessionFrames, ref: int) -> np.ndarray:
@@ -133,8 +136,9 @@ def montage_table(m: Montage) -> pd.DataFrame:
              "spread_mm": sp, "ci95_mm": ci}
             for n, p, k, r, sp, ci in zip(m.names, m.points, m.n_views, m.n_rejected, m.spread_mm, m.ci95_mm)]
     for n, p in (m.fiducials or {}).items():
-        rows.append({"name": n, "kind": "fiducial", "x": p[0], "y": p[1], "z": p[2],
-                     "n_views": m.fiducial_views.get(n, 0), "n_rejected": 0, "spread_mm": np.nan, "ci95_mm": np.nan})
+        k, r, sp, ci = m.fiducial_stats.get(n, (0, 0, np.nan, np.nan))  # 0 views: marked, not fused
+        rows.append({"name": n, "kind": "fiducial", "x": p[0], "y": p[1], "z": p[2], "n_views": k, "n_rejected": r,
+                     "spread_mm": sp, "ci95_mm": ci})
     return pd.DataFrame(rows)
 
 
@@ -231,9 +235,17 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     ses = bids_label(lc.bids_session, "localize.bids_session") if lc.bids_session else None
     session = session_of(lc)
     clicks = clicked_fiducials(lc)
+    if lc.source == "network":
+        ck, source = network(cfg, session)
+        names = list(ck["electrodes"])
+    else:
+        names, labels, source = label_table(cfg, session)
+    if lc.fiducials == "head" and clicks is None and not set(FIDUCIALS) <= set(names):
+        raise ConfigError(f"localize.fiducials=head: {source} has no fiducials (NAS, LPA, RPA; made with "
+                          "labels.fiducials=false) and no localize.fiducials_file is given")
     t0 = time.perf_counter()
-    names, points, model = network_points(cfg, session, s, progress) if lc.source == "network" else \
-        label_points(cfg, session)
+    points = network_points(ck, lc.runtime, session, s, progress) if lc.source == "network" else \
+        to_array(labels, session.frames, names, ["x", "y", "z"])
     t1 = time.perf_counter()
     ref = reference_index(points[:, [i for i, n in enumerate(names) if n not in FIDUCIALS]])
     poses, seeds = None, None
@@ -244,7 +256,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     elif lc.registration == "flange":
         seeds = flange_seeds(cfg, session, ref)
     m = localize(session, points, names, s, poses=poses, seeds=seeds, fiducials_K=clicks,
-                 head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input))
+                 head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input),
+                 points_from="predicted by a network" if lc.source == "network" else "of the generated labels")
     t2 = time.perf_counter()
     out = LocalizeDir(cfg.out_dir)
     out.path.mkdir(parents=True, exist_ok=True)
@@ -265,7 +278,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         log.info("against the truth (%s frame): mean %.2f mm, median %.2f, p95 %.2f; one frame %.2f mm", m.frame,
                  e["mean"], e["median"], e["p95"], acc["one_frame"]["mean"])
     record = {"subject": subject, "bids_session": ses, "frame": m.frame, "description": m.description,
-              "source": lc.source, "model": model, "registration": lc.registration,
+              "source": lc.source, "model": str(source) if lc.source == "network" else None,
+              "registration": lc.registration,
               "reference_frame": int(m.poses.frames[m.poses.reference]), "frames": len(session.frames),
               "registered": int(m.poses.accepted.sum()), "fiducials_from": m.fiducials_from,
               "T_frame_M": m.T_frame_M.tolist(), "files": [str(p.relative_to(out.path)) for p in made],

@@ -337,9 +337,13 @@ def test_reference_annotation_in_a_browser_is_accepted_by_the_label_stage(study,
     assert [f["name"] for f in ref["fiducials"]] == ["LPA"] and ref["fiducials"][0]["z"] > 0
     for e in ref["electrodes"]:  # the clicks landed on the pixels asked for (mouse positions are whole px)
         assert abs(e["u"] - t.loc[e["name"], "u"]) < 0.6 and abs(e["v"] - t.loc[e["name"], "v"]) < 0.6
-    # the label stage takes the tool's file as it takes the simulated annotator's
+    # the label stage takes the tool's file as it takes the simulated annotator's; the fiducials it labels
+    # by default must all be there (one was marked), else it says which to mark
     cfg = compose(base + ["session=train", f"labels.reference={out}", f"out_dir={tmp_path / 'labels'}"])
-    labels(cfg, progress=False)
+    with pytest.raises(ArtifactError, match=r"no fiducial\(s\) \['NAS', 'RPA'\]; mark them with the annotation tool"):
+        labels(cfg, progress=False)
+    labels(compose(base + ["session=train", f"labels.reference={out}", f"out_dir={tmp_path / 'labels'}",
+                           "labels.fiducials=false"]), progress=False)
     lab = pd.read_parquet(tmp_path / "labels" / "train.parquet")
     truth = pd.read_csv(cap / "truth" / "electrodes.csv")
     m = lab.merge(truth[["frame", "electrode", "u", "v"]], on=["frame", "electrode"], suffixes=("", "_true"))

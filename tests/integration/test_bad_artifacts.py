@@ -144,7 +144,7 @@ def test_dataset_meta_that_does_not_match_its_arrays_or_is_not_json(copy, capsys
     msg = refused(capsys, "train", train, cfg, run.model)
     h, w = json.loads(text)["input_size"]
     assert msg == (f"{L.dataset('train').array('rgb')}: shape (12, {h}, {w}, 3), but {meta} says (14, {h}, {w}, 3) "
-                   f"(14 frames, 8 electrodes, input {h}x{w})")
+                   f"(14 frames, 11 electrodes, input {h}x{w})")  # the 8 and the fiducials
     meta.write_text(text[:-10])
     msg = refused(capsys, "train", train, cfg, run.model)
     assert msg.startswith(f"{meta}: not valid JSON (")

@@ -28,7 +28,7 @@ def test_labels_parquet_and_quality(study):
     r, _ = study
     df = pd.read_parquet(r / "labels" / "train.parquet")
     assert list(df.columns) == ["frame", "electrode", "x", "y", "z", "u", "v", "visible", "distance_mm"]
-    assert len(df) == 12 * 8 and df["visible"].dtype == bool
+    assert len(df) == 12 * (8 + 3) and df["visible"].dtype == bool  # the 8 electrodes and the 3 fiducials
     # occluded electrodes keep their labels (as in the paper); only the flag says so
     assert df[["x", "y", "z"]].notna().all().all()
     q = pd.read_csv(r / "labels" / "quality.csv").set_index(["target", "reference"])

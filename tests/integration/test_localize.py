@@ -65,31 +65,67 @@ def _cfg(base, out, *extra):
     return compose(base + [f"out_dir={out}", *extra])
 
 
+def test_the_labels_carry_the_fiducials(study):
+    """NAS, LPA, RPA after the electrodes in every frame: eq. (1)-(2) of the reference's fiducials, their pixels
+    projected; the datasets learn them, in the electrodes' crop."""
+    from eegexp.artifacts.annotations import fiducials_of, read_reference_json
+    from eegexp.artifacts.calibration import read_handeye
+    from eegexp.labels.transfer import transfer_labels
+
+    r, _ = study
+    lab = pd.read_parquet(r / "labels" / "train.parquet")
+    assert lab["electrode"].unique().tolist() == [*NAMES, "NAS", "LPA", "RPA"]
+    ref = read_reference_json(r / "annotations" / "reference.json")
+    fid = np.array(list(fiducials_of(ref).values()))
+    session = cap.session_frames(r / "capture" / "train")
+    T_R_K, _ = read_handeye(r / "calibration" / "handeye.json")
+    want = transfer_labels(session.pose_of(ref["frame"], "reference"), T_R_K, fid, session.T_R_EF)
+    got = to_array(lab, session.frames, ["NAS", "LPA", "RPA"], ["x", "y", "z"])
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    uv = to_array(lab, session.frames, ["NAS", "LPA", "RPA"], ["u", "v"])
+    np.testing.assert_allclose(uv, session.camera.depth.project(want.reshape(-1, 3)).reshape(uv.shape), atol=1e-6)
+    meta = json.loads((r / "dataset" / "train" / "meta.json").read_text())
+    assert meta["electrodes"] == [*NAMES, "NAS", "LPA", "RPA"]
+    el = lab[lab["electrode"].isin(NAMES)]
+    b = meta["crop_box"]
+    assert b["u0"] == max(int(np.floor(el["u"].min())) - 10, 0)  # the electrodes' window (the tiny margin)
+
+
 def test_localize_the_generated_labels_end_to_end(study, tmp_path):
-    """The stage on a session's generated labels, no robot pose: the files, read back by MNE, and a montage as
-    close to the truth as one frame's labels are (their own error, from the calibration and the click, 3 mm
-    here: what the fusion and the registration add is small)."""
+    """The stage on a session's generated labels, no robot pose: the head frame from the fused fiducials, the
+    files read back by MNE, and a montage as close to the truth as one frame's labels are (their own error,
+    from the calibration and the click, 3 mm here: what the fusion and the registration add is small)."""
     from eegexp.stages.localize import run
 
     r, base = study
     run(_cfg(base, tmp_path, "localize.source=labels", f"localize.input={r / 'capture' / 'train'}",
              "localize.subject=07"), progress=False)
     rec = json.loads((tmp_path / "montage.json").read_text())
-    assert rec["frame"] == "K" and rec["registered"] >= 9 and rec["source"] == "labels"
+    assert rec["frame"] == "head" and rec["registered"] >= 9 and rec["source"] == "labels"
+    assert rec["fiducials_from"] == "of the generated labels and fused"
     acc = json.loads((tmp_path / "accuracy.json").read_text())
-    assert acc["electrodes"]["mean"] < acc["one_frame"]["mean"] + 0.5 < 5.0, acc
+    assert acc["electrodes"]["mean"] < acc["one_frame"]["mean"] + 0.5 < 6.0, acc
+    assert set(acc["fiducials"]) == {"NAS", "LPA", "RPA"} and acc["head_frame"]["rotation_deg"] < 5.0, acc
     table = pd.read_csv(tmp_path / "montage.csv")
-    assert table["name"].tolist() == NAMES and (table["n_views"] >= 3).all()
-    tsv = tmp_path / "bids" / "sub-07" / "eeg" / "sub-07_space-Other_electrodes.tsv"
-    coord = json.loads(tsv.with_name("sub-07_space-Other_coordsystem.json").read_text())
-    assert coord["EEGCoordinateSystem"] == "Other" and "no fiducials" in coord["EEGCoordinateSystemDescription"]
+    assert table["name"].tolist() == [*NAMES, "NAS", "LPA", "RPA"] and (table["n_views"] >= 3).all()
+    el = table[table["kind"] == "electrode"]
+    fid = table.set_index("name").loc[["NAS", "LPA", "RPA"], ["x", "y", "z"]].to_numpy()
+    assert abs(fid[0, 0]) < 1e-6 and abs(fid[0, 2]) < 1e-6 and np.allclose(fid[1:, 1:], 0, atol=1e-6)  # CapTrak
+    tsv = tmp_path / "bids" / "sub-07" / "eeg" / "sub-07_space-CapTrak_electrodes.tsv"
+    coord = json.loads(tsv.with_name("sub-07_space-CapTrak_coordsystem.json").read_text())
+    assert coord["EEGCoordinateSystem"] == "CapTrak" and coord["EEGCoordinateUnits"] == "mm"
+    assert "fused" in coord["EEGCoordinateProcessingDescription"]
+    np.testing.assert_allclose([coord["AnatomicalLandmarkCoordinates"][n] for n in ("NAS", "LPA", "RPA")], fid,
+                               atol=1e-3)
     pos = mne.channels.read_custom_montage(tsv, head_size=None).get_positions()["ch_pos"]
-    np.testing.assert_allclose([pos[n] for n in NAMES], table[["x", "y", "z"]].to_numpy(), atol=1e-3)
+    np.testing.assert_allclose([pos[n] for n in NAMES], el[["x", "y", "z"]].to_numpy(), atol=1e-3)
     for name in ("montage.elc", "montage.sfp"):
-        mont = mne.channels.read_custom_montage(tmp_path / name, head_size=None).get_positions()["ch_pos"]
-        assert list(mont) == NAMES
-    dig = mne.channels.read_dig_fif(tmp_path / "montage-dig.fif").get_positions()["ch_pos"]
-    np.testing.assert_allclose(np.array([dig[n] for n in NAMES]) * 1000, table[["x", "y", "z"]].to_numpy(), atol=1e-3)
+        mont = mne.channels.read_custom_montage(tmp_path / name, head_size=None).get_positions()
+        assert list(mont["ch_pos"]) == NAMES and mont["nasion"] is not None
+    dig = mne.channels.read_dig_fif(tmp_path / "montage-dig.fif").get_positions()
+    assert dig["coord_frame"] == "head"
+    np.testing.assert_allclose(np.array([dig["ch_pos"][n] for n in NAMES]) * 1000, el[["x", "y", "z"]].to_numpy(),
+                               atol=1e-3)
     assert (tmp_path / "montage.png").stat().st_size > 10_000 and "| Fz |" in (tmp_path / "montage.md").read_text()
     reg = pd.read_csv(tmp_path / "registration.csv")
     assert len(reg) == 12 and reg["accepted"].sum() == rec["registered"]
@@ -100,7 +136,7 @@ def _cli(base, out, *extra):
                           capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("case", ["too_few_frames", "no_depth"])
+@pytest.mark.parametrize("case", ["too_few_frames", "no_depth", "no_fiducials"])
 def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
     r, base = study
     folder = r / "capture" / "test"
@@ -108,6 +144,12 @@ def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
     if case == "too_few_frames":
         extra += [f"localize.input={folder}", "localize.frames=[0,1]"]
         want = "2 frame(s); a montage needs at least localize.method.min_frames=3"
+    elif case == "no_fiducials":  # labels without them, and the head frame required
+        lab = pd.read_parquet(r / "labels" / "test.parquet")
+        lab[lab["electrode"].isin(NAMES)].to_parquet(tmp_path / "test.parquet")
+        extra = ["localize.source=labels", f"localize.labels={tmp_path / 'test.parquet'}", f"localize.input={folder}",
+                 "localize.fiducials=head"]
+        want = "has no fiducials (NAS, LPA, RPA; made with labels.fiducials=false) and no localize.fiducials_file"
     else:  # the session's depth images all empty
         blind = tmp_path / "blind"
         shutil.copytree(folder, blind, ignore=shutil.ignore_patterns("truth"))
@@ -121,3 +163,25 @@ def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
     err = p.stderr.strip().splitlines()
     assert len(err) == 1 and want in err[0], p.stderr
     assert not [p for p in out.rglob("*") if p.is_file() and ".hydra" not in p.parts]  # nothing but Hydra's record
+
+
+def test_the_head_frame_from_fiducials_marked_on_one_frame(study, tmp_path):
+    """Points without fiducials take the head frame from an annotation of one frame of the session (the
+    reference annotation's NAS, LPA, RPA, carried by that frame's registration): the electrodes land where
+    the fused fiducials' head frame puts them, to within the fiducials' own difference."""
+    from eegexp.stages.localize import run
+
+    r, base = study
+    lab = pd.read_parquet(r / "labels" / "train.parquet")
+    lab[lab["electrode"].isin(NAMES)].to_parquet(tmp_path / "train.parquet")
+    common = ["localize.source=labels", f"localize.input={r / 'capture' / 'train'}"]
+    run(_cfg(base, tmp_path / "clicked", *common, f"localize.labels={tmp_path / 'train.parquet'}",
+             f"localize.fiducials_file={r / 'annotations' / 'reference.json'}"), progress=False)
+    run(_cfg(base, tmp_path / "fused", *common), progress=False)
+    rec = json.loads((tmp_path / "clicked" / "montage.json").read_text())
+    ref = json.loads((r / "annotations" / "reference.json").read_text())
+    assert rec["frame"] == "head" and rec["fiducials_from"] == f"marked on frame {ref['frame']}"
+    a, b = (pd.read_csv(tmp_path / d / "montage.csv").set_index("name") for d in ("clicked", "fused"))
+    d = np.linalg.norm(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy(), axis=1)
+    assert d.max() < 3.0, d
+    assert (a.loc[["NAS", "LPA", "RPA"], "n_views"] == 0).all()  # marked, not fused

@@ -58,9 +58,14 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
                                       f"predict.out={tmp_path / target / 'p.csv'}"]), progress=False)
         ort = predict(compose(base + [f"predict.model={model_pt}", f"predict.input={cap}", "predict.runtime=onnxruntime",
                                       f"predict.out={tmp_path / target / 'ort.csv'}"]), progress=False)
-        pd.testing.assert_frame_equal(pd.read_csv(ort), pd.read_csv(out), atol=1e-3)  # the same under ONNX Runtime
+        a, b = pd.read_csv(ort), pd.read_csv(out)  # the same under ONNX Runtime
+        pd.testing.assert_frame_equal(a[["frame", "electrode", "u", "v"]], b[["frame", "electrode", "u", "v"]], atol=1e-3)
+        # a 2D model's 3D point is the depth at its rounded pixel: a pixel on a .5 may round either way
+        same_px = (np.rint(a[["u", "v"]].to_numpy()) == np.rint(b[["u", "v"]].to_numpy())).all(1)
+        assert same_px.mean() > 0.9
+        pd.testing.assert_frame_equal(a[same_px], b[same_px], atol=1e-3)
         got = pd.read_csv(out).merge(ev, on=["frame", "electrode"], suffixes=("", "_ev"))
-        assert len(got) == 5 * 8
+        assert len(got) == 5 * (8 + 3)  # the electrodes and the fiducials the networks learned too
         cols = ["x", "y", "z"] if target == "3d" else ["u", "v"]
         for c in cols:
             np.testing.assert_allclose(got[c], got[f"{c}_ev"], atol=1e-3)
@@ -82,7 +87,8 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
     cam = predict(compose(base + ["rig=replay", f"replay_dir={r / 'capture'}", "session=test", "predict.input=camera",
                                   "predict.n_frames=2", f"predict.model={model_pt}",
                                   f"predict.out={tmp_path / 'cam.csv'}"]), progress=False)
-    pd.testing.assert_frame_equal(pd.read_csv(cam), b[b.frame < 2].reset_index(drop=True))
+    # (a batch of 2 against one of 5: the same to float rounding)
+    pd.testing.assert_frame_equal(pd.read_csv(cam), b[b.frame < 2].reset_index(drop=True), atol=1e-3)
     # ONNX: the exported network gives PyTorch's outputs
     model_ck = torch.load(model_pt, weights_only=True)
     from eegexp.artifacts.runs import read_model

@@ -16,8 +16,8 @@ from eegexp.artifacts import capture as cap
 from eegexp.core import geometry as geo
 from tests.helpers import NAMES
 
-# labels/{session}.parquet of the shared study as the paper's method writes them, from before the
-# labels beyond the calibration existed: the default labels must stay these bytes. Floating point
+# labels/{session}.parquet of the shared study as the paper's method writes them (labels.fiducials false),
+# from before the labels beyond the calibration existed: the paper's labels must stay these bytes. Floating point
 # follows the CPU's vector units (numpy, OpenCV and Open3D pick their kernels by it), so each CPU
 # family writes its own bytes: an Intel Xeon (Sapphire Rapids) the first, an AMD EPYC the second
 PAPER_LABELS_SHA256 = {
@@ -31,10 +31,20 @@ REFINED = ["labels.refine.method=colored", "labels.refine.model=fused", "labels.
            "labels.views.min_cos=0.6", "labels.workers=1"]
 
 
-def test_the_paper_method_still_writes_the_same_labels_byte_for_byte(study):
-    root, _ = study
+def test_the_paper_method_still_writes_the_same_labels_byte_for_byte(study, tmp_path):
+    """The paper's labels (no fiducials) are the bytes they were; the study's, with the fiducials, hold the same
+    electrode rows."""
+    from eegexp.config.composition import compose
+    from eegexp.stages.labels import labels
+
+    root, base = study
     for session, sha in PAPER_LABELS_SHA256.items():
-        assert hashlib.sha256((root / "labels" / f"{session}.parquet").read_bytes()).hexdigest() in sha, session
+        out = labels(compose(base + [f"session={session}", "labels.fiducials=false", f"out_dir={tmp_path}"]),
+                     progress=False)
+        assert hashlib.sha256(out.read_bytes()).hexdigest() in sha, session
+        with_fid = pd.read_parquet(root / "labels" / f"{session}.parquet")
+        pd.testing.assert_frame_equal(with_fid[with_fid["electrode"].isin(NAMES)].reset_index(drop=True),
+                                      pd.read_parquet(out))
     reg = pd.read_csv(root / "labels" / "test.registration.csv")
     assert (reg["method"] == "none").all() and (reg["reason"] == "off").all()
 

@@ -25,7 +25,7 @@ def test_dataset_arrays_and_targets(study):
     h, w = meta["input_size"]
     assert ds["rgb"].shape == (F, h, w, 3) and ds["depth"].shape == (F, h, w)
     assert isinstance(ds["rgb"], np.memmap)
-    assert ds["targets_2d"].shape == (F, 8, 2) and ds["targets_3d"].shape == (F, 8, 3)
+    assert ds["targets_2d"].shape == (F, 8 + 3, 2) and ds["targets_3d"].shape == (F, 8 + 3, 3)  # and the fiducials
     # a target moved back out of the crop lands on the label it came from
     lab = pd.read_parquet(r / "labels" / "train.parquet")
     b = meta["crop_box"]

@@ -126,3 +126,17 @@ def test_bids_labels_are_letters_and_digits():
     assert bids_label("sub07", "localize.subject") == "sub07"
     with pytest.raises(Exception, match="localize.subject: 'sub_07' is not a BIDS label"):
         bids_label("sub_07", "localize.subject")
+
+
+def test_a_point_seen_in_too_few_views_is_named_with_its_count():
+    from eegexp.core.errors import ArtifactError
+    from eegexp.localize.montage import check_views
+
+    views = np.full((10, 2, 3), np.nan)
+    views[:, 0] = 1.0  # Fz: in all ten frames
+    views[:1, 1] = 2.0  # LPA: in one
+    f = fuse_views(views, 3.0, 3.0)
+    check_views(["Fz"], fuse_views(views[:, :1], 3.0, 3.0), 3, 10, "s")
+    with pytest.raises(ArtifactError, match=r"^s: LPA \(1 view\) seen in fewer than localize.method.min_views=3 of the "
+                                            r"10 registered frames"):
+        check_views(["Fz", "LPA"], f, 3, 10, "s")
