@@ -4,8 +4,8 @@ fused, (c) the same fusion fed the generated labels (the floor the fusion and th
 
     .venv/bin/python scripts/localize_table.py experiment=learn [session=test] [localize.run=...]
 
-Runs ``eegexp localize`` for (b) into ``localize/{session}/`` where the DAG has not, and for (c), (d) into
-``localize/{session}.labels/`` and ``localize/{session}.truth/``, each with the overrides given; (a) is
+Runs ``eegexp localize`` for (b), (c), (d) into ``localize/{session}.{run}/``, ``….labels/`` and
+``….truth/``, each with the overrides given; (a) is
 (b)'s reference frame alone (``accuracy.json``'s ``one_frame``). Prints a Markdown table of the
 per-electrode Euclidean error in the true head frame (mean, median, 95th percentile; rigid: after a rigid
 alignment to the truth), the fiducials' errors and the head frame's, and each montage's wall time.
@@ -37,14 +37,12 @@ def main() -> None:
     cfg = compose(overrides)
     L = Layout(Path(cfg.paths.root))
     session = Path(cfg.localize.input).name
-    base = L.localize(session).path
-    variants = {"(b) network, fused": (base, []), "(c) labels, fused": (base.with_name(f"{session}.labels"),
+    base = L.localize(f"{session}.{cfg.localize.run}").path
+    variants = {"(b) network, fused": (base, []), "(c) labels, fused": (base.with_name(f"{base.name}.labels"),
                                                                         ["localize.source=labels"]),
-                "(d) network, true registration": (base.with_name(f"{session}.truth"), ["localize.registration=truth"])}
-    secs = {}
-    for name, (out, extra) in variants.items():
-        if not (out / "montage.json").exists() or extra:
-            secs[name] = run(overrides + extra, out)
+                "(d) network, true registration": (base.with_name(f"{base.name}.truth"),
+                                                   ["localize.registration=truth"])}
+    secs = {name: run(overrides + extra, out) for name, (out, extra) in variants.items()}
     acc = {k: json.loads((out / "accuracy.json").read_text()) for k, (out, _) in variants.items()}
     rows = {"(a) one frame": acc["(b) network, fused"]["one_frame"], **{k: a["electrodes"] for k, a in acc.items()}}
     print(f"{session} of {cfg.experiment_name}, {cfg.localize.run} ({acc['(b) network, fused']['frame']} frame)\n")

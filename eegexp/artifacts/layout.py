@@ -468,5 +468,5 @@ class Layout:
             rd = self.run(r)
             out += [rd.model, rd.history, rd.summary, rd.metrics, rd.predictions]
         out += [self.report.file(n) for n in REPORT_FILES] + [self.report.figure(n) for n in FIGURES]
-        out += [p for s in localize for p in (self.localize(s).montage, self.localize(s).summary)]
+        out += [p for s in localize for d in [self.localize(s)] for p in (d.montage, d.markdown, d.figure, d.summary)]
         return out

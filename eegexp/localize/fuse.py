@@ -91,3 +91,40 @@ def rigid_residuals(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
     T = geo.rigid_fit(estimate[fin], truth[fin])
     out[fin] = np.linalg.norm(geo.transform_points(T, estimate[fin]) - truth[fin], axis=1)
     return out
+
+
+def triangulate(origins: np.ndarray, directions: np.ndarray, inlier_k: float, inlier_min_mm: float
+                ) -> tuple[np.ndarray, int, int, float, float]:
+    """The point nearest, in the least-squares sense, to the rays ``origins + t directions`` (V, 3; unit
+    directions): a pixel seen in many registered frames, such as a 2D network's fiducial, which need not lie on
+    the surface a frame shows. Rays farther from it than the robust cut (as :func:`fuse_views`) are dropped
+    and it is solved again. Returns the point, the rays kept and rejected, their RMS distance from it, and
+    the 95 % radius as :func:`fuse_views` gives it (NaN point: fewer than 2 rays, or all parallel)."""
+    o, d = np.asarray(origins, dtype=float), np.asarray(directions, dtype=float)
+    keep = np.isfinite(o).all(1) & np.isfinite(d).all(1)
+    nan = (np.full(3, np.nan), 0, 0, float("nan"), float("nan"))
+
+    def solve(k):
+        P = np.eye(3)[None] - d[k, :, None] * d[k, None, :]  # projections onto each ray's normal plane
+        A, b = P.sum(0), np.einsum("vij,vj->i", P, o[k])
+        if np.linalg.cond(A) > 1e8:
+            return None
+        return np.linalg.solve(A, b)
+
+    def dist(X):
+        r = X - o
+        return np.linalg.norm(r - np.sum(r * d, axis=1, keepdims=True) * d, axis=1)
+
+    if keep.sum() < 2 or (X := solve(keep)) is None:
+        return nan
+    r = dist(X)
+    cut = max(float(inlier_k) * 1.4826 * float(np.median(r[keep])), float(inlier_min_mm))
+    inl = keep & (r <= cut)
+    if inl.sum() >= 2 and (Y := solve(inl)) is not None:
+        X = Y
+    else:
+        inl = keep
+    r = dist(X)[inl]
+    rms = float(np.sqrt(np.mean(r**2)))
+    n = int(inl.sum())
+    return X, n, int(keep.sum()) - n, rms, float(np.sqrt(CHI2_3_95) * rms / np.sqrt(3.0) / np.sqrt(n))

@@ -18,9 +18,10 @@ import numpy as np
 from ..core import geometry as geo
 from ..core.data import FIDUCIALS, SessionFrames
 from ..core.errors import ArtifactError
-from .fuse import Fused, fuse_views, on_surface, to_model_frame
+from .fuse import Fused, fuse_views, on_surface, to_model_frame, triangulate
 from .register import FramePoses, register_frames
 from .settings import LocalizeSettings
+from .snap import snap_session
 
 log = logging.getLogger("eegexp.localize")
 
@@ -85,19 +86,33 @@ def check_views(names: list[str], fused: Fused, min_views: int, n_frames: int, w
 def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: LocalizeSettings,
              poses: FramePoses | None = None, seeds: np.ndarray | None = None,
              fiducials_K: tuple[int, dict[str, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
-             progress: bool = True, where: str = "", points_from: str = "predicted by a network") -> Montage:
+             progress: bool = True, where: str = "", points_from: str = "predicted by a network",
+             snap: bool = False, fiducial_pixels: np.ndarray | None = None) -> Montage:
     """The montage of ``session`` from each frame's points ``points_K`` (F, len(names), 3; K of the frame, mm;
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
     ``poses``: the frames' poses in M known already (else registered from the images, ``seeds`` to start
     from); ``fiducials_K``: (frame, {NAS, LPA, RPA} in K of that frame), marked on one frame, for points
     without them; ``head``: False keeps K.
-    ``where`` names the session in messages, ``points_from`` says what the points are."""
+    ``where`` names the session in messages, ``points_from`` says what the points are; ``snap``: a network's
+    electrodes matched to the domes each frame shows (:mod:`.snap`, ``s.snap``) before they seed and fuse;
+    ``fiducial_pixels`` (F, 3, 2): a 2D network's NAS, LPA, RPA pixels, triangulated from the registered
+    frames' rays instead (the depth under a hidden landmark's pixel is another surface's)."""
     where = where or session.name
     points_K = np.asarray(points_K, dtype=float)
     if points_K.shape[:2] != (len(session.frames), len(names)):
         raise ValueError(f"points_K {points_K.shape} does not match {len(session.frames)} frames x {len(names)} names")
     el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+    if snap and s.snap:
+        fid = [i for i in range(len(names)) if i not in el]
+        snapped, riders = snap_session(session, points_K[:, el], points_K[:, fid], s.snap_mm, s.crop_margin_mm,
+                                       s.blob_whiteness, *map(int, s.blob_pixels))
+        log.info("%s: %d of %d predicted electrodes matched to a dome they show", where,
+                 int(np.isfinite(snapped).all(-1).sum()), int(np.isfinite(points_K[:, el]).all(-1).sum()))
+        points_K = points_K.copy()
+        points_K[:, el] = snapped
+        points_K[:, fid] = riders  # the fiducials corrected as the frame's electrodes were
+        points_from += ", matched to the electrode domes each frame shows"
     if poses is None:
         if len(session.frames) < s.min_frames:
             raise ArtifactError(f"{where}: {len(session.frames)} frame(s); a montage needs at least "
@@ -109,6 +124,8 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
                             f"{s.min_frames} (frames without depth, or not overlapping the head)")
     views = views_in_model(session, points_K, poses, s, ~np.isin(names, FIDUCIALS))
     fused = fuse_views(views, s.inlier_k, s.inlier_min_mm)
+    if fiducial_pixels is not None:
+        fused = triangulate_fiducials(fused, session, poses, names, np.asarray(fiducial_pixels, dtype=float), s)
     check_views([names[i] for i in el], _take(fused, el), s.min_views, n_reg, where)
     have = [n for n in FIDUCIALS if n in names]
     fid_M, fid_from = None, ""
@@ -131,6 +148,24 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
                    sub.spread_mm, sub.ci95_mm, frame, fid, fid_from, T, poses, views, fused.kept,
                    {n: (int(fused.n_views[i]), int(fused.n_rejected[i]), float(fused.spread_mm[i]), float(fused.ci95_mm[i]))
                     for n in have for i in [names.index(n)]} if fid_from.endswith("fused") else {}, points_from)
+
+
+def triangulate_fiducials(fused: Fused, session: SessionFrames, poses: FramePoses, names: list[str], pixels: np.ndarray,
+                          s: LocalizeSettings) -> Fused:
+    """``fused`` with each fiducial of ``names`` replaced by the triangulation of its pixels (F, 3, 2) in the
+    registered frames (:func:`.fuse.triangulate`)."""
+    ok = np.flatnonzero(poses.accepted)
+    T = poses.T_M_K[ok]
+    points, n_views, n_rej = fused.points.copy(), fused.n_views.copy(), fused.n_rejected.copy()
+    spread, ci = fused.spread_mm.copy(), fused.ci95_mm.copy()
+    for k, n in enumerate(FIDUCIALS):
+        if n not in names:
+            continue
+        i = names.index(n)
+        ray = session.camera.depth.backproject_pixels(pixels[ok, k], np.ones(len(ok)))
+        d = np.einsum("fij,fj->fi", T[:, :3, :3], ray / np.linalg.norm(ray, axis=1, keepdims=True))
+        points[i], n_views[i], n_rej[i], spread[i], ci[i] = triangulate(T[:, :3, 3], d, s.inlier_k, s.inlier_min_mm)
+    return Fused(points, n_views, n_rej, spread, ci, fused.kept)
 
 
 def carry_fiducials(poses: FramePoses, frame: int, fid_K: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:

@@ -14,12 +14,13 @@ from ..learn.inference import predict_arrays
 
 
 def network_points(runner, ck: dict, session: SessionFrames, box: tuple[int, int, int, int], search_px: int,
-                   batch: int = 16, progress: bool = True) -> np.ndarray:
+                   batch: int = 16, progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(F, N, 3) points (K of each frame, mm; NaN where a 2D model's pixel has no depth) of ``ck["electrodes"]``
-    in every frame of ``session``, ``runner`` (:func:`eegexp.learn.inference.make_runner`) running the
-    network on the model's crop ``box`` (u0, v0, w, h) of each frame, ``batch`` frames at a time."""
+    in every frame of ``session``, and their pixels (F, N, 2; a 3D model's: its points projected), ``runner``
+    (:func:`eegexp.learn.inference.make_runner`) running the network on the model's crop ``box`` (u0, v0, w,
+    h) of each frame, ``batch`` frames at a time."""
     size = tuple(ck["input_size"])
-    out = []
+    out, pixels = [], []
     bar = tqdm(total=len(session.frames), desc="localize: predict", unit="frame", disable=not progress, mininterval=1.0)
     for k in range(0, len(session.frames), batch):
         ids = [int(f) for f in session.frames[k:k + batch]]
@@ -29,9 +30,12 @@ def network_points(runner, ck: dict, session: SessionFrames, box: tuple[int, int
         pred = predict_arrays(runner, ck, ds, getattr(runner, "input_device", None), batch_size=batch)
         for p, depth in zip(pred, depths):
             if ck["target"] == "2d":
-                out.append(points_at_pixels(depth, session.camera.depth, p + np.array(box[:2], float), search_px))
+                uv = p + np.array(box[:2], float)
+                out.append(points_at_pixels(depth, session.camera.depth, uv, search_px))
+                pixels.append(uv)
             else:
                 out.append(p)
+                pixels.append(session.camera.depth.project(p))
         bar.update(len(ids))
     bar.close()
-    return np.stack(out)
+    return np.stack(out), np.stack(pixels)

@@ -17,6 +17,13 @@ class LocalizeSettings:
     """``localize.method``: frames registered to each other from their depth and colour, each frame's
     electrodes brought into the reference frame and fused."""
 
+    # a network's electrodes put on the domes each frame shows: its light blobs within crop_margin_mm of the
+    # predictions, the predicted constellation fitted rigidly and matched one to one, at most snap_mm apart
+    # once fitted (3D: a network's 17-35 mm become the blobs' 3 mm); a view without a match is none
+    snap: bool = setting(True)
+    snap_mm: float = setting(25.0, gt=0)
+    blob_whiteness: float = setting(0.85, ge=0, le=1)  # min over max colour channel (light electrodes, blue cap)
+    blob_pixels: list[int] = setting([3, 400], len=2)  # a blob's area (px), least and most
     seed: str = setting("predictions", choices=SEEDS)  # predictions: each frame's electrodes fitted rigidly to
     #                                                  the reference frame's; flange: the robot's poses (a rig's)
     voxel_mm: float = setting(2.5, gt=0)  # each frame's cloud, voxel-averaged

@@ -80,8 +80,10 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
     return ck, path
 
 
-def network_points(ck: dict, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool) -> np.ndarray:
-    """Each frame's points (F, N, 3) in K of the frame, from the trained network under ``runtime``."""
+def network_points(ck: dict, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's points (F, N, 3) in K of the frame and their pixels (F, N, 2), from the trained network
+    under ``runtime``."""
     import torch
 
     from ..learn.inference import example_input, make_runner
@@ -244,8 +246,13 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         raise ConfigError(f"localize.fiducials=head: {source} has no fiducials (NAS, LPA, RPA; made with "
                           "labels.fiducials=false) and no localize.fiducials_file is given")
     t0 = time.perf_counter()
-    points = network_points(ck, lc.runtime, session, s, progress) if lc.source == "network" else \
-        to_array(labels, session.frames, names, ["x", "y", "z"])
+    fid_px = None
+    if lc.source == "network":
+        points, pixels = network_points(ck, lc.runtime, session, s, progress)
+        if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
+            fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
+    else:
+        points = to_array(labels, session.frames, names, ["x", "y", "z"])
     t1 = time.perf_counter()
     ref = reference_index(points[:, [i for i, n in enumerate(names) if n not in FIDUCIALS]])
     poses, seeds = None, None
@@ -257,7 +264,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         seeds = flange_seeds(cfg, session, ref)
     m = localize(session, points, names, s, poses=poses, seeds=seeds, fiducials_K=clicks,
                  head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input),
-                 points_from="predicted by a network" if lc.source == "network" else "of the generated labels")
+                 points_from="predicted by a network" if lc.source == "network" else "of the generated labels",
+                 snap=lc.source == "network", fiducial_pixels=fid_px)
     t2 = time.perf_counter()
     out = LocalizeDir(cfg.out_dir)
     out.path.mkdir(parents=True, exist_ok=True)

@@ -185,3 +185,50 @@ def test_the_head_frame_from_fiducials_marked_on_one_frame(study, tmp_path):
     d = np.linalg.norm(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy(), axis=1)
     assert d.max() < 3.0, d
     assert (a.loc[["NAS", "LPA", "RPA"], "n_views"] == 0).all()  # marked, not fused
+
+
+@pytest.mark.parametrize("registration", ["flange", "truth"])
+def test_flange_seeds_and_true_poses_give_the_same_montage(study, tmp_path, registration):
+    """Seeded by the rig's flange poses (and the calibration), or given the simulator's true poses, the labels'
+    montage is the one the images alone give, to a millimetre."""
+    from eegexp.stages.localize import run
+
+    r, base = study
+    common = ["localize.source=labels", f"localize.input={r / 'capture' / 'train'}"]
+    run(_cfg(base, tmp_path / "images", *common), progress=False)
+    run(_cfg(base, tmp_path / registration, *common, f"localize.registration={registration}"), progress=False)
+    rec = json.loads((tmp_path / registration / "montage.json").read_text())
+    assert rec["registration"] == registration and rec["frame"] == "head"
+    a, b = (pd.read_csv(tmp_path / d / "montage.csv").set_index("name") for d in ("images", registration))
+    d = np.linalg.norm(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy(), axis=1)
+    assert np.median(d) < 1.0 and d.max() < 2.5, d
+
+
+def test_a_networks_errors_are_taken_out_by_the_domes_the_frames_show(study, rng):
+    """Predictions as a learn-scale network makes them (each frame's electrodes off by a rigid error of 15-25 mm
+    and 4 mm noise, the fiducials with them): matched to the domes, registered and fused, the montage's shape
+    is within 3 mm of the truth and its fiducials move with each frame's correction."""
+    from eegexp.localize.montage import localize
+
+    r, _ = study
+    folder = r / "capture" / "train"
+    session = cap.session_frames(folder)
+    truth = _truth_points(folder, session.frames)
+    static = json.loads((folder / "truth" / "static.json").read_text())
+    tp = cap.read_truth_poses(folder).set_index("frame")
+    T_K_H = geo.pose_to_T(tp.loc[session.frames, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    fid = geo.transform_points(T_K_H, np.broadcast_to(np.asarray(static["fiducials_H"]), (len(T_K_H), 3, 3)))
+    pts = np.concatenate([truth, fid], axis=1)
+    for j in range(len(pts)):  # a frame's common error, then each point's own
+        off = geo.make_T(geo.rotvec_to_matrix(rng.normal(0, 0.05, 3)), rng.uniform(15, 25) * rng.normal(size=3) / np.sqrt(3))
+        c = pts[j].mean(0)
+        pts[j] = geo.transform_points(off, pts[j] - c) + c + rng.normal(0, 4.0, pts[j].shape)
+    m = localize(session, pts, [*NAMES, "NAS", "LPA", "RPA"], LocalizeSettings(), snap=True, progress=False)
+    assert m.frame == "head" and m.poses.accepted.sum() >= 9, m.poses.summary()
+    ref = m.poses.reference
+    want = geo.transform_points(m.T_frame_M, truth[ref])  # the truth in M is K of the reference frame
+    from eegexp.localize.fuse import rigid_residuals
+
+    assert np.nanmean(rigid_residuals(m.points, want)) < 3.0
+    one = geo.transform_points(m.T_frame_M, pts[ref, :8])
+    assert np.nanmean(rigid_residuals(one, want)) > 4.0  # what the fusion improved on

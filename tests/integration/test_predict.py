@@ -103,7 +103,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
     with torch.no_grad():
         ref = model(x).numpy()
     np.testing.assert_allclose(onnx_outputs(path, x.numpy()), ref, atol=1e-4, rtol=1e-4)
-    assert model_ck["n_outputs"] == 16
+    assert model_ck["n_outputs"] == (8 + 3) * 2  # the electrodes and the fiducials, 2D
     with pytest.raises(ConfigError, match="predict.input: 'nowhere' is neither"):
         predict(compose(base + [f"predict.model={model_pt}", "predict.input=nowhere"]), progress=False)
     with pytest.raises(ArtifactError, match="missing.pt: not found"):

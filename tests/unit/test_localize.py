@@ -140,3 +140,30 @@ def test_a_point_seen_in_too_few_views_is_named_with_its_count():
     with pytest.raises(ArtifactError, match=r"^s: LPA \(1 view\) seen in fewer than localize.method.min_views=3 of the "
                                             r"10 registered frames"):
         check_views(["Fz", "LPA"], f, 3, 10, "s")
+
+
+def test_triangulation_finds_the_point_the_rays_see_and_drops_a_stray_ray(rng):
+    X = np.array([10.0, -20.0, 700.0])
+    origins = rng.normal(0, 150, (12, 3))
+    d = X - origins + rng.normal(0, 0.5, (12, 3))  # a pixel's noise: rays that miss by about a millimetre
+    d[4] = [1.0, 0.0, 0.0]  # one ray elsewhere
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    from eegexp.localize.fuse import triangulate
+
+    P, n, rej, rms, ci = triangulate(origins, d, 3.0, 3.0)
+    assert np.linalg.norm(P - X) < 2.0 and n == 11 and rej == 1 and rms < 3.0
+    assert np.isnan(triangulate(origins[:1], d[:1], 3.0, 3.0)[0]).all()  # one ray fixes no point
+
+
+def test_a_constellation_matches_its_domes_through_a_common_offset(rng):
+    """Predictions off by a rigid 20 mm (a network's typical error) and noise find their own domes, one to one;
+    a dome the frame does not show leaves its electrode unmatched, a stray light blob takes none."""
+    from eegexp.localize.snap import match_constellation
+
+    truth = _head(rng) + [0, 0, 700]
+    T = geo.make_T(geo.rotvec_to_matrix([0.0, 0.0, 0.1]), [20.0, -8.0, 5.0])
+    pred = geo.transform_points(T, truth) + rng.normal(0, 3.0, truth.shape)
+    blobs = np.vstack([np.delete(truth, 5, axis=0), [[300.0, 300.0, 700.0]]])  # C4 hidden, a lamp in view
+    got, fit = match_constellation(pred, blobs, 25.0)
+    assert np.isnan(got[5]).all() and fit is not None
+    np.testing.assert_allclose(np.delete(got, 5, axis=0), np.delete(truth, 5, axis=0))

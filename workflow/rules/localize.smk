@@ -8,6 +8,9 @@ rule localize:
         code=stage_code("localize"),
     output:
         montage=L.localize("{session}").montage,
+        table=L.localize("{session}").markdown,
+        figure=report(L.localize("{session}").figure, caption="../report/montage.rst", category="Montage",
+                      subcategory="{session}"),
         summary=L.localize("{session}").summary,
     log:
         L.log("localize", "{session}"),
