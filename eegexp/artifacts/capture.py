@@ -220,6 +220,21 @@ def session_frames(folder: str | Path | CaptureDir) -> SessionFrames:
                          functools.partial(_depth_name, cd.path))
 
 
+def recording_frames(folder: str | Path | CaptureDir) -> SessionFrames:
+    """A recording without robot poses (a handheld camera's: ``camera.json`` and ``frames/`` with both PNGs of
+    each frame, no ``frames.csv``) as a session: its frames those with both images, by number; its poses NaN."""
+    cd = session(folder)
+    if not cd.frames_dir.is_dir():
+        raise ArtifactError(f"{cd.path}: no frames.csv and no frames/ folder: not an RGB-D session or recording")
+    ids = sorted(int(p.name.split("_")[0]) for p in cd.frames_dir.glob("*_color.png")
+                 if p.name.split("_")[0].isdigit() and cd.depth_png(int(p.name.split("_")[0])).exists())
+    if not ids:
+        raise ArtifactError(f"{cd.frames_dir}: no frame with both images (NNNNNN_color.png and NNNNNN_depth.png)")
+    return SessionFrames(cd.path.name, np.array(ids), np.full((len(ids), 6), np.nan), read_camera(cd),
+                         functools.partial(read_depth, cd.path), functools.partial(read_color, cd.path),
+                         functools.partial(_depth_name, cd.path))
+
+
 def _depth_name(folder: Path, frame: int) -> str:
     return str(CaptureDir(folder).depth_png(frame))
 

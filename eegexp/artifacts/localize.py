@@ -14,6 +14,12 @@ from ..core.io import atomic_write_bytes, atomic_write_text, read_csv, read_json
 from .spec import Column, FileSpec, Key, pose_columns
 from .tables import check_table
 
+RECORDING = FileSpec(
+    "(localize.input) camera.json, frames/{frame:06d}_{color,depth}.png[, frames.csv]",
+    "What localize reads: a capture session of the rig, or a recording of any RGB-D camera in the same form "
+    "without frames.csv (its frames: those with both PNGs, by number; no robot pose needed).",
+    writer="capture, or the camera's own recorder",
+)
 MONTAGE = FileSpec(
     "localize/{session}/montage.csv",
     "One row per electrode and fiducial of the subject's montage, in the montage's frame (montage.json's "
@@ -105,7 +111,7 @@ FILES = FileSpec(
     writer="localize",
     notes=("Without fiducials the space is `Other` (K of the reference frame) and the coordsystem says so.",),
 )
-SPECS = (MONTAGE, REGISTRATION, VIEWS, SUMMARY, ACCURACY, FILES)
+SPECS = (RECORDING, MONTAGE, REGISTRATION, VIEWS, SUMMARY, ACCURACY, FILES)
 
 
 def write_montage_table(path: str | Path, df: pd.DataFrame) -> Path:

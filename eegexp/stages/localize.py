@@ -53,11 +53,12 @@ FORMATS = ("bids", "elc", "sfp", "fif")
 # --- inputs ----------------------------------------------------------------------------------------
 
 def session_of(lc: DictConfig) -> SessionFrames:
-    """The session to localize, restricted to ``localize.frames``."""
+    """The session to localize (a rig's capture, or a recording without poses: frames/ and camera.json),
+    restricted to ``localize.frames``."""
     folder = Path(lc.input)
-    if not CaptureDir(folder).frames_csv.exists():
-        raise ArtifactError(f"localize.input: {folder} is not an RGB-D session folder (no frames.csv)")
-    session = cap.session_frames(folder)
+    if not folder.is_dir():
+        raise ArtifactError(f"localize.input: {folder} is not a folder (an RGB-D session or recording)")
+    session = cap.session_frames(folder) if CaptureDir(folder).frames_csv.exists() else cap.recording_frames(folder)
     if lc.frames is None:
         return session
     want = [int(f) for f in lc.frames]
@@ -115,6 +116,9 @@ def truth_poses(folder: Path, session: SessionFrames, ref: int) -> np.ndarray:
 
 def flange_seeds(cfg: DictConfig, session: SessionFrames, ref: int) -> np.ndarray:
     """``T_M_K`` (F, 4, 4) by eq. (2): ``inv(T_R_K) T_R_EF^ref inv(T_R_EF^j) T_R_K``."""
+    if not np.isfinite(session.poses).all():
+        raise ConfigError(f"localize.registration=flange: {cfg.localize.input} has no flange poses (a recording "
+                          "without frames.csv); localize.registration=images registers it from the images")
     T_R_K, _ = read_handeye(cfg.localize.handeye)
     T = session.T_R_EF
     return geo.inv(T_R_K) @ T[ref] @ geo.inv(T) @ T_R_K

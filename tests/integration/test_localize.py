@@ -232,3 +232,26 @@ def test_a_networks_errors_are_taken_out_by_the_domes_the_frames_show(study, rng
     assert np.nanmean(rigid_residuals(m.points, want)) < 3.0
     one = geo.transform_points(m.T_frame_M, pts[ref, :8])
     assert np.nanmean(rigid_residuals(one, want)) > 4.0  # what the fusion improved on
+
+
+def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path):
+    """A handheld camera's recording (camera.json and the frames' PNGs, no frames.csv): the montage the rig's
+    session gives, which never used its poses; asking for the flange poses is one line."""
+    from eegexp.stages.localize import run
+
+    r, base = study
+    rec = tmp_path / "rec"
+    shutil.copytree(r / "capture" / "train" / "frames", rec / "frames")
+    shutil.copy(r / "capture" / "train" / "camera.json", rec / "camera.json")
+    labels = f"localize.labels={r / 'labels' / 'train.parquet'}"
+    run(_cfg(base, tmp_path / "a", "localize.source=labels", labels, f"localize.input={rec}"), progress=False)
+    run(_cfg(base, tmp_path / "b", "localize.source=labels", labels, f"localize.input={r / 'capture' / 'train'}"),
+        progress=False)
+    a, b = (pd.read_csv(tmp_path / d / "montage.csv") for d in "ab")
+    pd.testing.assert_frame_equal(a, b)
+    assert not (tmp_path / "a" / "accuracy.json").exists()  # no truth beside a recording
+    p = _cli(base, tmp_path / "c", "localize.source=labels", labels, f"localize.input={rec}",
+             "localize.registration=flange")
+    assert p.returncode == 1 and p.stderr.strip().splitlines()[-1].endswith(
+        "has no flange poses (a recording without frames.csv); localize.registration=images registers it from the "
+        "images"), p.stderr
