@@ -73,3 +73,5 @@ train:
 evaluate:
   latency_runs: 5
   runtimes: [torch]        # the runtimes are compared elsewhere; here the splits are the question
+localize:
+  sessions: [test, small, large]   # the montages of a seen phantom and of the two unseen ones
