@@ -65,6 +65,19 @@ def _cfg(base, out, *extra):
     return compose(base + [f"out_dir={out}", *extra])
 
 
+@pytest.fixture(scope="module")
+def labels_montage(study, tmp_path_factory):
+    """The train session's montage from its generated labels, registered from the images (subject 07), made
+    once for the tests that compare with it."""
+    from eegexp.stages.localize import run
+
+    r, base = study
+    out = tmp_path_factory.mktemp("labels_montage")
+    run(_cfg(base, out, "localize.source=labels", f"localize.input={r / 'capture' / 'train'}", "localize.subject=07"),
+        progress=False)
+    return out
+
+
 def test_the_labels_carry_the_fiducials(study):
     """NAS, LPA, RPA after the electrodes in every frame: eq. (1)-(2) of the reference's fiducials, their pixels
     projected; the datasets learn them, in the electrodes' crop."""
@@ -91,15 +104,11 @@ def test_the_labels_carry_the_fiducials(study):
     assert b["u0"] == max(int(np.floor(el["u"].min())) - 10, 0)  # the electrodes' window (the tiny margin)
 
 
-def test_localize_the_generated_labels_end_to_end(study, tmp_path):
+def test_localize_the_generated_labels_end_to_end(labels_montage):
     """The stage on a session's generated labels, no robot pose: the head frame from the fused fiducials, the
     files read back by MNE, and a montage as close to the truth as one frame's labels are (their own error,
     from the calibration and the click, 3 mm here: what the fusion and the registration add is small)."""
-    from eegexp.stages.localize import run
-
-    r, base = study
-    run(_cfg(base, tmp_path, "localize.source=labels", f"localize.input={r / 'capture' / 'train'}",
-             "localize.subject=07"), progress=False)
+    tmp_path = labels_montage
     rec = json.loads((tmp_path / "montage.json").read_text())
     assert rec["frame"] == "head" and rec["registered"] >= 9 and rec["source"] == "labels"
     assert rec["fiducials_from"] == "of the generated labels and fused"
@@ -165,7 +174,7 @@ def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
     assert not [p for p in out.rglob("*") if p.is_file() and ".hydra" not in p.parts]  # nothing but Hydra's record
 
 
-def test_the_head_frame_from_fiducials_marked_on_one_frame(study, tmp_path):
+def test_the_head_frame_from_fiducials_marked_on_one_frame(study, tmp_path, labels_montage):
     """Points without fiducials take the head frame from an annotation of one frame of the session (the
     reference annotation's NAS, LPA, RPA, carried by that frame's registration): the electrodes land where
     the fused fiducials' head frame puts them, to within the fiducials' own difference."""
@@ -177,29 +186,27 @@ def test_the_head_frame_from_fiducials_marked_on_one_frame(study, tmp_path):
     common = ["localize.source=labels", f"localize.input={r / 'capture' / 'train'}"]
     run(_cfg(base, tmp_path / "clicked", *common, f"localize.labels={tmp_path / 'train.parquet'}",
              f"localize.fiducials_file={r / 'annotations' / 'reference.json'}"), progress=False)
-    run(_cfg(base, tmp_path / "fused", *common), progress=False)
     rec = json.loads((tmp_path / "clicked" / "montage.json").read_text())
     ref = json.loads((r / "annotations" / "reference.json").read_text())
     assert rec["frame"] == "head" and rec["fiducials_from"] == f"marked on frame {ref['frame']}"
-    a, b = (pd.read_csv(tmp_path / d / "montage.csv").set_index("name") for d in ("clicked", "fused"))
+    a, b = (pd.read_csv(d / "montage.csv").set_index("name") for d in (tmp_path / "clicked", labels_montage))
     d = np.linalg.norm(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy(), axis=1)
     assert d.max() < 3.0, d
     assert (a.loc[["NAS", "LPA", "RPA"], "n_views"] == 0).all()  # marked, not fused
 
 
 @pytest.mark.parametrize("registration", ["flange", "truth"])
-def test_flange_seeds_and_true_poses_give_the_same_montage(study, tmp_path, registration):
+def test_flange_seeds_and_true_poses_give_the_same_montage(study, tmp_path, registration, labels_montage):
     """Seeded by the rig's flange poses (and the calibration), or given the simulator's true poses, the labels'
     montage is the one the images alone give, to a millimetre."""
     from eegexp.stages.localize import run
 
     r, base = study
     common = ["localize.source=labels", f"localize.input={r / 'capture' / 'train'}"]
-    run(_cfg(base, tmp_path / "images", *common), progress=False)
     run(_cfg(base, tmp_path / registration, *common, f"localize.registration={registration}"), progress=False)
     rec = json.loads((tmp_path / registration / "montage.json").read_text())
     assert rec["registration"] == registration and rec["frame"] == "head"
-    a, b = (pd.read_csv(tmp_path / d / "montage.csv").set_index("name") for d in ("images", registration))
+    a, b = (pd.read_csv(d / "montage.csv").set_index("name") for d in (labels_montage, tmp_path / registration))
     d = np.linalg.norm(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy(), axis=1)
     assert np.median(d) < 1.0 and d.max() < 2.5, d
 
@@ -234,7 +241,7 @@ def test_a_networks_errors_are_taken_out_by_the_domes_the_frames_show(study, rng
     assert np.nanmean(rigid_residuals(one, want)) > 4.0  # what the fusion improved on
 
 
-def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path):
+def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path, labels_montage):
     """A handheld camera's recording (camera.json and the frames' PNGs, no frames.csv): the montage the rig's
     session gives, which never used its poses; asking for the flange poses is one line."""
     from eegexp.stages.localize import run
@@ -244,11 +251,9 @@ def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path)
     shutil.copytree(r / "capture" / "train" / "frames", rec / "frames")
     shutil.copy(r / "capture" / "train" / "camera.json", rec / "camera.json")
     labels = f"localize.labels={r / 'labels' / 'train.parquet'}"
-    run(_cfg(base, tmp_path / "a", "localize.source=labels", labels, f"localize.input={rec}"), progress=False)
-    run(_cfg(base, tmp_path / "b", "localize.source=labels", labels, f"localize.input={r / 'capture' / 'train'}"),
+    run(_cfg(base, tmp_path / "a", "localize.source=labels", labels, f"localize.input={rec}", "localize.subject=07"),
         progress=False)
-    a, b = (pd.read_csv(tmp_path / d / "montage.csv") for d in "ab")
-    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / "montage.csv"), pd.read_csv(labels_montage / "montage.csv"))
     assert not (tmp_path / "a" / "accuracy.json").exists()  # no truth beside a recording
     p = _cli(base, tmp_path / "c", "localize.source=labels", labels, f"localize.input={rec}",
              "localize.registration=flange")
