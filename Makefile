@@ -33,7 +33,8 @@ demo: setup
 	$(BIN)/snakemake --cores $(CORES) --config experiment=tiny
 	@echo
 	@echo "Done. Table 1 of the tiny study: results/tiny/report/table1.md (also .tex, .csv; figures in"
-	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/."
+	@echo "results/tiny/report/figures/). Runs of the grid: results/tiny/runs/; calibration: results/tiny/calibration/;"
+	@echo "a montage for EEG software (BIDS, .elc, .sfp, -dig.fif): results/tiny/localize/train/."
 
 test: setup
 	bash scripts/system-deps.sh browser slurm
