@@ -6,13 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-from ..core.errors import ArtifactError
-from ..core.io import atomic_write_bytes, atomic_write_text, read_csv, read_json, write_csv, write_json
+from ..core.io import atomic_write_bytes, write_csv, write_json
 from .spec import Column, FileSpec, Key, pose_columns
-from .tables import check_table
 
 RECORDING = FileSpec(
     "(localize.input) camera.json, frames/{frame:06d}_{color,depth}.png[, frames.csv]",
@@ -118,13 +115,6 @@ def write_montage_table(path: str | Path, df: pd.DataFrame) -> Path:
     return write_csv(path, df[MONTAGE.column_names])
 
 
-def read_montage_table(path: str | Path) -> pd.DataFrame:
-    path = Path(path)
-    if not path.exists():
-        raise ArtifactError(f"{path}: not found (run eegexp localize)")
-    return check_table(read_csv(path), MONTAGE, path)
-
-
 def write_registration(path: str | Path, df: pd.DataFrame) -> Path:
     return write_csv(path, df[REGISTRATION.column_names])
 
@@ -138,24 +128,8 @@ def write_summary(path: str | Path, record: dict) -> Path:
     return write_json(path, record)
 
 
-def read_summary(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.exists():
-        raise ArtifactError(f"{path}: not found (run eegexp localize)")
-    rec = read_json(path)
-    missing = [k for k in SUMMARY.required_keys if k not in rec]
-    if missing:
-        raise ArtifactError(f"{path}: key(s) {missing} missing")
-    rec["T_frame_M"] = np.asarray(rec["T_frame_M"], dtype=float)
-    return rec
-
-
 def write_accuracy(path: str | Path, record: dict) -> Path:
     return write_json(path, record)
-
-
-def write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_text(path, text)
 
 
 def write_figure(path: str | Path, fig) -> Path:

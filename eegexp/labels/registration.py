@@ -278,7 +278,8 @@ def facing(points: np.ndarray, min_cos: float, step: int = 2) -> np.ndarray:
 def fuse_model(frames_data, T_EF_K: np.ndarray, centers_K: np.ndarray, radius_mm: float, camera: RGBDCamera,
                f: FuseSettings) -> PhantomModel:
     """A TSDF fusion (Open3D's UniformTSDFVolume, colored) of frames at their poses ``T_EF_K`` (F, 4, 4),
-    each cropped to the sphere around its ``centers_K`` (F, 3); ``frames_data(j) -> (depth, color)``.
+    each cropped to the sphere around its ``centers_K`` (F, 3); ``frames_data(j) -> (depth, color)`` (color
+    None: the surface black).
     Depth and registered color are first undistorted to a pinhole image (nearest neighbour, so no depth
     is blended across an edge), since the integration knows no lens distortion. Returns the surface's
     points, voxel-averaged to ``model_voxel_mm``, with normals and colors, in EF."""
@@ -306,7 +307,8 @@ def fuse_model(frames_data, T_EF_K: np.ndarray, centers_K: np.ndarray, radius_mm
             inside &= facing(pts, f.min_cos)
         z[win] = np.where(inside, np.asarray(depth, np.float32)[win], 0)
         rgb = np.zeros(cam.shape + (3,), np.uint8)
-        rgb[win] = register_color_to_depth(color, depth, camera, window=win)[..., ::-1]
+        if color is not None:  # None: a fusion whose colours nothing reads (no colored ICP), no image decoded
+            rgb[win] = register_color_to_depth(color, depth, camera, window=win)[..., ::-1]
         z = cv2.remap(z, mx, my, cv2.INTER_NEAREST)
         rgb = cv2.remap(rgb, mx, my, cv2.INTER_NEAREST)
         img = o3d.geometry.RGBDImage.create_from_color_and_depth(

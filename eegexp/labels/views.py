@@ -55,9 +55,15 @@ def detect(reg_rgb: np.ndarray, points_K: np.ndarray, predicted_K: np.ndarray, s
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     if stats[k, cv2.CC_STAT_AREA] < s.min_pixels:
         return None
-    vs, us = np.nonzero(lab == k)
+    return blob_point(points_K, *np.nonzero(lab == k), camera, uv0)
+
+
+def blob_point(points_K: np.ndarray, vs: np.ndarray, us: np.ndarray, camera: RGBDCamera,
+               uv0: tuple[int, int]) -> np.ndarray:
+    """The 3D point (K, mm) of a blob (its pixels ``vs``, ``us`` in a window whose top-left pixel is ``uv0``,
+    whose cloud is ``points_K``): its sub-pixel centroid at the dome's depth there, the median of the blob's
+    pixels within a pixel of it (the nearest one if none)."""
     uc, vc = us.mean(), vs.mean()
-    # the dome's depth at the centroid: the blob's pixels within a pixel of it (the nearest one if none)
     d2 = (us - uc) ** 2 + (vs - vc) ** 2
     close = d2 <= 1.0 if np.any(d2 <= 1.0) else d2 == d2.min()
     z = float(np.median(points_K[vs[close], us[close], 2]))

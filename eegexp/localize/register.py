@@ -124,8 +124,9 @@ def register_frames(session: SessionFrames, points_K: np.ndarray, s: LocalizeSet
             f = FuseSettings(frames=len(good), voxel_mm=s.fuse_voxel_mm, sdf_trunc_mm=s.sdf_trunc_mm, rounds=1,
                              model_voxel_mm=s.voxel_mm)
 
-            def data(j, good=good):
-                return session.load_depth(int(frames[good[j]])), session.load_color(int(frames[good[j]]))
+            def data(j, good=good):  # the colour only where colored ICP reads the fusion's
+                f = int(frames[good[j]])
+                return session.load_depth(f), session.load_color(f) if s.colored else None
 
             model = fuse_model(data, T[good], centers, radius, session.camera, f)
             T[idx[~ok]] = T_seed[idx[~ok]]  # the rejected ones start again from their seed

@@ -9,12 +9,13 @@ import numpy as np
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera, register_color_to_depth
 from ..labels.registration import crop_window
+from ..labels.views import blob_point
 
 
 def light_blobs(depth_mm: np.ndarray, color: np.ndarray, camera: RGBDCamera, center_K: np.ndarray, radius_mm: float,
                 min_whiteness: float, min_pixels: int, max_pixels: int) -> np.ndarray:
-    """The 3D points (M, 3; K, mm) of the light, near-grey blobs within the sphere: the depth at each blob's
-    sub-pixel centroid (the median of its pixels within a pixel of it)."""
+    """The 3D points (M, 3; K, mm) of the light, near-grey blobs within the sphere
+    (:func:`eegexp.labels.views.blob_point`)."""
     import cv2
 
     win = crop_window(camera.depth, center_K, radius_mm)
@@ -26,18 +27,9 @@ def light_blobs(depth_mm: np.ndarray, color: np.ndarray, camera: RGBDCamera, cen
     mx, mn = rgb.max(-1), rgb.min(-1)
     inside = np.sum((pts - center_K) ** 2, axis=-1) < radius_mm**2  # False where no depth
     mask = (inside & (mx > 30) & (mn >= min_whiteness * mx)).astype(np.uint8)
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    out = []
-    for k in range(1, n):
-        area = stats[k, cv2.CC_STAT_AREA]
-        if not min_pixels <= area <= max_pixels:
-            continue
-        vs, us = np.nonzero(lab == k)
-        uc, vc = us.mean(), vs.mean()
-        d2 = (us - uc) ** 2 + (vs - vc) ** 2
-        close = d2 <= 1.0 if np.any(d2 <= 1.0) else d2 == d2.min()
-        zc = float(np.median(pts[vs[close], us[close], 2]))
-        out.append(camera.depth.backproject_pixels(np.array([uc + win[1].start, vc + win[0].start]), zc))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    out = [blob_point(pts, *np.nonzero(lab == k), camera, (win[1].start, win[0].start)) for k in range(1, n)
+           if min_pixels <= stats[k, cv2.CC_STAT_AREA] <= max_pixels]
     return np.array(out).reshape(-1, 3)
 
 

@@ -34,6 +34,7 @@ from ..artifacts.calibration import read_handeye
 from ..artifacts.dataset import crop_box_of
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
+from ..artifacts.report import write_text
 from ..core import geometry as geo
 from ..core.data import FIDUCIALS, SessionFrames, to_array
 from ..core.errors import ArtifactError, ConfigError
@@ -104,13 +105,18 @@ def label_table(cfg: DictConfig, session: SessionFrames) -> tuple[list[str], pd.
     return [n for n in cfg.eeg_cap.electrodes if n in have] + [n for n in FIDUCIALS if n in have], df, path
 
 
-def truth_poses(folder: Path, session: SessionFrames, ref: int) -> np.ndarray:
-    """``T_M_K`` (F, 4, 4) from the simulator's true head poses: K of frame j into K of the reference frame."""
+def true_head_poses(folder: Path, frames: np.ndarray) -> np.ndarray:
+    """``T_K_H`` (F, 4, 4) of the simulator's truth: the head in K of each of ``frames``."""
     tp = cap.read_truth_poses(folder).set_index("frame")
-    missing = sorted(set(session.frames.tolist()) - set(tp.index))
+    missing = sorted(set(np.asarray(frames).tolist()) - set(tp.index))
     if missing:
         raise ArtifactError(f"{CaptureDir(folder).truth_poses}: frames {missing[:5]} missing")
-    T_K_H = geo.pose_to_T(tp.loc[session.frames, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    return geo.pose_to_T(tp.loc[frames, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+
+
+def truth_poses(folder: Path, session: SessionFrames, ref: int) -> np.ndarray:
+    """``T_M_K`` (F, 4, 4) from the simulator's true head poses: K of frame j into K of the reference frame."""
+    T_K_H = true_head_poses(folder, session.frames)
     return T_K_H[ref] @ geo.inv(T_K_H)
 
 
@@ -204,8 +210,7 @@ def accuracy(folder: Path, m: Montage, session: SessionFrames, one_frame_M: np.n
     if "electrodes_H" not in static:
         raise ArtifactError(f"{CaptureDir(folder).truth_static}: no electrodes (not a head session)")
     ref = m.poses.reference
-    tp = cap.read_truth_poses(folder).set_index("frame")  # M is K of the reference frame: T_M_H its T_K_H
-    T_M_H = geo.pose_to_T(tp.loc[int(session.frames[ref]), ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
+    T_M_H = true_head_poses(folder, session.frames[ref:ref + 1])[0]  # M is K of the reference frame
     el_H = dict(zip(static["electrode_names"], np.asarray(static["electrodes_H"], dtype=float)))
     true_M = geo.transform_points(T_M_H, np.array([el_H[n] for n in m.names]))
     fid_true_M = dict(zip(static["fiducial_names"], geo.transform_points(T_M_H, np.asarray(static["fiducials_H"], float))))
@@ -280,7 +285,7 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     made = write_files(out, m, subject, ses, list(lc.formats))
     title = f"sub-{subject}" + (f" ses-{ses}" if ses else "") + f": {len(m.names)} electrodes from {len(session.frames)} frames"
     kept = m.views_M[m.kept]
-    art.write_text(out.markdown, montage_markdown(table, title, m.description))
+    write_text(out.markdown, montage_markdown(table, title, m.description))
     art.write_figure(out.figure, montage_figure(table, geo.transform_points(m.T_frame_M, kept) if len(kept) else kept,
                                                  title, m.frame))
     if CaptureDir(lc.input).has_truth:
