@@ -29,6 +29,9 @@ grid:
   archs: [densenet121, seresnext50]
   modalities: [rgb, rgbd, d]   # Table 1's row order
   targets: [2d, 3d]
+  threads: 2               # CPU threads of each training and evaluation job (Snakemake's threads, torch's);
+  #                          1 runs two of them side by side on 2 cores (experiment=tiny: its Python start
+  #                          overlaps the other's work). On a GPU it only sets the CPU's share.
 
 dataset:
   capture_dir: ${layout:capture,${session}}

@@ -280,6 +280,7 @@ class GridConf:
     archs: list[str] = _f(MISSING, minlen=1)
     modalities: list[str] = _f(MISSING, minlen=1, choices=("rgb", "d", "rgbd"))
     targets: list[str] = _f(MISSING, minlen=1, choices=("2d", "3d"))
+    threads: int = _f(MISSING, ge=1)  # CPU threads of each training and evaluation job (the rules' threads)
 
 
 @dataclass

@@ -77,7 +77,8 @@ STAGES: dict[str, Stage] = {
         reads=("model", "evaluate.latency_runs", "evaluate.runtimes", "evaluate.calibration_frames", "train.device")),
     "report": Stage(
         "report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
-        lambda L, c: L.report.path, reads=("experiment_name", "grid", "report.allow_missing")),
+        lambda L, c: L.report.path,
+        reads=("experiment_name", "grid.archs", "grid.modalities", "grid.targets", "report.allow_missing")),
     "predict": Stage(
         "predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
         lambda L, c: L.predict_dir),

@@ -18,11 +18,6 @@ NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]  # the electrodes of
 STUDY_OVERRIDES = ["capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5", "dataset.scale=0.25",
                    "evaluate.latency_runs=3", "evaluate.runtimes=[torch]"]  # the other runtimes: test_predict
 STUDY_FRAMES = {"calib": 14, "train": 12, "test": 5}
-# One thread a training or evaluation job (the rules ask for 2): on 2 cores two jobs then run side by
-# side, so one's Python start (4 s of imports, on one core) overlaps the other's work; the grid of 12
-# trains and evaluates in ~2/3 of the time. The cluster test sets the same: a thread count changes
-# torch's sums in the last bits, and its outputs are compared bit for bit with these.
-JOB_THREADS = ["--set-threads", "train=1", "evaluate=1"]
 
 
 def snakemake_config(overrides: list[str]) -> list[str]:

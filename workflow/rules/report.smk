@@ -24,7 +24,7 @@ rule evaluate:
         split=Command("evaluate.split=test"),  # Command: the split names the outputs, never a rerun by itself
     conda:
         CONDA_ENV
-    threads: 2
+    threads: CFG.grid.threads
     resources:
         gpu=1,
         mem_mb=4000,

@@ -44,7 +44,7 @@ rule train:
         cmd=stage("train"),
     conda:
         CONDA_ENV
-    threads: 2
+    threads: CFG.grid.threads
     resources:
         gpu=1,
         mem_mb=8000,
