@@ -19,10 +19,10 @@ from common import RESULTS, report  # bench/common.py (the scripts run from benc
 
 from eegexp.artifacts.capture import write_image as write_png
 from eegexp.capture.acquisition import capture_frames
-from eegexp.capture.planning import plan_session
 from eegexp.capture.sim.rig import make_sim_rig
 from eegexp.config.composition import compose
 from eegexp.core.camera import register_color_to_depth
+from eegexp.stages.capture import planned_poses
 
 
 def bench_session(session: str, n: int, tmp: Path) -> dict:
@@ -30,7 +30,7 @@ def bench_session(session: str, n: int, tmp: Path) -> dict:
     t0 = time.perf_counter()
     rig = make_sim_rig(cfg, session)
     build = time.perf_counter() - t0
-    plan = plan_session(cfg, session)
+    plan = planned_poses(cfg, session)
     n = min(n, len(plan))
     rig.prepare(0)
     rig.robot.move_to(plan[0])

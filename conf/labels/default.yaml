@@ -22,18 +22,9 @@ fiducials: true              # the reference annotation's NAS, LPA, RPA labelled
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.
 phantom: ${layout:phantom}   # labels/phantom/: the phantom's model and its electrodes (eegexp.stages.phantom)
 # refine (each frame's cloud registered to a model of the phantom, from eq. (2)), fused (the model as a
-# TSDF of many training frames) and views (each electrode found again in many frames): their keys, defaults
-# (the paper's: no registration) and meanings are declared once, in eegexp/labels/settings.py
+# TSDF of many training frames) and views (each electrode found again in many frames, electrodes: views):
+# their keys, defaults (the paper's: no registration) and meanings are declared once, in
+# eegexp/labels/settings.py
 electrodes: click            # click: the reference annotation; views: each electrode from many frames (eegexp.labels.views)
-views:
-  per_electrode: 25          # each electrode's most face-on training frames
-  min_cos: 0.8
-  search_mm: 9.0             # its blob: within this of the current estimate
-  min_pixels: 4
-  min_whiteness: 0.85        # min over max color channel (light grey electrodes on a blue cap)
-  inlier_mm: 2.0
-  min_views: 3
-  rounds: 2
-  snap: true                 # then to the dome's apex on the fused surface (refine.model = fused)
 pixel: nearest               # nearest: the nearest cloud point's pixel (the paper); project: the 3D label projected, sub-pixel
 workers: 2                   # processes registering frames side by side

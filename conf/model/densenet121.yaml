@@ -1,4 +1,3 @@
 arch: densenet121             # the grid's name for it (run folders)
 name: densenet121        # any timm model name works
 short: DN
-pretrained_file: null      # local ImageNet weights; none -> random init with a warning

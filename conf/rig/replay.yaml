@@ -7,9 +7,7 @@ camera:
   preset: kinect_v2
   filter_occlusions: true
   device: replay
-  serial: null
   replay_dir: ${replay_dir}   # the top-level replay_dir (a camera.device=replay)
-  timeout_s: 5.0
 limits:                      # replayed poses are checked against the envelope too
   workspace:
     center: [250.0, 0.0, 150.0]
@@ -17,4 +15,3 @@ limits:                      # replayed poses are checked against the envelope t
   orientation:
     nominal_rotvec: [0.0, 0.0, 0.0]
     limits_deg: [30.0, 30.0, 40.0]
-  max_step_mm: null

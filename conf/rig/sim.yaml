@@ -10,7 +10,6 @@ limits:                    # safety envelope: a plan leaving it is refused befor
   orientation:
     nominal_rotvec: [0.0, 0.0, 0.0]   # flange z up
     limits_deg: [30.0, 30.0, 40.0]    # about the flange's x, y, z (intrinsic XYZ)
-  max_step_mm: null
 sim:
   frame_period_s: 1.0      # stop-and-go: move, settle, grab
   robot:

@@ -5,9 +5,7 @@ camera:
   preset: kinect_v2          # camera.json comes from the device's own factory calibration
   filter_occlusions: true
   device: kinect_v2          # kinect_v2 (pip install -e '.[kinect]'), realsense ('.[realsense]') or replay
-  serial: null               # null: the first device found
   replay_dir: ${replay_dir}   # the top-level replay_dir (a camera.device=replay)
-  timeout_s: 5.0
 limits:                      # the safety envelope: every planned pose is checked before anything moves
   workspace:
     center: [250.0, 0.0, 150.0]   # flange positions in the robot base frame R, mm

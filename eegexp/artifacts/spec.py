@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from ..core.data import POSE_NAMES
 from ..core.errors import ArtifactError
 
 
@@ -78,13 +79,9 @@ class FileSpec:
 
 
 def pose_columns(prefix: str = "", frame: str = "R", of: str = "EF") -> tuple[Column, ...]:
-    """The six columns of a pose ``T_{frame}_{of}`` on disk: position (mm) and rotation vector (rad)."""
+    """The six columns of a pose ``T_{frame}_{of}`` on disk (:data:`eegexp.core.data.POSE_NAMES`): position
+    (mm) and rotation vector (rad)."""
     what = f"T_{frame}_{of}"
-    return (
-        Column(f"{prefix}x", "float", "mm", f"{what}: position x"),
-        Column(f"{prefix}y", "float", "mm", f"{what}: position y"),
-        Column(f"{prefix}z", "float", "mm", f"{what}: position z"),
-        Column(f"{prefix}rx", "float", "rad", f"{what}: rotation vector x"),
-        Column(f"{prefix}ry", "float", "rad", f"{what}: rotation vector y"),
-        Column(f"{prefix}rz", "float", "rad", f"{what}: rotation vector z"),
-    )
+    return tuple(Column(f"{prefix}{name}", "float", "rad" if name.startswith("r") else "mm",
+                        f"{what}: {'rotation vector' if name.startswith('r') else 'position'} {name[-1]}")
+                 for name in POSE_NAMES)

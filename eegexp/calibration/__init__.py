@@ -1,10 +1,3 @@
-"""Hand-eye calibration (paper 2.1): checkerboard poses, QR24 and the solvers to compare it with."""
-
-from .board import BoardPose, board_corners, board_pose, detect_corners
-from .methods import METHODS, held_out_errors, opencv_robot_world, refine_reprojection, solve
-from .qr24 import CalibrationError, check_pairs, qr24
-
-__all__ = [
-    "METHODS", "BoardPose", "CalibrationError", "board_corners", "board_pose", "check_pairs",
-    "detect_corners", "held_out_errors", "opencv_robot_world", "qr24", "refine_reprojection", "solve",
-]
+"""Hand-eye calibration (paper 2.1): checkerboard poses (:mod:`.board`), QR24 (:mod:`.qr24`) and the
+solvers to compare it with (:mod:`.methods`), a calibration session (:mod:`.session`), its settings
+(:mod:`.settings`, which the config's schema imports without OpenCV)."""

@@ -10,8 +10,7 @@ from scipy.optimize import least_squares
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera
 from .qr24 import CalibrationError, check_pairs, qr24
-
-METHODS = ("qr24", "qr24_refine", "shah", "li")
+from .settings import METHODS
 
 
 def opencv_robot_world(T_R_EF: np.ndarray, T_K_CB: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:

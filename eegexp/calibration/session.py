@@ -1,41 +1,44 @@
 """A calibration session end to end (paper 2.1, 3): the board in every frame, the seeded split
 into solving and held-out pairs, every method solved and measured, the selection.
 
-Poses: ``T_R_EF`` from frames.csv, ``T_K_CB`` from PnP in the depth camera K; all mm.
+Poses: ``T_R_EF`` the session's flange poses, ``T_K_CB`` from PnP in the depth camera K; all mm. The
+calibrate stage reads the session (:class:`eegexp.core.data.SessionFrames`) and the simulator's truth,
+and writes what this returns.
 """
 
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ..artifacts import capture as cap
-from ..artifacts.capture import POSE_COLUMNS
 from ..core import geometry as geo
-from ..core.camera import RGBDCamera, register_color_to_depth
-from ..core.errors import ConfigError
+from ..core.camera import register_color_to_depth
+from ..core.data import POSE_NAMES, SessionFrames
 from .board import board_corners, board_pose, detect_corners
-from .methods import METHODS, held_out_errors, solve
+from .methods import held_out_errors, solve
 from .qr24 import CalibrationError
+from .settings import CalibrationSettings
 
 log = logging.getLogger("eegexp.calibrate")
 
 
-def detect_session(capture_dir: Path, camera: RGBDCamera, cfg_cal, progress: bool = True) -> pd.DataFrame:
+def _poses(table: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    return geo.pose_to_T(table[[prefix + c for c in POSE_NAMES]].to_numpy(dtype=float))
+
+
+def detect_session(session: SessionFrames, cal: CalibrationSettings, progress: bool = True) -> pd.DataFrame:
     """Board pose per calibration frame: a row per frame with ``found``, the reprojection RMS and
-    ``T_K_CB`` as a pose (K_x..K_rz), or the reason it was dropped."""
-    frames = cap.read_frames(capture_dir)
-    cb = cfg_cal.checkerboard
+    ``T_K_CB`` as a pose (K_x..K_rz), or the reason it was dropped; then its flange pose (x..rz)."""
+    camera, cb = session.camera, cal.checkerboard
     corners_CB = board_corners(tuple(cb.inner_corners), cb.square_mm)
     rows = []
-    for r in tqdm(frames.itertuples(), total=len(frames), desc="detect board", unit="frame", disable=not progress):
-        i = int(r.frame)
-        color, depth = cap.read_color(capture_dir, i), cap.read_depth(capture_dir, i)
-        reg = register_color_to_depth(color, depth, camera)
+    for frame, pose_EF in tqdm(zip(session.frames, session.poses), total=len(session.frames), desc="detect board",
+                               unit="frame", disable=not progress):
+        i = int(frame)
+        reg = register_color_to_depth(session.load_color(i), session.load_depth(i), camera)
         row = {"frame": i, "found": False, "reprojection_px": np.nan, "reason": ""}
         corners = detect_corners(reg, tuple(cb.inner_corners))
         if corners is None:
@@ -44,12 +47,12 @@ def detect_session(capture_dir: Path, camera: RGBDCamera, cfg_cal, progress: boo
         else:
             pose = board_pose(corners, corners_CB, camera.depth)
             row.update(found=True, reprojection_px=pose.reprojection_px)
-            row.update({f"K_{c}": v for c, v in zip(POSE_COLUMNS, geo.T_to_pose(pose.T_K_CB))})
+            row.update({f"K_{c}": v for c, v in zip(POSE_NAMES, geo.T_to_pose(pose.T_K_CB))})
             row["corners"] = corners.round(4).ravel().tolist()
-            if pose.reprojection_px > cfg_cal.max_reprojection_px:
-                row["reason"] = f"reprojection {pose.reprojection_px:.2f} px > {cfg_cal.max_reprojection_px}"
+            if pose.reprojection_px > cal.max_reprojection_px:
+                row["reason"] = f"reprojection {pose.reprojection_px:.2f} px > {cal.max_reprojection_px}"
                 log.info("frame %d: %s, dropped", i, row["reason"])
-        row.update({c: getattr(r, c) for c in POSE_COLUMNS})
+        row.update({c: float(v) for c, v in zip(POSE_NAMES, pose_EF)})
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -76,18 +79,16 @@ def _stats(x: np.ndarray) -> tuple[float, float]:
     return float(np.mean(x)), float(np.std(x))
 
 
-def calibrate_session(capture_dir: Path, cal, seed: int, progress: bool = True) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
-    """Calibrate from one checkerboard session (``cal``: the calibration config). Returns the
-    hand-eye record (handeye.json), the per-method report and the per-frame detections."""
-    unknown = [m for m in cal.methods if m not in METHODS]
-    if unknown:
-        raise ConfigError(f"calibration.methods: unknown {unknown} (known: {list(METHODS)})")
-    if cal.select not in ("best", *cal.methods):
-        raise ConfigError(f"calibration.select: {cal.select!r} is neither 'best' nor one of calibration.methods")
-    camera = cap.read_camera(capture_dir)
+def calibrate_session(session: SessionFrames, cal: CalibrationSettings, seed: int, truth: dict | None = None,
+                      progress: bool = True) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
+    """Calibrate from one checkerboard session. ``truth``: the simulator's ``T_R_K`` and ``T_EF_CB``
+    (the report then gives each method's own error). Returns the hand-eye record (handeye.json), the
+    per-method report and the per-frame detections. The settings are checked by the config's
+    validation (``select`` one of ``methods`` or best)."""
+    camera = session.camera
     corners_CB = board_corners(tuple(cal.checkerboard.inner_corners), cal.checkerboard.square_mm)
 
-    det = detect_session(capture_dir, camera, cal, progress)
+    det = detect_session(session, cal, progress)
     usable = det.loc[det["found"] & (det["reason"] == ""), "frame"].to_numpy()
     solving, held_out = split_pairs(usable, int(cal.n_solve), int(cal.n_eval), int(seed))
     det["use"] = np.where(det["frame"].isin(solving), "solve", np.where(det["frame"].isin(held_out), "eval", "dropped"))
@@ -95,15 +96,12 @@ def calibrate_session(capture_dir: Path, cal, seed: int, progress: bool = True) 
     S = det.set_index("frame").loc[solving]
     E = det.set_index("frame").loc[held_out]
 
-    truth = None
-    static = cap.read_truth_static(capture_dir)
-    if static is not None:  # simulator: the true transforms, to report the calibration's own error
-        truth = {"T_R_K": np.array(static["T_R_K"]), "T_EF_CB": np.array(static["T_EF_CB"])}
-
+    if truth is not None:
+        truth = {k: np.asarray(truth[k], dtype=float) for k in ("T_R_K", "T_EF_CB")}
     results, report = {}, []
     for m in cal.methods:
-        T_R_K, T_EF_CB = solve(m, cap.poses(S), cap.poses(S, "K_"), _corners(S), corners_CB, camera.depth)
-        err = held_out_errors(T_R_K, T_EF_CB, cap.poses(E), cap.poses(E, "K_"), _corners(E), corners_CB, camera.depth)
+        T_R_K, T_EF_CB = solve(m, _poses(S), _poses(S, "K_"), _corners(S), corners_CB, camera.depth)
+        err = held_out_errors(T_R_K, T_EF_CB, _poses(E), _poses(E, "K_"), _corners(E), corners_CB, camera.depth)
         row = {"method": m, "n_solve": len(S), "n_eval": len(E)}
         row["position_mm_mean"], row["position_mm_std"] = _stats(err["position_mm"])
         row["rotation_deg_mean"], row["rotation_deg_std"] = _stats(err["rotation_deg"])

@@ -34,6 +34,7 @@ from .planning import check_start
 from .rig import Rig
 from .rig.hardware import make_replay_rig, make_ur_rig
 from .rig.ur import PoseLog, interpolate_poses
+from .settings import ContinuousSettings
 from .sim.rig import make_sim_rig
 
 log = logging.getLogger("eegexp.capture")
@@ -189,7 +190,7 @@ def capture_frames(
 
 
 def capture_continuous(
-    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, cont, limits,
+    rig: Rig, T_R_EF_plan: np.ndarray, out_dir: Path, fingerprint: str, cont: ContinuousSettings, limits,
     png_compression: int = 1, progress: bool = True,
 ) -> tuple[list[dict], bool, str | None]:
     """Frames stream while the robot moves along the plan without stopping; each frame's pose is

@@ -1,37 +1,31 @@
 """Pose planning for a capture session (paper 2.1) and the safety checks every plan passes before
 the robot's first move.
 
-Poses are ``T_R_EF`` (F, 4, 4): the flange in the robot base, mm. A plan is read from a CSV
-(``capture.plan_file``: x, y, z, rx, ry, rz per row) or sampled uniformly in the workspace box
-with orientations within the session's limits about the nominal one.
+Poses are ``T_R_EF`` (F, 4, 4): the flange in the robot base, mm. A plan is sampled uniformly in the
+workspace box with orientations within the session's limits about the nominal one (the capture stage
+reads a plan of ``capture.plan_file`` instead, where one is given).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..artifacts.capture import read_plan
 from ..core import geometry as geo
-from ..core.errors import ConfigError, PlanError
+from ..core.errors import PlanError
+from .settings import CaptureSettings
 
 
-def plan_session(cfg, session: str) -> np.ndarray:
-    """Planned flange poses ``T_R_EF`` (F, 4, 4) for a session: from ``capture.plan_file`` or sampled."""
-    sess = cfg.capture.sessions[session]
-    if cfg.capture.plan_file:
-        T = read_plan(cfg.capture.plan_file)
-        if len(T) != sess.n_frames:
-            raise ConfigError(
-                f"capture.sessions.{session}.n_frames: {sess.n_frames} but {cfg.capture.plan_file} holds {len(T)} poses"
-            )
-        return T
-    rng = np.random.default_rng([int(cfg.seed), int.from_bytes(session.encode(), "little"), 7])
-    R_nominal = geo.rotvec_to_matrix(np.asarray(cfg.rig.limits.orientation.nominal_rotvec, dtype=float))
-    ws = cfg.capture.workspace
+def plan_session(session: str, capture: CaptureSettings, nominal_rotvec: list[float], seed: int) -> np.ndarray:
+    """Planned flange poses ``T_R_EF`` (F, 4, 4) of ``capture.sessions[session]``, sampled (seeded by the
+    study's seed and the session's name) about the rig's nominal orientation ``nominal_rotvec``."""
+    sess = capture.sessions[session]
+    rng = np.random.default_rng([int(seed), int.from_bytes(session.encode(), "little"), 7])
+    R_nominal = geo.rotvec_to_matrix(np.asarray(nominal_rotvec, dtype=float))
+    ws = capture.workspace
     T = geo.sample_poses(rng, int(sess.n_frames), ws.center, ws.size, R_nominal, sess.orientation_limits_deg)
     if sess.start_at_home:  # the home pose first: all electrodes in clear view, the frame to annotate
         T[0] = geo.make_T(R_nominal, ws.center)
-    if cfg.capture.order == "short_path":
+    if capture.order == "short_path":
         T = T[short_path_order(T[:, :3, 3])]
     return T
 

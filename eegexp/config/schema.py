@@ -3,8 +3,10 @@
 
 OmegaConf checks the types when Hydra composes the tree; the ranges and choices in each field's
 metadata (``gt``, ``ge``, ``le``, ``lt``, ``len``, ``minlen``, ``choices``) are checked by
-:mod:`eegexp.config.validation`. Values live in conf/*.yaml (one source of truth), so most
-fields default to MISSING.
+:mod:`eegexp.config.validation`. A value is written once: the sections
+declared with their algorithms (capture, calibration, labels.refine/fused/views, model, train,
+localize.method) hold their defaults there and conf/ only chooses; the other fields are MISSING here,
+their values and comments in conf/*.yaml (``tests/unit/test_config.py`` refuses a default in both).
 """
 
 from __future__ import annotations
@@ -17,12 +19,13 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from ..calibration.settings import CalibrationSettings
+from ..capture.settings import CaptureSettings
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
 from ..learn.settings import ModelSettings, TrainSettings
 from ..localize.settings import LocalizeSettings
 
-TARGETS = ("head", "checkerboard")
 BACKENDS = ("sim", "ur", "replay")
 CAMERA_DEVICES = ("sim", "kinect_v2", "realsense", "replay")
 
@@ -189,48 +192,20 @@ class EegCapConf:
 
 
 @dataclass
-class SessionConf:
-    n_frames: int = _f(MISSING, ge=1)
-    target: str = _f(MISSING, choices=TARGETS)
-    orientation_limits_deg: list[float] = _f(MISSING, len=3, ge=0, le=90)
-    start_at_home: bool = False
-    phantom: Optional[str] = None            # the phantom on the flange (sim: rig.sim.phantoms); null: the rig's one
-    reference_session: Optional[str] = None  # whose reference annotation labels it (null: its own)
+class CaptureConf(CaptureSettings):
+    """``capture``: its settings declared with the algorithm (eegexp/capture/settings.py), and what the
+    capture stage does beside them."""
+
+    dry_run: bool = False  # print the checked plan and move nothing
+    plan_file: Optional[str] = None  # a CSV of poses (x, y, z, rx, ry, rz; mm, rad) instead of sampling
 
 
 @dataclass
-class ContinuousConf:
-    max_pose_gap_s: float = _f(MISSING, gt=0)   # a frame farther than this from any pose sample is dropped
-    frame_period_s: float = _f(MISSING, ge=0)   # grab a frame at most this often while the robot moves
+class CalibrationConf(CalibrationSettings):
+    """``calibration``: its settings declared with the algorithm (eegexp/calibration/settings.py), and the
+    capture it reads."""
 
-
-@dataclass
-class CaptureConf:
-    workspace: BoxConf = field(default_factory=BoxConf)
-    sessions: dict[str, SessionConf] = field(default_factory=dict)
-    mode: str = _f(MISSING, choices=("stop_and_go", "continuous"))
-    continuous: ContinuousConf = field(default_factory=ContinuousConf)
-    dry_run: bool = False                       # print the checked plan and move nothing
-    order: str = _f("sampled", choices=("sampled", "short_path"))
-    png_compression: int = _f(MISSING, ge=0, le=9)
-    plan_file: Optional[str] = None
-
-
-@dataclass
-class CheckerboardConf:
-    inner_corners: list[int] = _f(MISSING, len=2, ge=2)
-    square_mm: float = _f(MISSING, gt=0)
-
-
-@dataclass
-class CalibrationConf:
     capture_dir: str = MISSING
-    checkerboard: CheckerboardConf = field(default_factory=CheckerboardConf)
-    n_solve: int = _f(MISSING, ge=3)
-    n_eval: int = _f(MISSING, ge=1)
-    max_reprojection_px: float = _f(MISSING, gt=0)
-    methods: list[str] = _f(MISSING, minlen=1, choices=("qr24", "qr24_refine", "shah", "li"))
-    select: str = _f(MISSING, choices=("best", "qr24", "qr24_refine", "shah", "li"))
 
 
 ELECTRODE_SOURCES = ("click", "views")        # eegexp.labels.views
@@ -241,8 +216,8 @@ REFERENCE_MODES = ("one", "per_electrode")        # every electrode in one frame
 @dataclass
 class LabelsConf:
     reference_capture_dir: str = MISSING
-    reference_frame: Optional[int] = _f(None, ge=0)
-    reference_mode: str = _f("one", choices=REFERENCE_MODES)
+    reference_frame: Optional[int] = _f(MISSING, ge=0)
+    reference_mode: str = _f(MISSING, choices=REFERENCE_MODES)
     reference: str = MISSING
     handeye: str = MISSING
     capture_dir: str = MISSING
@@ -296,7 +271,7 @@ class DatasetConf:
     capture_dir: str = MISSING
     labels: str = MISSING
     train_labels: str = MISSING
-    split: Optional[str] = None  # build this split of `splits` (its sessions from the layout) instead
+    split: Optional[str] = MISSING  # build this split of `splits` (its sessions from the layout) instead
     splits: dict[str, SplitConf] = field(default_factory=dict)  # train (the networks learn), test and more
     margin_px: int = _f(MISSING, ge=0)
     scale: float = _f(MISSING, gt=0, le=4)
@@ -304,14 +279,14 @@ class DatasetConf:
 
 @dataclass
 class EvaluateConf:
-    model: Optional[str] = None
+    model: Optional[str] = MISSING
     dataset_dir: str = MISSING
     manual: str = MISSING
     latency_runs: int = _f(MISSING, ge=1)
     runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"))  # on the CPU
     calibration_dataset_dir: str = MISSING      # onnxruntime_int8: its ranges from these (training) frames
-    calibration_frames: int = _f(16, ge=1)
-    split: str = "test"  # the test split of dataset.splits evaluated (its files: metrics.{split}.json; test: metrics.json)
+    calibration_frames: int = _f(MISSING, ge=1)
+    split: str = MISSING  # the test split of dataset.splits evaluated (its files: metrics.{split}.json; test: metrics.json)
 
 
 @dataclass
@@ -319,63 +294,63 @@ class ReportConf:
     runs_dir: str = MISSING
     calibration: str = MISSING
     label_quality: str = MISSING
-    allow_missing: bool = False
-    workers: int = _f(2, ge=1)
+    allow_missing: bool = MISSING
+    workers: int = _f(MISSING, ge=1)
 
 
 @dataclass
 class AnnotateUIConf:
-    capture_dir: Optional[str] = None
-    mode: str = _f("auto", choices=("auto", "manual", "reference"))
-    port: int = _f(0, ge=0, le=65535)
-    open_browser: bool = False
-    hints: Optional[str] = None
-    request_timeout_s: float = _f(10.0, gt=0)   # a request must arrive in full within this
+    capture_dir: Optional[str] = MISSING
+    mode: str = _f(MISSING, choices=("auto", "manual", "reference"))
+    port: int = _f(MISSING, ge=0, le=65535)
+    open_browser: bool = MISSING
+    hints: Optional[str] = MISSING
+    request_timeout_s: float = _f(MISSING, gt=0)  # a request must arrive in full within this
 
 
 @dataclass
 class PredictConf:
-    model: Optional[str] = None
-    input: Optional[str] = None
-    depth: Optional[str] = None
-    camera: Optional[str] = None
-    frames: Optional[list[int]] = None
-    n_frames: int = _f(1, ge=1)
-    out: Optional[str] = None
-    onnx: Optional[str] = None
-    runtime: str = _f("torch", choices=("torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
+    model: Optional[str] = MISSING
+    input: Optional[str] = MISSING
+    depth: Optional[str] = MISSING
+    camera: Optional[str] = MISSING
+    frames: Optional[list[int]] = MISSING
+    n_frames: int = _f(MISSING, ge=1)
+    out: Optional[str] = MISSING
+    onnx: Optional[str] = MISSING
+    runtime: str = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
 
 
 @dataclass
 class ExportConf:
-    source: Optional[str] = None
-    frame: Optional[int] = _f(None, ge=0)
-    frame_of_reference: str = _f("K", choices=("K", "head"))
-    formats: list[str] = _f(["bids", "elc", "fif"], minlen=1)
+    source: Optional[str] = MISSING
+    frame: Optional[int] = _f(MISSING, ge=0)
+    frame_of_reference: str = _f(MISSING, choices=("K", "head"))
+    formats: list[str] = _f(MISSING, minlen=1)
     reference: str = MISSING
     reference_capture_dir: str = MISSING
     handeye: str = MISSING
-    capture_dir: Optional[str] = None
+    capture_dir: Optional[str] = MISSING
 
 
 @dataclass
 class LocalizeConf:
-    sessions: list[str] = _f(["test"])  # the DAG's montages: localize/{session}/
-    run: str = "densenet121-rgbd-3d"
-    model: Optional[str] = None
+    sessions: list[str] = _f(MISSING)  # the DAG's montages: localize/{session}/
+    run: str = MISSING
+    model: Optional[str] = MISSING
     input: str = MISSING
-    frames: Optional[list[int]] = None
-    source: str = _f("network", choices=("network", "labels"))
-    labels: Optional[str] = None
-    runtime: str = _f("onnxruntime", choices=("torch", "torch_bf16", "onnxruntime", "openvino"))
-    registration: str = _f("images", choices=("images", "flange", "truth"))
+    frames: Optional[list[int]] = MISSING
+    source: str = _f(MISSING, choices=("network", "labels"))
+    labels: Optional[str] = MISSING
+    runtime: str = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "openvino"))
+    registration: str = _f(MISSING, choices=("images", "flange", "truth"))
     handeye: str = MISSING
-    fiducials: str = _f("auto", choices=("auto", "head", "none"))
-    fiducials_file: Optional[str] = None
-    subject: Optional[str] = None
-    bids_session: Optional[str] = None
-    formats: list[str] = _f(["bids", "elc", "sfp", "fif"], minlen=1)
-    workers: int = _f(1, ge=1)
+    fiducials: str = _f(MISSING, choices=("auto", "head", "none"))
+    fiducials_file: Optional[str] = MISSING
+    subject: Optional[str] = MISSING
+    bids_session: Optional[str] = MISSING
+    formats: list[str] = _f(MISSING, minlen=1)
+    workers: int = _f(MISSING, ge=1)
     method: LocalizeSettings = field(default_factory=LocalizeSettings)  # declared with the algorithm
 
 
@@ -386,8 +361,8 @@ class Config:
     session: str = MISSING  # a session of capture.sessions (checked)
     out_dir: str = MISSING
     run_name: str = MISSING
-    weights_dir: Optional[str] = None
-    replay_dir: Optional[str] = None
+    weights_dir: Optional[str] = MISSING
+    replay_dir: Optional[str] = MISSING
     grid: GridConf = field(default_factory=GridConf)
     dataset: DatasetConf = field(default_factory=DatasetConf)
     evaluate: EvaluateConf = field(default_factory=EvaluateConf)
@@ -402,7 +377,7 @@ class Config:
     capture: CaptureConf = field(default_factory=CaptureConf)
     calibration: CalibrationConf = field(default_factory=CalibrationConf)
     labels: LabelsConf = field(default_factory=LabelsConf)
-    model: ModelSettings = field(default_factory=ModelSettings)  # declared with the learning code
+    model: ModelSettings = MISSING  # declared with the learning code; conf/model/ chooses one
     modality: ModalityConf = field(default_factory=ModalityConf)
     target: TargetConf = field(default_factory=TargetConf)
     train: TrainSettings = field(default_factory=TrainSettings)

@@ -98,6 +98,9 @@ def validate(cfg: DictConfig) -> DictConfig:
             f"calibration.n_solve + calibration.n_eval = {cal.n_solve + cal.n_eval} exceeds "
             f"capture.sessions.calib.n_frames = {sessions.calib.n_frames}"
         )
+    if cal.select not in ("best", *cal.methods):
+        raise ConfigError(f"calibration.select: {cal.select!r} is neither 'best' nor one of calibration.methods "
+                          f"{list(cal.methods)}")
     cols, rows = cal.checkerboard.inner_corners
     if (cols + rows) % 2 == 0:
         raise ConfigError(

@@ -19,6 +19,7 @@ from .errors import ArtifactError
 COORDS = {"2d": ["u", "v"], "3d": ["x", "y", "z"]}  # a target's coordinates: pixels, or mm in K
 UNITS = {"2d": "px", "3d": "mm"}
 FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points: MNE's head frame
+POSE_NAMES = ("x", "y", "z", "rx", "ry", "rz")  # a pose's six numbers in a table: position (mm), rotation vector (rad)
 
 
 def electrode_index(names: list[str]) -> list[int]:

@@ -17,10 +17,14 @@ PRECISIONS = ("auto", "fp32", "bf16")
 class ModelSettings:
     """``model``: the network of a run (``model=densenet121``, ``model=seresnext50``)."""
 
-    arch: str = setting("densenet121")  # the grid's name for it (run folders)
-    name: str = setting("densenet121")  # the timm model; any timm model name works
-    short: str = setting("DN")  # its abbreviation in Table 1
+    name: str  # the timm model; any timm model name works (conf/model/: the grid's two)
+    arch: Optional[str] = setting(None)  # the grid's name for it (run folders); null: the timm name
+    short: Optional[str] = setting(None)  # its abbreviation in Table 1; null: the arch
     pretrained_file: Optional[str] = setting(None)  # local ImageNet weights; none: random init with a warning
+
+    def __post_init__(self) -> None:
+        self.arch = self.arch or self.name
+        self.short = self.short or self.arch
 
 
 @dataclass

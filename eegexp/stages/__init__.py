@@ -8,8 +8,10 @@ imports a stage (the import-linter contracts in pyproject.toml hold that).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,8 +157,24 @@ def run_app(name: str, app: Callable[[], None]) -> None:
 
 
 def settings(cls: type[T], node: DictConfig) -> T:
-    """A section of the composed config as the settings dataclass that declares it (the algorithm's own)."""
-    return cls(**OmegaConf.to_container(node, resolve=True))
+    """A section of the composed config as the settings dataclass that declares it (the algorithm's own):
+    its fields, nested settings made alike; keys of the section the dataclass lacks (the paths the stage
+    reads, such as ``calibration.capture_dir``) stay with the stage."""
+    return _settings(cls, OmegaConf.to_container(node, resolve=True))
+
+
+def _settings(cls: type[T], values: dict) -> T:
+    hints = typing.get_type_hints(cls)
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.name in values:
+            v, tp = values[f.name], hints[f.name]
+            if dataclasses.is_dataclass(tp) and isinstance(v, dict):
+                v = _settings(tp, v)
+            elif typing.get_origin(tp) is dict and dataclasses.is_dataclass(typing.get_args(tp)[1]):
+                v = {k: _settings(typing.get_args(tp)[1], x) for k, x in v.items()}  # capture.sessions, ...
+            kw[f.name] = v
+    return cls(**kw)
 
 
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:

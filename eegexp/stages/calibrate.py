@@ -18,16 +18,21 @@ import hydra
 from omegaconf import DictConfig
 
 from ..artifacts import calibration as art
+from ..artifacts import capture as cap
 from ..artifacts.layout import CalibrationDir
 from ..calibration.session import calibrate_session
-from . import CONF_PATH, run_app, run_stage
+from ..calibration.settings import CalibrationSettings
+from . import CONF_PATH, run_app, run_stage, settings
 
 log = logging.getLogger("eegexp.calibrate")
 
 
 def calibrate(cfg: DictConfig, progress: bool = True) -> dict:
-    cal = cfg.calibration
-    handeye, report, detections = calibrate_session(Path(cal.capture_dir), cal, int(cfg.seed), progress)
+    folder = Path(cfg.calibration.capture_dir)
+    session = cap.session_frames(folder)
+    truth = cap.read_truth_static(folder)  # the simulator's: each method's own error in the report
+    cal = settings(CalibrationSettings, cfg.calibration)
+    handeye, report, detections = calibrate_session(session, cal, int(cfg.seed), truth, progress)
     out = CalibrationDir(Path(cfg.out_dir))
     art.write_detections(out.detections, detections)
     art.write_report(out.report, report)

@@ -12,13 +12,17 @@ import logging
 from pathlib import Path
 
 import hydra
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from ..artifacts.capture import read_plan
 from ..capture.acquisition import capture_continuous, capture_frames, make_rig, plan_fingerprint, read_journal, write_session
 from ..capture.planning import check_plan, format_plan, plan_session
 from ..capture.rig.hardware import Recording, replay_session_dir
 from ..capture.rig.ur import RigError
-from . import CONF_PATH, run_app, run_stage
+from ..capture.settings import CaptureSettings
+from ..core.errors import ConfigError
+from . import CONF_PATH, run_app, run_stage, settings
 
 log = logging.getLogger("eegexp.capture")
 
@@ -38,6 +42,19 @@ def _sections(cfg: DictConfig, session: str) -> dict:
             "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
 
 
+def planned_poses(cfg: DictConfig, session: str) -> np.ndarray:
+    """The flange poses ``T_R_EF`` (F, 4, 4) a session visits: those of ``capture.plan_file`` (as many as
+    the session's frames), else sampled in the workspace."""
+    cs = settings(CaptureSettings, cfg.capture)
+    if cfg.capture.plan_file:
+        T = read_plan(cfg.capture.plan_file)
+        if len(T) != cs.sessions[session].n_frames:
+            raise ConfigError(f"capture.sessions.{session}.n_frames: {cs.sessions[session].n_frames} but "
+                              f"{cfg.capture.plan_file} holds {len(T)} poses")
+        return T
+    return plan_session(session, cs, list(cfg.rig.limits.orientation.nominal_rotvec), int(cfg.seed))
+
+
 def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
     """Plan, check and capture one session (``cfg.session``) into ``cfg.out_dir``; returns the folder
     (None for a dry run, which prints the checked plan and touches nothing)."""
@@ -46,23 +63,23 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
     if cfg.rig.backend == "replay":  # the plan is what was recorded
         T_R_EF = Recording(replay_session_dir(cfg.rig.camera.replay_dir, session)).plan()
     else:
-        T_R_EF = plan_session(cfg, session)
+        T_R_EF = planned_poses(cfg, session)
     check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
     if cfg.capture.dry_run:
         where = cfg.rig.robot.host if cfg.rig.backend == "ur" else cfg.rig.backend
         print(format_plan(T_R_EF, session, cfg.capture.mode, where))
         return None
     rig = make_rig(cfg, session)
+    cs = settings(CaptureSettings, cfg.capture)
     sections = _sections(cfg, session)
     fingerprint = plan_fingerprint(sections, T_R_EF, rig.code_fingerprint())
     interrupted, error = False, None
     try:
-        if cfg.capture.mode == "continuous":
-            rows, interrupted, error = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cfg.capture.continuous,
-                                                          cfg.rig.limits, int(cfg.capture.png_compression), progress)
+        if cs.mode == "continuous":
+            rows, interrupted, error = capture_continuous(rig, T_R_EF, out_dir, fingerprint, cs.continuous,
+                                                          cfg.rig.limits, cs.png_compression, progress)
         else:
-            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, cfg.rig.limits, int(cfg.capture.png_compression),
-                                  progress)
+            rows = capture_frames(rig, T_R_EF, out_dir, fingerprint, cfg.rig.limits, cs.png_compression, progress)
     except KeyboardInterrupt:
         n = len(read_journal(out_dir, fingerprint, rig.reproducible))
         log.warning("interrupted: %d of %d frames are saved in %s; rerun to resume", n, len(T_R_EF), out_dir)

@@ -13,12 +13,11 @@ import pytest
 
 from eegexp.artifacts.capture import FRAME_COLUMNS, read_camera
 from eegexp.capture.acquisition import read_journal
-from eegexp.capture.planning import plan_session
 from eegexp.config.composition import compose
 from eegexp.core import geometry as geo
 from eegexp.core.errors import ArtifactError
 from eegexp.core.io import read_png
-from eegexp.stages.capture import capture
+from eegexp.stages.capture import capture, planned_poses
 from tests.helpers import ROOT, small_capture_overrides
 
 
@@ -55,7 +54,7 @@ def test_artifacts_follow_the_contract(reference):
     assert rig["backend"] == "sim" and rig["n_frames"] == 4 and "open3d" in rig["versions"]
     # the logged pose is the one the robot reports (mm, rotation vector), close to the plan
     cfg = compose(small_capture_overrides(reference, n=4))
-    plan = plan_session(cfg, "test")
+    plan = planned_poses(cfg, "test")
     logged = geo.pose_to_T(frames[["x", "y", "z", "rx", "ry", "rz"]].to_numpy())
     assert np.all(geo.pose_distance(logged, plan)[0] < 0.1)
     # simulator truth: 8 electrodes per frame, in K and in pixels

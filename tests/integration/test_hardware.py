@@ -321,14 +321,13 @@ def fake_ur(monkeypatch):
 
 
 def test_stop_and_go_commands_the_plan_in_metres(tmp_path, fake_ur):
-    from eegexp.capture.planning import plan_session
-    from eegexp.stages.capture import capture
+    from eegexp.stages.capture import capture, planned_poses
 
     calls = fake_ur()
     cfg = compose(UR + ["session=test", "capture.sessions.test.n_frames=4", f"out_dir={tmp_path}",
                         "rig.robot.settle_s=0", "rig.robot.speed_mm_s=120", "rig.robot.acceleration_mm_s2=500"])
     capture(cfg, progress=False)
-    plan = plan_session(cfg, "test")
+    plan = planned_poses(cfg, "test")
     moves = [c for c in calls if c[0] == "moveL"]
     assert len(moves) == 4
     for (_, pose, v, a), T in zip(moves, plan):
@@ -473,15 +472,14 @@ FOLLOW = ["session=test", "capture.sessions.test.n_frames=4", "rig.robot.settle_
 def test_stop_and_go_waits_until_the_flange_has_settled(tmp_path, fake_ur, rtde_server, caplog):
     import logging
 
-    from eegexp.capture.planning import plan_session
-    from eegexp.stages.capture import capture
+    from eegexp.stages.capture import capture, planned_poses
 
     p, _ = rtde_server("--mode", "follow")
     calls = fake_ur(receive=None, probe=False, follow=p, watch=True)
     cfg = compose(UR + FOLLOW + [f"out_dir={tmp_path}"])
     caplog.set_level(logging.DEBUG, logger="eegexp.capture.rig.ur")
     capture(cfg, progress=False)
-    plan = plan_session(cfg, "test")
+    plan = planned_poses(cfg, "test")
     assert sum(c[0] == "moveL" for c in calls) == 4
     frames = pd.read_csv(tmp_path / "frames.csv")
     logged = frames[["x", "y", "z"]].to_numpy()
@@ -528,8 +526,7 @@ def test_the_first_move_is_refused_from_outside_the_envelope_or_from_far_away(tm
 @pytest.mark.parametrize("failure", ["drop", "stall", "hang"])
 def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_the_frames(tmp_path, fake_ur, rtde_server,
                                                                                         failure):
-    from eegexp.capture.planning import plan_session
-    from eegexp.stages.capture import capture
+    from eegexp.stages.capture import capture, planned_poses
 
     # a drop: the stall limit above the reconnection's gap (1.1 s seen), so that the drop is what trips;
     # a stall: below ur-rtde's own timeout (about 2.5 s without data), which would drop the connection;
@@ -542,7 +539,7 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
     # the failure at the plan's fourth move, the flange standing at its first pose: three frames in, however
     # slow the machine (a failure 2.5 s into the stream found a loaded CI box still before the first frame)
     flags = ["--fail-at-move", "4"] + (["--drop-after", "0", "--drop-always"] if failure == "drop" else ["--stall-after", "0"])
-    first = ur_from_T(plan_session(cfg, "test")[0])
+    first = ur_from_T(planned_poses(cfg, "test")[0])
     p, _ = rtde_server("--mode", "follow", "--start", *map(str, first), *flags)
     calls = fake_ur(receive=None, probe=False, follow=p)
     msg = "stalled: no new pose" if failure == "stall" else "the RTDE connection to 127.0.0.1:30004 was lost"
@@ -570,8 +567,7 @@ def test_a_stream_failure_during_a_stop_and_go_move_stops_the_robot_and_keeps_th
 
 
 def test_a_connection_dropped_once_during_a_move_is_reconnected(tmp_path, fake_ur, rtde_server):
-    from eegexp.capture.planning import plan_session
-    from eegexp.stages.capture import capture
+    from eegexp.stages.capture import capture, planned_poses
 
     p, _ = rtde_server("--mode", "follow", "--drop-after", "0.8")
     fake_ur(receive=None, probe=False, follow=p)
@@ -582,7 +578,7 @@ def test_a_connection_dropped_once_during_a_move_is_reconnected(tmp_path, fake_u
     # one drop; four connections: the handshake probe, ur-rtde's client, the probe before the reconnect, the reconnect
     assert p.stdout.readline().split()[1:3] == ["4", "1"]
     frames = pd.read_csv(tmp_path / "frames.csv")
-    plan = plan_session(cfg, "test")
+    plan = planned_poses(cfg, "test")
     assert np.linalg.norm(frames[["x", "y", "z"]].to_numpy() - plan[:, :3, 3], axis=1).max() <= 0.5
 
 

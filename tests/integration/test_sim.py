@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from eegexp.capture.planning import plan_session
 from eegexp.capture.sim.rig import make_sim_rig
 from eegexp.core import geometry as geo
 from eegexp.core.camera import register_color_to_depth
+from eegexp.stages.capture import planned_poses
 
 # the simulator hides a factory-calibration error on purpose; the geometry checks switch it off
 EXACT_FACTORY_CALIBRATION = [
@@ -27,7 +27,7 @@ def head_rig():
     from eegexp.config.composition import compose
 
     cfg = compose([])
-    return cfg, make_sim_rig(cfg, "train"), plan_session(cfg, "train")
+    return cfg, make_sim_rig(cfg, "train"), planned_poses(cfg, "train")
 
 
 def test_same_frame_is_byte_identical_across_rigs(head_rig):
@@ -59,7 +59,7 @@ def test_electrodes_appear_where_the_truth_says():
     # without the hidden factory-calibration error, which shifts the registration on purpose
     cfg = compose(EXACT_FACTORY_CALIBRATION)
     rig = make_sim_rig(cfg, "train")
-    plan = plan_session(cfg, "train")
+    plan = planned_poses(cfg, "train")
     cam = rig.camera.model
     offsets, depth_err = [], []
     for i in range(4):
@@ -95,7 +95,7 @@ def test_checkerboard_corners_where_the_truth_says():
     # without the hidden factory-calibration error, corners must land within a fraction of a pixel
     cfg = compose(EXACT_FACTORY_CALIBRATION)
     rig = make_sim_rig(cfg, "calib")
-    plan = plan_session(cfg, "calib")
+    plan = planned_poses(cfg, "calib")
     corners_CB = rig.world.mesh.meta["corners_CB"]
     errors = []
     for i in range(3):
@@ -116,7 +116,7 @@ def test_depth_noise_grows_with_distance_as_configured():
 
     cfg = compose(["rig.sim.camera.depth_bias_mm=0"])
     rig = make_sim_rig(cfg, "train")
-    plan = plan_session(cfg, "train")
+    plan = planned_poses(cfg, "train")
     # the wall (z = 2200 mm) fills the image corners; its noise is base + k (z/1m)^2
     samples = []
     for i in range(3):

@@ -5,15 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from eegexp.calibration import (
-    CalibrationError,
-    board_corners,
-    board_pose,
-    detect_corners,
-    opencv_robot_world,
-    qr24,
-    refine_reprojection,
-)
+from eegexp.calibration.board import board_corners, board_pose, detect_corners
+from eegexp.calibration.methods import opencv_robot_world, refine_reprojection
+from eegexp.calibration.qr24 import CalibrationError, qr24
 from eegexp.core import geometry as geo
 from eegexp.core.camera import KINECT_V2_DEPTH, PinholeCamera
 

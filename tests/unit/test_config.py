@@ -26,6 +26,53 @@ def test_tiny_and_paper_compose():
     assert (t.epochs, t.batch_size, t.lr, t.lr_step_epochs, t.lr_gamma) == (300, 10, 1e-5, 50, 0.5)
 
 
+def _leaves(node, prefix=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, (*prefix, str(k)))
+    else:
+        yield prefix, node
+
+
+def test_a_setting_is_declared_once(tmp_path):
+    """A key's default is written in one place: a settings dataclass or the schema (then conf/ only chooses
+    other values), or conf/ (then the schema gives its type and checks, and MISSING). No file of conf/'s
+    groups or config.yaml spells out a default the schema already holds (the experiments may, to show a
+    study whole). A default added again is caught here: conf/labels/default.yaml repeating a view setting."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    from eegexp.config import conf_dir
+    from eegexp.config.schema import Config
+
+    schema = OmegaConf.structured(Config)
+    conf = conf_dir()
+
+    def repeats(files, root=conf):
+        found = []
+        for f in files:
+            rel = f.relative_to(root)
+            section = rel.parts[:-1]  # a group's file is its section (config.yaml: the root)
+            for path, value in _leaves(yaml.safe_load(f.read_text()) or {}):
+                if not path or path[0] == "defaults" or (section + path)[0] == "hydra":
+                    continue
+                *parent, leaf = section + path
+                node = OmegaConf.select(schema, ".".join(parent)) if parent else schema
+                if not OmegaConf.is_config(node) or leaf not in node or OmegaConf.is_missing(node, leaf):
+                    continue
+                default = node[leaf]
+                if (OmegaConf.to_container(default) if OmegaConf.is_config(default) else default) == value:
+                    found.append(f"{rel}: {'.'.join(section + path)}")
+        return found
+
+    files = [f for f in sorted(conf.rglob("*.yaml")) if f.relative_to(conf).parts[0] not in ("experiment", "hydra")]
+    assert len(files) > 10 and repeats(files) == []
+    again = tmp_path / "labels" / "default.yaml"  # the same check on a file that repeats ViewSettings' default
+    again.parent.mkdir()
+    again.write_text((conf / "labels" / "default.yaml").read_text() + "views:\n  per_electrode: 25\n")
+    assert repeats([again], tmp_path) == ["labels/default.yaml: labels.views.per_electrode"]
+
+
 @pytest.mark.parametrize(
     "override, key",
     [

@@ -5,10 +5,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eegexp.capture.planning import check_plan, check_start, move_samples, plan_session
+from eegexp.capture.planning import check_plan, check_start, move_samples
 from eegexp.config.composition import compose
 from eegexp.core import geometry as geo
 from eegexp.core.errors import ArtifactError, ConfigError, PlanError
+from eegexp.stages.capture import planned_poses
 from tests.helpers import small_capture_overrides
 
 
@@ -79,18 +80,19 @@ def test_plan_file(tmp_path):
     pd.DataFrame({"x": [250.0, 260.0], "y": [0.0, 5.0], "z": [150.0, 155.0], "rx": [0.0, 0.1],
                   "ry": [0.0, 0.0], "rz": [0.0, 0.0]}).to_csv(plan, index=False)
     cfg = compose(small_capture_overrides(tmp_path / "o", n=2) + [f"capture.plan_file={plan}"])
-    T = plan_session(cfg, "test")
+    T = planned_poses(cfg, "test")
     np.testing.assert_allclose(T[1, :3, 3], [260, 5, 155])
     cfg3 = compose(small_capture_overrides(tmp_path / "o", n=3) + [f"capture.plan_file={plan}"])
     with pytest.raises(ConfigError, match=r"capture.sessions.test.n_frames: 3 but .*plan.csv holds 2 poses"):
-        plan_session(cfg3, "test")
+        planned_poses(cfg3, "test")
     plan.write_text("a,b\n1,2\n")
     with pytest.raises(ArtifactError, match=r"plan.csv: missing column"):
-        plan_session(cfg, "test")
+        planned_poses(cfg, "test")
 
 
 def test_short_path_order_keeps_the_poses_and_shortens_the_moves(rng):
-    from eegexp.capture.planning import plan_session, short_path_order
+    from eegexp.capture.planning import short_path_order
+    from eegexp.stages.capture import planned_poses
 
     p = rng.uniform(-250, 250, (60, 3))
     o = short_path_order(p)
@@ -108,7 +110,7 @@ def test_short_path_order_keeps_the_poses_and_shortens_the_moves(rng):
             q[i : k + 1] = q[i : k + 1][::-1]
             assert length(q) >= best - 1e-6
     cfg = compose(["capture.order=short_path", "capture.sessions.train.n_frames=30"])
-    T = plan_session(cfg, "train")
-    T0 = plan_session(compose(["capture.sessions.train.n_frames=30"]), "train")
+    T = planned_poses(cfg, "train")
+    T0 = planned_poses(compose(["capture.sessions.train.n_frames=30"]), "train")
     np.testing.assert_allclose(T[0], T0[0])  # the home pose stays first (the frame to annotate)
     assert sorted(map(tuple, np.round(T[:, :3, 3], 6))) == sorted(map(tuple, np.round(T0[:, :3, 3], 6)))

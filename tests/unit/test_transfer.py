@@ -41,13 +41,13 @@ def _kdtree_nearest(depth, cam, pts):
 def test_window_search_equals_kdtree(case, rng):
     cam = KINECT_V2_DEPTH
     if case == "sim":
-        from eegexp.capture.planning import plan_session
         from eegexp.capture.sim.rig import make_sim_rig
         from eegexp.config.composition import compose
+        from eegexp.stages.capture import planned_poses
 
         cfg = compose([])
         rig = make_sim_rig(cfg, "test")
-        plan = plan_session(cfg, "test")
+        plan = planned_poses(cfg, "test")
         frames = []
         for i in range(3):
             rig.prepare(i)
