@@ -12,8 +12,9 @@ output is compared with that local run's.
 Test-only settings, on the command line beside the real profile (which keeps its GPU and memory
 requests; the test node offers them, see scripts/slurm_cluster.py): ``squeue`` for job states and no
 account (the test cluster has no accounting, so no ``sacct``), a 1 s first status check instead of
-40 s (the thread count is the local run's, experiment=tiny's ``grid.threads``: a thread count changes
-torch's sums in the last bits, and the outputs are compared bit for bit); for the sweep, one CPU a task so
+40 s, and the local run's thread count (experiment=tiny's ``grid.threads``, 1, in place of the profile's
+``set-threads``; a thread count changes torch's sums in the last bits, and the outputs are compared bit for
+bit); for the sweep, one CPU a task so
 that its two tasks run side by side (the launcher asks 8, the test node has 8).
 """
 
@@ -45,7 +46,8 @@ KILLED_RUN = "densenet121-rgb-2d"  # the scancel test's: neither the compared ru
 KILLED_GRID = ["grid.archs=[densenet121]", "grid.modalities=[rgb]", "grid.targets=[2d]"]
 KILLED_EPOCHS = 5
 CLUSTER_ARGS = ["--profile", "workflow/profiles/slurm", "--slurm-status-command", "squeue", "--slurm-no-account",
-                "--slurm-init-seconds-before-status-checks", "1"]
+                "--slurm-init-seconds-before-status-checks", "1",
+                "--set-threads", "train=1", "evaluate=1"]
 LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report"}  # Snakefile: localrules
 
 
