@@ -113,16 +113,6 @@ def row_sessions(meta: dict) -> list[str]:
     return list(meta["sessions"]) if meta.get("sessions") is not None else [meta["session"]] * len(meta["frames"])
 
 
-def to_crop(uv: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Image pixels (..., 2) to pixels inside the crop ``box`` (u0, v0, width, height)."""
-    return np.asarray(uv, dtype=float) - np.array(box[:2], dtype=float)
-
-
-def from_crop(uv_crop: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """Pixels inside the crop (..., 2) back to image pixels."""
-    return np.asarray(uv_crop, dtype=float) + np.array(box[:2], dtype=float)
-
-
 def crop_box_of(meta: dict) -> tuple[int, int, int, int]:
     """``(u0, v0, width, height)`` of a dataset meta (or a model's ``crop_box``)."""
     b = meta["crop_box"] if "crop_box" in meta else meta

@@ -8,17 +8,14 @@ Pixels: ``u`` column, ``v`` row, in the depth camera K's (registered) image; a c
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ..artifacts import capture as cap
-from ..artifacts.dataset import to_crop
 from ..core.camera import RGBDCamera, register_color_to_depth
-from ..core.data import FIDUCIALS
+from ..core.data import FIDUCIALS, SessionFrames
 from ..core.errors import ArtifactError, ConfigError
 
 log = logging.getLogger("eegexp.dataset")
@@ -31,6 +28,16 @@ PLANE_CHANNELS = {"rgb": 3, "depth": 1}
 def in_chans(modality: str) -> int:
     """Input channels of a modality: 3 (rgb), 1 (d), 4 (rgbd)."""
     return sum(PLANE_CHANNELS[p] for p in MODALITIES[modality])
+
+
+def to_crop(uv: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """Image pixels (..., 2) to pixels inside the crop ``box`` (u0, v0, width, height)."""
+    return np.asarray(uv, dtype=float) - np.array(box[:2], dtype=float)
+
+
+def from_crop(uv_crop: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """Pixels inside the crop (..., 2) back to image pixels."""
+    return np.asarray(uv_crop, dtype=float) + np.array(box[:2], dtype=float)
 
 
 def crop_box(train_labels: pd.DataFrame, margin_px: int, image_shape: tuple[int, int]) -> tuple[int, int, int, int]:
@@ -74,11 +81,11 @@ def crop_frame(color: np.ndarray, depth: np.ndarray, camera: RGBDCamera, box: tu
     return c, dd
 
 
-def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.DataFrame, names: list[str],
+def build_dataset(session: SessionFrames, labels: pd.DataFrame, train_labels: pd.DataFrame, names: list[str],
                   margin_px: int, scale: float, progress: bool = True) -> tuple[dict, dict]:
     """The arrays of a session's frames (registered, cropped, scaled) and their targets, and the
     meta that describes them (:mod:`eegexp.artifacts.dataset`)."""
-    camera = cap.read_camera(capture_dir)
+    camera = session.camera
     box = crop_box(train_labels[~train_labels["electrode"].isin(FIDUCIALS)], margin_px, camera.depth.shape)  # the
     #   electrodes' window (the fiducials, at the ears, would widen it; their targets may lie outside)
     frames, uv, xyz, visible = label_arrays(labels, names)
@@ -90,25 +97,24 @@ def build_dataset(capture_dir: Path, labels: pd.DataFrame, train_labels: pd.Data
     sw, sh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
     rgb = np.zeros((len(frames), sh, sw, 3), np.uint8)
     depth = np.zeros((len(frames), sh, sw), np.uint16)
-    for k, fr in enumerate(tqdm(frames, desc=f"dataset {capture_dir.name}", unit="frame", disable=not progress,
+    for k, fr in enumerate(tqdm(frames, desc=f"dataset {session.name}", unit="frame", disable=not progress,
                                 mininterval=1.0)):
-        rgb[k], depth[k] = crop_frame(cap.read_color(capture_dir, int(fr)), cap.read_depth(capture_dir, int(fr)),
-                                      camera, box, (sh, sw))
+        rgb[k], depth[k] = crop_frame(session.load_color(int(fr)), session.load_depth(int(fr)), camera, box, (sh, sw))
     arrays = {"rgb": rgb, "depth": depth, "targets_2d": to_crop(uv, box), "targets_3d": xyz, "visible": visible}
     meta = {
-        "session": capture_dir.name, "frames": [int(f) for f in frames], "electrodes": names,
+        "session": session.name, "frames": [int(f) for f in frames], "electrodes": names,
         "crop_box": {"u0": u0, "v0": v0, "width": w, "height": h}, "scale": scale, "input_size": [sh, sw],
         "units": {"targets_2d": "px inside the unscaled crop", "targets_3d": "mm in K", "depth": "mm"},
     }
     return arrays, meta
 
 
-def build_split(name: str, parts: list[tuple[Path, pd.DataFrame]], train_labels: pd.DataFrame, names: list[str],
+def build_split(name: str, parts: list[tuple[SessionFrames, pd.DataFrame]], train_labels: pd.DataFrame, names: list[str],
                 margin_px: int, scale: float, progress: bool = True) -> tuple[dict, dict]:
     """A split of several sessions: each session's arrays (:func:`build_dataset`, in one crop
     window fixed by ``train_labels``) one after another, and a meta whose ``sessions`` names each row's.
     A split of one session is that session's dataset, exactly."""
-    built = [build_dataset(Path(c), lab, train_labels, names, margin_px, scale, progress) for c, lab in parts]
+    built = [build_dataset(c, lab, train_labels, names, margin_px, scale, progress) for c, lab in parts]
     if len(built) == 1:
         return built[0]
     arrays = {k: np.concatenate([a[k] for a, _ in built]) for k in built[0][0]}

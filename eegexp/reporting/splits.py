@@ -12,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..artifacts.dataset import crop_box_of, from_crop, row_sessions
+from ..artifacts.dataset import crop_box_of, row_sessions
 from ..core.data import electrode_index
+from ..learn.data import from_crop
 
 N_BOOT = 2000
 LEVEL = 0.95

@@ -18,6 +18,7 @@ import hydra
 import pandas as pd
 from omegaconf import DictConfig
 
+from ..artifacts.capture import session_frames
 from ..artifacts.dataset import write_dataset
 from ..artifacts.labels import read_labels
 from ..artifacts.layout import Layout
@@ -39,7 +40,7 @@ def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     dc = cfg.dataset
     names = target_names(cfg)
     if dc.split is None:  # one session, its paths given
-        arrays, meta = build_dataset(Path(dc.capture_dir), read_labels(dc.labels, names),
+        arrays, meta = build_dataset(session_frames(dc.capture_dir), read_labels(dc.labels, names),
                                      read_labels(dc.train_labels, names), names, int(dc.margin_px), float(dc.scale),
                                      progress)
     else:  # a split of dataset.splits, its sessions' files from the layout
@@ -47,7 +48,7 @@ def dataset(cfg: DictConfig, progress: bool = True) -> Path:
             raise ConfigError(f"dataset.split: {dc.split!r} is not a split of dataset.splits ({list(dc.splits)})")
         L = Layout(Path(cfg.paths.root))
         train = pd.concat([read_labels(L.labels(s), names) for s in split_sessions(cfg, "train")], ignore_index=True)
-        parts = [(L.capture(s).path, read_labels(L.labels(s), names)) for s in split_sessions(cfg, dc.split)]
+        parts = [(session_frames(L.capture(s)), read_labels(L.labels(s), names)) for s in split_sessions(cfg, dc.split)]
         arrays, meta = build_split(dc.split, parts, train, names, int(dc.margin_px), float(dc.scale), progress)
     write_dataset(cfg.out_dir, arrays, meta)
     b = meta["crop_box"]

@@ -21,12 +21,12 @@ import torch
 from omegaconf import DictConfig
 
 from ..artifacts import annotations, runs
-from ..artifacts.dataset import crop_box_of, from_crop, read_dataset, row_sessions
+from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.layout import RunDir
 from ..core.data import COORDS, UNITS, electrode_index, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
-from ..learn.data import planes
+from ..learn.data import from_crop, planes
 from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device

@@ -28,13 +28,13 @@ from omegaconf import DictConfig
 from ..artifacts import capture as cap
 from ..artifacts import runs
 from ..artifacts.annotations import POINT_COLUMNS, write_points
-from ..artifacts.dataset import crop_box_of, from_crop
+from ..artifacts.dataset import crop_box_of
 from ..artifacts.layout import CaptureDir, predictions_csv
 from ..capture.rig.hardware import make_camera
 from ..core.camera import RGBDCamera
 from ..core.errors import ArtifactError, ConfigError
 from ..labels.transfer import points_at_pixels
-from ..learn.data import crop_frame
+from ..learn.data import crop_frame, from_crop
 from ..learn.inference import example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device

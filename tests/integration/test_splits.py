@@ -9,13 +9,14 @@ import pandas as pd
 import pytest
 from omegaconf import OmegaConf
 
-from eegexp.artifacts.dataset import from_crop, read_dataset, row_sessions, write_dataset
+from eegexp.artifacts.capture import session_frames
+from eegexp.artifacts.dataset import read_dataset, row_sessions, write_dataset
 from eegexp.artifacts.labels import read_labels
 from eegexp.artifacts.layout import Layout
 from eegexp.config.composition import compose
 from eegexp.core.errors import ConfigError
 from eegexp.core.metrics import regression_metrics
-from eegexp.learn.data import build_dataset, build_split
+from eegexp.learn.data import build_dataset, build_split, from_crop
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
 from eegexp.stages import STAGES
 from eegexp.stages.capture import capture
@@ -131,9 +132,9 @@ def test_a_split_of_several_sessions_holds_each_ones_frames_in_one_crop(study, t
     L = Layout(root)
     names = json.loads(L.dataset("train").meta.read_text())["electrodes"]
     labels = {s: read_labels(L.labels(s), names) for s in ("train", "test")}
-    parts = [(L.capture(s).path, labels[s]) for s in ("train", "test")]
+    parts = [(session_frames(L.capture(s)), labels[s]) for s in ("train", "test")]
     arrays, meta = build_split("both", parts, labels["train"], names, 10, 0.5, progress=False)
-    one = {s: build_dataset(L.capture(s).path, labels[s], labels["train"], names, 10, 0.5, progress=False)
+    one = {s: build_dataset(session_frames(L.capture(s)), labels[s], labels["train"], names, 10, 0.5, progress=False)
            for s in ("train", "test")}
     assert meta["session"] == "both" and meta["crop_box"] == one["train"][1]["crop_box"]
     assert meta["frames"] == one["train"][1]["frames"] + one["test"][1]["frames"]

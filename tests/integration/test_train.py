@@ -11,9 +11,9 @@ import pandas as pd
 import pytest
 import torch
 
-from eegexp.artifacts.dataset import from_crop
 from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.artifacts.runs import RESUMABLE
+from eegexp.learn.data import from_crop
 from tests.helpers import ROOT, train_cfg
 
 

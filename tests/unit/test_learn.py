@@ -6,8 +6,7 @@ import pandas as pd
 import pytest
 import torch
 
-from eegexp.artifacts.dataset import from_crop, to_crop
-from eegexp.learn.data import crop_box, in_chans
+from eegexp.learn.data import crop_box, from_crop, in_chans, to_crop
 from eegexp.learn.inputs import make_inputs
 from eegexp.learn.models import make_model
 from eegexp.learn.settings import ModelSettings
