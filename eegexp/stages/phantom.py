@@ -68,10 +68,16 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         record["calibration_check"] = calibration_check(ph.solved, T_R_K, cfg, CaptureDir(lc.reference_capture_dir))
     out = PhantomDir(cfg.out_dir)
     write_phantom(out.path, model, record)
+    vs = settings(ViewSettings, lc.views)
     for e in electrodes:
         log.info("%-4s moved %.2f mm from its click (%d views, spread %s mm, dome %s mm)", e["name"], e["moved_mm"],
                  e["n_views"], "-" if e["spread_mm"] is None else f"{e['spread_mm']:.2f}",
                  "-" if e["dome_mm"] is None else f"{e['dome_mm']:.2f}")
+        if lc.electrodes == "views" and e["n_views"] < vs.min_views and e["dome_mm"] is None:
+            log.warning("%s: found in %d views facing the camera (cos >= labels.views.min_cos = %g; "
+                        "labels.views.min_views = %d) and no dome near its click: its labels are the click's, carried "
+                        "by eq. (2); a session with more frames facing it finds it", e["name"], e["n_views"],
+                        vs.min_cos, vs.min_views)
     if "calibration_check" in record:
         c = record["calibration_check"]
         log.info("calibration check: T_R_K solved from %d registered poses differs from the calibration's by %.2f mm "
