@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera
-from ..core.data import SessionFrames
+from ..core.data import SessionFrames, table_poses
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
 from .jsonfiles import Finite, Rigid, Strict, fixed, read_model
@@ -198,7 +198,7 @@ def frame_ids(folder: str | Path | CaptureDir) -> list[int]:
 
 def poses(frames: pd.DataFrame, prefix: str = "") -> np.ndarray:
     """The poses (F, 4, 4) of a table's pose columns (mm, rotation vectors on disk)."""
-    return geo.pose_to_T(frames[[prefix + c for c in POSE_COLUMNS]].to_numpy(dtype=float))
+    return table_poses(frames, prefix)
 
 
 def pose_of(frames: pd.DataFrame, frame: int, where: str) -> np.ndarray:

@@ -16,17 +16,13 @@ from tqdm import tqdm
 
 from ..core import geometry as geo
 from ..core.camera import register_color_to_depth
-from ..core.data import POSE_NAMES, SessionFrames
+from ..core.data import POSE_NAMES, SessionFrames, table_poses
 from .board import board_corners, board_pose, detect_corners
 from .methods import held_out_errors, solve
 from .qr24 import CalibrationError
 from .settings import CalibrationSettings
 
 log = logging.getLogger("eegexp.calibrate")
-
-
-def _poses(table: pd.DataFrame, prefix: str = "") -> np.ndarray:
-    return geo.pose_to_T(table[[prefix + c for c in POSE_NAMES]].to_numpy(dtype=float))
 
 
 def detect_session(session: SessionFrames, cal: CalibrationSettings, progress: bool = True) -> pd.DataFrame:
@@ -100,8 +96,8 @@ def calibrate_session(session: SessionFrames, cal: CalibrationSettings, seed: in
         truth = {k: np.asarray(truth[k], dtype=float) for k in ("T_R_K", "T_EF_CB")}
     results, report = {}, []
     for m in cal.methods:
-        T_R_K, T_EF_CB = solve(m, _poses(S), _poses(S, "K_"), _corners(S), corners_CB, camera.depth)
-        err = held_out_errors(T_R_K, T_EF_CB, _poses(E), _poses(E, "K_"), _corners(E), corners_CB, camera.depth)
+        T_R_K, T_EF_CB = solve(m, table_poses(S), table_poses(S, "K_"), _corners(S), corners_CB, camera.depth)
+        err = held_out_errors(T_R_K, T_EF_CB, table_poses(E), table_poses(E, "K_"), _corners(E), corners_CB, camera.depth)
         row = {"method": m, "n_solve": len(S), "n_eval": len(E)}
         row["position_mm_mean"], row["position_mm_std"] = _stats(err["position_mm"])
         row["rotation_deg_mean"], row["rotation_deg_std"] = _stats(err["rotation_deg"])

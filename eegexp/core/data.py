@@ -22,6 +22,12 @@ FIDUCIALS = ("NAS", "LPA", "RPA")  # nasion, left and right preauricular points:
 POSE_NAMES = ("x", "y", "z", "rx", "ry", "rz")  # a pose's six numbers in a table: position (mm), rotation vector (rad)
 
 
+def table_poses(table: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    """The poses (F, 4, 4) of a table's six pose columns (``prefix`` + :data:`POSE_NAMES`: mm, rotation
+    vectors)."""
+    return geo.pose_to_T(table[[prefix + c for c in POSE_NAMES]].to_numpy(dtype=float))
+
+
 def electrode_index(names: list[str]) -> list[int]:
     """The positions in ``names`` (a dataset's or a model's targets) of the electrodes: all but the fiducials,
     which a model may learn beside them (``labels.fiducials``) but Table 1 does not count."""

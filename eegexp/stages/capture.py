@@ -42,10 +42,10 @@ def _sections(cfg: DictConfig, session: str) -> dict:
             "checkerboard": c(cfg.calibration.checkerboard), "session": c(cfg.capture.sessions[session])}
 
 
-def planned_poses(cfg: DictConfig, session: str) -> np.ndarray:
+def planned_poses(cfg: DictConfig, session: str, cs: CaptureSettings | None = None) -> np.ndarray:
     """The flange poses ``T_R_EF`` (F, 4, 4) a session visits: those of ``capture.plan_file`` (as many as
-    the session's frames), else sampled in the workspace."""
-    cs = settings(CaptureSettings, cfg.capture)
+    the session's frames), else sampled in the workspace (``cs``: ``cfg.capture`` as its settings)."""
+    cs = cs or settings(CaptureSettings, cfg.capture)
     if cfg.capture.plan_file:
         T = read_plan(cfg.capture.plan_file)
         if len(T) != cs.sessions[session].n_frames:
@@ -60,17 +60,17 @@ def capture(cfg: DictConfig, progress: bool = True) -> Path | None:
     (None for a dry run, which prints the checked plan and touches nothing)."""
     session = cfg.session
     out_dir = Path(cfg.out_dir)
+    cs = settings(CaptureSettings, cfg.capture)
     if cfg.rig.backend == "replay":  # the plan is what was recorded
         T_R_EF = Recording(replay_session_dir(cfg.rig.camera.replay_dir, session)).plan()
     else:
-        T_R_EF = planned_poses(cfg, session)
+        T_R_EF = planned_poses(cfg, session, cs)
     check_plan(T_R_EF, cfg.rig.limits, label=f"capture.sessions.{session} plan")
     if cfg.capture.dry_run:
         where = cfg.rig.robot.host if cfg.rig.backend == "ur" else cfg.rig.backend
         print(format_plan(T_R_EF, session, cfg.capture.mode, where))
         return None
     rig = make_rig(cfg, session)
-    cs = settings(CaptureSettings, cfg.capture)
     sections = _sections(cfg, session)
     fingerprint = plan_fingerprint(sections, T_R_EF, rig.code_fingerprint())
     interrupted, error = False, None

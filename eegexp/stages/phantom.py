@@ -43,8 +43,9 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     names = list(cfg.eeg_cap.electrodes)
     T_R_K, ref, T_R_EF_ref, session = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
                                                       cfg.capture.workspace.center)
+    vs = settings(ViewSettings, lc.views)
     ph = build_phantom(session, T_R_K, ref, T_R_EF_ref, registration_settings(lc), settings(FuseSettings, lc.fused),
-                       str(lc.electrodes), settings(ViewSettings, lc.views), float(cfg.eeg_cap.electrode_radius_mm),
+                       str(lc.electrodes), vs, float(cfg.eeg_cap.electrode_radius_mm),
                        float(cfg.eeg_cap.electrode_height_mm), int(lc.workers), progress, str(lc.reference))
     model, T_EF_K_ref = ph.model, ph.T_EF_K_ref
     moved = np.linalg.norm(ph.points_M - ph.clicks_M, axis=1)
@@ -68,7 +69,6 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         record["calibration_check"] = calibration_check(ph.solved, T_R_K, cfg, CaptureDir(lc.reference_capture_dir))
     out = PhantomDir(cfg.out_dir)
     write_phantom(out.path, model, record)
-    vs = settings(ViewSettings, lc.views)
     for e in electrodes:
         log.info("%-4s moved %.2f mm from its click (%d views, spread %s mm, dome %s mm)", e["name"], e["moved_mm"],
                  e["n_views"], "-" if e["spread_mm"] is None else f"{e['spread_mm']:.2f}",
