@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..core.io import atomic_write_bytes, write_csv, write_json
+from ..core.io import write_csv, write_json
 from .spec import Column, FileSpec, Key, pose_columns
 
 RECORDING = FileSpec(
@@ -130,12 +130,3 @@ def write_summary(path: str | Path, record: dict) -> Path:
 
 def write_accuracy(path: str | Path, record: dict) -> Path:
     return write_json(path, record)
-
-
-def write_figure(path: str | Path, fig) -> Path:
-    """A matplotlib figure as a PNG, atomically."""
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    return atomic_write_bytes(path, buf.getvalue())

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..core.io import atomic_write_text, write_csv
+from ..core.io import atomic_write_bytes, atomic_write_text, write_csv
 from .annotations import POINT
 from .spec import Column, FileSpec
 
@@ -104,3 +104,12 @@ def read_paper_table() -> pd.DataFrame:
     """The paper's Table 1, shipped as data (eegexp/data/paper_table1.csv)."""
     with resources.files("eegexp").joinpath("data/paper_table1.csv").open() as f:
         return pd.read_csv(f)
+
+
+def write_figure(path: str | Path, fig, dpi: int = 100) -> Path:
+    """A matplotlib figure as a PNG, atomically (a killed report leaves no torn image)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return atomic_write_bytes(path, buf.getvalue())

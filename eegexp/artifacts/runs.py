@@ -215,6 +215,38 @@ def publish_model(run_dir: str | Path) -> Path:
     return atomic_link(run.best, run.model)
 
 
+class RunFiles:
+    """A run's folder as the training loop keeps it: ``last.pt`` to resume from, ``best.pt`` at each
+    better validation loss, ``history.csv`` after each epoch, and at the end ``model.pt`` and ``train.json``."""
+
+    def __init__(self, run_dir: str | Path):
+        self.dir = RunDir(Path(run_dir))
+        self.dir.path.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def name(self) -> str:
+        return self.dir.name
+
+    def checkpoint(self, device="cpu") -> dict | None:
+        """The last checkpoint (:func:`read_checkpoint`), or None where the run has none."""
+        return read_checkpoint(self.dir.last, device) if self.dir.last.exists() else None
+
+    def save_best(self, model: dict) -> None:
+        write_model(self.dir.best, model)
+
+    def save_epoch(self, checkpoint: dict, history: list[dict]) -> None:
+        # the checkpoint first: history.csv never runs ahead of what a resumed run continues from
+        write_checkpoint(self.dir.last, checkpoint)
+        write_history(self.dir.history, history)
+
+    def finish(self, history: list[dict], summary: dict) -> None:
+        """model.pt and history.csv are the declared outputs, which Snakemake removes before a rerun;
+        best.pt and last.pt are not, so a rerun of a finished run restores them without training."""
+        publish_model(self.dir.path)
+        write_history(self.dir.history, history)
+        write_summary(self.dir.summary, summary)
+
+
 def read_model(path: str | Path) -> dict:
     """A ``model.pt`` (or ``best.pt``), weights-only, with its keys checked."""
     path = Path(path)

@@ -10,16 +10,14 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
-import pandas as pd
 import torch
 from tqdm import tqdm
 
-from ..artifacts.layout import RunDir
-from ..artifacts.runs import HISTORY_COLUMNS, publish_model, read_checkpoint, write_checkpoint, write_history, write_model, write_summary
 from ..core.data import COORDS
-from ..core.errors import ArtifactError, EegexpError
+from ..core.errors import EegexpError
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs
 from .models import make_model, precision_name, resolve_device, resolve_precision, weights_file
@@ -29,7 +27,26 @@ log = logging.getLogger("eegexp.train")
 
 
 class TrainingError(EegexpError):
-    """Training cannot go on (a non-finite loss, a broken checkpoint)."""
+    """Training cannot go on (a non-finite loss)."""
+
+
+class RunStore(Protocol):
+    """Where a run's training keeps what it has done (the stage passes the run's folder,
+    :class:`eegexp.artifacts.runs.RunFiles`): the loop itself opens no file."""
+
+    name: str
+
+    def checkpoint(self, device) -> dict | None:
+        """The last epoch's checkpoint, None where there is none."""
+
+    def save_best(self, model: dict) -> None:
+        """The weights of the best validation loss yet, with all that is needed to use them."""
+
+    def save_epoch(self, checkpoint: dict, history: list[dict]) -> None:
+        """The state to resume from after an epoch, and the history so far."""
+
+    def finish(self, history: list[dict], summary: dict) -> None:
+        """The finished run: its best weights published, its history and summary."""
 
 
 @dataclass(frozen=True)
@@ -109,19 +126,16 @@ def _prepare(ds: dict, run: RunSpec, s: TrainSettings, name: str) -> _Training:
                      y_std, norm, train_idx, val_idx, np.random.default_rng([int(s.seed), 53]), n_outputs)
 
 
-def _resume(t: _Training, path: Path, fingerprint: str, epochs: int) -> None:
-    """Continue from ``last.pt`` where it is this config's (``fingerprint``) and not past ``epochs``."""
-    if not path.exists():
+def _resume(t: _Training, store: RunStore, fingerprint: str, epochs: int) -> None:
+    """Continue from the last checkpoint where it is this config's (``fingerprint``) and not past ``epochs``."""
+    ck = store.checkpoint(t.feed.device)
+    if ck is None:
         return
-    try:
-        ck = read_checkpoint(path, t.feed.device)
-    except ArtifactError as e:
-        raise TrainingError(str(e)) from None
     if ck["fingerprint"] != fingerprint:
-        log.warning("%s: checkpoint of another config; training from scratch", path)
+        log.warning("%s: checkpoint of another config; training from scratch", store.name)
     elif ck["finished"] and ck["epoch"] < epochs:
         log.warning("%s: a finished run's checkpoint (no state to resume from) before the last epoch; "
-                    "training from scratch", path)
+                    "training from scratch", store.name)
     else:
         if not ck["finished"]:
             t.model.load_state_dict(ck["model"])
@@ -131,7 +145,7 @@ def _resume(t: _Training, path: Path, fingerprint: str, epochs: int) -> None:
             t.rng.bit_generator.state = json.loads(ck["numpy_rng"])
         t.history, t.best_val, t.best_epoch = ck["history"], ck["best_val"], ck["best_epoch"]
         t.start = ck["epoch"] + 1
-        log.info("resuming %s after epoch %d", path.parent, ck["epoch"])
+        log.info("resuming %s after epoch %d", store.name, ck["epoch"])
 
 
 def _train_epoch(t: _Training, ds: dict, s: TrainSettings, epoch: int, n_steps: int, bar, name: str) -> list[float]:
@@ -158,12 +172,12 @@ def _train_epoch(t: _Training, ds: dict, s: TrainSettings, epoch: int, n_steps: 
     return losses
 
 
-def _save_epoch(t: _Training, out: RunDir, ds: dict, run: RunSpec, config: dict, fingerprint: str, epoch: int,
+def _save_epoch(t: _Training, store: RunStore, ds: dict, run: RunSpec, config: dict, fingerprint: str, epoch: int,
                 val_loss: float, finished: bool) -> None:
-    """best.pt where the validation loss is the best yet, then last.pt, then history.csv."""
+    """The best weights where the validation loss is the best yet, then the checkpoint and the history."""
     if val_loss < t.best_val:
         t.best_val, t.best_epoch = val_loss, epoch
-        write_model(out.best, {
+        store.save_best({
             "state_dict": {k: v.detach().cpu() for k, v in t.model.state_dict().items()},
             "config": config,
             "norm": t.norm, "electrodes": ds["meta"]["electrodes"], "crop_box": ds["meta"]["crop_box"],
@@ -171,59 +185,50 @@ def _save_epoch(t: _Training, out: RunDir, ds: dict, run: RunSpec, config: dict,
             "arch": run.model.arch, "timm_name": run.model.name, "modality": run.modality, "target": run.target,
             "in_chans": in_chans(run.modality), "n_outputs": t.n_outputs,
         })
-    # the checkpoint first: history.csv never runs ahead of what a resumed run continues from. After
-    # the last epoch nothing resumes, so the weights and the optimizer's state are left out (best.pt keeps
-    # the weights that count)
-    write_checkpoint(out.last, {
+    # after the last epoch nothing resumes: the store leaves the weights and the optimizer's state out
+    store.save_epoch({
         "fingerprint": fingerprint, "epoch": epoch, "finished": finished,
         "model": t.model.state_dict(), "optimizer": t.opt.state_dict(), "scheduler": t.sched.state_dict(),
         "torch_rng": torch.get_rng_state(), "numpy_rng": json.dumps(t.rng.bit_generator.state),
         "history": t.history, "best_val": t.best_val, "best_epoch": t.best_epoch,
-    })
-    write_history(out.history, t.history)
+    }, t.history)
 
 
-def fit(run_dir: str | Path, ds: dict, run: RunSpec, s: TrainSettings, config: dict, fingerprint: str,
+def fit(store: RunStore, ds: dict, run: RunSpec, s: TrainSettings, config: dict, fingerprint: str,
         progress: bool = True) -> dict:
-    """Train one run of the grid into ``run_dir`` on the dataset ``ds`` (memory-mapped arrays and
-    meta); resumes from ``last.pt`` when one of the same ``fingerprint`` is there. ``config``: the
-    composed config, stored in model.pt. Returns the run's summary (train.json)."""
-    out = RunDir(run_dir)
-    out.path.mkdir(parents=True, exist_ok=True)
-    t = _prepare(ds, run, s, out.name)
-    _resume(t, out.last, fingerprint, int(s.epochs))
+    """Train one run of the grid on the dataset ``ds`` (memory-mapped arrays and meta), keeping its
+    progress in ``store``; resumes from the store's checkpoint when it is of the same ``fingerprint``.
+    ``config``: the composed config, stored with the weights. Returns the run's summary (train.json)."""
+    name = store.name
+    t = _prepare(ds, run, s, name)
+    _resume(t, store, fingerprint, int(s.epochs))
     n_steps = math.ceil(len(t.train_idx) / int(s.batch_size))
     if s.max_steps_per_epoch:
         n_steps = min(n_steps, int(s.max_steps_per_epoch))
     # the mean predictor's validation loss: what "learning" has to beat (1 for standardized targets)
     baseline = float(((t.yt[t.val_idx] - t.yt[t.train_idx].mean(0)) ** 2).mean())
-    bar = tqdm(total=(int(s.epochs) - t.start + 1) * n_steps, desc=f"train {out.name}", unit="step",
+    bar = tqdm(total=(int(s.epochs) - t.start + 1) * n_steps, desc=f"train {name}", unit="step",
                disable=not progress, mininterval=1.0)
     for epoch in range(t.start, int(s.epochs) + 1):
         t0 = time.perf_counter()
-        losses = _train_epoch(t, ds, s, epoch, n_steps, bar, out.name)
+        losses = _train_epoch(t, ds, s, epoch, n_steps, bar, name)
         lr = t.opt.param_groups[0]["lr"]
         t.sched.step()
         val_loss, val_mae = evaluate_loss(t.model, ds, t.val_idx, t.yt, t.y_std, t.feed, int(s.batch_size))
         t.history.append({"epoch": epoch, "lr": lr, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
                           "val_mae": val_mae, "seconds": time.perf_counter() - t0})
-        _save_epoch(t, out, ds, run, config, fingerprint, epoch, val_loss, epoch == int(s.epochs))
+        _save_epoch(t, store, ds, run, config, fingerprint, epoch, val_loss, epoch == int(s.epochs))
     bar.close()
-    # model.pt and history.csv are the declared outputs, which Snakemake removes before a rerun;
-    # best.pt and last.pt are not, so a rerun of a finished run restores them without training
-    publish_model(out.path)
-    write_history(out.history, t.history)
-    hist = pd.DataFrame(t.history, columns=HISTORY_COLUMNS)
     summary = {
-        "run": out.name, "device": str(t.feed.device), "epochs": int(s.epochs), "best_epoch": t.best_epoch,
+        "run": name, "device": str(t.feed.device), "epochs": int(s.epochs), "best_epoch": t.best_epoch,
         "best_val_loss": t.best_val, "mean_predictor_val_loss": baseline,
         "train_frames": int(len(t.train_idx)), "val_frames": int(len(t.val_idx)),
-        "seconds": float(hist["seconds"].sum()) if len(hist) else 0.0,
+        "seconds": float(sum(h["seconds"] for h in t.history)),
         "unit": "px" if run.target == "2d" else "mm", "precision": precision_name(t.feed.amp_dtype),
         "pretrained": bool((f := weights_file(run.model, run.weights_dir)) and Path(f).is_file()),
     }
-    write_summary(out.summary, summary)
-    log.info("%s: best val loss %.4f at epoch %d (mean predictor %.4f), %.0f s", out.name, t.best_val, t.best_epoch,
+    store.finish(t.history, summary)
+    log.info("%s: best val loss %.4f at epoch %d (mean predictor %.4f), %.0f s", name, t.best_val, t.best_epoch,
              baseline, summary["seconds"])
     return summary
 

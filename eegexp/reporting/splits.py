@@ -109,7 +109,7 @@ def verdict(comparisons: pd.DataFrame, table: pd.DataFrame) -> list[str]:
     return out
 
 
-def figure(table: pd.DataFrame, path) -> None:
+def figure(table: pd.DataFrame):
     """Each input's MAE on every test split, with its interval: a panel per target (2D px, 3D mm)."""
     from matplotlib.figure import Figure
 
@@ -133,7 +133,7 @@ def figure(table: pd.DataFrame, path) -> None:
         ax.set_title(f"{target.upper()}: seen and unseen phantoms")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return fig
 
 
 def render_md(table: pd.DataFrame, comparisons: pd.DataFrame, per_electrode: dict[str, dict[str, dict]],

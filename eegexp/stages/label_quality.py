@@ -21,7 +21,6 @@ from pathlib import Path
 import hydra
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
 from ..artifacts import annotations
@@ -29,9 +28,9 @@ from ..artifacts import capture as cap
 from ..artifacts.labels import read_labels, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
+from ..artifacts.report import write_figure
 from ..config import target_names, uses_phantom
-from ..core.data import to_array
-from ..labels.quality import quality_table
+from ..labels.quality import frame_error_figure, quality_table
 from ..labels.transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage
 from .inputs import transfer_inputs
@@ -95,7 +94,7 @@ def label_quality(cfg: DictConfig, progress: bool = True) -> Path:
     flagged = int((~reg["accepted"]).sum()) if (reg["method"] != "none").any() else 0
     table["frames_flagged"] = np.where(table["method"].str.startswith("refined"), flagged, 0)
     write_quality(out_dir.quality, table)
-    frame_error_figure(out_dir.quality_figure, methods, used, refs, reg, names)
+    write_figure(out_dir.quality_figure, frame_error_figure(methods, used, refs, reg, names), dpi=110)
     for r in table.itertuples():
         log.info("%-24s %s vs %-22s MAE %.2f +- %.2f, rMAE %.0f +- %.0f e-3, aCC %.3f", r.method, r.target, r.reference,
                  r.mae, r.mae_std, 1e3 * r.rmae, 1e3 * r.rmae_std, r.acc)
@@ -135,36 +134,6 @@ def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names:
 def _ordered(ph: dict, names: list[str]) -> list[dict]:
     by = {e["name"]: e for e in ph["electrodes"]}
     return [by[n] for n in names]
-
-
-def frame_error_figure(path: Path, methods: dict[str, pd.DataFrame], used: str, refs: dict, reg: pd.DataFrame,
-                       names: list[str]) -> Path:
-    """Each test frame's mean electrode error (3D, mm) against the flange's rotation from the
-    reference pose: the paper's labels and the used ones (and the flagged frames marked)."""
-    ref_name = "truth" if "truth" in refs else "manual"
-    ref = refs[ref_name]
-    frames = np.sort(methods[used]["frame"].unique())
-    rot = reg.set_index("frame").loc[frames, "rotation_from_reference_deg"].to_numpy()
-    flagged = ~reg.set_index("frame").loc[frames, "accepted"].to_numpy() & (reg["method"] != "none").any()
-    truth = to_array(ref, frames, names, ["x", "y", "z"])
-    fig = Figure(figsize=(6.4, 3.8))
-    ax = fig.subplots()
-    for name, style in dict.fromkeys([("paper", "o"), (used, "s" if used != "paper" else "o")]):
-        if name not in methods:
-            continue
-        e = np.nanmean(np.linalg.norm(to_array(methods[name], frames, names, ["x", "y", "z"]) - truth, axis=-1), axis=1)
-        ax.plot(rot, e, style, ms=3.5, alpha=0.7, label=f"{name}: mean {np.nanmean(e):.2f} mm")
-        if name == used and flagged.any():
-            ax.plot(rot[flagged], e[flagged], "x", color="k", ms=6, label=f"flagged (eq. (2) kept): {int(flagged.sum())}")
-    ax.set_xlabel("flange rotation from the reference pose (deg)")
-    ax.set_ylabel(f"mean 3D label error vs {ref_name} (mm)")
-    ax.set_title(f"test frames: generated 3D labels against the {ref_name}", fontsize=10)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

@@ -34,7 +34,7 @@ from ..artifacts.calibration import read_handeye
 from ..artifacts.dataset import crop_box_of
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
-from ..artifacts.report import write_text
+from ..artifacts.report import write_figure, write_text
 from ..core import geometry as geo
 from ..core.data import FIDUCIALS, SessionFrames, to_array
 from ..core.errors import ArtifactError, ConfigError
@@ -286,8 +286,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     title = f"sub-{subject}" + (f" ses-{ses}" if ses else "") + f": {len(m.names)} electrodes from {len(session.frames)} frames"
     kept = m.views_M[m.kept]
     write_text(out.markdown, montage_markdown(table, title, m.description))
-    art.write_figure(out.figure, montage_figure(table, geo.transform_points(m.T_frame_M, kept) if len(kept) else kept,
-                                                 title, m.frame))
+    write_figure(out.figure, montage_figure(table, geo.transform_points(m.T_frame_M, kept) if len(kept) else kept,
+                                             title, m.frame))
     if CaptureDir(lc.input).has_truth:
         acc = accuracy(Path(lc.input), m, session, points[ref][[names.index(n) for n in m.names]])
         art.write_accuracy(out.accuracy, acc)

@@ -14,18 +14,22 @@ import logging
 from pathlib import Path
 
 import hydra
+import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from ..artifacts.annotations import read_manual
 from ..artifacts.calibration import read_report
-from ..artifacts.dataset import read_dataset
+from ..artifacts.capture import read_camera, read_depth
+from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import ReportDir, RunDir, run_name
-from ..artifacts.report import LATENCY, SPLITS, read_paper_table, write_table, write_text
-from ..artifacts.runs import read_metrics, read_predictions, read_summary
+from ..artifacts.report import LATENCY, SPLITS, read_paper_table, write_figure, write_table, write_text
+from ..artifacts.runs import read_history, read_metrics, read_predictions, read_summary
 from ..config.composition import group_option
+from ..core.data import electrode_index
 from ..core.errors import ArtifactError
-from ..reporting.figures import figures
+from ..reporting.figures import Drawing, QualitativeFrame, best_runs, per_electrode, qualitative, training_curves
 from ..reporting.splits import figure as split_figure
 from ..reporting.splits import frame_errors, render_md, split_tables
 from ..reporting.tables import calibration_html, calibration_md, collect, render, training_note
@@ -61,8 +65,10 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     quality = read_quality(rc.label_quality) if Path(rc.label_quality).exists() else None
     out.figures_dir.mkdir(parents=True, exist_ok=True)
     # the figures are drawn in forked processes (report.workers) while this one writes the tables
-    drawing = figures(runs_dir, out, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
-                      Path(cfg.labels.manual_capture_dir), workers=int(rc.workers))
+    drawing = Drawing([  # the longest first: two workers then end together
+        (_qualitative, (out, runs_dir, metrics, Path(cfg.evaluate.dataset_dir), Path(cfg.evaluate.manual),
+                        Path(cfg.labels.manual_capture_dir))),
+        (_training_curves, (out, runs_dir, metrics)), (_per_electrode, (out, metrics))], int(rc.workers))
     try:
         rows = tables(cfg, out, runs_dir, metrics, quality)
     except BaseException:
@@ -71,6 +77,61 @@ def report(cfg: DictConfig, progress: bool = True) -> Path:
     made = drawing.wait()
     log.info("report: Table 1 with %d rows, %d figures -> %s", rows, len(made), out.path)
     return out.path
+
+
+def _training_curves(out: ReportDir, runs_dir: Path, metrics: dict[str, dict]) -> list[Path]:
+    runs = {name: RunDir(runs_dir / name) for name in metrics}
+    fig = training_curves({name: read_history(r.history) for name, r in runs.items() if r.history.exists()})
+    return [write_figure(out.figure("training_curves.png"), fig)] if fig else []
+
+
+def _per_electrode(out: ReportDir, metrics: dict[str, dict]) -> list[Path]:
+    fig = per_electrode(metrics)
+    return [write_figure(out.figure("per_electrode.png"), fig)] if fig else []
+
+
+def _qualitative(out: ReportDir, runs_dir: Path, metrics: dict[str, dict], dataset_dir: Path, manual: Path,
+                 capture_dir: Path) -> list[Path]:
+    frame = qualitative_frame(runs_dir, best_runs(metrics), dataset_dir, manual, capture_dir)
+    return [write_figure(out.figure("qualitative.png"), qualitative(frame), dpi=110)] if frame else []
+
+
+def qualitative_frame(runs_dir: Path, best: dict[str, str], dataset_dir: Path, manual_path: Path,
+                      capture_dir: Path) -> QualitativeFrame | None:
+    """The qualitative figure's frame: the test dataset's first frame of the manual labels' session,
+    its generated, manual and predicted (by the ``best`` runs) electrodes, its crop's point cloud."""
+    if not best:
+        return None
+    ds = read_dataset(dataset_dir)
+    meta = ds["meta"]
+    el = electrode_index(meta["electrodes"])  # the paper's figure: the electrodes (not the fiducials learned too)
+    names = [meta["electrodes"][i] for i in el]
+    box = crop_box_of(meta)
+    session = capture_dir.name  # a test split of several sessions: a frame of the manual labels' one
+    k = next((i for i, s in enumerate(row_sessions(meta)) if s == session), 0)
+    fr = meta["frames"][k]
+    manual = read_manual(manual_path) if manual_path.exists() else pd.DataFrame()
+    man = manual[manual["frame"] == fr].set_index("electrode") if len(manual) else pd.DataFrame()
+
+    def predicted(target: str, cols: list[str]) -> np.ndarray:
+        pred = read_predictions(RunDir(runs_dir / best[target]).predictions, cols)
+        pred = pred[(pred["frame"] == fr) & ((pred["session"] == session) if "session" in pred else True)]
+        return pred.set_index("electrode").loc[names, cols].to_numpy()
+
+    none = np.zeros((0, 2))
+    frame = dict(frame=int(fr), runs=best, rgb=None, scale=float(meta["scale"]), generated_2d=none, predicted_2d=none,
+                 manual_2d=none, cloud=None, generated_3d=none, predicted_3d=none, manual_3d=none)
+    if "2d" in best:
+        frame.update(rgb=np.asarray(ds["rgb"][k]), generated_2d=np.asarray(ds["targets_2d"][k])[el],
+                     predicted_2d=predicted("2d", ["u", "v"]) - box[:2],
+                     manual_2d=man[["u", "v"]].to_numpy() - box[:2] if len(man) else none)
+    if "3d" in best:
+        cloud = read_camera(capture_dir).depth.backproject(read_depth(capture_dir, int(fr)))
+        cloud = cloud[box[1] : box[1] + box[3], box[0] : box[0] + box[2]].reshape(-1, 3)
+        frame.update(cloud=cloud[np.isfinite(cloud).all(1)], generated_3d=np.asarray(ds["targets_3d"][k])[el],
+                     predicted_3d=predicted("3d", ["x", "y", "z"]),
+                     manual_3d=man[["x", "y", "z"]].to_numpy() if len(man) else np.zeros((0, 3)))
+    return QualitativeFrame(**frame)
 
 
 def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, dict], quality: pd.DataFrame | None) -> int:
@@ -123,7 +184,7 @@ def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: l
     table, comparisons = split_tables(blocks, int(cfg.seed))
     write_table(out.splits_csv, table[[c.name for c in SPLITS.columns]])
     write_text(out.splits_md, render_md(table, comparisons, per_electrode, note))
-    split_figure(table, out.splits_figure)
+    write_figure(out.splits_figure, split_figure(table))
 
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")

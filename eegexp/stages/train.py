@@ -18,6 +18,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.dataset import read_dataset
+from ..artifacts.runs import RunFiles
 from ..learn.loop import RunSpec, fit
 from ..learn.settings import ModelSettings, TrainSettings
 from . import CONF_PATH, run_app, run_stage, settings
@@ -34,7 +35,7 @@ def train(cfg: DictConfig, progress: bool = True) -> dict:
     """Train one run of the grid; resumes from ``last.pt`` when one of the same config is there."""
     ds = read_dataset(cfg.train.dataset_dir)
     run = RunSpec(settings(ModelSettings, cfg.model), str(cfg.modality.name), str(cfg.target.name), cfg.weights_dir)
-    return fit(cfg.out_dir, ds, run, settings(TrainSettings, cfg.train), OmegaConf.to_container(cfg, resolve=True),
+    return fit(RunFiles(cfg.out_dir), ds, run, settings(TrainSettings, cfg.train), OmegaConf.to_container(cfg, resolve=True),
                _fingerprint(cfg), progress)
 
 

@@ -71,7 +71,7 @@ def test_a_violation_breaks_its_contract(copy, module, line, expect):
 
 FILE_CALLS = {"open", "read_text", "read_bytes", "write_text", "write_bytes", "load", "save", "savez", "imread",
               "imwrite", "read_csv", "read_parquet", "to_csv", "to_parquet", "read_point_cloud", "write_point_cloud",
-              "mkdir", "unlink", "rename", "replace"}
+              "mkdir", "unlink", "rename", "replace", "savefig"}
 
 
 def algorithm_modules() -> list[str]:
