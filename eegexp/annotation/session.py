@@ -201,13 +201,13 @@ class AnnotationSession:
 
     @lru_cache(maxsize=16)  # noqa: B019 (one session object per server)
     def depth(self, frame: int) -> np.ndarray:
-        return cap.read_depth(self.session, self.check_frame(frame))
+        return cap.read_depth(self.session, self.check_frame(frame), self.camera)
 
     @lru_cache(maxsize=16)  # noqa: B019
     def color_png(self, frame: int) -> bytes:
         """The color frame registered into the depth frame K, where the labels' pixels live."""
         color_path = self.session.color_png(self.check_frame(frame))
-        reg = register_color_to_depth(cap.read_color(self.session, frame), self.depth(frame), self.camera)
+        reg = register_color_to_depth(cap.read_color(self.session, frame, self.camera), self.depth(frame), self.camera)
         ok, buf = cv2.imencode(".png", cv2.cvtColor(reg, cv2.COLOR_RGB2BGR))
         if not ok:
             raise ArtifactError(f"{color_path}: could not encode the registered frame")

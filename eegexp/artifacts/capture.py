@@ -15,13 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pydantic import PositiveInt, ValidationInfo, field_validator
 
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera
 from ..core.data import SessionFrames, table_poses
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
-from .jsonfiles import Finite, Rigid, Strict, fixed, read_model
+from .jsonfiles import Finite, Positive, Rigid, Strict, fixed, read_model
 from .layout import CaptureDir
 from .spec import Column, FileSpec, Key, pose_columns
 from .tables import check_table
@@ -48,7 +49,8 @@ FRAME_COLUMNS = FRAMES.column_names
 FRAME_PNGS = FileSpec(
     "capture/{session}/frames/{frame:06d}_{color,depth}.png",
     "The images of a frame: `_color.png` 8-bit RGB as the color camera gives it; `_depth.png` "
-    "uint16 z-depth in mm in the depth camera K, 0 = no measurement.",
+    "uint16 z-depth in mm in the depth camera K, 0 = no measurement. Each is read checked against its camera "
+    "in camera.json: its size, bit depth and channels.",
     writer="capture",
 )
 
@@ -58,7 +60,8 @@ CAMERA = FileSpec(
     "`T_K_C` (color-camera points into K, mm).",
     keys=(
         Key("name", "str", "camera model or device"),
-        Key("depth", "object", "K: width, height (px), fx, fy, cx, cy (px), dist (OpenCV k1, k2, p1, p2, k3)"),
+        Key("depth", "object", "K: width, height (px), fx, fy (positive), cx, cy (px, inside the image), dist "
+            "(OpenCV k1, k2, p1, p2, k3; finite)"),
         Key("color", "object", "C: the same fields"),
         Key("T_K_C", "4x4 list", "color camera C in K (mm)"),
         Key("units", "str", "\"mm\"", required=False),
@@ -145,16 +148,25 @@ PLAN = FileSpec(
 )
 
 class Intrinsics(Strict):
-    """One camera of camera.json: image size (px), focal lengths and principal point (px), OpenCV
-    distortion (k1, k2, p1, p2, k3; required: a missing one would silently be zero)."""
+    """One camera of camera.json: image size (px), focal lengths (positive) and principal point (inside
+    the image; px), OpenCV distortion (k1, k2, p1, p2, k3, finite; required: a missing one would silently
+    be zero)."""
 
-    width: int
-    height: int
-    fx: Finite
-    fy: Finite
+    width: PositiveInt
+    height: PositiveInt
+    fx: Positive
+    fy: Positive
     cx: Finite
     cy: Finite
     dist: fixed(5)
+
+    @field_validator("cx", "cy")
+    @classmethod
+    def _inside_the_image(cls, v: float, info: ValidationInfo) -> float:
+        size = info.data.get("width" if info.field_name == "cx" else "height")
+        if size is not None and not 0 <= v <= size:
+            raise ValueError(f"the principal point must lie inside the image (0 to {size} px)")
+        return v
 
 
 class CameraFile(Strict):
@@ -214,10 +226,10 @@ def session_frames(folder: str | Path | CaptureDir) -> SessionFrames:
     image readers bound to the folder."""
     cd = session(folder)
     frames = read_frames(cd)
+    camera = read_camera(cd)
     return SessionFrames(cd.path.name, frames["frame"].to_numpy(), frames[POSE_COLUMNS].to_numpy(dtype=float),
-                         read_camera(cd),
-                         functools.partial(read_depth, cd.path), functools.partial(read_color, cd.path),
-                         functools.partial(_depth_name, cd.path))
+                         camera, functools.partial(read_depth, cd.path, camera=camera),
+                         functools.partial(read_color, cd.path, camera=camera), functools.partial(_depth_name, cd.path))
 
 
 def recording_frames(folder: str | Path | CaptureDir) -> SessionFrames:
@@ -230,9 +242,10 @@ def recording_frames(folder: str | Path | CaptureDir) -> SessionFrames:
                  if p.name.split("_")[0].isdigit() and cd.depth_png(int(p.name.split("_")[0])).exists())
     if not ids:
         raise ArtifactError(f"{cd.frames_dir}: no frame with both images (NNNNNN_color.png and NNNNNN_depth.png)")
-    return SessionFrames(cd.path.name, np.array(ids), np.full((len(ids), 6), np.nan), read_camera(cd),
-                         functools.partial(read_depth, cd.path), functools.partial(read_color, cd.path),
-                         functools.partial(_depth_name, cd.path))
+    camera = read_camera(cd)
+    return SessionFrames(cd.path.name, np.array(ids), np.full((len(ids), 6), np.nan), camera,
+                         functools.partial(read_depth, cd.path, camera=camera),
+                         functools.partial(read_color, cd.path, camera=camera), functools.partial(_depth_name, cd.path))
 
 
 def _depth_name(folder: Path, frame: int) -> str:
@@ -246,17 +259,22 @@ def pose_table(T: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
     return {prefix + c: p[:, k] for k, c in enumerate(POSE_COLUMNS)}
 
 
-def read_color(folder: str | Path | CaptureDir, frame: int) -> np.ndarray:
-    return read_png(session(folder).color_png(frame), color=True)
+def read_color(folder: str | Path | CaptureDir, frame: int, camera: RGBDCamera | None = None) -> np.ndarray:
+    """A frame's colour image, RGB uint8, checked against the session's colour camera (``camera``, or
+    its ``camera.json`` read)."""
+    camera = camera or read_camera(folder)
+    return read_png(session(folder).color_png(frame), color=True, shape=camera.color.shape)
 
 
-def read_depth(folder: str | Path | CaptureDir, frame: int) -> np.ndarray:
-    return read_png(session(folder).depth_png(frame), color=False)
+def read_depth(folder: str | Path | CaptureDir, frame: int, camera: RGBDCamera | None = None) -> np.ndarray:
+    """A frame's depth image, uint16 mm, checked against the session's depth camera."""
+    camera = camera or read_camera(folder)
+    return read_png(session(folder).depth_png(frame), color=False, shape=camera.depth.shape)
 
 
-def read_image(path: str | Path, color: bool) -> np.ndarray:
-    """A frame PNG anywhere (predict's input): RGB uint8 (``color``) or depth uint16 mm."""
-    return read_png(path, color=color)
+def read_image(path: str | Path, color: bool, camera: RGBDCamera) -> np.ndarray:
+    """A frame PNG anywhere (predict's input): RGB uint8 (``color``) or depth uint16 mm, of ``camera``'s size."""
+    return read_png(path, color=color, shape=(camera.color if color else camera.depth).shape)
 
 
 def write_image(path: Path, image: np.ndarray, compression: int) -> Path:

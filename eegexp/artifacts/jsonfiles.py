@@ -39,6 +39,14 @@ def _rigid(T: list[list[float]]) -> list[list[float]]:
 
 
 Finite = Annotated[float, AfterValidator(_finite)]
+Positive = Annotated[float, AfterValidator(lambda x: _positive(_finite(x)))]
+
+
+def _positive(x: float) -> float:
+    if x <= 0:
+        raise ValueError("must be positive")
+    return x
+
 Rigid = Annotated[list[Annotated[list[Finite], AfterValidator(lambda r: _len(r, 4))]],
                   AfterValidator(lambda T: _rigid(_len(T, 4)))]
 

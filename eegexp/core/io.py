@@ -105,15 +105,27 @@ def write_png(path: str | Path, image: np.ndarray, compression: int = 1) -> Path
     return atomic_write_bytes(path, buf.tobytes())
 
 
-def read_png(path: str | Path, color: bool) -> np.ndarray:
-    """Read a color PNG as RGB uint8 (``color=True``) or a depth PNG as uint16 mm."""
+def read_png(path: str | Path, color: bool, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a color PNG as RGB uint8 (``color=True``) or a depth PNG as uint16 mm, checked: a colour image
+    8-bit with three channels, a depth image 16-bit with one, and (``shape``: height, width, its camera's)
+    of its camera's size. Anything else is one line naming the file."""
     path = Path(path)
-    flag = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
-    img = cv2.imread(str(path), flag)
+    if not path.is_file():
+        raise ArtifactError(f"{path}: image not found")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ArtifactError(f"{path}: missing or not a readable image")
+        raise ArtifactError(f"{path}: not a readable image (truncated or not a PNG)")
     if color:
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    if img.dtype != np.uint16 or img.ndim != 2:
-        raise ArtifactError(f"{path}: depth must be single-channel uint16 mm, got {img.dtype} {img.shape}")
-    return img
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            raise ArtifactError(f"{path}: a colour image must be 8-bit with 3 channels, got {_kind(img)}")
+    elif img.dtype != np.uint16 or img.ndim != 2:
+        raise ArtifactError(f"{path}: a depth image must be 16-bit (mm) with 1 channel, got {_kind(img)}")
+    if shape is not None and img.shape[:2] != tuple(shape):
+        raise ArtifactError(f"{path}: {img.shape[1]} x {img.shape[0]} px, but its camera in camera.json is "
+                            f"{shape[1]} x {shape[0]} px")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if color else img
+
+
+def _kind(img: np.ndarray) -> str:
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    return f"{8 * img.dtype.itemsize}-bit with {channels} channel{'s' if channels > 1 else ''}"

@@ -66,7 +66,8 @@ def frames_from(pc: DictConfig, cfg: DictConfig) -> tuple[RGBDCamera, list[tuple
             if missing:
                 raise ConfigError(f"predict.frames: {missing} are not frames of {path}")
             ids = [int(i) for i in pc.frames]
-        return cap.read_camera(path), [(i, cap.read_color(path, i), cap.read_depth(path, i)) for i in ids]
+        camera = cap.read_camera(path)
+        return camera, [(i, cap.read_color(path, i, camera), cap.read_depth(path, i, camera)) for i in ids]
     if path.suffix.lower() == ".png":
         depth_path = Path(pc.depth) if pc.depth else path.with_name(path.name.replace("_color", "_depth"))
         cam_path = Path(pc.camera) if pc.camera else CaptureDir(path.parent.parent).camera_json
@@ -77,7 +78,8 @@ def frames_from(pc: DictConfig, cfg: DictConfig) -> tuple[RGBDCamera, list[tuple
             fid = int(path.name.split("_")[0])
         except ValueError:
             fid = 0
-        return cap.read_camera(cam_path), [(fid, cap.read_image(path, True), cap.read_image(depth_path, False))]
+        camera = cap.read_camera(cam_path)
+        return camera, [(fid, cap.read_image(path, True, camera), cap.read_image(depth_path, False, camera))]
     raise ConfigError(f"predict.input: {src!r} is neither a session folder, a color PNG nor 'camera'")
 
 

@@ -126,7 +126,8 @@ def qualitative_frame(runs_dir: Path, best: dict[str, str], dataset_dir: Path, m
                      predicted_2d=predicted("2d", ["u", "v"]) - box[:2],
                      manual_2d=man[["u", "v"]].to_numpy() - box[:2] if len(man) else none)
     if "3d" in best:
-        cloud = read_camera(capture_dir).depth.backproject(read_depth(capture_dir, int(fr)))
+        camera = read_camera(capture_dir)
+        cloud = camera.depth.backproject(read_depth(capture_dir, int(fr), camera))
         cloud = cloud[box[1] : box[1] + box[3], box[0] : box[0] + box[2]].reshape(-1, 3)
         frame.update(cloud=cloud[np.isfinite(cloud).all(1)], generated_3d=np.asarray(ds["targets_3d"][k])[el],
                      predicted_3d=predicted("3d", ["x", "y", "z"]),

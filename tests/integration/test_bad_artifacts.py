@@ -3,6 +3,7 @@ that reads it with one line naming the file, the line or key, and the value, exi
 nothing written where its output would be."""
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -16,6 +17,8 @@ from eegexp.stages.dataset import dataset
 from eegexp.stages.label_quality import label_quality
 from eegexp.stages.labels import labels
 from eegexp.stages.train import train
+
+PROGRESS = re.compile(r"^\S.*: +\d+%\|.*\| *\d+/\d+ \[")  # a tqdm bar's line
 
 
 @pytest.fixture
@@ -34,10 +37,11 @@ def refused(capsys, name, fn, cfg, out):
     with pytest.raises(SystemExit) as e:
         run_stage(name, fn, cfg)
     assert e.value.code == 1
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith(f"eegexp {name}: error: "), err
+    # a fault found mid-way leaves the stage's progress bar above its line
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not PROGRESS.match(ln)]
+    assert len(lines) == 1 and lines[0].startswith(f"eegexp {name}: error: "), lines
     assert not out.exists(), f"{out} was written"
-    return err.removeprefix(f"eegexp {name}: error: ")
+    return lines[0].removeprefix(f"eegexp {name}: error: ")
 
 
 def edit_csv(path, fn):
@@ -148,3 +152,65 @@ def test_dataset_meta_that_does_not_match_its_arrays_or_is_not_json(copy, capsys
     meta.write_text(text[:-10])
     msg = refused(capsys, "train", train, cfg, run.model)
     assert msg.startswith(f"{meta}: not valid JSON (")
+
+
+def _png(path, img):
+    import cv2
+
+    ok, buf = cv2.imencode(".png", img)
+    assert ok
+    path.write_bytes(buf.tobytes())
+
+
+def _half(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    _png(path, img[::2, ::2].copy())
+    return f"{img.shape[1] // 2} x {img.shape[0] // 2} px, but its camera in camera.json is {img.shape[1]} x {img.shape[0]} px"
+
+
+def _camera(key, value):
+    return lambda L: edit_json(L.capture("train").camera_json, lambda d: d["depth"].__setitem__(key, value))
+
+
+# each corruption of the train session, and the end of the one line the labels stage (depth) or the
+# dataset stage (colour) stops with; {camera} and {png} are the files named
+IMAGE_FAULTS = {
+    "negative depth focal length": (_camera("fx", -365.5), "labels", "{camera}: key depth.fx = -365.5: must be positive"),
+    "principal point outside": (_camera("cy", 5000.0), "labels",
+                                "{camera}: key depth.cy = 5000.0: the principal point must lie inside the image (0 to {h} px)"),
+    "NaN distortion": (lambda L: edit_json(L.capture("train").camera_json,
+                                           lambda d: d["color"]["dist"].__setitem__(0, float("nan"))),
+                       "labels", "{camera}: key color.dist[0] = nan: not a finite number"),
+    "a depth PNG of half the size": (lambda L: _half(L.capture("train").depth_png(3)), "labels", "{png}: {half}"),
+    "a truncated depth PNG": (lambda L: L.capture("train").depth_png(3).write_bytes(
+        L.capture("train").depth_png(3).read_bytes()[:2000]), "labels", "{png}: not a readable image (truncated or not a PNG)"),
+    "an 8-bit depth PNG": (lambda L: _png(L.capture("train").depth_png(3), np.zeros((424, 512), np.uint8)), "labels",
+                           "{png}: a depth image must be 16-bit (mm) with 1 channel, got 8-bit with 1 channel"),
+    "a colour PNG as depth": (lambda L: shutil.copy(L.capture("train").color_png(3), L.capture("train").depth_png(3)),
+                              "labels", "{png}: a depth image must be 16-bit (mm) with 1 channel, got 8-bit with 3 channels"),
+    "a grey colour PNG": (lambda L: _png(L.capture("train").color_png(3), np.zeros((10, 10), np.uint8)), "dataset",
+                          "{png}: a colour image must be 8-bit with 3 channels, got 8-bit with 1 channel"),
+    "a 16-bit colour PNG": (lambda L: _png(L.capture("train").color_png(3), np.zeros((10, 10, 3), np.uint16)), "dataset",
+                            "{png}: a colour image must be 8-bit with 3 channels, got 16-bit with 3 channels"),
+    "a colour PNG of half the size": (lambda L: _half(L.capture("train").color_png(3)), "dataset", "{png}: {half}"),
+}
+
+
+@pytest.mark.parametrize("fault", list(IMAGE_FAULTS))
+def test_an_image_or_camera_that_does_not_fit_is_one_line(copy, capsys, fault):
+    """Every image is checked against its camera where it is read (size, bit depth, channels, readable),
+    and camera.json's intrinsics are plausible (positive focal lengths, the principal point inside the
+    image, finite distortion)."""
+    L, base = copy
+    corrupt, stage, expect = IMAGE_FAULTS[fault]
+    h = json.loads(L.capture("train").camera_json.read_text())["depth"]["height"]
+    half = corrupt(L)
+    png = L.capture("train").depth_png(3) if stage == "labels" else L.capture("train").color_png(3)
+    expect = expect.format(camera=L.capture("train").camera_json, png=png, half=half, h=h)
+    if stage == "labels":
+        assert labels_run(copy, capsys) == expect
+    else:
+        cfg = compose(base + ["session=train", f"out_dir={L.dataset('train').path}"])
+        assert refused(capsys, "dataset", dataset, cfg, L.dataset("train").meta) == expect

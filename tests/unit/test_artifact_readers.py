@@ -78,8 +78,9 @@ def cameras(draw):
         w, h = draw(st.integers(16, 4096)), draw(st.integers(16, 4096))
         f = draw(st.floats(50, 5000))
         dist = tuple(draw(st.lists(st.floats(-0.5, 0.5), min_size=5, max_size=5)))
-        return PinholeCamera(w, h, f, f * draw(st.floats(0.9, 1.1)), w / 2 + draw(st.floats(-20, 20)),
-                             h / 2 + draw(st.floats(-20, 20)), dist)
+        # the principal point near the centre, inside the image (camera.json refuses one outside)
+        return PinholeCamera(w, h, f, f * draw(st.floats(0.9, 1.1)), w / 2 + draw(st.floats(-min(20, w / 2), min(20, w / 2))),
+                             h / 2 + draw(st.floats(-min(20, h / 2), min(20, h / 2))), dist)
 
     return RGBDCamera(pinhole(), pinhole(), rigid(draw(st.integers(0, 2**31)), draw(st.floats(0, 100))),
                       name=draw(st.text("abcdefgh_:0123", min_size=1, max_size=12)))

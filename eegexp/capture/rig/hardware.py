@@ -124,7 +124,8 @@ class ReplayCamera(Camera):
     def grab(self) -> Frame:
         self.i = self.rec.i if self.clock_t0 is None else self.i + 1
         r = self.rec.row(self.i)
-        color, depth = cap.read_color(self.rec.dir, int(r["frame"])), cap.read_depth(self.rec.dir, int(r["frame"]))
+        f = int(r["frame"])
+        color, depth = cap.read_color(self.rec.dir, f, self.rec.model), cap.read_depth(self.rec.dir, f, self.rec.model)
         if self.clock_t0 is None:
             return Frame(color, depth, float(r.get("t_color", 0.0)), float(r.get("t_depth", 0.0)))
         t = time.monotonic() - self.clock_t0
