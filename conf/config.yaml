@@ -80,7 +80,8 @@ predict:
   n_frames: 1              # input=camera: frames to grab
   out: null                # the CSV written (null: out_dir/predictions.csv)
   onnx: null               # also export the network to this .onnx file and check ONNX Runtime against PyTorch
-  runtime: torch           # torch, torch_bf16 (bf16 autocast, channels_last) or onnxruntime (the CPU, all graph optimizations)
+  runtime: auto            # auto: the fastest on this machine within 2 % of fp32's MAE (evaluate's measurement, else
+  #                          the fp32 runtimes timed); torch, torch_bf16 (bf16 autocast), onnxruntime or openvino
 
 # electrode positions for EEG software (eegexp export): BIDS electrodes.tsv, ASA .elc, MNE -dig.fif
 export:
@@ -104,7 +105,7 @@ localize:
   frames: null             # its frames (null: all)
   source: network          # network; labels: the session's generated labels (the floor the fusion allows)
   labels: null             # source=labels: a labels parquet (null: labels/{session}.parquet of the study)
-  runtime: onnxruntime     # what runs the network: torch, torch_bf16, onnxruntime or openvino
+  runtime: auto            # what runs the network: auto (as predict.runtime), torch, torch_bf16, onnxruntime, openvino
   registration: images     # images: from depth and colour, no robot pose; flange: seeded by the rig's poses and
   #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
   handeye: ${labels.handeye}

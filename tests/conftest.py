@@ -77,18 +77,24 @@ def env():
     return e
 
 
+_BUILT: dict = {}  # once_per_run's results without test workers
+
+
 def once_per_run(tmp_path_factory, name, build):
     """``build(folder)`` once for the whole test run, its JSON-able result shared by every pytest-xdist
     worker (``make test`` runs two): the first worker to ask builds it under a file lock in the run's
     shared temporary folder, the others wait for it and read the result. A failed build is recorded,
     so the other worker fails at once with its message rather than building again. Without xdist,
-    a plain session fixture's folder."""
+    built once in this process (a study that the trained study's fixture extends is the one the
+    study's fixture handed out)."""
     import json
 
     from filelock import FileLock
 
-    if "PYTEST_XDIST_WORKER" not in os.environ:
-        return build(tmp_path_factory.mktemp(name))
+    if "PYTEST_XDIST_WORKER" not in os.environ:  # one process: built once, kept for the session
+        if name not in _BUILT:
+            _BUILT[name] = build(tmp_path_factory.mktemp(name))
+        return _BUILT[name]
     shared = tmp_path_factory.getbasetemp().parent  # the run's folder, above each worker's own
     done = shared / f"{name}.json"
     with FileLock(str(shared / f"{name}.lock")):

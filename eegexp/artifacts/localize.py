@@ -80,6 +80,8 @@ SUMMARY = FileSpec(
         Key("T_frame_M", "4x4 list", "the model frame M into the montage's frame"),
         Key("files", "list", "the files written for EEG software (relative to this folder)"),
         Key("seconds", "object", "wall time of predict, register, fuse", required=False),
+        Key("runtime", "str", "what ran the network (localize.runtime; auto's choice)", required=False),
+        Key("runtime_reason", "str", "why that runtime: auto's measurement, or asked for", required=False),
     ),
     writer="localize",
 )

@@ -140,6 +140,8 @@ METRICS = FileSpec(
         Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino) on the CPU: "
             "runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
             required=False),
+        Key("machine", "str", "where the runtimes were timed (torch's CPU kernel level and the cores): `runtime: auto` "
+            "of predict and localize chooses from them on the same", required=False),
         Key("device", "str", "the torch device used"), Key("torch_threads", "int", "CPU threads"),
         Key("split", "str", "the test split (dataset.splits; absent: test)", required=False),
         Key("sessions", "list[str]", "its capture sessions, where it has several", required=False),

@@ -318,7 +318,7 @@ class PredictConf:
     n_frames: int = _f(MISSING, ge=1)
     out: Optional[str] = MISSING
     onnx: Optional[str] = MISSING
-    runtime: str = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
+    runtime: str = _f(MISSING, choices=("auto", "torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
 
 
 @dataclass
@@ -342,7 +342,7 @@ class LocalizeConf:
     frames: Optional[list[int]] = MISSING
     source: str = _f(MISSING, choices=("network", "labels"))
     labels: Optional[str] = MISSING
-    runtime: str = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "openvino"))
+    runtime: str = _f(MISSING, choices=("auto", "torch", "torch_bf16", "onnxruntime", "openvino"))
     registration: str = _f(MISSING, choices=("images", "flange", "truth"))
     handeye: str = MISSING
     fiducials: str = _f(MISSING, choices=("auto", "head", "none"))

@@ -102,3 +102,68 @@ def latency_ms(model, ck: dict, ds: dict | None, device: torch.device, runs: int
             torch.cuda.synchronize()
         times.append(time.perf_counter() - t)
     return 1000.0 * float(np.median(times))
+
+
+# ``runtime: auto``: the fastest runtime whose MAE stays within this fraction of fp32's (evaluate's measurement)
+AUTO_MAE_BOUND = 0.02
+EXACT_RUNTIMES = ("torch", "onnxruntime", "openvino")  # fp32 throughout: the network's outputs, to rounding
+
+
+def machine() -> str:
+    """This machine as far as the runtimes' speed goes: torch's CPU kernel level (AVX2, AVX512, ...) and its
+    cores. Evaluate records it beside its measurements; ``auto`` trusts them only on the same."""
+    import os
+
+    return f"{torch.backends.cpu.get_cpu_capability()}, {os.cpu_count()} cores"
+
+
+def installed(runtime: str) -> bool:
+    """Whether ``runtime``'s package is installed (OpenVINO is optional)."""
+    import importlib.util
+
+    package = {"onnxruntime": "onnxruntime", "onnxruntime_int8": "onnxruntime", "openvino": "openvino"}.get(runtime)
+    return package is None or importlib.util.find_spec(package) is not None
+
+
+def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
+                   runnable: tuple[str, ...] = ("torch", "torch_bf16", "onnxruntime", "openvino")) -> tuple[str, str]:
+    """The runtime ``auto`` runs, and why: of ``measured`` (rows of runtime, latency_ms and, where known, mae;
+    torch's among them), the fastest of the ``runnable`` ones (int8 is not: it needs training frames to
+    calibrate) that is faster than torch (fp32) and whose MAE is within ``bound`` of torch's (a row without an
+    MAE only where its runtime is exact, fp32); torch where none is."""
+    base = next((r for r in measured if r["runtime"] == "torch"), None)
+    if base is None:
+        return "torch", "no measurement of torch (fp32) to compare with"
+
+    def accurate(r: dict) -> bool:
+        if r.get("mae") is None or base.get("mae") is None:
+            return r["runtime"] in EXACT_RUNTIMES
+        return abs(r["mae"] - base["mae"]) <= bound * abs(base["mae"])
+
+    fit = [r for r in measured if r["runtime"] in runnable and r["latency_ms"] < base["latency_ms"] and accurate(r)
+           and installed(r["runtime"])]
+    if not fit:
+        return "torch", f"no runtime faster than torch ({base['latency_ms']:.1f} ms) within {bound:.0%} of its MAE"
+    best = min(fit, key=lambda r: r["latency_ms"])
+    change = f", MAE {best['mae'] - base['mae']:+.3g}" if best.get("mae") is not None and base.get("mae") is not None else ""
+    return best["runtime"], (f"{best['latency_ms']:.1f} ms a frame against torch's {base['latency_ms']:.1f} ms{change}; "
+                             f"the fastest of {', '.join(r['runtime'] for r in measured)} within {bound:.0%} of torch's MAE")
+
+
+def measure_exact(model: torch.nn.Module, ck: dict, runs: int = 5) -> list[dict]:
+    """Batch-1 latency (ms, the CPU, the model's own input) of each installed fp32 runtime: what ``auto``
+    chooses from where no evaluation of the run was measured on this machine."""
+    cpu = torch.device("cpu")
+    example = example_input(ck)
+    onnx = None
+    rows = []
+    for rt in EXACT_RUNTIMES:
+        if not installed(rt):
+            continue
+        if rt != "torch" and onnx is None:
+            from .onnx import onnx_bytes
+
+            onnx = onnx_bytes(model, example)
+        runner = make_runner(model, rt, cpu, example, onnx=onnx)
+        rows.append({"runtime": rt, "latency_ms": latency_ms(runner, ck, None, cpu, runs)})
+    return rows

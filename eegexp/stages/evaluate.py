@@ -27,7 +27,7 @@ from ..core.data import COORDS, UNITS, electrode_index, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
 from ..learn.data import from_crop, planes
-from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, make_runner, predict_arrays
+from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, machine, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import onnx_bytes
@@ -126,6 +126,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
             if "onnxruntime_int8" in ec.runtimes else None
         res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated[:, el], enames, list(ec.runtimes),
                                            int(ec.latency_runs), calib, el)
+        res["machine"] = machine()  # where the runtimes were timed: runtime=auto trusts them on the same
     res["device"] = str(device)
     res["torch_threads"] = torch.get_num_threads()
     recs = pd.DataFrame({"frame": np.repeat(frames, len(names)), "electrode": np.tile(names, len(frames))})

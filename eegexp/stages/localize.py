@@ -45,6 +45,7 @@ from ..localize.register import given_poses, reference_index
 from ..localize.settings import LocalizeSettings
 from ..reporting.montage import montage_figure, montage_markdown
 from . import CONF_PATH, run_app, run_stage, settings
+from .inputs import network_runtime
 
 log = logging.getLogger("eegexp.localize")
 
@@ -82,10 +83,10 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
     return ck, path
 
 
-def network_points(ck: dict, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool
+                   ) -> tuple[np.ndarray, np.ndarray, str, str]:
     """Each frame's points (F, N, 3) in K of the frame and their pixels (F, N, 2), from the trained network
-    under ``runtime``."""
+    under ``runtime`` (``auto``: :func:`eegexp.stages.inputs.network_runtime`); and the runtime run and why."""
     import torch
 
     from ..learn.inference import example_input, make_runner
@@ -93,8 +94,10 @@ def network_points(ck: dict, runtime: str, session: SessionFrames, s: LocalizeSe
     from ..localize.predictions import network_points as predict
 
     device = torch.device("cpu")
-    runner = make_runner(model_from_checkpoint(ck, device), runtime, device, example_input(ck))
-    return predict(runner, ck, session, crop_box_of(ck), int(s.depth_search_px), progress=progress)
+    model = model_from_checkpoint(ck, device)
+    runtime, why = network_runtime(runtime, model, ck, model_path, "localize.runtime")
+    runner = make_runner(model, runtime, device, example_input(ck))
+    return (*predict(runner, ck, session, crop_box_of(ck), int(s.depth_search_px), progress=progress), runtime, why)
 
 
 def label_table(cfg: DictConfig, session: SessionFrames) -> tuple[list[str], pd.DataFrame, Path]:
@@ -255,9 +258,9 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         raise ConfigError(f"localize.fiducials=head: {source} has no fiducials (NAS, LPA, RPA; made with "
                           "labels.fiducials=false) and no localize.fiducials_file is given")
     t0 = time.perf_counter()
-    fid_px = None
+    fid_px, runtime = None, None
     if lc.source == "network":
-        points, pixels = network_points(ck, lc.runtime, session, s, progress)
+        points, pixels, runtime, runtime_why = network_points(ck, source, lc.runtime, session, s, progress)
         if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
             fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
     else:
@@ -301,6 +304,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
               "registered": int(m.poses.accepted.sum()), "fiducials_from": m.fiducials_from,
               "T_frame_M": m.T_frame_M.tolist(), "files": [str(p.relative_to(out.path)) for p in made],
               "seconds": {"predict": round(t1 - t0, 2), "register_fuse": round(t2 - t1, 2)}}
+    if runtime is not None:
+        record.update(runtime=runtime, runtime_reason=runtime_why)
     art.write_summary(out.summary, record)
     print(f"eegexp localize: {len(m.names)} electrodes of sub-{subject} in the {m.frame} frame from "
           f"{m.poses.summary()} (predict {t1 - t0:.1f} s, register and fuse {t2 - t1:.1f} s) -> {out.path}")

@@ -40,6 +40,7 @@ from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import export_onnx, onnx_outputs
 from . import CONF_PATH, run_app, run_stage
+from .inputs import network_runtime
 
 log = logging.getLogger("eegexp.predict")
 
@@ -102,7 +103,9 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     rgb = np.stack([c for c, _ in crops])
     dep = np.stack([d for _, d in crops])
     ds = {"rgb": rgb, "depth": dep}
-    runner = make_runner(model, pc.runtime, device, example_input(ck))
+    runtime, why = network_runtime(pc.runtime, model, ck, pc.model, "predict.runtime") if device.type == "cpu" \
+        else ("torch" if pc.runtime == "auto" else pc.runtime, f"on {device}")
+    runner = make_runner(model, runtime, device, example_input(ck))
     pred = predict_arrays(runner, ck, ds, device)  # evaluate's own inference and de-standardization
     ms = latency_ms(runner, ck, ds, device, int(cfg.evaluate.latency_runs))
     rows = []
@@ -118,7 +121,7 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     out = Path(pc.out) if pc.out else predictions_csv(Path(cfg.out_dir))
     write_points(out, df)
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
-          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame with {pc.runtime} on "
+          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame with {runtime} ({why}) on "
           f"{runner.input_device} (batch 1, median) -> {out}")
     with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):
         print(df[df["frame"] == df["frame"].iloc[0]].to_string(index=False))

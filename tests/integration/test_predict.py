@@ -31,7 +31,38 @@ def check_runtimes(run):
     assert abs(rts["openvino"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
 
 
-def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path):
+def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys):
+    """``predict.runtime=auto`` beside the run evaluated under every runtime (its metrics.json, measured on this
+    machine): the fastest runtime faster than torch within 2 % of its MAE, named with why in predict's line;
+    with the measurement from another machine, the fp32 runtimes timed now instead."""
+    import json
+    import os
+
+    from eegexp.learn.inference import machine
+
+    os.link(model_pt, run / "model.pt")
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["machine"] == machine()
+    rows = metrics["runtimes"]
+    torch_row = next(r for r in rows if r["runtime"] == "torch")
+    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and abs(r["mae_delta"]) <= 0.02 * torch_row["mae"]
+           and r["runtime"] != "onnxruntime_int8"]  # int8 needs training frames to calibrate
+    expect = min(fit, key=lambda r: r["latency_ms"])["runtime"] if fit else "torch"
+    capsys.readouterr()
+    predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
+                                  f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
+    line = capsys.readouterr().out.splitlines()[0]
+    assert f"ms/frame with {expect} (" in line and "as evaluate measured on this machine" in line, line
+    (run / "metrics.json").write_text(json.dumps({**metrics, "machine": "another machine"}))
+    predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
+                                  f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
+    line = capsys.readouterr().out.splitlines()[0]
+    assert "timed now: no evaluation of this run on this machine" in line, line
+    assert any(f"with {rt} (" in line for rt in ("torch", "onnxruntime", "openvino")), line
+    (run / "metrics.json").write_text(json.dumps(metrics))
+
+
+def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path, capsys):
     """``eegexp predict`` preprocesses a frame exactly as the dataset did: on the test session its
     positions equal the evaluate stage's; a PNG input gives the same; ONNX Runtime agrees. The
     models are the shared study's DenseNet121 RGBD runs, evaluated here under every runtime."""
@@ -54,6 +85,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
         ev = pd.read_parquet(run / "predictions.parquet")
         if target == "3d":
             check_runtimes(run)
+            check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys)
         out = predict(compose(base + [f"predict.model={model_pt}", f"predict.input={cap}",
                                       f"predict.out={tmp_path / target / 'p.csv'}"]), progress=False)
         ort = predict(compose(base + [f"predict.model={model_pt}", f"predict.input={cap}", "predict.runtime=onnxruntime",

@@ -66,3 +66,31 @@ def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
         make_model(ModelSettings(name="densenet121", pretrained_file=str(tmp_path / "no.pth")), 4, 24)
     with pytest.raises(ConfigError, match="model.name"):
         make_model(ModelSettings(name="no_such_net_42"), 3, 16)
+
+
+def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_fp32(monkeypatch):
+    """``runtime: auto`` (predict, localize): of evaluate's measurements, the fastest runtime that is faster
+    than torch (fp32) and keeps its MAE within 2 %; int8 beyond the bound and bf16 slower than fp32 (a CPU
+    without bf16 units) are passed over; a runtime not installed is never chosen; without torch's row, torch."""
+    from eegexp.learn import inference
+    from eegexp.learn.inference import choose_runtime
+
+    rows = [{"runtime": "torch", "latency_ms": 160.0, "mae": 10.0},
+            {"runtime": "torch_bf16", "latency_ms": 720.0, "mae": 10.05},
+            {"runtime": "onnxruntime", "latency_ms": 88.0, "mae": 10.0},
+            {"runtime": "onnxruntime_int8", "latency_ms": 40.0, "mae": 10.5},  # 5 % worse
+            {"runtime": "openvino", "latency_ms": 74.0, "mae": 10.1}]        # 1 % worse
+    rt, why = choose_runtime(rows)
+    assert rt == "openvino" and "74.0 ms a frame against torch's 160.0 ms" in why and "MAE +0.1" in why
+    assert choose_runtime(rows, bound=0.0)[0] == "onnxruntime"
+    # int8 needs training frames to calibrate: chosen only where the caller can give them
+    assert choose_runtime(rows, bound=0.05)[0] == "openvino"
+    assert choose_runtime(rows, bound=0.05, runnable=("torch", "onnxruntime_int8"))[0] == "onnxruntime_int8"
+    assert choose_runtime([rows[0], rows[1]])[0] == "torch"  # bf16, emulated, is 4.5x slower: never chosen
+    assert choose_runtime(rows[1:]) == ("torch", "no measurement of torch (fp32) to compare with")
+    # timed without labels (no MAE): only the fp32 runtimes, whose outputs are torch's to rounding
+    timed = [{"runtime": "torch", "latency_ms": 160.0}, {"runtime": "onnxruntime_int8", "latency_ms": 40.0},
+             {"runtime": "onnxruntime", "latency_ms": 90.0}]
+    assert choose_runtime(timed)[0] == "onnxruntime"
+    monkeypatch.setattr(inference, "installed", lambda rt: rt != "openvino")
+    assert choose_runtime(rows)[0] == "onnxruntime"

@@ -5,6 +5,9 @@ rule localize:
     input:
         points=lambda wc: L.labels(wc.session) if CFG.localize.source == "labels" else L.run(CFG.localize.run).model,
         frames=L.capture("{session}").frames_csv,
+        # localize.runtime=auto chooses from the run's evaluation (its runtimes' latencies and MAE)
+        metrics=lambda wc: [L.run(CFG.localize.run).metrics]
+        if CFG.localize.source == "network" and CFG.localize.runtime == "auto" else [],
         code=stage_code("localize"),
     output:
         montage=L.localize("{session}").montage,
