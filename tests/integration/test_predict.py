@@ -31,7 +31,7 @@ def check_runtimes(run):
     assert abs(rts["openvino"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
 
 
-def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys):
+def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, caplog, monkeypatch):
     """``predict.runtime=auto`` beside the run evaluated under every runtime (its metrics.json, measured on this
     machine): the fastest runtime faster than torch within 2 % of its MAE, named with why in predict's line;
     with the measurement from another machine, the fp32 runtimes timed now instead."""
@@ -60,9 +60,20 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys):
     assert "timed now: no evaluation of this run on this machine" in line, line
     assert any(f"with {rt} (" in line for rt in ("torch", "onnxruntime", "openvino")), line
     (run / "metrics.json").write_text(json.dumps(metrics))
+    # bf16 asked for on a CPU without bf16 units: it runs, with a warning of how much slower evaluate found it
+    import logging
+
+    from eegexp.learn import models
+    from eegexp.stages.inputs import network_runtime
+
+    monkeypatch.setattr(models, "cpu_has_bf16", lambda: False)
+    rts = {r["runtime"]: r["latency_ms"] for r in rows}
+    with caplog.at_level(logging.WARNING, logger="eegexp.predict"):
+        assert network_runtime("torch_bf16", None, {}, run / "model.pt", "predict.runtime") == ("torch_bf16", "asked for")
+    assert f"bf16 is emulated: {rts['torch_bf16'] / rts['torch']:.1f}x slower than fp32 here" in caplog.text
 
 
-def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path, capsys):
+def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path, capsys, caplog, monkeypatch):
     """``eegexp predict`` preprocesses a frame exactly as the dataset did: on the test session its
     positions equal the evaluate stage's; a PNG input gives the same; ONNX Runtime agrees. The
     models are the shared study's DenseNet121 RGBD runs, evaluated here under every runtime."""
@@ -85,7 +96,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
         ev = pd.read_parquet(run / "predictions.parquet")
         if target == "3d":
             check_runtimes(run)
-            check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys)
+            check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, caplog, monkeypatch)
         out = predict(compose(base + [f"predict.model={model_pt}", f"predict.input={cap}",
                                       f"predict.out={tmp_path / target / 'p.csv'}"]), progress=False)
         ort = predict(compose(base + [f"predict.model={model_pt}", f"predict.input={cap}", "predict.runtime=onnxruntime",
