@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .errors import ArtifactError
+from .errors import DISK_FULL, ArtifactError, disk_full
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -21,7 +21,12 @@ os.umask(_UMASK)
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as e:
+        if e.errno in DISK_FULL:
+            raise disk_full(path.parent, path.name, len(data)) from None
+        raise
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -29,11 +34,13 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; artifacts are ordinary files
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and e.errno in DISK_FULL:  # the temporary file is gone: nothing half-written
+            raise disk_full(path.parent, path.name, len(data)) from None
         raise
     return path
 

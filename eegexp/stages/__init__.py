@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.layout import Layout
 from ..config import annotated_sessions, conf_dir, groups
-from ..core.errors import ConfigError, EegexpError
+from ..core.errors import DISK_FULL, ConfigError, EegexpError, disk_full
 from ..speedups import compose_once, freeze_at_exit
 
 T = TypeVar("T")
@@ -188,6 +188,12 @@ def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any)
     except EegexpError as e:
         logging.getLogger(f"eegexp.{name}").debug("error", exc_info=True)
         print(f"eegexp {name}: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except OSError as e:
+        if e.errno not in DISK_FULL:  # a full disk outside the atomic writes (a journal, a log): one line too
+            raise
+        where = Path(e.filename) if e.filename else Path.cwd()
+        print(f"eegexp {name}: error: {disk_full(where.parent, where.name)}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:
         print(f"eegexp {name}: interrupted; rerun the same command to resume", file=sys.stderr)

@@ -214,3 +214,45 @@ def test_an_image_or_camera_that_does_not_fit_is_one_line(copy, capsys, fault):
     else:
         cfg = compose(base + ["session=train", f"out_dir={L.dataset('train').path}"])
         assert refused(capsys, "dataset", dataset, cfg, L.dataset("train").meta) == expect
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A tmpfs mounted for the test (root only; skipped where none can be), unmounted afterwards."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+
+    def mount(size_kb: int, remount: bool = False) -> None:
+        opts = f"remount,size={size_kb}k" if remount else f"size={size_kb}k"
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)], capture_output=True, text=True)
+        if r.returncode:
+            pytest.skip(f"no tmpfs can be mounted here: {r.stderr.strip()}")
+
+    yield mnt, mount
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_disk_is_one_line_keeps_nothing_torn_and_the_rerun_finishes(copy, capsys, small_disk):
+    """The dataset stage writing onto a disk with room for half of its arrays: one line naming the folder,
+    the file, the megabytes it needed and those free, exit 1; no temporary file left, no meta.json (what
+    Snakemake's rerun looks for); then, space freed, the same command finishes with the study's own bytes."""
+    L, base = copy
+    mnt, mount = small_disk
+    made = L.dataset("train").path
+    total = sum(f.stat().st_size for f in made.glob("*.npy"))
+    mount(max(64, total // 2 // 1024))
+    out = mnt / "dataset"
+    cfg = compose(base + ["session=train", f"out_dir={out}"])
+    msg = refused(capsys, "dataset", dataset, cfg, out / "meta.json")
+    assert re.fullmatch(rf"{re.escape(str(out))}: no space left on the device for \S+\.npy \(\d+\.\d MB needed, "
+                        r"\d+\.\d MB free\); free some space and run the same command again \(what is written is kept\)",
+                        msg), msg
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    mount(4 * total // 1024 + 1024, remount=True)  # space freed
+    run_stage("dataset", dataset, cfg)
+    assert sorted(p.name for p in out.glob("*.npy")) == sorted(p.name for p in made.glob("*.npy"))
+    for f in made.glob("*.npy"):
+        assert (out / f.name).read_bytes() == f.read_bytes(), f.name
+    assert (out / "meta.json").exists()
