@@ -10,7 +10,8 @@ from .artifacts.layout import Layout
 from .stages import STAGES
 
 USAGE = (
-    "usage: eegexp <stage> [key=value ...]\n       eegexp annotate-ui <capture session folder> [key=value ...]\n\nstages:\n"
+    "usage: eegexp <stage> [key=value ...]\n       eegexp annotate-ui <capture session folder> [key=value ...]\n"
+    "       eegexp compare <study> <study> [...] [--out DIR]   studies side by side: config and metrics\n\nstages:\n"
     + "\n".join(f"  {k:<14} {v.help}" for k, v in STAGES.items())
     + "\n\nHydra options work as usual, e.g. `eegexp capture --cfg job` prints the composed config.\n"
 )
@@ -22,6 +23,11 @@ def main(argv: list[str] | None = None) -> None:
         sys.stdout.write(USAGE)
         return
     stage, rest = argv[0], argv[1:]
+    if stage == "compare":
+        from .stages.compare import main as compare
+
+        compare(rest)
+        return
     if stage not in STAGES:
         sys.stderr.write(f"eegexp: error: unknown stage {stage!r} (known: {', '.join(STAGES)})\n")
         sys.exit(2)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..core.errors import ArtifactError
 from ..core.io import atomic_write_bytes, atomic_write_text, write_csv
 from .annotations import POINT
 from .spec import Column, FileSpec
@@ -113,3 +114,21 @@ def write_figure(path: str | Path, fig, dpi: int = 100) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def read_study_config(root: str | Path) -> dict:
+    """The composed config of a study as its report job saw it (Hydra's ``report/.hydra/*/config.yaml``),
+    else as one of its trainings did."""
+    import yaml
+
+    root = Path(root)
+    found = sorted((root / "report" / ".hydra").glob("*/config.yaml")) or sorted(root.glob("runs/*/.hydra/*/config.yaml"))
+    if not found:
+        raise ArtifactError(f"{root}: no composed config (report/.hydra/*/config.yaml); run the study's report first")
+    try:
+        cfg = yaml.safe_load(found[0].read_text())
+    except yaml.YAMLError as e:
+        raise ArtifactError(f"{found[0]}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(cfg, dict):
+        raise ArtifactError(f"{found[0]}: not a config (a YAML mapping)")
+    return cfg
