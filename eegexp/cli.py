@@ -11,7 +11,8 @@ from .stages import STAGES
 
 USAGE = (
     "usage: eegexp <stage> [key=value ...]\n       eegexp annotate-ui <capture session folder> [key=value ...]\n"
-    "       eegexp compare <study> <study> [...] [--out DIR]   studies side by side: config and metrics\n\nstages:\n"
+    "       eegexp compare <study> <study> [...] [--out DIR]   studies side by side: config and metrics\n"
+    "       eegexp status <study> [--watch S]                  where a study stands, from its files\n\nstages:\n"
     + "\n".join(f"  {k:<14} {v.help}" for k, v in STAGES.items())
     + "\n\nHydra options work as usual, e.g. `eegexp capture --cfg job` prints the composed config.\n"
 )
@@ -23,10 +24,8 @@ def main(argv: list[str] | None = None) -> None:
         sys.stdout.write(USAGE)
         return
     stage, rest = argv[0], argv[1:]
-    if stage == "compare":
-        from .stages.compare import main as compare
-
-        compare(rest)
+    if stage in ("compare", "status"):  # tools over studies' files, not Hydra apps
+        importlib.import_module(f"eegexp.stages.{stage}").main(rest)
         return
     if stage not in STAGES:
         sys.stderr.write(f"eegexp: error: unknown stage {stage!r} (known: {', '.join(STAGES)})\n")

@@ -118,17 +118,19 @@ def write_figure(path: str | Path, fig, dpi: int = 100) -> Path:
 
 def read_study_config(root: str | Path) -> dict:
     """The composed config of a study as its report job saw it (Hydra's ``report/.hydra/*/config.yaml``),
-    else as one of its trainings did."""
+    else as one of its trainings did, else its first capture (a study still running)."""
     import yaml
 
     root = Path(root)
-    found = sorted((root / "report" / ".hydra").glob("*/config.yaml")) or sorted(root.glob("runs/*/.hydra/*/config.yaml"))
-    if not found:
-        raise ArtifactError(f"{root}: no composed config (report/.hydra/*/config.yaml); run the study's report first")
+    found = next((f for pattern in ("report/.hydra/*/config.yaml", "runs/*/.hydra/*/config.yaml",
+                                    "capture/*/.hydra/*/config.yaml") for f in sorted(root.glob(pattern))), None)
+    if found is None:
+        raise ArtifactError(f"{root}: no composed config (report/.hydra/*/config.yaml, nor a training's or a "
+                            "capture's): no job of a study has run here")
     try:
-        cfg = yaml.safe_load(found[0].read_text())
+        cfg = yaml.safe_load(found.read_text())
     except yaml.YAMLError as e:
-        raise ArtifactError(f"{found[0]}: not valid YAML ({str(e).splitlines()[0]})") from None
+        raise ArtifactError(f"{found}: not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(cfg, dict):
-        raise ArtifactError(f"{found[0]}: not a config (a YAML mapping)")
+        raise ArtifactError(f"{found}: not a config (a YAML mapping)")
     return cfg

@@ -59,5 +59,5 @@ def test_compare_refuses_a_folder_that_is_not_a_study(trained_study, tmp_path):
     r = subprocess.run([PYTHON, "-m", "eegexp", "compare", str(root), str(tmp_path)], cwd=ROOT, capture_output=True,
                        text=True)
     assert r.returncode == 1
-    assert r.stderr.strip() == (f"eegexp compare: error: {tmp_path}: no composed config (report/.hydra/*/config.yaml); "
-                                "run the study's report first")
+    assert r.stderr.strip() == (f"eegexp compare: error: {tmp_path}: no composed config (report/.hydra/*/config.yaml, "
+                                "nor a training's or a capture's): no job of a study has run here")
