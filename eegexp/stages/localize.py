@@ -308,7 +308,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         record.update(runtime=runtime, runtime_reason=runtime_why)
     art.write_summary(out.summary, record)
     print(f"eegexp localize: {len(m.names)} electrodes of sub-{subject} in the {m.frame} frame from "
-          f"{m.poses.summary()} (predict {t1 - t0:.1f} s, register and fuse {t2 - t1:.1f} s) -> {out.path}")
+          f"{m.poses.summary()} (predict {t1 - t0:.1f} s, {len(session.frames) / max(t1 - t0, 1e-9):.1f} frames/s; register "
+          f"and fuse {t2 - t1:.1f} s) -> {out.path}")
     return out.summary
 
 

@@ -106,7 +106,9 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     runtime, why = network_runtime(pc.runtime, model, ck, pc.model, "predict.runtime") if device.type == "cpu" \
         else ("torch" if pc.runtime == "auto" else pc.runtime, f"on {device}")
     runner = make_runner(model, runtime, device, example_input(ck))
-    pred = predict_arrays(runner, ck, ds, device)  # evaluate's own inference and de-standardization
+    t0 = time.perf_counter()
+    pred = predict_arrays(runner, ck, ds, device)  # evaluate's own inference and de-standardization, in batches
+    fps = len(frames) / max(time.perf_counter() - t0, 1e-9)
     ms = latency_ms(runner, ck, ds, device, int(cfg.evaluate.latency_runs))
     rows = []
     for (fid, _, depth), p in zip(frames, pred):
@@ -121,7 +123,8 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     out = Path(pc.out) if pc.out else predictions_csv(Path(cfg.out_dir))
     write_points(out, df)
     print(f"eegexp predict: {len(frames)} frame(s), {len(names)} electrodes, {Path(pc.model).parent.name} "
-          f"({ck['arch']}, {modality}, {target}): {ms:.1f} ms/frame with {runtime} ({why}) on "
+          f"({ck['arch']}, {modality}, {target}): {fps:.1f} frames/s in batches, {ms:.1f} ms/frame at batch 1 with "
+          f"{runtime} ({why}) on "
           f"{runner.input_device} (batch 1, median) -> {out}")
     with pd.option_context("display.float_format", "{:.1f}".format, "display.width", 120):
         print(df[df["frame"] == df["frame"].iloc[0]].to_string(index=False))

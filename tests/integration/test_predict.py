@@ -1,6 +1,8 @@
 """Predict (and ONNX) on new frames against the evaluate stage."""
 
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -52,7 +54,8 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
                                   f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
     line = capsys.readouterr().out.splitlines()[0]
-    assert f"ms/frame with {expect} (" in line and "as evaluate measured on this machine" in line, line
+    assert f"ms/frame at batch 1 with {expect} (" in line and "as evaluate measured on this machine" in line, line
+    assert re.search(r": \d+\.\d frames/s in batches, \d+\.\d ms/frame at batch 1", line), line
     (run / "metrics.json").write_text(json.dumps({**metrics, "machine": "another machine"}))
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
                                   f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
