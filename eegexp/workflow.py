@@ -87,16 +87,26 @@ def stage_closure(module: str) -> list[Path]:
     return code_closure("eegexp.__main__", f"eegexp.stages.{module}")
 
 
+def _pruned(value):
+    """``value`` without its null mapping entries: a null key means what its absence means, so a new key
+    whose default is null leaves every digest as it was and no study reruns for it."""
+    if isinstance(value, dict):
+        return {k: _pruned(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_pruned(v) for v in value]
+    return value
+
+
 def config_digest(cfg: DictConfig, keys: Iterable[str], **fmt: str) -> str:
     """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
     for every spelling of one config (defaults spelled out, overrides reordered), different when a
-    value a stage uses changes."""
+    value a stage uses changes. A null counts as the key's absence (:func:`_pruned`)."""
     parts = {}
     for k in keys:
         key = k.format(**fmt)
         node = OmegaConf.select(cfg, key, throw_on_missing=True)
         parts[key] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return hashlib.sha256(json.dumps(_pruned(parts), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _key(paths: Iterable[Path], *texts: str) -> str:

@@ -135,6 +135,8 @@ TRUTH_STATIC = FileSpec(
             "scale (x, y, z of H, about its centre), "
             "extents_mm (cranial breadth, length, height above the Fpz-T7-T8-Oz plane), deformation_mm, "
             "deformation_seed", required=False),
+        Key("domains", "list", "head: the appearance shifts the session films (capture.sessions.<s>.domains, "
+            "rig.sim.domains), in order; absent: none", required=False),
         Key("T_EF_CB", "4x4 list", "checkerboard: the board in the flange frame", required=False),
         Key("corners_CB", "list", "checkerboard: inner corners in CB (mm)", required=False),
     ),

@@ -36,6 +36,8 @@ class SessionSettings:
     start_at_home: bool = False  # frame 0 at the workspace centre, nominal orientation: the frame to annotate
     phantom: Optional[str] = None  # the phantom on the flange (sim: rig.sim.phantoms); null: the rig's one
     reference_session: Optional[str] = None  # whose reference annotation labels it (null: its own)
+    # the simulator's appearance shifts filmed in it (rig.sim.domains), applied in order; null: the rig's look
+    domains: Optional[list[str]] = None
 
 
 def _paper_sessions() -> dict[str, SessionSettings]:

@@ -21,6 +21,7 @@ from omegaconf import MISSING
 
 from ..calibration.settings import CalibrationSettings
 from ..capture.settings import CaptureSettings
+from ..core.camera import CAMERA_PRESETS
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
 from ..learn.settings import ModelSettings, TrainSettings
@@ -64,7 +65,7 @@ class LimitsConf:
 
 @dataclass
 class CameraConf:
-    preset: str = _f(MISSING, choices=("kinect_v2",))
+    preset: str = _f(MISSING, choices=tuple(CAMERA_PRESETS))
     filter_occlusions: bool = MISSING
     device: str = _f("sim", choices=CAMERA_DEVICES)   # what grabs the frames
     serial: Optional[str] = None                      # a camera's serial number (null: the first found)
@@ -119,6 +120,9 @@ class SimCameraConf:
     extrinsic_error_deg: float = _f(MISSING, ge=0)
     focal_error: float = _f(MISSING, gt=-0.1, lt=0.1)
     principal_point_error_px: float = _f(MISSING, ge=0)
+    # the light's colour as a black body's temperature (a tungsten bulb 2700 K, daylight 6500 K);
+    # null: white light. The camera does not white-balance it away.
+    light_temperature_k: Optional[float] = _f(None, ge=1667, le=25000)
 
 
 @dataclass
@@ -132,6 +136,20 @@ class HeadConf:
     deformation_mm: float = _f(0.0, ge=0, le=20)
     deformation_width_mm: float = _f(40.0, gt=0)
     deformation_seed: int = 0
+
+
+WALL_TEXTURES = ("noise", "clutter")
+
+
+@dataclass
+class WallTextureConf:
+    """What hangs on the wall behind the rig: ``noise``, a smooth mottled paint; ``clutter``, rectangles
+    of random colours (posters, shelves, a door), each a flat patch of the wall's plane."""
+
+    kind: str = _f(MISSING, choices=WALL_TEXTURES)
+    scale_mm: float = _f(250.0, gt=0)    # the size of a blotch or a rectangle
+    contrast: float = _f(0.5, ge=0, le=1)  # noise: the brightness varies by up to this fraction
+    seed: int = 0
 
 
 @dataclass
@@ -148,6 +166,7 @@ class SimSceneConf:
     cap_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
     electrode_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
     wall_color: list[int] = _f(MISSING, len=3, ge=0, le=255)
+    wall_texture: Optional[WallTextureConf] = None  # null: a flat wall of wall_color
 
 
 @dataclass
@@ -162,12 +181,33 @@ class PhantomConf:
 
 
 @dataclass
+class DomainConf:
+    """An appearance shift of the simulated rig: each key set replaces the rig's value in the sessions
+    that name the domain (``capture.sessions.<s>.domains``); null keeps the rig's. The robot, the head's
+    pose and shape and the electrodes stay as they are, so a shift changes what the camera sees and
+    nothing of the truth."""
+
+    skin_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    cap_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    electrode_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    wall_color: Optional[list[int]] = _f(None, len=3, ge=0, le=255)
+    wall_texture: Optional[WallTextureConf] = None
+    ambient: Optional[float] = _f(None, ge=0)                 # rig.sim.camera's lighting
+    diffuse: Optional[float] = _f(None, ge=0)
+    light_temperature_k: Optional[float] = _f(None, ge=1667, le=25000)
+    camera_preset: Optional[str] = _f(None, choices=tuple(CAMERA_PRESETS))  # another camera at the same place
+    depth_noise_base_mm: Optional[float] = _f(None, ge=0)     # and its depth noise
+    depth_noise_mm_at_1m: Optional[float] = _f(None, ge=0)
+
+
+@dataclass
 class SimConf:
     frame_period_s: float = _f(MISSING, gt=0)
     robot: SimRobotConf = field(default_factory=SimRobotConf)
     camera: SimCameraConf = field(default_factory=SimCameraConf)
     scene: SimSceneConf = field(default_factory=SimSceneConf)
     phantoms: dict[str, PhantomConf] = field(default_factory=dict)  # name -> phantom; {}: the scene's one
+    domains: Optional[dict[str, DomainConf]] = None  # name -> appearance shift; null: none
 
 
 @dataclass
@@ -392,7 +432,11 @@ def optional_dataclass(tp) -> type | None:
 
 
 def dict_of_dataclass(tp) -> type | None:
-    """The dataclass X of a field typed ``dict[str, X]`` (named sections: sessions, splits), else None."""
+    """The dataclass X of a field typed ``dict[str, X]`` or ``Optional[dict[str, X]]`` (named sections:
+    sessions, splits), else None."""
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if typing.get_origin(tp) is not dict and len(args) == 1:
+        tp = args[0]
     if typing.get_origin(tp) is dict:
         args = typing.get_args(tp)
         return args[1] if len(args) == 2 and dataclasses.is_dataclass(args[1]) else None

@@ -61,7 +61,7 @@ def _walk(schema: type, node: DictConfig, prefix: str) -> None:
             continue
         entry = dict_of_dataclass(f.type)
         if entry is not None:  # a mapping of names to sections (capture.sessions, dataset.splits, ...)
-            for name, sub in value.items():
+            for name, sub in (value or {}).items():
                 _walk(entry, sub, f"{key}.{name}.")
             continue
         _check_value(key, value, dict(f.metadata))
@@ -122,6 +122,13 @@ def _validate_phantoms(cfg: DictConfig) -> None:
         if p is not None and sim is not None and p not in sim.phantoms:
             raise ConfigError(f"capture.sessions.{s}.phantom: {p!r} is not a phantom of rig.sim.phantoms "
                               f"({sorted(sim.phantoms) or 'none'})")
+        for d in sessions[s].domains or ():
+            if sim is None:
+                raise ConfigError(f"capture.sessions.{s}.domains: appearance shifts are the simulator's "
+                                  f"(rig.backend={cfg.rig.backend} films what is there)")
+            if d not in (sim.domains or {}):
+                raise ConfigError(f"capture.sessions.{s}.domains: {d!r} is not a domain of rig.sim.domains "
+                                  f"({sorted(sim.domains or {}) or 'none'})")
         ref = reference_session(cfg, s)
         if ref not in sessions or ref == "calib":
             raise ConfigError(f"capture.sessions.{s}.reference_session: {ref!r} is not a head session")

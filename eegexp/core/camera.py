@@ -1,4 +1,4 @@
-"""Pinhole cameras with lens distortion, the Kinect V2 preset, and color-to-depth registration.
+"""Pinhole cameras with lens distortion, the Kinect V2 and RealSense D435 presets, and color-to-depth registration.
 
 Pixels: ``u`` is the column, ``v`` the row, the origin is the top-left pixel's centre
 (OpenCV's convention). Camera frames are optical frames: z forward, x right, y down.
@@ -169,7 +169,24 @@ def kinect_v2(T_K_C: np.ndarray | None = None) -> RGBDCamera:
     return RGBDCamera(KINECT_V2_DEPTH, KINECT_V2_COLOR, np.asarray(T_K_C, dtype=float), name="kinect_v2")
 
 
-CAMERA_PRESETS = {"kinect_v2": kinect_v2}
+# Intel RealSense D435 at 848x480 depth (its best depth mode) and 1280x720 colour, with focal lengths
+# within the datasheet's fields of view (depth 87+-3 x 58+-1 deg: 89.8 x 58.8 here; colour 69+-1 x
+# 42+-1 deg: 70.1 x 43.1), principal points at the centre, no distortion (the depth stream is rectified);
+# the colour camera about 15 mm beside the left imager, K's origin.
+REALSENSE_D435_DEPTH = PinholeCamera(848, 480, 426.0, 426.0, 423.5, 239.5)
+REALSENSE_D435_COLOR = PinholeCamera(1280, 720, 912.0, 912.0, 639.5, 359.5)
+REALSENSE_D435_BASELINE_MM = 15.0
+
+
+def realsense_d435(T_K_C: np.ndarray | None = None) -> RGBDCamera:
+    """The RealSense D435 preset: 848x480 depth, 1280x720 colour, colour camera 15 mm along K's x axis."""
+    if T_K_C is None:
+        T_K_C = geo.make_T(t=[REALSENSE_D435_BASELINE_MM, 0.0, 0.0])
+    return RGBDCamera(REALSENSE_D435_DEPTH, REALSENSE_D435_COLOR, np.asarray(T_K_C, dtype=float),
+                      name="realsense_d435")
+
+
+CAMERA_PRESETS = {"kinect_v2": kinect_v2, "realsense_d435": realsense_d435}
 
 
 def register_color_to_depth(

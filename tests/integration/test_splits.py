@@ -28,16 +28,27 @@ HEADS = ["experiment=heads"]
 
 def test_a_digest_hashes_the_config_values_as_they_are():
     """A job's config digest is the hash of the resolved values it reads, every key included, the ones at
-    their defaults too (a phantom of None, the default splits): nothing is left out to spare old studies."""
+    their defaults too (the default splits, ``start_at_home: false``), but for the nulls: a null key means
+    what its absence means, so a key added with a null default (a session's ``domains``) reruns nothing."""
     cfg = compose(["experiment=tiny"])
     reads = STAGES["capture"].reads
-    nodes = {k.format(session="train"): OmegaConf.select(cfg, k.format(session="train")) for k in reads}
+    nodes = {k.format(session="test"): OmegaConf.select(cfg, k.format(session="test")) for k in reads}
     values = {k: OmegaConf.to_container(n, resolve=True) if OmegaConf.is_config(n) else n for k, n in nodes.items()}
-    assert "phantom" in values["capture.sessions.train"] and values["capture.sessions.train"]["phantom"] is None
+    session = values["capture.sessions.test"]
+    assert session["phantom"] is None and session["domains"] is None and session["start_at_home"] is False
+
+    def without_nulls(d):
+        return {k: without_nulls(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
+
+    values = without_nulls(values)
+    session = values["capture.sessions.test"]
+    assert "domains" not in session and "domains" not in values["rig"]["sim"]
     want = hashlib.sha256(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:16]
-    assert config_digest(cfg, reads, session="train") == want
-    del values["capture.sessions.train"]["phantom"]  # a key at its default left out: another digest
+    assert config_digest(cfg, reads, session="test") == want
+    del session["start_at_home"]  # a key at its (non-null) default left out: another digest
     assert hashlib.sha256(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:16] != want
+    assert config_digest(cfg, reads, session="test") != config_digest(
+        compose(["experiment=tiny", "capture.sessions.test.start_at_home=true"]), reads, session="test")
 
 
 @pytest.mark.parametrize("override, message", [

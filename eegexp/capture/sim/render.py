@@ -36,6 +36,84 @@ class Hits:
         return Hits(self.z.copy(), self.part.copy(), self.albedo.copy(), self.cos.copy())
 
 
+# linear sRGB from CIE XYZ (IEC 61966-2-1)
+_XYZ_TO_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
+
+
+def _planckian_xy(t: float) -> tuple[float, float]:
+    """CIE 1931 chromaticity of a black body at ``t`` kelvin, 1667-25000 K (the cubic splines of Kim et al.,
+    US patent 7024034, as in the Wikipedia article on the Planckian locus)."""
+    if not 1667.0 <= t <= 25000.0:
+        raise ValueError(f"colour temperature {t} K is outside 1667-25000 K")
+    if t <= 4000.0:
+        x = -266.1239e6 / t**3 - 234.3589e3 / t**2 + 877.6956 / t + 0.179910
+    else:
+        x = -3025.8469e6 / t**3 + 2107.0379e3 / t**2 + 222.6347 / t + 0.240390
+    if t <= 2222.0:
+        y = -1.1063814 * x**3 - 1.34811020 * x**2 + 2.18555832 * x - 0.20219683
+    elif t <= 4000.0:
+        y = -0.9549476 * x**3 - 1.37418593 * x**2 + 2.09137015 * x - 0.16748867
+    else:
+        y = 3.0817580 * x**3 - 5.87338670 * x**2 + 3.75112997 * x - 0.37001483
+    return x, y
+
+
+def light_rgb(temperature_k: float | None) -> np.ndarray:
+    """The per-channel gain (linear RGB) of a light of a black body's colour at the same brightness (CIE Y)
+    as white: (1, 1, 1) at 6504 K, D65's temperature, and for ``None``; warmer is redder."""
+    if temperature_k is None:
+        return np.ones(3, np.float32)
+
+    def rgb(t):
+        x, y = _planckian_xy(t)
+        return _XYZ_TO_SRGB @ np.array([x / y, 1.0, (1.0 - x - y) / y])
+
+    return np.clip(rgb(float(temperature_k)) / rgb(6504.0), 0.0, None).astype(np.float32)
+
+
+class WallPaint:
+    """The wall's albedo at a point of its plane (x, y of K, mm): flat, or ``rig.sim.scene.wall_texture``'s
+    smooth noise or rectangles, drawn from its own seed so that the wall is the same in every frame."""
+
+    def __init__(self, color: np.ndarray, texture=None):
+        self.color = np.asarray(color, np.float32)
+        self.texture = texture
+        if texture is None:
+            return
+        rng = np.random.default_rng([int(texture.seed), 7])
+        self.cell = float(texture.scale_mm)
+        self.extent = 4000.0  # mm either side of the optical axis: wider than any camera sees at the wall
+        if texture.kind == "noise":
+            n = int(np.ceil(2 * self.extent / self.cell)) + 2
+            self.grid = 1.0 + float(texture.contrast) * rng.uniform(-1.0, 1.0, (n, n)).astype(np.float32)
+        else:  # clutter: rectangles painted over each other, a few per square metre
+            k = int(round(6.0 * (2 * self.extent / 1000.0) ** 2 * (250.0 / self.cell) ** 2))
+            self.rects = np.c_[rng.uniform(-self.extent, self.extent, (k, 2)),
+                               self.cell * rng.uniform(0.3, 1.6, (k, 2))]
+            self.rect_colors = rng.uniform(0.08, 0.92, (k, 3)).astype(np.float32)
+
+    def albedo(self, xy: np.ndarray) -> np.ndarray:
+        """(n, 3) albedo in [0, 1] at the wall points ``xy`` (n, 2)."""
+        out = np.broadcast_to(self.color, (len(xy), 3)).copy()
+        if self.texture is None:
+            return out
+        if self.texture.kind == "noise":  # the cells' brightness, bilinear between cell centres
+            g = np.clip((xy + self.extent) / self.cell, 0.0, self.grid.shape[0] - 1.001)
+            i, f = np.floor(g).astype(int), (g - np.floor(g)).astype(np.float32)
+            v = ((1 - f[:, 0]) * (1 - f[:, 1]) * self.grid[i[:, 1], i[:, 0]]
+                 + f[:, 0] * (1 - f[:, 1]) * self.grid[i[:, 1], i[:, 0] + 1]
+                 + (1 - f[:, 0]) * f[:, 1] * self.grid[i[:, 1] + 1, i[:, 0]]
+                 + f[:, 0] * f[:, 1] * self.grid[i[:, 1] + 1, i[:, 0] + 1])
+            return np.clip(out * v[:, None], 0.0, 1.0)
+        lo, hi = xy.min(0), xy.max(0)
+        for (cx, cy, w, h), c in zip(self.rects, self.rect_colors):
+            if cx + w / 2 < lo[0] or cx - w / 2 > hi[0] or cy + h / 2 < lo[1] or cy - h / 2 > hi[1]:
+                continue  # not in view
+            inside = (np.abs(xy[:, 0] - cx) <= w / 2) & (np.abs(xy[:, 1] - cy) <= h / 2)
+            out[inside] = c
+        return out
+
+
 class RayCaster:
     """Casts camera rays against one object mesh (in its frame O) plus a wall plane fixed in K.
 
@@ -43,7 +121,7 @@ class RayCaster:
     only the object's region of interest (its projected bounding box) is ray-cast per frame.
     """
 
-    def __init__(self, mesh: SceneMesh, wall_distance_mm: float, wall_albedo: np.ndarray):
+    def __init__(self, mesh: SceneMesh, wall_distance_mm: float, wall: WallPaint):
         self.mesh = mesh
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(
@@ -52,7 +130,7 @@ class RayCaster:
         lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
         self.box_O = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self.wall_distance = float(wall_distance_mm)
-        self.wall_albedo = np.asarray(wall_albedo, dtype=np.float32)
+        self.wall = wall
         self._background: dict = {}
 
     def background(self, camera: PinholeCamera, T_K_cam: np.ndarray) -> Hits:
@@ -67,7 +145,9 @@ class RayCaster:
             hit = (denom > 1e-9) & (t > 0)
             cos = np.abs(denom) / np.linalg.norm(rays, axis=1)
             shape = camera.shape
-            albedo = np.where(hit[:, None], self.wall_albedo[None, :], 0.0).astype(np.float32)
+            albedo = np.zeros((len(rays), 3), np.float32)
+            p_K = (T_K_cam[:3, :3] @ (rays[hit] * t[hit, None]).T).T + T_K_cam[:3, 3]
+            albedo[hit] = self.wall.albedo(p_K[:, :2])
             self._background[key] = Hits(
                 z=np.where(hit, t, np.inf).reshape(shape).astype(np.float32),
                 part=np.where(hit, PART_WALL, PART_NONE).reshape(shape).astype(np.int32),
@@ -168,9 +248,12 @@ def depth_sensor(hits: Hits, camera: PinholeCamera, cfg, rng: np.random.Generato
 
 
 def color_sensor(hits: Hits, camera: PinholeCamera, cfg, rng: np.random.Generator) -> np.ndarray:
-    """8-bit RGB image: Lambertian shading under a light at the camera, ambient light, blur and sensor noise."""
+    """8-bit RGB image: Lambertian shading under a light at the camera, ambient light (both of the light's
+    colour, ``cfg.light_temperature_k``), blur and sensor noise."""
     shade = np.float32(255.0) * (np.float32(cfg.ambient) + np.float32(cfg.diffuse) * hits.cos)
     img = hits.albedo * shade[..., None]
+    if cfg.get("light_temperature_k") is not None:
+        img *= light_rgb(cfg.light_temperature_k)
     if cfg.color_blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), cfg.color_blur_px)
     if cfg.color_noise > 0:

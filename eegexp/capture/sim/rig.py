@@ -20,7 +20,7 @@ from ...core.camera import CAMERA_PRESETS, PinholeCamera, RGBDCamera
 from ...core.errors import ConfigError
 from ..rig.base import Camera, Frame, Rig, Robot
 from .phantom import PART_ELECTRODE0, checkerboard, head_phantom
-from .render import RayCaster, color_sensor, depth_sensor, electrode_truth
+from .render import RayCaster, WallPaint, color_sensor, depth_sensor, electrode_truth
 
 
 def _unit(rng: np.random.Generator) -> np.ndarray:
@@ -33,20 +33,35 @@ def sim_T_R_K(scene_cfg) -> np.ndarray:
     return geo.look_at(scene_cfg.camera_eye_R, scene_cfg.camera_target_R, scene_cfg.camera_up_R)
 
 
-def session_scene(sim, phantom: str | None):
-    """The scene of a session: the rig's, with the head and colours of ``phantom`` (``rig.sim.phantoms``;
-    None: the scene's own head)."""
-    if phantom is None:
-        return sim.scene
-    if phantom not in sim.phantoms:
-        raise ConfigError(f"rig.sim.phantoms: no phantom {phantom!r} (known: {sorted(sim.phantoms)})")
-    p = sim.phantoms[phantom]
-    over = {k: p[k] for k in ("skin_color", "cap_color", "electrode_color") if p.get(k) is not None}
-    return _Scene(sim.scene, {"head": p.head, **over})
+# which part of the rig a domain's key replaces (conf: rig.sim.domains)
+DOMAIN_SCENE_KEYS = ("skin_color", "cap_color", "electrode_color", "wall_color", "wall_texture")
+DOMAIN_SENSOR_KEYS = ("ambient", "diffuse", "light_temperature_k", "depth_noise_base_mm", "depth_noise_mm_at_1m")
 
 
-class _Scene:
-    """A scene config with some keys replaced (a phantom's head and colours)."""
+def session_look(sim, preset: str, phantom: str | None, domains=()):
+    """What the camera of a session films: the scene (the rig's, with the head and colours of ``phantom``,
+    ``rig.sim.phantoms``), the sensor's settings (``rig.sim.camera``) and the camera preset, each with the
+    keys the session's ``domains`` (``rig.sim.domains``, applied in order) set."""
+    scene, sensor = {}, {}
+    if phantom is not None:
+        if phantom not in sim.phantoms:
+            raise ConfigError(f"rig.sim.phantoms: no phantom {phantom!r} (known: {sorted(sim.phantoms)})")
+        p = sim.phantoms[phantom]
+        scene = {"head": p.head, **{k: p[k] for k in ("skin_color", "cap_color", "electrode_color")
+                                   if p.get(k) is not None}}
+    known = sim.get("domains") or {}
+    for name in domains:
+        if name not in known:
+            raise ConfigError(f"rig.sim.domains: no domain {name!r} (known: {sorted(known)})")
+        d = known[name]
+        scene.update({k: d[k] for k in DOMAIN_SCENE_KEYS if d.get(k) is not None})
+        sensor.update({k: d[k] for k in DOMAIN_SENSOR_KEYS if d.get(k) is not None})
+        preset = d.camera_preset or preset
+    return _Overlay(sim.scene, scene), _Overlay(sim.camera, sensor), preset
+
+
+class _Overlay:
+    """A config section with some keys replaced (a phantom's head and colours, a domain's light)."""
 
     def __init__(self, base, over: dict):
         self._base, self._over = base, over
@@ -70,7 +85,8 @@ class SimWorld:
         sess = cfg.capture.sessions[session]
         self.target = sess.target
         self.phantom = sess.get("phantom")
-        self.scene = session_scene(sim, self.phantom)
+        self.domains = list(sess.get("domains") or [])
+        self.scene, self.sensor, preset = session_look(sim, cfg.rig.camera.preset, self.phantom, self.domains)
         if self.target == "head":
             self.mesh = head_phantom(cfg.eeg_cap, self.scene)
             self.T_EF_O = geo.pose_to_T(sim.scene.T_EF_H)
@@ -80,7 +96,6 @@ class SimWorld:
             self.T_EF_O = geo.pose_to_T(sim.scene.T_EF_CB)
         else:
             raise ConfigError(f"capture.sessions.{session}.target: unknown target {self.target!r}")
-        preset = cfg.rig.camera.preset
         if preset not in CAMERA_PRESETS:
             raise ConfigError(f"rig.camera.preset: unknown camera {preset!r} (known: {sorted(CAMERA_PRESETS)})")
         self.factory_camera: RGBDCamera = CAMERA_PRESETS[preset]()
@@ -101,7 +116,8 @@ class SimWorld:
             color=self.factory_camera.color, T_K_C=self.T_K_C_true, name=self.factory_camera.name,
         )
         self.T_R_K = sim_T_R_K(sim.scene)
-        self.caster = RayCaster(self.mesh, sim.scene.wall_distance_mm, np.asarray(sim.scene.wall_color) / 255.0)
+        self.caster = RayCaster(self.mesh, sim.scene.wall_distance_mm,
+                                WallPaint(np.asarray(self.scene.wall_color) / 255.0, self.scene.get("wall_texture")))
         self.center_R = np.asarray(cfg.rig.limits.workspace.center, dtype=float)
         self.R_nominal = geo.rotvec_to_matrix(np.asarray(cfg.rig.limits.orientation.nominal_rotvec, dtype=float))
         self.rng = np.random.default_rng([self.seed, self.session_code, 0])
@@ -166,7 +182,7 @@ class SimCamera(Camera):
         w = self.world
         if w.T_R_EF_actual is None:
             raise RuntimeError("simulated camera: grab before the first move")
-        cfg = w.cfg.rig.sim.camera
+        cfg = w.sensor
         T_O_K = geo.inv(w.T_K_O())
         true = w.true_camera  # what the sensor really is; camera.json carries the factory model
         hits_d = w.caster.cast(true.depth, T_O_K, np.eye(4))
@@ -221,6 +237,8 @@ class SimRig(Rig):
             d["fiducials_H"] = np.asarray(w.mesh.meta["fiducials_H"]).tolist()
             head = w.scene.get("head")
             d["phantom"] = w.phantom
+            if w.domains:
+                d["domains"] = w.domains
             d["head"] = {"scale": w.mesh.meta["head_scale"], "extents_mm": w.mesh.meta["head_extents_mm"],
                          "deformation_mm": 0.0 if head is None else float(head.deformation_mm),
                          "deformation_seed": 0 if head is None else int(head.deformation_seed)}
