@@ -12,10 +12,12 @@ output is compared with that local run's.
 Test-only settings, on the command line beside the real profile (which keeps its GPU and memory
 requests; the test node offers them, see scripts/slurm_cluster.py): ``squeue`` for job states and no
 account (the test cluster has no accounting, so no ``sacct``), a 1 s first status check instead of
-40 s, and the local run's thread count (experiment=tiny's ``grid.threads``, 1, in place of the profile's
-``set-threads``; a thread count changes torch's sums in the last bits, and the outputs are compared bit for
-bit); for the sweep, one CPU a task so
-that its two tasks run side by side (the launcher asks 8, the test node has 8).
+40 s and every check after it 1 s after the last (tests/helpers/slurm_snakemake.py: the plugin's
+back-off, 10 s more after each check that saw no job end, made Snakemake notice each of these jobs of
+seconds 15-23 s after it ended), and the local run's thread count (experiment=tiny's ``grid.threads``,
+1, in place of the profile's ``set-threads``; a thread count changes torch's sums in the last bits, and
+the outputs are compared bit for bit); for the sweep, one CPU a task so that its two tasks run side by
+side (the launcher asks 8, the test node has 8).
 """
 
 import hashlib
@@ -48,6 +50,7 @@ KILLED_EPOCHS = 5
 CLUSTER_ARGS = ["--profile", "workflow/profiles/slurm", "--slurm-status-command", "squeue", "--slurm-no-account",
                 "--slurm-init-seconds-before-status-checks", "1",
                 "--set-threads", "train=1", "evaluate=1"]
+STEADY_POLLS = "tests.helpers.slurm_snakemake"  # Snakemake asking SLURM every second, not ever more seldom
 LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report"}  # Snakefile: localrules
 
 
@@ -120,7 +123,7 @@ def cluster_study(slurm, tmp_path_factory):
     results = tmp_path_factory.mktemp("cluster")
     config = ["--config", f"paths={{results: {results}}}", *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN])]
     planned = job_counts(snakemake(["-n", *CLUSTER_ARGS, *config], env=slurm).stdout)
-    r = snakemake([*CLUSTER_ARGS, *config], env=slurm)
+    r = snakemake([*CLUSTER_ARGS, *config], module=STEADY_POLLS, env=slurm)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-4000:]
     return results, config, planned, slurm_jobs(slurm)
 
@@ -138,7 +141,7 @@ def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, clu
     longer = [*config[:2], *snakemake_config([*STUDY_OVERRIDES, *KILLED_GRID, f"train.epochs={KILLED_EPOCHS}"])]
     target = ["--", str(run_dir / "model.pt")]
     shutil.rmtree(run_dir, ignore_errors=True)  # so that only the new training's files are waited for
-    proc = subprocess.Popen(snakemake_cmd([*CLUSTER_ARGS, "--retries", "0", *longer, *target]),
+    proc = subprocess.Popen(snakemake_cmd([*CLUSTER_ARGS, "--retries", "0", *longer, *target], STEADY_POLLS),
                             cwd=ROOT, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     hist = run_dir / "history.csv"
     job, cancelled, looks = None, False, 0
@@ -162,7 +165,7 @@ def test_a_training_killed_by_scancel_resumes_from_last_pt_when_rerun(slurm, clu
     assert not (run_dir / "model.pt").exists() and not hist.exists()
     assert {j["state"] for j in slurm_jobs(slurm) if j["id"] == job["id"]} == {"CANCELLED"}
 
-    r = snakemake([*CLUSTER_ARGS, *longer, *target], env=slurm)
+    r = snakemake([*CLUSTER_ARGS, *longer, *target], module=STEADY_POLLS, env=slurm)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     log = (results / "tiny" / "logs" / f"train.{KILLED_RUN}.log").read_text()
     assert f"after epoch {done}" in log, log[-2000:]

@@ -42,18 +42,19 @@ def snakemake_config(overrides: list[str]) -> list[str]:
 # meanwhile then fails to write its own (FileNotFoundError: .snakemake/locks/0.input.lock). The two
 # test workers run Snakemake in the one checkout side by side, each run on a results folder of its
 # own (the shared study's are serialized by tests/conftest.py), so the lock guards nothing here.
-def snakemake_cmd(args) -> list[str]:
-    """The command line ``python -m snakemake --nolock ARGS`` (run it in the checkout, ``ROOT``)."""
-    return [sys.executable, "-m", "snakemake", "--nolock", *args]
+def snakemake_cmd(args, module: str = "snakemake") -> list[str]:
+    """The command line ``python -m snakemake --nolock ARGS`` (run it in the checkout, ``ROOT``); ``module``
+    another entry point to Snakemake's command line (tests.helpers.slurm_snakemake)."""
+    return [sys.executable, "-m", module, "--nolock", *args]
 
 
 RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under way (tests/conftest.py stops them)
 
 
-def snakemake(args, **kw):
+def snakemake(args, module: str = "snakemake", **kw):
     """:func:`snakemake_cmd` run in the checkout; the completed process (output captured). While it runs
     it is in :data:`RUNNING`, where the shared study's background build can stop it."""
-    proc = subprocess.Popen(snakemake_cmd(args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    proc = subprocess.Popen(snakemake_cmd(args, module), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
     RUNNING.append(proc)
     try:
         out, err = proc.communicate()
