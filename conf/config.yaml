@@ -49,8 +49,8 @@ evaluate:
   dataset_dir: ${layout:dataset,test}
   manual: ${layout:manual}
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
-  runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino]  # on the CPU, at the paper's crop: latency, MAE change
-  calibration_dataset_dir: ${layout:dataset,train}  # onnxruntime_int8's quantization ranges: training frames
+  runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, openvino_int8]  # on the CPU, at the paper's crop: latency, MAE change
+  calibration_dataset_dir: ${layout:dataset,train}  # the int8 runtimes' quantization ranges: training frames
   calibration_frames: 16
   split: test              # the test split evaluated (dataset.splits): test writes metrics.json, another metrics.{split}.json
 
@@ -81,7 +81,10 @@ predict:
   out: null                # the CSV written (null: out_dir/predictions.csv)
   onnx: null               # also export the network to this .onnx file and check ONNX Runtime against PyTorch
   runtime: auto            # auto: the fastest on this machine within 2 % of fp32's MAE (evaluate's measurement, else
-  #                          the fp32 runtimes timed); torch, torch_bf16 (bf16 autocast), onnxruntime or openvino
+  #                          the fp32 runtimes timed); torch, torch_bf16 (bf16 autocast), onnxruntime, openvino, or
+  #                          int8: onnxruntime_int8, openvino_int8 (calibrated on the run's training frames, as evaluate)
+  calibration_dataset_dir: ${evaluate.calibration_dataset_dir}
+  calibration_frames: ${evaluate.calibration_frames}
 
 # electrode positions for EEG software (eegexp export): BIDS electrodes.tsv, ASA .elc, MNE -dig.fif
 export:
@@ -105,7 +108,9 @@ localize:
   frames: null             # its frames (null: all)
   source: network          # network; labels: the session's generated labels (the floor the fusion allows)
   labels: null             # source=labels: a labels parquet (null: labels/{session}.parquet of the study)
-  runtime: auto            # what runs the network: auto (as predict.runtime), torch, torch_bf16, onnxruntime, openvino
+  runtime: auto            # what runs the network: auto (as predict.runtime), or one of predict.runtime's
+  calibration_dataset_dir: ${evaluate.calibration_dataset_dir}   # the int8 runtimes' ranges (as predict's)
+  calibration_frames: ${evaluate.calibration_frames}
   registration: images     # images: from depth and colour, no robot pose; flange: seeded by the rig's poses and
   #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
   handeye: ${labels.handeye}

@@ -42,7 +42,8 @@ LATENCY = FileSpec(
     "changes on the test set.",
     columns=(Column("run", "str", "", "run name"),
              Column("runtime", "str", "",
-                    "torch (fp32), torch_bf16 (bf16 autocast, channels_last), onnxruntime, onnxruntime_int8, openvino"),
+                    "torch (fp32), torch_bf16 (bf16 autocast, channels_last), onnxruntime, onnxruntime_int8, openvino, "
+                    "openvino_int8"),
              Column("device", "str", "", "where it ran"),
              Column("input", "str", "", "channels x height x width of the timed input"),
              Column("latency_ms", "float", "ms", "median batch-1 inference time"),

@@ -137,8 +137,9 @@ METRICS = FileSpec(
             "labels: the same fields, per_electrode per fiducial", required=False),
         Key("manual", "object", "vs the manual labels (the same fields)", required=False),
         Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
-        Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino) on the CPU: "
-            "runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, speedup_vs_torch, mae_delta",
+        Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, "
+            "openvino_int8) on the CPU: runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, "
+            "speedup_vs_torch, mae_delta",
             required=False),
         Key("machine", "str", "where the runtimes were timed (torch's CPU kernel level and the cores): `runtime: auto` "
             "of predict and localize chooses from them on the same", required=False),

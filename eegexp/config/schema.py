@@ -24,7 +24,7 @@ from ..capture.settings import CaptureSettings
 from ..core.camera import CAMERA_PRESETS
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
-from ..learn.settings import ModelSettings, TrainSettings
+from ..learn.settings import RUNTIMES, ModelSettings, TrainSettings
 from ..localize.settings import LocalizeSettings
 
 BACKENDS = ("sim", "ur", "replay")
@@ -323,8 +323,8 @@ class EvaluateConf:
     dataset_dir: str = MISSING
     manual: str = MISSING
     latency_runs: int = _f(MISSING, ge=1)
-    runtimes: list[str] = _f(MISSING, choices=("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"))  # on the CPU
-    calibration_dataset_dir: str = MISSING      # onnxruntime_int8: its ranges from these (training) frames
+    runtimes: list[str] = _f(MISSING, choices=RUNTIMES)  # on the CPU
+    calibration_dataset_dir: str = MISSING      # the int8 runtimes: their ranges from these (training) frames
     calibration_frames: int = _f(MISSING, ge=1)
     split: str = MISSING  # the test split of dataset.splits evaluated (its files: metrics.{split}.json; test: metrics.json)
 
@@ -358,7 +358,9 @@ class PredictConf:
     n_frames: int = _f(MISSING, ge=1)
     out: Optional[str] = MISSING
     onnx: Optional[str] = MISSING
-    runtime: str = _f(MISSING, choices=("auto", "torch", "torch_bf16", "onnxruntime", "openvino"))  # what runs the network
+    runtime: str = _f(MISSING, choices=("auto", *RUNTIMES))  # what runs the network
+    calibration_dataset_dir: Optional[str] = MISSING  # the int8 runtimes' ranges: the run's training frames
+    calibration_frames: int = _f(MISSING, ge=1)
 
 
 @dataclass
@@ -382,7 +384,9 @@ class LocalizeConf:
     frames: Optional[list[int]] = MISSING
     source: str = _f(MISSING, choices=("network", "labels"))
     labels: Optional[str] = MISSING
-    runtime: str = _f(MISSING, choices=("auto", "torch", "torch_bf16", "onnxruntime", "openvino"))
+    runtime: str = _f(MISSING, choices=("auto", *RUNTIMES))
+    calibration_dataset_dir: Optional[str] = MISSING  # as predict's
+    calibration_frames: int = _f(MISSING, ge=1)
     registration: str = _f(MISSING, choices=("images", "flange", "truth"))
     handeye: str = MISSING
     fiducials: str = _f(MISSING, choices=("auto", "head", "none"))

@@ -1,6 +1,6 @@
 """Inference: a trained network on arrays of frames, in the targets' own units, and its latency,
 under a runtime: PyTorch, PyTorch with bf16 autocast and channels_last, ONNX Runtime (fp32 or static
-int8), or OpenVINO (optional)."""
+int8), or OpenVINO (its default precision, or int8 by NNCF; optional)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import torch
 
 from .data import batches, in_chans, planes
 from .inputs import make_inputs
+from .settings import INT8_RUNTIMES, RUNTIMES
 
-RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino")
-ONNX_RUNTIMES = ("onnxruntime", "onnxruntime_int8", "openvino")  # the ones that run the network exported to ONNX
+ONNX_RUNTIMES = ("onnxruntime", "onnxruntime_int8", "openvino", "openvino_int8")  # they run the ONNX export
 PAPER_INPUT = (254, 270)  # the paper's crop, h x w (px): where latencies are compared with its 34 ms
 
 
@@ -38,9 +38,11 @@ class TorchRunner:
 def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, example: torch.Tensor,
                 calibration: np.ndarray | None = None, onnx: bytes | None = None):
     """A callable (B, C, h, w) -> outputs for ``runtime`` (one of :data:`RUNTIMES`); ONNX Runtime
-    runs on the CPU from the network exported with ``example``'s channels (any batch and size);
-    ``onnxruntime_int8`` needs ``calibration`` inputs (F, C, h, w) of training frames. ``onnx``: that
-    export made already (``learn.onnx.onnx_bytes``), so several runtimes share one."""
+    and OpenVINO run on the CPU from the network exported with ``example``'s channels (any batch and size);
+    the int8 ones (:data:`INT8_RUNTIMES`) need ``calibration`` inputs (F, C, h, w) of training frames.
+    ``onnx``: that export made already (``learn.onnx.onnx_bytes``), so several runtimes share one."""
+    if runtime in INT8_RUNTIMES and calibration is None:
+        raise ValueError(f"{runtime} needs calibration inputs (training frames)")
     if runtime == "torch":
         return TorchRunner(model, device)
     if runtime == "torch_bf16":
@@ -48,13 +50,11 @@ def make_runner(model: torch.nn.Module, runtime: str, device: torch.device, exam
     if runtime in ("onnxruntime", "onnxruntime_int8"):
         from .onnx import OrtRunner
 
-        if runtime == "onnxruntime_int8" and calibration is None:
-            raise ValueError("onnxruntime_int8 needs calibration inputs (training frames)")
         return OrtRunner(model, example, calibration=calibration if runtime == "onnxruntime_int8" else None, onnx=onnx)
-    if runtime == "openvino":
+    if runtime in ("openvino", "openvino_int8"):
         from .onnx import OpenVinoRunner
 
-        return OpenVinoRunner(model, example, onnx=onnx)
+        return OpenVinoRunner(model, example, onnx=onnx, calibration=calibration if runtime == "openvino_int8" else None)
     raise ValueError(f"unknown runtime {runtime!r} (one of {', '.join(RUNTIMES)})")
 
 
@@ -121,16 +121,17 @@ def installed(runtime: str) -> bool:
     """Whether ``runtime``'s package is installed (OpenVINO is optional)."""
     import importlib.util
 
-    package = {"onnxruntime": "onnxruntime", "onnxruntime_int8": "onnxruntime", "openvino": "openvino"}.get(runtime)
-    return package is None or importlib.util.find_spec(package) is not None
+    packages = {"onnxruntime": ["onnxruntime"], "onnxruntime_int8": ["onnxruntime"], "openvino": ["openvino"],
+                "openvino_int8": ["openvino", "nncf"]}.get(runtime, [])
+    return all(importlib.util.find_spec(p) is not None for p in packages)
 
 
 def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
-                   runnable: tuple[str, ...] = ("torch", "torch_bf16", "onnxruntime", "openvino")) -> tuple[str, str]:
+                   runnable: tuple[str, ...] = RUNTIMES) -> tuple[str, str]:
     """The runtime ``auto`` runs, and why: of ``measured`` (rows of runtime, latency_ms and, where known, mae;
-    torch's among them), the fastest of the ``runnable`` ones (int8 is not: it needs training frames to
-    calibrate) that is faster than torch (fp32) and whose MAE is within ``bound`` of torch's (a row without an
-    MAE only where its runtime is exact, fp32); torch where none is."""
+    torch's among them), the fastest of the ``runnable`` ones (the int8 ones only where the training frames
+    they calibrate on are there) that is faster than torch (fp32) and whose MAE is within ``bound`` of
+    torch's (a row without an MAE only where its runtime is exact, fp32); torch where none is."""
     base = next((r for r in measured if r["runtime"] == "torch"), None)
     if base is None:
         return "torch", "no measurement of torch (fp32) to compare with"

@@ -95,22 +95,42 @@ class OrtRunner:
         return torch.from_numpy(out)
 
 
+def int8_openvino(model, calibration: np.ndarray):
+    """An OpenVINO model quantized to int8 by NNCF's post-training quantization (weights int8 per channel,
+    activations int8; the regression head's MatMul kept in fp32, as :func:`int8_onnx` keeps it, and for
+    the same reason), its ranges calibrated on ``calibration`` (F, C, h, w): inputs of frames the model
+    trained on, never the test frames."""
+    try:
+        import nncf
+    except ImportError:
+        raise ConfigError("runtime openvino_int8: NNCF is not installed (pip install -e '.[openvino]'), or leave it "
+                          "out of evaluate.runtimes / predict.runtime") from None
+    import logging
+
+    nncf.set_log_level(logging.WARNING)  # not its INFO lines on what it leaves out; its progress bar stays
+    frames = [calibration[i : i + 1].astype(np.float32) for i in range(len(calibration))]
+    return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames), target_device=nncf.TargetDevice.CPU,
+                         ignored_scope=nncf.IgnoredScope(types=["MatMul"]))
+
+
 class OpenVinoRunner:
     """The exported network under OpenVINO's CPU plugin (``openvino``; pip install -e '.[openvino]'),
     called like the torch module. Compiled once per input shape (static shapes run faster than the
     dynamic export), for latency (``PERFORMANCE_HINT=LATENCY``), at the plugin's default inference
-    precision: bf16 on a CPU with AMX or AVX-512 BF16, else fp32. The MAE change it makes is measured
-    beside the others (``evaluate.runtimes``)."""
+    precision: bf16 on a CPU with AMX or AVX-512 BF16, else fp32. With ``calibration`` the network is
+    quantized to int8 first (:func:`int8_openvino`; ``openvino_int8``). The MAE change each makes is
+    measured beside the others (``evaluate.runtimes``)."""
 
     input_device = torch.device("cpu")
-    runtime = "openvino"
 
-    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None, onnx: bytes | None = None):
+    def __init__(self, model: torch.nn.Module, x: torch.Tensor, threads: int | None = None, onnx: bytes | None = None,
+                 calibration: np.ndarray | None = None):
+        self.runtime = "openvino" if calibration is None else "openvino_int8"
         try:
             import openvino as ov
         except ImportError:
-            raise ConfigError("runtime openvino: OpenVINO is not installed (pip install -e '.[openvino]'), or leave it "
-                              "out of evaluate.runtimes / predict.runtime") from None
+            raise ConfigError(f"runtime {self.runtime}: OpenVINO is not installed (pip install -e '.[openvino]'), or "
+                              "leave it out of evaluate.runtimes / predict.runtime") from None
         import tempfile
 
         self.core = ov.Core()
@@ -118,6 +138,8 @@ class OpenVinoRunner:
             path = Path(d, "model.onnx")
             path.write_bytes(onnx if onnx is not None else onnx_bytes(model, x))
             self.model = self.core.read_model(str(path))
+        if calibration is not None:
+            self.model = int8_openvino(self.model, calibration)
         self.config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads())}
         self.compiled: dict[tuple[int, ...], object] = {}
 

@@ -11,6 +11,10 @@ from typing import Optional
 from ..core.settings import setting
 
 PRECISIONS = ("auto", "fp32", "bf16")
+# what runs a trained network (eegexp/learn/inference.py): PyTorch fp32 or bf16 autocast, ONNX Runtime fp32
+# or static int8, OpenVINO at its default precision or int8 by NNCF
+RUNTIMES = ("torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino", "openvino_int8")
+INT8_RUNTIMES = ("onnxruntime_int8", "openvino_int8")  # quantized: they need calibration inputs of training frames
 
 
 @dataclass

@@ -26,27 +26,19 @@ from ..artifacts.layout import RunDir
 from ..core.data import COORDS, UNITS, electrode_index, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
-from ..learn.data import from_crop, planes
+from ..learn.data import from_crop
 from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, machine, make_runner, predict_arrays
-from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import onnx_bytes
+from ..learn.settings import INT8_RUNTIMES
 from . import CONF_PATH, run_app, run_stage
+from .inputs import calibration_inputs
 
 log = logging.getLogger("eegexp.evaluate")
 
 
 def _clean(m: dict) -> dict:
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in m.items()}
-
-
-def calibration_inputs(ck: dict, dataset_dir: str, n: int) -> np.ndarray:
-    """Up to ``n`` training frames, evenly spread, as the network's inputs: onnxruntime_int8's ranges."""
-    ds = read_dataset(dataset_dir)
-    idx = np.unique(np.linspace(0, len(ds["rgb"]) - 1, min(n, len(ds["rgb"]))).round().astype(int))
-    norm = ck["norm"]
-    return make_inputs(*planes(ds, idx, ck["modality"]), ck["modality"], norm["input_mean"], norm["input_std"],
-                       torch.device("cpu")).numpy()
 
 
 def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: list[str], runtimes: list[str],
@@ -123,7 +115,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
         res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
     if ec.split == "test":  # the runtimes' latency and accuracy change, once per run
         calib = calibration_inputs(ck, ec.calibration_dataset_dir, int(ec.calibration_frames)) \
-            if "onnxruntime_int8" in ec.runtimes else None
+            if set(INT8_RUNTIMES) & set(ec.runtimes) else None
         res["runtimes"] = compare_runtimes(model.cpu(), ck, ds, generated[:, el], enames, list(ec.runtimes),
                                            int(ec.latency_runs), calib, el)
         res["machine"] = machine()  # where the runtimes were timed: runtime=auto trusts them on the same

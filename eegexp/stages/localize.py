@@ -83,10 +83,12 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
     return ck, path
 
 
-def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool
+def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool,
+                   calibration_dir: str | None = None, calibration_frames: int = 16
                    ) -> tuple[np.ndarray, np.ndarray, str, str]:
     """Each frame's points (F, N, 3) in K of the frame and their pixels (F, N, 2), from the trained network
-    under ``runtime`` (``auto``: :func:`eegexp.stages.inputs.network_runtime`); and the runtime run and why."""
+    under ``runtime`` (``auto``: :func:`eegexp.stages.inputs.network_runtime`; an int8 one calibrated on
+    ``calibration_dir``'s frames); and the runtime run and why."""
     import torch
 
     from ..learn.inference import example_input, make_runner
@@ -95,8 +97,9 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
 
     device = torch.device("cpu")
     model = model_from_checkpoint(ck, device)
-    runtime, why = network_runtime(runtime, model, ck, model_path, "localize.runtime")
-    runner = make_runner(model, runtime, device, example_input(ck))
+    runtime, why, calib = network_runtime(runtime, model, ck, model_path, "localize.runtime", calibration_dir,
+                                          calibration_frames)
+    runner = make_runner(model, runtime, device, example_input(ck), calib)
     return (*predict(runner, ck, session, crop_box_of(ck), int(s.depth_search_px), progress=progress), runtime, why)
 
 
@@ -260,7 +263,8 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     t0 = time.perf_counter()
     fid_px, runtime = None, None
     if lc.source == "network":
-        points, pixels, runtime, runtime_why = network_points(ck, source, lc.runtime, session, s, progress)
+        points, pixels, runtime, runtime_why = network_points(ck, source, lc.runtime, session, s, progress,
+                                                              lc.calibration_dataset_dir, int(lc.calibration_frames))
         if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
             fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
     else:

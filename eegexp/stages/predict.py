@@ -103,9 +103,10 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     rgb = np.stack([c for c, _ in crops])
     dep = np.stack([d for _, d in crops])
     ds = {"rgb": rgb, "depth": dep}
-    runtime, why = network_runtime(pc.runtime, model, ck, pc.model, "predict.runtime") if device.type == "cpu" \
-        else ("torch" if pc.runtime == "auto" else pc.runtime, f"on {device}")
-    runner = make_runner(model, runtime, device, example_input(ck))
+    runtime, why, calib = network_runtime(pc.runtime, model, ck, pc.model, "predict.runtime", pc.calibration_dataset_dir,
+                                          int(pc.calibration_frames)) if device.type == "cpu" \
+        else ("torch" if pc.runtime == "auto" else pc.runtime, f"on {device}", None)
+    runner = make_runner(model, runtime, device, example_input(ck), calib)
     t0 = time.perf_counter()
     pred = predict_arrays(runner, ck, ds, device)  # evaluate's own inference and de-standardization, in batches
     fps = len(frames) / max(time.perf_counter() - t0, 1e-9)

@@ -12,7 +12,8 @@ from eegexp.artifacts.capture import read_camera
 from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.learn.inputs import make_inputs
 
-RUNTIMES = "[torch,torch_bf16,onnxruntime,onnxruntime_int8,openvino]"
+RUNTIMES = "[torch,torch_bf16,onnxruntime,onnxruntime_int8,openvino,openvino_int8]"
+CALIBRATION = "evaluate.calibration_frames=6"  # the int8 runtimes' ranges, in evaluate and predict alike
 
 
 def check_runtimes(run):
@@ -21,7 +22,7 @@ def check_runtimes(run):
     import json
 
     rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
-    assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino"]
+    assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino", "openvino_int8"]
     for x in rts.values():
         assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
         assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
@@ -31,6 +32,8 @@ def check_runtimes(run):
     assert abs(rts["onnxruntime_int8"]["mae_delta"]) < 0.02 * rts["torch"]["mae"]
     # OpenVINO at its default precision (bf16 on this CPU): as close as torch's bf16
     assert abs(rts["openvino"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
+    # OpenVINO int8 by NNCF, calibrated on the same frames
+    assert abs(rts["openvino_int8"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
 
 
 def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, caplog, monkeypatch):
@@ -47,18 +50,18 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     assert metrics["machine"] == machine()
     rows = metrics["runtimes"]
     torch_row = next(r for r in rows if r["runtime"] == "torch")
-    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and abs(r["mae_delta"]) <= 0.02 * torch_row["mae"]
-           and r["runtime"] != "onnxruntime_int8"]  # int8 needs training frames to calibrate
+    # the int8 runtimes among them: the run's training frames are there to calibrate on, as evaluate did
+    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and abs(r["mae_delta"]) <= 0.02 * torch_row["mae"]]
     expect = min(fit, key=lambda r: r["latency_ms"])["runtime"] if fit else "torch"
     capsys.readouterr()
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
-                                  f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
+                            CALIBRATION, f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
     line = capsys.readouterr().out.splitlines()[0]
     assert f"ms/frame at batch 1 with {expect} (" in line and "as evaluate measured on this machine" in line, line
     assert re.search(r": \d+\.\d frames/s in batches, \d+\.\d ms/frame at batch 1", line), line
     (run / "metrics.json").write_text(json.dumps({**metrics, "machine": "another machine"}))
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
-                                  f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
+                            CALIBRATION, f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)
     line = capsys.readouterr().out.splitlines()[0]
     assert "timed now: no evaluation of this run on this machine" in line, line
     assert any(f"with {rt} (" in line for rt in ("torch", "onnxruntime", "openvino")), line
@@ -72,8 +75,15 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     monkeypatch.setattr(models, "cpu_has_bf16", lambda: False)
     rts = {r["runtime"]: r["latency_ms"] for r in rows}
     with caplog.at_level(logging.WARNING, logger="eegexp.predict"):
-        assert network_runtime("torch_bf16", None, {}, run / "model.pt", "predict.runtime") == ("torch_bf16", "asked for")
+        assert network_runtime("torch_bf16", None, {}, run / "model.pt", "predict.runtime") == \
+            ("torch_bf16", "asked for", None)
     assert f"bf16 is emulated: {rts['torch_bf16'] / rts['torch']:.1f}x slower than fp32 here" in caplog.text
+    # int8 asked for where the training frames it calibrates on are not: one line naming the folder
+    from eegexp.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^predict.runtime=openvino_int8: int8 needs the run's training frames to "
+                                          r"calibrate its ranges, and .*nowhere holds no dataset"):
+        network_runtime("openvino_int8", None, {}, run / "model.pt", "predict.runtime", tmp_path / "nowhere")
 
 
 def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path, capsys, caplog, monkeypatch):
@@ -95,7 +105,7 @@ def test_predict_on_new_frames_matches_evaluate_and_onnx(trained_study, tmp_path
                                  f"evaluate.manual={tmp_path / 'none.csv'}", "evaluate.latency_runs=1",
                                  # every runtime once (3D); the 2D run needs torch's numbers only
                                  "evaluate.runtimes=" + (RUNTIMES if target == "3d" else "[torch]"),
-                                 "evaluate.calibration_frames=6"]), progress=False)
+                                 CALIBRATION]), progress=False)
         ev = pd.read_parquet(run / "predictions.parquet")
         if target == "3d":
             check_runtimes(run)

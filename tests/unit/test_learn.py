@@ -84,8 +84,8 @@ def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_
     assert rt == "openvino" and "74.0 ms a frame against torch's 160.0 ms" in why and "MAE +0.1" in why
     assert choose_runtime(rows, bound=0.0)[0] == "onnxruntime"
     # int8 needs training frames to calibrate: chosen only where the caller can give them
-    assert choose_runtime(rows, bound=0.05)[0] == "openvino"
-    assert choose_runtime(rows, bound=0.05, runnable=("torch", "onnxruntime_int8"))[0] == "onnxruntime_int8"
+    assert choose_runtime(rows, bound=0.05)[0] == "onnxruntime_int8"
+    assert choose_runtime(rows, bound=0.05, runnable=("torch", "torch_bf16", "onnxruntime", "openvino"))[0] == "openvino"
     assert choose_runtime([rows[0], rows[1]])[0] == "torch"  # bf16, emulated, is 4.5x slower: never chosen
     assert choose_runtime(rows[1:]) == ("torch", "no measurement of torch (fp32) to compare with")
     # timed without labels (no MAE): only the fp32 runtimes, whose outputs are torch's to rounding
