@@ -105,12 +105,15 @@ def int8_openvino(model, calibration: np.ndarray):
     except ImportError:
         raise ConfigError("runtime openvino_int8: NNCF is not installed (pip install -e '.[openvino]'), or leave it "
                           "out of evaluate.runtimes / predict.runtime") from None
+    import contextlib
     import logging
+    import sys
 
-    nncf.set_log_level(logging.WARNING)  # not its INFO lines on what it leaves out; its progress bar stays
+    nncf.set_log_level(logging.WARNING)  # not its INFO lines on what it leaves out
     frames = [calibration[i : i + 1].astype(np.float32) for i in range(len(calibration))]
-    return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames), target_device=nncf.TargetDevice.CPU,
-                         ignored_scope=nncf.IgnoredScope(types=["MatMul"]))
+    with contextlib.redirect_stdout(sys.stderr):  # its progress bars where progress goes, not in a stage's output
+        return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames),
+                             target_device=nncf.TargetDevice.CPU, ignored_scope=nncf.IgnoredScope(types=["MatMul"]))
 
 
 class OpenVinoRunner:
