@@ -5,6 +5,7 @@ defaults:
   - eegexp_schema          # structured schema (eegexp/config.py): types and ranges
   - _self_
   - rig: sim
+  - domains: null          # the simulator's appearance shifts (domains=subject: conf/domains/)
   - capture: default
   - calibration: default
   - labels: default
@@ -121,6 +122,20 @@ localize:
   bids_session: null       # the BIDS ses- label (null: none)
   formats: [bids, elc, sfp, fif]
   workers: 1               # processes registering frames side by side
+
+# a trained run carried to another domain (eegexp adapt; docs/workflow.md: Adaptation): fine-tuned on k
+# manually labelled frames of a shifted session (adapt/{session}/{run}/{mode}-k{k}/, a run folder like the
+# grid's). The fine-tuning's settings: adapt.method (eegexp/learn/settings.py)
+adapt:
+  sessions: {}             # the DAG's: a shifted session (its frames are drawn) -> the test split of dataset.splits
+  #                          its runs are evaluated on (of other sessions); {}: no adaptation
+  runs: [densenet121-rgbd-3d]   # the grid's runs adapted
+  ks: [5, 20, 50]          # the DAG's k of adapted and scratch (reference: every labelled frame)
+  modes: [adapted, scratch, reference]
+  source: null             # a model.pt to adapt (null: runs/${run_name}/model.pt)
+  capture_dir: ${layout:capture,${session}}
+  manual: ${layout:manual_of,${session}}   # the session's manual labels (modes adapted, scratch)
+  labels: ${layout:labels,${session}}      # its generated labels (mode reference)
 
 paths:
   results: results

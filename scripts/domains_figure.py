@@ -1,5 +1,5 @@
 """The figure of docs/workflow.md's appearance shifts: one frame of the test session as the Kinect films
-the phantom, then under each of +domains=subject's shifts alone, each cropped around the head.
+the phantom, then under each of domains=subject's shifts alone, each cropped around the head.
 
     python scripts/domains_figure.py docs/img/domains.png
 """
@@ -23,7 +23,7 @@ FRAME = 1
 
 
 def frame(shift):
-    cfg = compose(["+domains=subject", *([f"capture.sessions.test.domains=[{shift}]"] if shift else [])])
+    cfg = compose(["domains=subject", *([f"capture.sessions.test.domains=[{shift}]"] if shift else [])])
     rig = make_sim_rig(cfg, "test")
     rig.prepare(FRAME)
     rig.robot.move_to(planned_poses(cfg, "test")[FRAME])

@@ -3,7 +3,7 @@
 # domain so that each one's cost can be told apart; a capture session films any of them, in order
 # (capture.sessions.<s>.domains: [colors, light, wall, camera] for all at once). None changes the
 # head's pose or shape, the robot or the electrodes: the truth is that of the phantom's session.
-# Add it with +domains=subject (experiment=adapt does).
+# Add it with domains=subject (on the command line, or --config domains=subject).
 colors:                   # another cap, gold electrodes, darker skin
   skin_color: [160, 118, 92]
   cap_color: [30, 30, 34]

@@ -19,7 +19,7 @@ from eegexp.core.io import read_png
 from eegexp.stages.capture import capture, planned_poses
 from tests.helpers import small_capture_overrides
 
-SUBJECT = ["+domains=subject"]
+SUBJECT = ["domains=subject"]
 FRAME = 1
 
 
