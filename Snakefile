@@ -19,6 +19,8 @@ wildcard_constraints:
     arch="|".join(CFG.grid.archs),
     modality="|".join(CFG.grid.modalities),
     target="|".join(CFG.grid.targets),
+    mode="adapted|scratch|reference",
+    k="[0-9]+|all",
 
 
 include: "workflow/rules/capture.smk"
@@ -27,6 +29,7 @@ include: "workflow/rules/labels.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/localize.smk"
+include: "workflow/rules/adapt.smk"
 
 
 # light jobs run where snakemake runs (a cluster's login node), not as cluster jobs
@@ -35,6 +38,7 @@ localrules:
     annotate,
     annotate_session,
     manual,
+    manual_session,
     calibrate,
     label_quality,
     report,
@@ -49,6 +53,7 @@ rule all:
         L.label_quality,
         L.report.file("table1.md"),
         [L.localize(s).summary for s in CFG.localize.sessions],
+        adapt_outputs(),
 
 
 # the start-up and exit workarounds (eegexp/speedups.py): no exit-time garbage collection over what

@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import numpy as np
 from annotated_types import Len
-from pydantic import NonNegativeInt, PositiveFloat, PositiveInt
+from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt
 
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_bytes, read_json, write_json
@@ -22,7 +22,8 @@ ARRAYS = FileSpec(
     "dataset/{split}/{rgb,depth,targets_2d,targets_3d,visible}.npy",
     "F frames of N electrodes (a split of dataset.splits: its sessions' frames, by session name), in "
     "`meta.json`'s order: `rgb` (F, h, w, 3) uint8 registered color; `depth` "
-    "(F, h, w) uint16 mm; `targets_2d` (F, N, 2) float, pixels inside the unscaled crop; `targets_3d` "
+    "(F, h, w) uint16 mm; `targets_2d` (F, N, 2) float, pixels inside the unscaled crop (of the train "
+    "split's camera: `camera_transfer` in meta.json); `targets_3d` "
     "(F, N, 3) float, mm in K; `visible` (F, N) bool.",
     writer="dataset",
 )
@@ -36,8 +37,14 @@ META = FileSpec(
             required=False),
         Key("electrodes", "list[str]", "electrode of each target row"),
         Key("crop_box", "object", "u0, v0, width, height (px in K): the window, fixed by the train labels"),
-        Key("scale", "float", "input size relative to the crop"),
+        Key("scale", "float", "input size relative to the train split's crop"),
         Key("input_size", "[h, w]", "the arrays' image size (px)"),
+        Key("depth_camera", "object", "the intrinsics of the session's depth camera K (width, height, fx, fy, cx, "
+            "cy, dist)", required=False),
+        Key("camera_transfer", "object", "where the session's camera is not the train split's: `from` (that "
+            "camera's intrinsics), `scale` [sx, sy] (px of this camera per px of that one) and `origin` [u, v] "
+            "(the crop's exact corner): targets_2d are that camera's px inside its crop, "
+            "image px = origin + targets_2d * scale", required=False),
         Key("units", "object", "of targets_2d, targets_3d, depth"),
     ),
     writer="dataset",
@@ -53,6 +60,12 @@ class CropBox(Strict):
     height: PositiveInt
 
 
+class CameraTransfer(Strict):
+    from_: dict = Field(alias="from")
+    scale: Annotated[list[PositiveFloat], Len(2, 2)]
+    origin: Annotated[list[float], Len(2, 2)]
+
+
 class MetaFile(Strict):
     session: str
     frames: list[int]
@@ -61,6 +74,8 @@ class MetaFile(Strict):
     crop_box: CropBox
     scale: PositiveFloat
     input_size: Annotated[list[PositiveInt], Len(2, 2)]
+    depth_camera: Optional[dict] = None
+    camera_transfer: Optional[CameraTransfer] = None
 
 
 def _check_arrays(d: DatasetDir, meta: MetaFile, arrays: dict[str, np.ndarray]) -> None:

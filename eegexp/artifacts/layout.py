@@ -239,6 +239,19 @@ class ReportDir(Folder):
     def splits_figure(self) -> Path:
         return self.figures_dir / "splits.png"
 
+    @property
+    def adapt_md(self) -> Path:
+        """Where adapt.sessions has sessions: each shift's cost, and error against labelled frames."""
+        return self.path / "adapt.md"
+
+    @property
+    def adapt_csv(self) -> Path:
+        return self.path / "adapt.csv"
+
+    @property
+    def adapt_figure(self) -> Path:
+        return self.figures_dir / "adapt.png"
+
     def figure(self, name: str) -> Path:
         if name not in FIGURES:
             raise KeyError(f"no figure {name!r} (known: {FIGURES})")
@@ -320,6 +333,11 @@ def predictions_csv(folder: Path) -> Path:
     return Path(folder) / "predictions.csv"
 
 
+def adapt_variant(mode: str, k: int | None) -> str:
+    """The folder name of an adaptation: ``{mode}-k{k}`` (``-kall``: every labelled frame)."""
+    return f"{mode}-k{'all' if k is None else int(k)}"
+
+
 def run_name(arch: str, modality: str, target: str) -> str:
     """The grid's name of a run (its folder under ``runs/``)."""
     return f"{arch}-{modality}-{target}"
@@ -377,6 +395,11 @@ class Layout:
     def manual(self) -> Path:
         return self.annotations.manual
 
+    def manual_of(self, session: str) -> Path:
+        """A session's manual labels: ``annotations/manual.csv`` for test (the paper's), else
+        ``annotations/{session}/manual.csv``."""
+        return self.manual if session == "test" else AnnotationsDir(self.annotations.path / session).manual
+
     @property
     def label_dir(self) -> LabelsDir:
         return LabelsDir(self.root / "labels")
@@ -422,6 +445,11 @@ class Layout:
 
     def run(self, name: str) -> RunDir:
         return RunDir(self.runs_dir / name)
+
+    def adapt_run(self, session: str, run: str, variant: str) -> RunDir:
+        """A run of the grid carried to another domain (``eegexp adapt``): ``adapt/{session}/{run}/{variant}/``,
+        a run folder like the grid's (variant: :func:`adapt_variant`)."""
+        return RunDir(self.root / "adapt" / session / run / variant)
 
     @property
     def report(self) -> ReportDir:

@@ -69,6 +69,27 @@ SPLITS = FileSpec(
              Column("per_phantom", "str", "", "each session's MAE: `session mae; ...`", nullable=True)),
     writer="report",
 )
+ADAPT = FileSpec(
+    "report/adapt.{md,csv}, report/figures/adapt.png",
+    "Where adapt.sessions names shifted sessions: in adapt.md what each test split costs the adapted runs of "
+    "the grid unchanged (MAE and its ratio to the unshifted test's, 95 % intervals resampling frames), and per "
+    "adaptation a row of adapt.csv: its error against its k, and its ratios to the reference's, the source's and "
+    "the scratch run's (the same resampled frames); the figure: error against k.",
+    columns=(Column("session", "str", "", "the shifted session adapted on"), Column("run", "str", "", "the grid's run"),
+             Column("target", "str", "", "2d or 3d"), Column("variant", "str", "", "source, {mode}-k{k}"),
+             Column("mode", "str", "", "source, adapted, scratch, reference"),
+             Column("k", "float", "", "labelled frames (source 0; reference: NaN, every frame)", nullable=True),
+             Column("frames", "int", "", "test frames"),
+             Column("frames_trained", "int", "", "the labelled frames it learned from (with validation; source 0)"),
+             Column("mae", "float", "px / mm", "vs the generated labels"),
+             Column("mae_lo", "float", "px / mm", "the interval's lower end (95 %)"),
+             Column("mae_hi", "float", "px / mm", "its upper end"),
+             Column("vs_reference", "float", "", "MAE / the reference's (and _lo, _hi)", nullable=True),
+             Column("vs_source", "float", "", "MAE / the source's (and _lo, _hi)", nullable=True),
+             Column("vs_scratch", "float", "", "an adapted run's MAE / the scratch run's of its k (and _lo, _hi)",
+                    nullable=True)),
+    writer="report",
+)
 FIGURE_FILES = FileSpec(
     "report/figures/{qualitative,training_curves,per_electrode}.png",
     "Fig. 2 of the paper (a test frame and its point cloud: manual green, generated red, predicted blue), "
@@ -89,7 +110,7 @@ EXPORT = FileSpec(
     writer="export",
 )
 
-SPECS = (TABLE1, CALIBRATION, LATENCY, SPLITS, FIGURE_FILES, PREDICT, EXPORT)
+SPECS = (TABLE1, CALIBRATION, LATENCY, SPLITS, ADAPT, FIGURE_FILES, PREDICT, EXPORT)
 
 
 def write_text(path: str | Path, text: str) -> Path:

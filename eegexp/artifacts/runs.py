@@ -33,6 +33,8 @@ MODEL = FileSpec(
         Key("norm", "object", "input_mean, input_std (per channel), target_mean, target_std (per output)"),
         Key("electrodes", "list[str]", "the order of the outputs"),
         Key("crop_box", "object", "u0, v0, width, height: the dataset's window (px in K)"),
+        Key("depth_camera", "object", "the intrinsics of the depth camera it learned on: on another camera's "
+            "frames the crop is where the same window lies (learn.data.transfer_window)", required=False),
         Key("input_size", "[h, w]", "the network's input size (px)"),
         Key("epoch", "int", "the epoch of these weights"),
         Key("val_loss", "float", "their validation MSE (standardized targets)"),
@@ -100,7 +102,11 @@ SUMMARY = FileSpec(
           Key("train_frames", "int", "training frames"), Key("val_frames", "int", "validation frames"),
           Key("seconds", "float", "training time"), Key("unit", "str", "px or mm"),
           Key("precision", "str", "fp32, or the autocast dtype: bf16, fp16", required=False),
-          Key("pretrained", "bool", "started from ImageNet weights")),
+          Key("pretrained", "bool", "started from ImageNet weights"),
+          Key("adapt", "object", "an adaptation's (adapt/{session}/{run}/{variant}/train.json): source (its "
+              "model.pt), session, mode, k, freeze, labels (manual or generated), labels_file", required=False),
+          Key("frames_trained", "list[int]", "an adaptation's: the frame ids it trained on", required=False),
+          Key("frames_validated", "list[int]", "and those that chose its best epoch", required=False)),
     writer="train",
 )
 

@@ -24,7 +24,7 @@ from ..capture.settings import CaptureSettings
 from ..core.camera import CAMERA_PRESETS
 from ..core.settings import setting
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
-from ..learn.settings import RUNTIMES, ModelSettings, TrainSettings
+from ..learn.settings import ADAPT_MODES, RUNTIMES, AdaptSettings, ModelSettings, TrainSettings
 from ..localize.settings import LocalizeSettings
 
 BACKENDS = ("sim", "ur", "replay")
@@ -399,6 +399,19 @@ class LocalizeConf:
 
 
 @dataclass
+class AdaptConf:
+    sessions: dict[str, str] = field(default_factory=dict)  # the DAG's: a shifted session -> the split it is tested on
+    runs: list[str] = _f(MISSING)                # the grid's runs adapted
+    ks: list[int] = _f(MISSING, ge=1)            # the DAG's k of adapted and scratch
+    modes: list[str] = _f(MISSING, choices=ADAPT_MODES)
+    source: Optional[str] = MISSING              # a model.pt (null: runs/{run_name}/model.pt)
+    capture_dir: str = MISSING
+    manual: str = MISSING
+    labels: str = MISSING
+    method: AdaptSettings = field(default_factory=AdaptSettings)  # declared with the algorithm
+
+
+@dataclass
 class Config:
     experiment_name: str = MISSING
     seed: int = _f(MISSING, ge=0)
@@ -415,6 +428,7 @@ class Config:
     predict: PredictConf = field(default_factory=PredictConf)
     export: ExportConf = field(default_factory=ExportConf)
     localize: LocalizeConf = field(default_factory=LocalizeConf)
+    adapt: AdaptConf = field(default_factory=AdaptConf)
     paths: PathsConf = field(default_factory=PathsConf)
     rig: RigConf = field(default_factory=RigConf)
     eeg_cap: EegCapConf = field(default_factory=EegCapConf)

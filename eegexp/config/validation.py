@@ -92,6 +92,7 @@ def validate(cfg: DictConfig) -> DictConfig:
             raise ConfigError(f"capture.sessions.{s}.target: must be 'head' (only calib films the checkerboard)")
     _validate_phantoms(cfg)
     _validate_splits(cfg)
+    _validate_adapt(cfg)
     cal = cfg.calibration
     if cal.n_solve + cal.n_eval > sessions.calib.n_frames:
         raise ConfigError(
@@ -112,6 +113,25 @@ def validate(cfg: DictConfig) -> DictConfig:
                           "labels.reference_mode=per_electrode picks a frame for each electrode; leave it null")
     _validate_rig(cfg)
     return cfg
+
+
+def _validate_adapt(cfg: DictConfig) -> None:
+    """The DAG's adaptations: shifted head sessions, each tested on a split of other sessions' frames."""
+    ac, splits = cfg.adapt, cfg.dataset.splits
+    for s, split in (ac.sessions or {}).items():
+        if s not in head_sessions(cfg):
+            raise ConfigError(f"adapt.sessions.{s}: not a head session of capture.sessions")
+        if split not in splits or split == "train":
+            raise ConfigError(f"adapt.sessions.{s}: {split!r} is not a test split of dataset.splits "
+                              f"({[x for x in splits if x != 'train']})")
+        if s in splits[split].sessions:
+            raise ConfigError(f"adapt.sessions.{s}: split {split!r} holds {s!r} itself; the frames adapted on "
+                              "would be test frames (test on another session of the domain)")
+    g = cfg.grid
+    grid = {f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets}
+    for r in ac.runs if ac.sessions else ():  # a grid of other runs, without adaptations: nothing to check
+        if r not in grid:
+            raise ConfigError(f"adapt.runs: {r!r} is not a run of the grid ({', '.join(sorted(grid))})")
 
 
 def _validate_phantoms(cfg: DictConfig) -> None:

@@ -1,6 +1,8 @@
 """The training loop (paper 2.3): MSE on standardized targets, Adam, the learning rate stepped down
 every ``train.lr_step_epochs``; resumable from its last checkpoint, with the best-validation
-weights kept, so a killed or rerun training loses nothing already trained."""
+weights kept, so a killed or rerun training loses nothing already trained. The same loop fine-tunes
+a trained network (:class:`Start`: its weights and standardization, layers frozen) on targets that
+may be missing (NaN: an electrode a manual label does not show), which the loss leaves out."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import json
 import logging
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -21,7 +24,7 @@ from ..core.errors import EegexpError
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs
 from .models import make_model, precision_name, resolve_device, resolve_precision, weights_file
-from .settings import ModelSettings, TrainSettings
+from .settings import FREEZE, ModelSettings, TrainSettings
 
 log = logging.getLogger("eegexp.train")
 
@@ -61,6 +64,21 @@ class RunSpec:
 
 
 @dataclass(frozen=True)
+class Start:
+    """Where a training starts other than from a new network: a trained checkpoint ``init`` (its weights,
+    and its inputs' and targets' standardization, kept so its outputs mean what they meant) and what of it
+    stays: ``freeze`` none (every layer learns), bn (the batch-norm layers keep their statistics and
+    weights: a few frames' batches would replace them), backbone (only the classifier learns)."""
+
+    init: dict
+    freeze: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.freeze not in FREEZE:
+            raise ValueError(f"freeze: {self.freeze!r} is none of {FREEZE}")
+
+
+@dataclass(frozen=True)
 class Feed:
     """How batches of the dataset become the network's inputs on the device."""
 
@@ -95,22 +113,56 @@ class _Training:
     val_idx: np.ndarray
     rng: np.random.Generator
     n_outputs: int
+    mask: torch.Tensor | None = None  # (F, outputs) bool: the targets there are, where some are missing
+    freeze: str = "none"
     history: list[dict] = field(default_factory=list)
     start: int = 1
     best_val: float = math.inf
     best_epoch: int = 0
 
 
-def _prepare(ds: dict, run: RunSpec, s: TrainSettings, name: str) -> _Training:
-    """The network (seeded), the data split and the standardization, the optimizer and the schedule."""
+def _target_stats(Y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std of each output over the training rows, missing targets (NaN) left out; an output with
+    none at all takes its coordinate's over all electrodes (one of ``k`` coordinates)."""
+    if np.isfinite(Y).all():
+        return Y.mean(0), Y.std(0) + 1e-6
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(Y, 0), np.nanstd(Y, 0)
+        for c in range(k):
+            col = Y[:, c::k]
+            empty = ~np.isfinite(mean[c::k])
+            mean[c::k][empty], std[c::k][empty] = np.nanmean(col), np.nanstd(col)
+    if not np.isfinite(mean).all():
+        raise TrainingError("no target of the training frames is there (every label missing)")
+    return mean.astype(np.float32), std.astype(np.float32) + 1e-6
+
+
+def _prepare(ds: dict, run: RunSpec, s: TrainSettings, name: str, start: Start | None = None) -> _Training:
+    """The network (seeded, or ``start``'s), the data split and the standardization, the optimizer and the
+    schedule."""
     torch.manual_seed(int(s.seed))
     device = resolve_device(s.device)
     n_outputs = len(ds["meta"]["electrodes"]) * len(COORDS[run.target])
     Y = targets_of(ds, run.target)
     train_idx, val_idx = split(len(Y), float(s.val_fraction), int(s.seed))
-    y_mean, y_std = Y[train_idx].mean(0), Y[train_idx].std(0) + 1e-6
     model = make_model(run.model, in_chans(run.modality), n_outputs, run.weights_dir).to(device)
-    mean, std = input_stats(model, ds["depth"], train_idx, run.modality)
+    if start is None:
+        y_mean, y_std = _target_stats(Y[train_idx], len(COORDS[run.target]))
+        mean, std = input_stats(model, ds["depth"], train_idx, run.modality)
+    else:
+        model.load_state_dict(start.init["state_dict"])
+        n = start.init["norm"]
+        mean, std = n["input_mean"], n["input_std"]
+        y_mean, y_std = np.asarray(n["target_mean"], np.float32), np.asarray(n["target_std"], np.float32)
+        if start.freeze == "backbone":
+            head = {id(p) for p in model.get_classifier().parameters()}
+            for p in model.parameters():
+                p.requires_grad_(id(p) in head)
+        elif start.freeze == "bn":
+            for m in model.modules():
+                if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                    m.requires_grad_(False)
     channels_last = bool(s.channels_last) and device.type == "cuda"
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
@@ -118,12 +170,33 @@ def _prepare(ds: dict, run: RunSpec, s: TrainSettings, name: str) -> _Training:
     if amp_dtype is not None:
         log.info("%s: %s autocast on %s (train.precision=%s)", name, precision_name(amp_dtype), device, s.precision)
     scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
-    opt = torch.optim.Adam(model.parameters(), lr=float(s.lr))
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=float(s.lr))
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=int(s.lr_step_epochs), gamma=float(s.lr_gamma))
-    yt = torch.from_numpy((Y - y_mean) / y_std).float()
-    norm = {"input_mean": mean, "input_std": std, "target_mean": y_mean.tolist(), "target_std": y_std.tolist()}
+    finite = np.isfinite(Y)
+    mask = None if finite.all() else torch.from_numpy(finite)
+    yt = torch.from_numpy(np.where(finite, (Y - y_mean) / y_std, 0.0)).float()
+    norm = {"input_mean": list(mean), "input_std": list(std), "target_mean": y_mean.tolist(),
+            "target_std": y_std.tolist()}
     return _Training(model, opt, sched, scaler, Feed(run.modality, mean, std, device, channels_last, amp_dtype), yt,
-                     y_std, norm, train_idx, val_idx, np.random.default_rng([int(s.seed), 53]), n_outputs)
+                     y_std, norm, train_idx, val_idx, np.random.default_rng([int(s.seed), 53]), n_outputs, mask,
+                     start.freeze if start is not None else "none")
+
+
+def _loss(p: torch.Tensor, y: torch.Tensor, m: torch.Tensor | None) -> torch.Tensor:
+    """MSE over the targets there are (``m``; all where None)."""
+    if m is None:
+        return torch.nn.functional.mse_loss(p, y)
+    m = m.to(p.dtype)
+    return ((p - y) ** 2 * m).sum() / m.sum().clamp(min=1.0)
+
+
+def _train_mode(t: _Training) -> None:
+    """The network in training mode, but for the batch-norm layers a fine-tuning keeps (Start.freeze)."""
+    t.model.train()
+    if t.freeze != "none":
+        for m in t.model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
 
 
 def _resume(t: _Training, store: RunStore, fingerprint: str, epochs: int) -> None:
@@ -150,15 +223,16 @@ def _resume(t: _Training, store: RunStore, fingerprint: str, epochs: int) -> Non
 
 def _train_epoch(t: _Training, ds: dict, s: TrainSettings, epoch: int, n_steps: int, bar, name: str) -> list[float]:
     """One pass over (at most ``n_steps`` batches of) the training frames; the batches' losses."""
-    t.model.train()
+    _train_mode(t)
     losses = []
     for step, idx in enumerate(batches(t.train_idx, int(s.batch_size), t.rng)):
         if step >= n_steps:
             break
         x = t.feed.inputs(ds, idx)
         y = t.yt[idx].to(t.feed.device)
+        m = t.mask[idx].to(t.feed.device) if t.mask is not None else None
         with t.feed.autocast():
-            loss = torch.nn.functional.mse_loss(t.model(x).float(), y)
+            loss = _loss(t.model(x).float(), y, m)
         if not torch.isfinite(loss):
             raise TrainingError(f"{name}: epoch {epoch} step {step}: the loss is {loss.item()}; lower train.lr or "
                                 f"check the dataset in {s.dataset_dir}")
@@ -181,7 +255,7 @@ def _save_epoch(t: _Training, store: RunStore, ds: dict, run: RunSpec, config: d
             "state_dict": {k: v.detach().cpu() for k, v in t.model.state_dict().items()},
             "config": config,
             "norm": t.norm, "electrodes": ds["meta"]["electrodes"], "crop_box": ds["meta"]["crop_box"],
-            "input_size": ds["meta"]["input_size"], "epoch": epoch, "val_loss": val_loss,
+            "depth_camera": ds["meta"].get("depth_camera"), "input_size": ds["meta"]["input_size"], "epoch": epoch, "val_loss": val_loss,
             "arch": run.model.arch, "timm_name": run.model.name, "modality": run.modality, "target": run.target,
             "in_chans": in_chans(run.modality), "n_outputs": t.n_outputs,
         })
@@ -195,18 +269,20 @@ def _save_epoch(t: _Training, store: RunStore, ds: dict, run: RunSpec, config: d
 
 
 def fit(store: RunStore, ds: dict, run: RunSpec, s: TrainSettings, config: dict, fingerprint: str,
-        progress: bool = True) -> dict:
+        progress: bool = True, start: Start | None = None, record: dict | None = None) -> dict:
     """Train one run of the grid on the dataset ``ds`` (memory-mapped arrays and meta), keeping its
     progress in ``store``; resumes from the store's checkpoint when it is of the same ``fingerprint``.
-    ``config``: the composed config, stored with the weights. Returns the run's summary (train.json)."""
+    ``config``: the composed config, stored with the weights; ``start``: a trained network to fine-tune;
+    ``record``: more for the summary (an adaptation's source), with the frame ids (``ds["meta"]["frames"]``)
+    trained and validated on. Returns the run's summary (train.json)."""
     name = store.name
-    t = _prepare(ds, run, s, name)
+    t = _prepare(ds, run, s, name, start)
     _resume(t, store, fingerprint, int(s.epochs))
     n_steps = math.ceil(len(t.train_idx) / int(s.batch_size))
     if s.max_steps_per_epoch:
         n_steps = min(n_steps, int(s.max_steps_per_epoch))
     # the mean predictor's validation loss: what "learning" has to beat (1 for standardized targets)
-    baseline = float(((t.yt[t.val_idx] - t.yt[t.train_idx].mean(0)) ** 2).mean())
+    baseline = _mean_predictor_loss(t)
     bar = tqdm(total=(int(s.epochs) - t.start + 1) * n_steps, desc=f"train {name}", unit="step",
                disable=not progress, mininterval=1.0)
     for epoch in range(t.start, int(s.epochs) + 1):
@@ -214,7 +290,7 @@ def fit(store: RunStore, ds: dict, run: RunSpec, s: TrainSettings, config: dict,
         losses = _train_epoch(t, ds, s, epoch, n_steps, bar, name)
         lr = t.opt.param_groups[0]["lr"]
         t.sched.step()
-        val_loss, val_mae = evaluate_loss(t.model, ds, t.val_idx, t.yt, t.y_std, t.feed, int(s.batch_size))
+        val_loss, val_mae = evaluate_loss(t.model, ds, t.val_idx, t.yt, t.y_std, t.feed, int(s.batch_size), t.mask)
         t.history.append({"epoch": epoch, "lr": lr, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
                           "val_mae": val_mae, "seconds": time.perf_counter() - t0})
         _save_epoch(t, store, ds, run, config, fingerprint, epoch, val_loss, epoch == int(s.epochs))
@@ -227,16 +303,30 @@ def fit(store: RunStore, ds: dict, run: RunSpec, s: TrainSettings, config: dict,
         "unit": "px" if run.target == "2d" else "mm", "precision": precision_name(t.feed.amp_dtype),
         "pretrained": bool((f := weights_file(run.model, run.weights_dir)) and Path(f).is_file()),
     }
+    if record is not None:
+        ids = np.asarray(ds["meta"]["frames"])
+        summary.update(record, frames_trained=[int(f) for f in ids[t.train_idx]],
+                       frames_validated=[int(f) for f in ids[t.val_idx]])
     store.finish(t.history, summary)
     log.info("%s: best val loss %.4f at epoch %d (mean predictor %.4f), %.0f s", name, t.best_val, t.best_epoch,
              baseline, summary["seconds"])
     return summary
 
 
+def _mean_predictor_loss(t: _Training) -> float:
+    """The validation loss of predicting the training frames' mean (where a target is missing, over those there are)."""
+    if t.mask is None:
+        return float(((t.yt[t.val_idx] - t.yt[t.train_idx].mean(0)) ** 2).mean())
+    m_tr, m_val = t.mask[t.train_idx].float(), t.mask[t.val_idx].float()
+    mean = (t.yt[t.train_idx] * m_tr).sum(0) / m_tr.sum(0).clamp(min=1.0)
+    return float(_loss(mean.expand_as(t.yt[t.val_idx]), t.yt[t.val_idx], t.mask[t.val_idx])) if m_val.sum() else math.nan
+
+
 @torch.no_grad()
 def evaluate_loss(model, ds: dict, idx: np.ndarray, yt: torch.Tensor, y_std: np.ndarray, feed: Feed,
-                  batch_size: int) -> tuple[float, float]:
-    """Validation MSE (standardized) and MAE in the targets' own units (px or mm)."""
+                  batch_size: int, mask: torch.Tensor | None = None) -> tuple[float, float]:
+    """Validation MSE (standardized) and MAE in the targets' own units (px or mm), over the targets there
+    are (``mask``; all where None)."""
     model.eval()
     se, ae, n = 0.0, 0.0, 0
     scale = torch.from_numpy(y_std).float().to(feed.device)
@@ -245,7 +335,8 @@ def evaluate_loss(model, ds: dict, idx: np.ndarray, yt: torch.Tensor, y_std: np.
         with feed.autocast():
             p = model(x).float()
         y = yt[b].to(feed.device)
-        se += float(((p - y) ** 2).sum())
-        ae += float(((p - y).abs() * scale).sum())
-        n += y.numel()
-    return se / n, ae / n
+        m = torch.ones_like(y) if mask is None else mask[b].to(feed.device).float()
+        se += float(((p - y) ** 2 * m).sum())
+        ae += float(((p - y).abs() * scale * m).sum())
+        n += float(m.sum())
+    return (se / n, ae / n) if n else (math.nan, math.nan)

@@ -49,3 +49,27 @@ class TrainSettings:
     max_steps_per_epoch: Optional[int] = setting(None, ge=1)
     dataset_dir: str = setting("")  # the training dataset (conf/train/*.yaml: the study's)
     seed: int = setting(0, ge=0)
+
+
+ADAPT_MODES = ("adapted", "scratch", "reference")  # the variants of an adaptation (learn/adapt.py)
+FREEZE = ("none", "bn", "backbone")  # what a fine-tuning keeps of the network it starts from (learn.loop.Start)
+
+
+@dataclass
+class AdaptSettings:
+    """``adapt.method``: a trained run carried to another domain (learn/adapt.py). ``mode``: adapted (the
+    source run fine-tuned on ``k`` manually labelled frames of the new domain), scratch (a new network on the
+    same frames and schedule: what the source's weights are worth), reference (a new network on ``k`` frames,
+    all where null, of the domain's generated labels, the train section's schedule: what plenty of labels
+    reach). The schedule of adapted and scratch below."""
+
+    mode: str = setting("adapted", choices=ADAPT_MODES)
+    k: Optional[int] = setting(20, ge=1)  # labelled frames trained on; null: all there are (reference)
+    freeze: str = setting("bn", choices=FREEZE)  # adapted: what of the source stays (docs/workflow.md: Adaptation)
+    epochs: int = setting(30, ge=1)
+    batch_size: int = setting(4, ge=1)
+    lr: float = setting(1.0e-4, gt=0)
+    lr_step_epochs: int = setting(20, ge=1)
+    lr_gamma: float = setting(0.5, gt=0, le=1)
+    val_fraction: float = setting(0.2, gt=0, lt=1)
+    seed: int = setting(0, ge=0)  # which frames are drawn (nested: the first k of one order) and the batches

@@ -9,28 +9,28 @@ from tqdm import tqdm
 
 from ..core.data import SessionFrames
 from ..labels.transfer import points_at_pixels
-from ..learn.data import crop_frame
+from ..learn.data import Window, crop_frame
 from ..learn.inference import predict_arrays
 
 
-def network_points(runner, ck: dict, session: SessionFrames, box: tuple[int, int, int, int], search_px: int,
+def network_points(runner, ck: dict, session: SessionFrames, window: Window, search_px: int,
                    batch: int = 16, progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(F, N, 3) points (K of each frame, mm; NaN where a 2D model's pixel has no depth) of ``ck["electrodes"]``
     in every frame of ``session``, and their pixels (F, N, 2; a 3D model's: its points projected), ``runner``
-    (:func:`eegexp.learn.inference.make_runner`) running the network on the model's crop ``box`` (u0, v0, w,
-    h) of each frame, ``batch`` frames at a time."""
+    (:func:`eegexp.learn.inference.make_runner`) running the network on the model's ``window`` of each frame
+    (:func:`eegexp.learn.data.model_window`), ``batch`` frames at a time."""
     size = tuple(ck["input_size"])
     out, pixels = [], []
     bar = tqdm(total=len(session.frames), desc="localize: predict", unit="frame", disable=not progress, mininterval=1.0)
     for k in range(0, len(session.frames), batch):
         ids = [int(f) for f in session.frames[k:k + batch]]
         depths = [session.load_depth(f) for f in ids]
-        crops = [crop_frame(session.load_color(f), d, session.camera, box, size) for f, d in zip(ids, depths)]
+        crops = [crop_frame(session.load_color(f), d, session.camera, window.box, size) for f, d in zip(ids, depths)]
         ds = {"rgb": np.stack([c for c, _ in crops]), "depth": np.stack([d for _, d in crops])}
         pred = predict_arrays(runner, ck, ds, getattr(runner, "input_device", None), batch_size=batch)
         for p, depth in zip(pred, depths):
             if ck["target"] == "2d":
-                uv = p + np.array(box[:2], float)
+                uv = window.from_crop(p)
                 out.append(points_at_pixels(depth, session.camera.depth, uv, search_px))
                 pixels.append(uv)
             else:

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..artifacts.dataset import crop_box_of, row_sessions
+from ..artifacts.dataset import row_sessions
 from ..core.data import electrode_index
-from ..learn.data import from_crop
+from ..learn.data import dataset_window
 
 N_BOOT = 2000
 LEVEL = 0.95
@@ -33,7 +33,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     got = p.reindex(pd.MultiIndex.from_tuples(idx, names=key)).to_numpy(float).reshape(len(frames), len(names), -1)
     truth = np.asarray(ds[f"targets_{target}"], dtype=float)
     if target == "2d":
-        truth = from_crop(truth, crop_box_of(meta))
+        truth = dataset_window(meta).from_crop(truth)
     return np.nanmean(np.abs(got - truth)[:, el], axis=(1, 2)), np.asarray(sessions)
 
 

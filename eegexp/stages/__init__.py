@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
 
-from ..artifacts.layout import Layout
+from ..artifacts.layout import Layout, adapt_variant
 from ..config import annotated_sessions, conf_dir, groups
 from ..core.errors import DISK_FULL, ConfigError, EegexpError, disk_full
 from ..speedups import compose_once, freeze_at_exit
@@ -73,6 +73,10 @@ STAGES: dict[str, Stage] = {
     "train": Stage(
         "train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
         lambda L, c: L.run(c.run_name).path, reads=("model", "modality", "target", "train", "weights_dir")),
+    "adapt": Stage(
+        "adapt", "A trained run carried to another domain: fine-tuned on k manually labelled frames of a session.",
+        lambda L, c: L.adapt_run(c.session, c.run_name, adapt_variant(c.adapt.method.mode, c.adapt.method.k)).path,
+        reads=("model", "modality", "target", "train", "weights_dir", "adapt.method")),
     "evaluate": Stage(
         "evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
         lambda L, c: L.run(c.run_name).path,

@@ -5,7 +5,9 @@
 sessions: ``python -m eegexp dataset dataset.split=unseen out_dir=results/heads/dataset/unseen``
 
 One fixed window for every session: the extent of the *training* labels' pixels plus
-``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``.
+``dataset.margin_px`` (the paper gets 270 x 254), optionally scaled by ``dataset.scale``; a session of
+another camera (a RealSense where the grid learned on the Kinect) is cropped where that window lies in
+its images, at the same input size.
 Writes the arrays and ``meta.json`` of :mod:`eegexp.artifacts.dataset`.
 """
 
@@ -39,17 +41,22 @@ def split_sessions(cfg: DictConfig, split: str) -> list[str]:
 def dataset(cfg: DictConfig, progress: bool = True) -> Path:
     dc = cfg.dataset
     names = target_names(cfg)
-    if dc.split is None:  # one session, its paths given
+    L = Layout(Path(cfg.paths.root))
+    if dc.split is None:  # one session, its paths given; the window in the train session's camera where it is there
+        train = L.capture("train")
+        reference = session_frames(train).camera.depth if train.frames_csv.exists() else None
         arrays, meta = build_dataset(session_frames(dc.capture_dir), read_labels(dc.labels, names),
                                      read_labels(dc.train_labels, names), names, int(dc.margin_px), float(dc.scale),
-                                     progress)
+                                     progress, reference)
     else:  # a split of dataset.splits, its sessions' files from the layout
         if dc.split not in dc.splits:
             raise ConfigError(f"dataset.split: {dc.split!r} is not a split of dataset.splits ({list(dc.splits)})")
-        L = Layout(Path(cfg.paths.root))
-        train = pd.concat([read_labels(L.labels(s), names) for s in split_sessions(cfg, "train")], ignore_index=True)
+        train_sessions = split_sessions(cfg, "train")
+        train = pd.concat([read_labels(L.labels(s), names) for s in train_sessions], ignore_index=True)
+        reference = session_frames(L.capture(train_sessions[0])).camera.depth  # the camera of the train labels' pixels
         parts = [(session_frames(L.capture(s)), read_labels(L.labels(s), names)) for s in split_sessions(cfg, dc.split)]
-        arrays, meta = build_split(dc.split, parts, train, names, int(dc.margin_px), float(dc.scale), progress)
+        arrays, meta = build_split(dc.split, parts, train, names, int(dc.margin_px), float(dc.scale), progress,
+                                   reference)
     write_dataset(cfg.out_dir, arrays, meta)
     b = meta["crop_box"]
     log.info("dataset %s: %d frames, crop %dx%d at (%d, %d), input %dx%d -> %s", meta["session"], len(meta["frames"]),

@@ -21,12 +21,13 @@ import torch
 from omegaconf import DictConfig
 
 from ..artifacts import annotations, runs
-from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
+from ..artifacts.dataset import read_dataset, row_sessions
 from ..artifacts.layout import RunDir
+from ..core.camera import PinholeCamera
 from ..core.data import COORDS, UNITS, electrode_index, to_array
 from ..core.errors import ArtifactError
 from ..core.metrics import regression_metrics
-from ..learn.data import from_crop
+from ..learn.data import dataset_window, model_window
 from ..learn.inference import ONNX_RUNTIMES, PAPER_INPUT, example_input, latency_ms, machine, make_runner, predict_arrays
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import onnx_bytes
@@ -79,6 +80,12 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
     spanning = meta.get("sessions") is not None  # a split of several sessions
     if names != ck["electrodes"]:
         raise ArtifactError(f"{ec.dataset_dir}: electrodes {names} differ from the model's {ck['electrodes']}")
+    window = dataset_window(meta)
+    if ck.get("depth_camera") is not None and meta.get("depth_camera") is not None:
+        want = model_window(ck, PinholeCamera.from_dict(meta["depth_camera"]), f"{ec.dataset_dir}").box
+        if want != window.box:
+            raise ArtifactError(f"{ec.dataset_dir}: cropped at {window.box}, but the model's window is {want} in "
+                                "these frames (a dataset of another study's train split?)")
     pred = predict_arrays(model, ck, ds, device)
     target = ck["target"]
     generated = np.asarray(ds[f"targets_{target}"], dtype=float)
@@ -99,7 +106,7 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
                                                                              generated[rows == s][:, el],
                                                                              enames)).items()
                                   if k in ("mae", "dist_mean", "n_values")} for s in res["sessions"]}
-    pred_img = from_crop(pred, crop_box_of(meta)) if target == "2d" else pred  # image pixels, like the manual labels
+    pred_img = window.from_crop(pred) if target == "2d" else pred  # image pixels, like the manual labels
     cols = COORDS[target]
     manual_path = Path(ec.manual)
     if spanning or meta["session"] != "test":  # the manual labels are the test session's (the manual stage)

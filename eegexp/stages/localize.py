@@ -31,7 +31,6 @@ from ..artifacts import localize as art
 from ..artifacts import runs
 from ..artifacts.annotations import fiducials_of, read_reference_json
 from ..artifacts.calibration import read_handeye
-from ..artifacts.dataset import crop_box_of
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
 from ..artifacts.report import write_figure, write_text
@@ -39,6 +38,7 @@ from ..core import geometry as geo
 from ..core.data import FIDUCIALS, SessionFrames, to_array
 from ..core.errors import ArtifactError, ConfigError
 from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
+from ..learn.data import model_window
 from ..localize.fuse import rigid_residuals
 from ..localize.montage import Montage, localize
 from ..localize.register import given_poses, reference_index
@@ -76,10 +76,7 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
     lc = cfg.localize
     path = Path(lc.model) if lc.model else Layout(Path(cfg.paths.root)).run(lc.run).model
     ck = runs.read_model(path)
-    box = crop_box_of(ck)
-    H, W = session.camera.depth.shape
-    if box[0] + box[2] > W or box[1] + box[3] > H:
-        raise ArtifactError(f"localize.input: {W}x{H} frames are smaller than the crop {box} of {path} (another camera?)")
+    model_window(ck, session.camera.depth, f"localize.input ({path})")  # the frames hold the model's window
     return ck, path
 
 
@@ -100,7 +97,8 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
     runtime, why, calib = network_runtime(runtime, model, ck, model_path, "localize.runtime", calibration_dir,
                                           calibration_frames)
     runner = make_runner(model, runtime, device, example_input(ck), calib)
-    return (*predict(runner, ck, session, crop_box_of(ck), int(s.depth_search_px), progress=progress), runtime, why)
+    window = model_window(ck, session.camera.depth, f"localize.input ({model_path})")
+    return (*predict(runner, ck, session, window, int(s.depth_search_px), progress=progress), runtime, why)
 
 
 def label_table(cfg: DictConfig, session: SessionFrames) -> tuple[list[str], pd.DataFrame, Path]:

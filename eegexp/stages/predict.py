@@ -28,13 +28,12 @@ from omegaconf import DictConfig
 from ..artifacts import capture as cap
 from ..artifacts import runs
 from ..artifacts.annotations import POINT_COLUMNS, write_points
-from ..artifacts.dataset import crop_box_of
 from ..artifacts.layout import CaptureDir, predictions_csv
 from ..capture.rig.hardware import make_camera
 from ..core.camera import RGBDCamera
 from ..core.errors import ArtifactError, ConfigError
 from ..labels.transfer import points_at_pixels
-from ..learn.data import crop_frame, from_crop
+from ..learn.data import crop_frame, model_window
 from ..learn.inference import example_input, latency_ms, make_runner, predict_arrays
 from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
@@ -92,14 +91,11 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     ck = runs.read_model(pc.model)
     model = model_from_checkpoint(ck, device)
     camera, frames = frames_from(pc, cfg)
-    box = crop_box_of(ck)
-    H, W = camera.depth.shape
-    if box[0] + box[2] > W or box[1] + box[3] > H:
-        raise ArtifactError(f"predict.input: {W}x{H} frames are smaller than the model's crop {box} (another camera?)")
+    window = model_window(ck, camera.depth, "predict.input")
     size = tuple(ck["input_size"])
     norm, modality, target = ck["norm"], ck["modality"], ck["target"]
     names = ck["electrodes"]
-    crops = [crop_frame(c, d, camera, box, size) for _, c, d in frames]
+    crops = [crop_frame(c, d, camera, window.box, size) for _, c, d in frames]
     rgb = np.stack([c for c, _ in crops])
     dep = np.stack([d for _, d in crops])
     ds = {"rgb": rgb, "depth": dep}
@@ -114,7 +110,7 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     rows = []
     for (fid, _, depth), p in zip(frames, pred):
         if target == "2d":
-            uv = from_crop(p, box)
+            uv = window.from_crop(p)
             xyz = points_at_pixels(depth, camera.depth, uv, int(cfg.labels.depth_search_px))
         else:
             xyz, uv = p, camera.depth.project(p)

@@ -161,7 +161,49 @@ def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, d
     test_splits = [s for s in cfg.dataset.splits if s != "train"]
     if len(test_splits) > 1:  # seen and unseen phantoms: a block per split
         split_report(cfg, runs_dir, out, test_splits, note)
+    if cfg.adapt.sessions:
+        adapt_report(cfg, runs_dir, out, test_splits)
     return len(table)
+
+
+def _errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray]:
+    m = read_metrics(run.metrics_of(split))
+    cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
+    return m, frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])[0]
+
+
+def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str]) -> None:
+    """``adapt.md``, ``adapt.csv`` and ``figures/adapt.png``: each test split's cost to the adapted runs of the
+    grid unchanged, and each adaptation's error against its k (adapt.sessions, adapt.runs)."""
+    from ..artifacts.layout import Layout, adapt_variant
+    from ..reporting import adapt as rep
+
+    L = Layout(runs_dir.parent)
+    datasets = {s: read_dataset(L.dataset(s).path) for s in test_splits}
+    shifts = {s: {r: _errors(L.run(r), s, datasets[s]) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
+              for s in test_splits}
+    modes = list(cfg.adapt.modes)
+    variants = [adapt_variant(m, k) for m in modes if m != "reference" for k in cfg.adapt.ks]
+    variants += [adapt_variant("reference", None)] if "reference" in modes else []
+    curves = {}
+    for session, split in cfg.adapt.sessions.items():
+        for r in cfg.adapt.runs:
+            vs = {}
+            if L.run(r).metrics_of(split).exists():
+                vs[rep.SOURCE] = (*_errors(L.run(r), split, datasets[split]), {"mode": rep.SOURCE, "k": 0})
+            for v in variants:
+                d = L.adapt_run(session, r, v)
+                if d.metrics_of(split).exists():
+                    summary = read_summary(d.summary)
+                    vs[v] = (*_errors(d, split, datasets[split]),
+                             {**summary["adapt"], "frames_trained": summary["train_frames"] + summary["val_frames"]})
+            if vs:
+                curves[(session, r)] = vs
+    shift_rows, curve_rows = rep.shift_table(shifts, int(cfg.seed)), rep.curve_table(curves, int(cfg.seed))
+    write_table(out.adapt_csv, curve_rows)
+    write_text(out.adapt_md, rep.render_md(shift_rows, curve_rows))
+    if len(curve_rows):
+        write_figure(out.adapt_figure, rep.figure(curve_rows))
 
 
 def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str], note: str | None) -> None:

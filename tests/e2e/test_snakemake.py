@@ -198,3 +198,70 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
     assert planned == {str(p) for p in Layout(dry_results / "refined").study_outputs(runs, phantom=True,
                                                                                     localize=("test",))}
+
+
+# a shifted domain beside the shared study: a subject's colours filmed by a RealSense D435 at the Kinect's place,
+# one session whose manual labels adapt the grid's run and one whose frames test it. New sessions come from an
+# experiment file (an override cannot add one): this one, written into the checkout's conf/ for the test
+SHIFTED = "target: head, orientation_limits_deg: [20, 20, 30], domains: [colors, camera]"
+ADAPT_EXPERIMENT = f"""# @package _global_
+defaults:
+  - tiny
+  - override /domains: subject
+capture:
+  sessions:
+    subject: {{n_frames: 6, {SHIFTED}}}
+    subject_test: {{n_frames: 4, {SHIFTED}}}
+dataset:
+  splits:
+    subject: {{sessions: [subject_test]}}
+adapt:
+  sessions: {{subject: subject}}
+  ks: [4]
+  method: {{epochs: 2}}
+"""
+
+
+@pytest.mark.e2e
+@pytest.mark.xdist_group("checkout")  # it adds a file to the checkout's conf/; a copy of the study
+def test_the_adapt_rule_runs_through_snakemake(trained_study, tmp_path):
+    """The grid's run adapted to a shifted session's manual labels and evaluated on another session of the
+    domain, by Snakemake, beside a copy of the shared study (its files linked)."""
+    root, _ = trained_study
+    results = tmp_path / "results"
+    mine, run_name = results / "tiny", "densenet121-rgbd-3d"
+    shutil.copytree(root, mine, copy_function=os.link,
+                    ignore=shutil.ignore_patterns("runs", "report", "localize", "multirun", "adapt"))
+    shutil.copytree(root / "runs" / run_name, mine / "runs" / run_name, copy_function=os.link)
+    experiment = ROOT / "conf" / "experiment" / "e2e_adapt_test.yaml"
+    experiment.write_text(ADAPT_EXPERIMENT)
+    try:
+        _adapt_through_snakemake(mine, results, run_name)
+    finally:
+        experiment.unlink()
+
+
+def _adapt_through_snakemake(mine, results, run_name):
+    config = ["--config", "experiment=e2e_adapt_test", f"paths={{results: {results}}}",
+              *snakemake_config(STUDY_OVERRIDES)]
+    adapted = mine / "adapt" / "subject" / run_name
+    targets = [str(adapted / v / "metrics.subject.json") for v in ("adapted-k4", "scratch-k4", "reference-kall")]
+    r = run(["-n", *config, "--", *targets])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert job_counts(r.stdout) == {"capture": 2, "manual_session": 1, "labels": 2, "dataset": 1, "adapt": 3,
+                                    "evaluate_adapted": 3}, r.stdout[-3000:]
+    r = run(["--cores", "2", *config, "--", targets[0]])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    summary = json.loads((adapted / "adapted-k4" / "train.json").read_text())
+    manual = pd.read_csv(mine / "annotations" / "subject" / "manual.csv")
+    frames = summary["frames_trained"] + summary["frames_validated"]
+    assert summary["adapt"]["session"] == "subject" and len(frames) == 4 and set(frames) <= set(manual["frame"])
+    meta = json.loads((mine / "dataset" / "subject" / "meta.json").read_text())
+    train_meta = json.loads((mine / "dataset" / "train" / "meta.json").read_text())
+    # tested on the other session's frames, cropped where the train split's window lies in the D435's images
+    assert meta["session"] == "subject_test" and meta["input_size"] == train_meta["input_size"]
+    assert meta["depth_camera"]["width"] == 848 and meta["camera_transfer"]["scale"][0] == pytest.approx(426 / 365.5)
+    metrics = json.loads((adapted / "adapted-k4" / "metrics.subject.json").read_text())
+    assert metrics["split"] == "subject" and np.isfinite(metrics["generated"]["mae"])
+    r = run(["-n", *config, "--", targets[0]])
+    assert r.returncode == 0 and "Nothing to be done" in r.stdout, r.stdout[-3000:]

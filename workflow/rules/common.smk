@@ -3,7 +3,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from eegexp.artifacts.layout import Layout, run_name
+from eegexp.artifacts.layout import Layout, adapt_variant, run_name
 from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
@@ -72,7 +72,12 @@ def stage(name):
 
 
 WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target",
-                      "split": "evaluate.split"}
+                      "split": "evaluate.split", "mode": "adapt.method.mode", "k": "adapt.method.k"}
+
+
+def wildcard_override(name, value):
+    """The Hydra override a job's wildcard stands for (an adaptation's k ``all``: null, every frame)."""
+    return f"{WILDCARD_OVERRIDES[name]}={'null' if (name, value) == ('k', 'all') else value}"
 
 
 def job_config(name):
@@ -81,7 +86,7 @@ def job_config(name):
 
     def digest(wildcards):
         wc = dict(wildcards.items())
-        extra = tuple(f"{WILDCARD_OVERRIDES[k]}={v}" for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
+        extra = tuple(wildcard_override(k, v) for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
         return CACHE.digest(name, STAGES[name].reads, extra, wc)
 
     return digest
@@ -105,3 +110,21 @@ def run_outputs(name):
 
 def capture_outputs(sessions=SESSIONS):
     return [L.capture(s).frames_csv for s in sessions]
+
+
+# the DAG's adaptations (adapt.sessions: a shifted session whose frames a run learns from -> the test
+# split it is evaluated on), in adapt.smk; the report reads their evaluations
+ADAPT_SESSIONS = dict(CFG.adapt.sessions)
+
+
+def adapt_variants():
+    """The DAG's variants of each adapted run: adapted and scratch at each k, the reference on every frame."""
+    modes = list(CFG.adapt.modes)
+    out = [adapt_variant(m, k) for m in modes if m != "reference" for k in CFG.adapt.ks]
+    return out + ([adapt_variant("reference", None)] if "reference" in modes else [])
+
+
+def adapt_outputs():
+    """The evaluations of every adaptation of the DAG, on its session's test split."""
+    return [L.adapt_run(s, r, v).metrics_of(split) for s, split in ADAPT_SESSIONS.items() for r in CFG.adapt.runs
+            for v in adapt_variants()]

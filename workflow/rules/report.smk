@@ -70,6 +70,11 @@ rule report:
         split_metrics=[L.run(r).metrics_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
         split_predictions=[L.run(r).predictions_of(s) for r in grid_runs() for s in TEST_SPLITS if s != "test"],
         split_datasets=[L.dataset(s).meta for s in TEST_SPLITS if s != "test"],
+        adapted=adapt_outputs(),  # each adaptation's error against its k (adapt.md)
+        adapted_predictions=[Path(m).with_name(Path(m).name.replace("metrics.", "predictions.").replace(".json",
+                                                                                                ".parquet"))
+                             for m in adapt_outputs()],
+        adapted_summaries=[Path(m).with_name("train.json") for m in adapt_outputs()],
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
         manual=L.manual,
@@ -93,6 +98,9 @@ rule report:
         **({"splits_md": L.report.splits_md, "splits_csv": L.report.splits_csv,
             "splits_figure": report(L.report.splits_figure, caption="../report/splits.rst", category="Figures")}
            if len(TEST_SPLITS) > 1 else {}),
+        **({"adapt_md": L.report.adapt_md, "adapt_csv": L.report.adapt_csv,
+            "adapt_figure": report(L.report.adapt_figure, caption="../report/adapt.rst", category="Figures")}
+           if ADAPT_SESSIONS else {}),
     log:
         L.log("report"),
     benchmark:

@@ -4,6 +4,7 @@ rule dataset:
         frames=lambda wc: [L.capture(s).frames_csv for s in split_sessions(wc.split)],
         labels=lambda wc: [L.labels(s) for s in split_sessions(wc.split)],
         train_labels=[L.labels(s) for s in split_sessions("train")],
+        train_frames=[L.capture(s).frames_csv for s in split_sessions("train")],  # the camera of their pixels
         code=stage_code("dataset"),
     output:
         meta=L.dataset("{split}").meta,
