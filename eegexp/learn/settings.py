@@ -65,7 +65,7 @@ class AdaptSettings:
 
     mode: str = setting("adapted", choices=ADAPT_MODES)
     k: Optional[int] = setting(20, ge=1)  # labelled frames trained on; null: all there are (reference)
-    freeze: str = setting("bn", choices=FREEZE)  # adapted: what of the source stays (docs/workflow.md: Adaptation)
+    freeze: str = setting("none", choices=FREEZE)  # adapted: what of the source stays (docs/results.md: Adaptation)
     epochs: int = setting(30, ge=1)
     batch_size: int = setting(4, ge=1)
     lr: float = setting(1.0e-4, gt=0)

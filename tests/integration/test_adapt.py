@@ -30,7 +30,7 @@ def adapt_cfg(study, out, *extra):
 def test_adapt_trains_on_exactly_its_k_frames_and_writes_a_run_evaluate_takes(trained_study, tmp_path):
     root, base = trained_study
     out = tmp_path / "adapted-k3"
-    summary = adapt(adapt_cfg(trained_study, out), progress=False)
+    summary = adapt(adapt_cfg(trained_study, out, "adapt.method.freeze=bn"), progress=False)
     manual = pd.read_csv(root / "annotations" / "manual.csv")
     drawn = draw_frames(manual["frame"].unique(), 3, 0, "k")
     files = json.loads((out / "train.json").read_text())
