@@ -22,7 +22,9 @@ LEVEL = 0.95
 
 def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray, np.ndarray]:
     """Per row of the dataset ``ds``: the MAE of a run's predictions (its ``predictions`` table, image
-    px or mm in K) against the generated labels, and the row's session."""
+    px or mm in K) against the generated labels, and the row's session. 2D errors are in the network's
+    units, as the metrics' are: the pixels of the train camera's crop, which are the session camera's
+    image pixels but where the session is of another camera (the dataset's ``camera_transfer``)."""
     meta = ds["meta"]
     names, frames, sessions = meta["electrodes"], meta["frames"], row_sessions(meta)
     el = electrode_index(names)  # the fiducials a model learned beside them are not counted
@@ -33,7 +35,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     got = p.reindex(pd.MultiIndex.from_tuples(idx, names=key)).to_numpy(float).reshape(len(frames), len(names), -1)
     truth = np.asarray(ds[f"targets_{target}"], dtype=float)
     if target == "2d":
-        truth = dataset_window(meta).from_crop(truth)
+        got = dataset_window(meta).to_crop(got)
     return np.nanmean(np.abs(got - truth)[:, el], axis=(1, 2)), np.asarray(sessions)
 
 
@@ -125,7 +127,9 @@ def figure(table: pd.DataFrame):
         for i, split in enumerate(splits):
             rows = block[block["split"] == split].set_index("label").reindex(runs)
             x = np.arange(len(runs)) + (i - (len(splits) - 1) / 2) * w
-            err = np.vstack([rows["mae"] - rows["mae_lo"], rows["mae_hi"] - rows["mae"]])
+            # clipped: the MAE of all values, and the interval resamples per-frame means (equal where
+            # every frame has as many labels)
+            err = np.clip(np.vstack([rows["mae"] - rows["mae_lo"], rows["mae_hi"] - rows["mae"]]), 0, None)
             kind = rows["phantoms"].dropna().iloc[0] if rows["phantoms"].notna().any() else ""
             ax.bar(x, rows["mae"], w, yerr=err, capsize=3, label=f"{split} ({kind})")
         ax.set_xticks(np.arange(len(runs)), runs)

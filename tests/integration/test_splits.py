@@ -159,6 +159,21 @@ def test_a_split_of_several_sessions_holds_each_ones_frames_in_one_crop(study, t
     assert row_sessions(read_dataset(tmp_path / "both")["meta"]) == meta["sessions"]
 
 
+def test_frame_errors_of_another_camera_are_in_the_networks_units_as_the_metrics_are(rng):
+    """A session of another camera: its predictions table is in that camera's image px, its errors (like
+    evaluate's metrics) in the train camera's crop px, whatever the transfer's scale."""
+    names, scale, origin = ["a", "b"], (1.165, 1.16), (140.3, 61.8)
+    truth = rng.uniform(0, 40, (4, 2, 2))
+    ds = {"meta": {"electrodes": names, "frames": [1, 2, 3, 4], "session": "x", "crop_box": {
+        "u0": 140, "v0": 62, "width": 47, "height": 46}, "camera_transfer": {"scale": list(scale), "origin": list(origin)}},
+          "targets_2d": truth}
+    img = (truth + 2.0) * np.array(scale) + np.array(origin)  # 2 crop px off on both axes
+    table = pd.DataFrame({"frame": np.repeat([1, 2, 3, 4], 2), "electrode": names * 4, "u": img[..., 0].ravel(),
+                          "v": img[..., 1].ravel()})
+    err, _ = frame_errors(table, ds, "2d")
+    assert err == pytest.approx(2.0)
+
+
 def test_frame_errors_average_to_the_metrics_mae_and_the_verdict_follows_the_frames(rng):
     """Per-frame errors from a predictions table (image px, sessions) against a split's targets (crop
     px) average to regression_metrics' MAE; the comparison of two inputs on the same frames finds the
