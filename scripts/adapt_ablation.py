@@ -1,16 +1,19 @@
-"""What a fine-tuning keeps of the source, measured: the adapted run of a finished ``experiment=adapt`` made
-again with each ``adapt.method.freeze`` (none, bn, backbone) and each value given on the command line, each
-evaluated on the session's test split.
+"""The choices of a fine-tuning, measured: a run of a finished ``experiment=adapt`` adapted again for each
+combination of the values of ``--vary KEY=V1,V2,...`` (by default what of the source stays,
+``adapt.method.freeze``: none, bn, backbone), with the other overrides given, each evaluated on the
+session's test split.
 
-    .venv/bin/python scripts/adapt_ablation.py experiment=adapt target=3d [adapt.method.k=20] [adapt.method.lr=3e-4]
+    .venv/bin/python scripts/adapt_ablation.py experiment=adapt target=3d [adapt.method.lr=3e-4] \
+        [--vary adapt.method.augment=null,photometric --vary adapt.method.mode=adapted,scratch]
 
-Writes ``adapt/{session}/{run}/ablation/{freeze}[.{tag}]/`` beside the study's own variants (the study's
+Writes ``adapt/{session}/{run}/ablation/{values}[.{tag}]/`` beside the study's own variants (the study's
 are not touched) and prints a Markdown table: each variant's MAE against the test split's generated labels,
 with its 95 % interval (frames resampled), and its training time.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -23,10 +26,10 @@ from eegexp.artifacts.dataset import read_dataset
 from eegexp.artifacts.layout import Layout, RunDir
 from eegexp.artifacts.runs import read_predictions
 from eegexp.config.composition import compose
-from eegexp.reporting.adapt import _ci, _draws
+from eegexp.reporting.adapt import frame_draws, interval
 from eegexp.reporting.splits import frame_errors
 
-FREEZE = ("none", "bn", "backbone")
+VARY = ["adapt.method.freeze=none,bn,backbone"]  # without --vary
 
 
 def stage(name: str, overrides: list[str]) -> float:
@@ -38,29 +41,37 @@ def stage(name: str, overrides: list[str]) -> float:
 
 
 def main() -> None:
-    overrides = sys.argv[1:]
+    args, vary = sys.argv[1:], []
+    while "--vary" in args:
+        i = args.index("--vary")
+        vary.append(args[i + 1])
+        del args[i : i + 2]
+    keys = [v.split("=", 1)[0] for v in vary or VARY]
+    values = [v.split("=", 1)[1].split(",") for v in vary or VARY]
+    overrides = args
     cfg = compose(overrides)
     L = Layout(Path(cfg.paths.root))
     (session, split), = cfg.adapt.sessions.items()
-    tag = ".".join(o.split("=", 1)[1] for o in overrides if o.startswith("adapt.method.") and "freeze" not in o)
+    tag = ".".join(o.split("=", 1)[1] for o in overrides if o.startswith("adapt.method."))
     ds = read_dataset(L.dataset(split).path)
     rows = []
-    for freeze in FREEZE:
-        out = L.adapt_run(session, cfg.run_name, "ablation").path / (freeze + (f".{tag}" if tag else ""))
+    for combo in itertools.product(*values):
+        name = "-".join(combo)
+        out = L.adapt_run(session, cfg.run_name, "ablation").path / (name + (f".{tag}" if tag else ""))
         common = [*overrides, f"session={session}", f"out_dir={out}"]
-        seconds = stage("adapt", [*common, "adapt.method.mode=adapted", f"adapt.method.freeze={freeze}"])
+        seconds = stage("adapt", [*common, *(f"{k}={v}" for k, v in zip(keys, combo))])
         stage("evaluate", [*common, f"evaluate.dataset_dir={L.dataset(split).path}", f"evaluate.split={split}",
                            "evaluate.runtimes=[torch]"])
         run = RunDir(out)
         m = json.loads(run.metrics_of(split).read_text())
         cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
         err = frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])[0]
-        lo, hi = _ci(err[_draws(len(err), 0, 41)].mean(1))
-        rows.append((freeze, float(err.mean()), lo, hi, m["unit"], seconds))
-    print(f"{cfg.run_name} adapted on {session}, k = {cfg.adapt.method.k}" + (f" ({tag})" if tag else "") + ":\n")
-    print("| freeze | MAE [95 % interval] | adapt wall time |\n|---|---|---|")
-    for freeze, mae, lo, hi, unit, s in rows:
-        print(f"| {freeze} | {mae:.2f} {unit} [{lo:.2f}, {hi:.2f}] | {s:.0f} s |")
+        lo, hi = interval(err[frame_draws(len(err), 0, 41)].mean(1))
+        rows.append((" | ".join(combo), float(err.mean()), lo, hi, m["unit"], seconds))
+    print(f"{cfg.run_name} on {session}, k = {cfg.adapt.method.k}" + (f" ({tag})" if tag else "") + ":\n")
+    print(f"| {' | '.join(keys)} | MAE [95 % interval] | adapt wall time |\n|{'---|' * (len(keys) + 2)}")
+    for name, mae, lo, hi, unit, s in rows:
+        print(f"| {name} | {mae:.2f} {unit} [{lo:.2f}, {hi:.2f}] | {s:.0f} s |")
     best = min(rows, key=lambda r: r[1])
     print(f"\nlowest: {best[0]} ({np.round(best[1], 2)} {best[4]})")
 

@@ -2,7 +2,8 @@
 every ``train.lr_step_epochs``; resumable from its last checkpoint, with the best-validation
 weights kept, so a killed or rerun training loses nothing already trained. The same loop fine-tunes
 a trained network (:class:`Start`: its weights and standardization, layers frozen) on targets that
-may be missing (NaN: an electrode a manual label does not show), which the loss leaves out."""
+may be missing (NaN: an electrode a manual label does not show), which the loss leaves out; the training
+batches' colours may be augmented (``train.augment``: learn.augment)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from tqdm import tqdm
 
 from ..core.data import COORDS
 from ..core.errors import EegexpError
+from .augment import photometric
 from .data import batches, in_chans, planes, split, targets_of
 from .inputs import input_stats, make_inputs
 from .models import make_model, precision_name, resolve_device, resolve_precision, weights_file
@@ -89,9 +91,13 @@ class Feed:
     channels_last: bool
     amp_dtype: torch.dtype | None
 
-    def inputs(self, ds: dict, idx: np.ndarray) -> torch.Tensor:
-        return make_inputs(*planes(ds, idx, self.modality), self.modality, self.mean, self.std, self.device,
-                           self.channels_last)
+    def inputs(self, ds: dict, idx: np.ndarray, augment: str | None = None,
+               rng: np.random.Generator | None = None) -> torch.Tensor:
+        """The batch ``idx``, its colour planes augmented where ``augment`` names how (learn.augment)."""
+        rgb, depth = planes(ds, idx, self.modality)
+        if augment is not None and rgb is not None:
+            rgb = photometric(rgb, rng)
+        return make_inputs(rgb, depth, self.modality, self.mean, self.std, self.device, self.channels_last)
 
     def autocast(self):
         return torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp_dtype is not None)
@@ -228,7 +234,7 @@ def _train_epoch(t: _Training, ds: dict, s: TrainSettings, epoch: int, n_steps: 
     for step, idx in enumerate(batches(t.train_idx, int(s.batch_size), t.rng)):
         if step >= n_steps:
             break
-        x = t.feed.inputs(ds, idx)
+        x = t.feed.inputs(ds, idx, s.augment, t.rng)
         y = t.yt[idx].to(t.feed.device)
         m = t.mask[idx].to(t.feed.device) if t.mask is not None else None
         with t.feed.autocast():

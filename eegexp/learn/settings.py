@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from ..core.settings import setting
+from .augment import AUGMENTS
 
 PRECISIONS = ("auto", "fp32", "bf16")
 # what runs a trained network (eegexp/learn/inference.py): PyTorch fp32 or bf16 autocast, ONNX Runtime fp32
@@ -47,6 +48,7 @@ class TrainSettings:
     precision: str = setting("auto", choices=PRECISIONS)  # auto: bf16 autocast where the chip has bf16 units
     channels_last: bool = setting(True)  # on a GPU
     max_steps_per_epoch: Optional[int] = setting(None, ge=1)
+    augment: Optional[str] = setting(None, choices=AUGMENTS)  # the batches' colours (learn/augment.py); null: as they are
     dataset_dir: str = setting("")  # the training dataset (conf/train/*.yaml: the study's)
     seed: int = setting(0, ge=0)
 
@@ -71,5 +73,6 @@ class AdaptSettings:
     lr: float = setting(1.0e-4, gt=0)
     lr_step_epochs: int = setting(20, ge=1)
     lr_gamma: float = setting(0.5, gt=0, le=1)
+    augment: Optional[str] = setting(None, choices=AUGMENTS)  # adapted and scratch, as train.augment
     val_fraction: float = setting(0.2, gt=0, lt=1)
     seed: int = setting(0, ge=0)  # which frames are drawn (nested: the first k of one order) and the batches

@@ -17,12 +17,12 @@ from .splits import LEVEL, N_BOOT, _resample
 SOURCE = "source"  # the variant name of the grid's run unchanged (k = 0)
 
 
-def _ci(stats: np.ndarray) -> tuple[float, float]:
+def interval(stats: np.ndarray) -> tuple[float, float]:
     lo, hi = np.quantile(stats, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
     return float(lo), float(hi)
 
 
-def _draws(n: int, seed: int, salt: int) -> np.ndarray:
+def frame_draws(n: int, seed: int, salt: int) -> np.ndarray:
     """(N_BOOT, n) frame indices drawn with replacement."""
     return np.stack(_resample(np.zeros(n), np.random.default_rng([seed, salt]), N_BOOT))
 
@@ -35,17 +35,17 @@ def shift_table(errors: dict[str, dict[str, tuple[dict, np.ndarray]]], seed: int
     base = errors.get("test", {})
     for split, runs in errors.items():
         for run, (m, err) in runs.items():
-            d = _draws(len(err), seed, 31)
+            d = frame_draws(len(err), seed, 31)
             stats = err[d].mean(1)
-            lo, hi = _ci(stats)
+            lo, hi = interval(stats)
             row = {"split": split, "run": run, "target": m["target"], "unit": m["unit"], "frames": len(err),
                    "mae": float(err.mean()), "mae_lo": lo, "mae_hi": hi, "vs_test": np.nan, "vs_test_lo": np.nan,
                    "vs_test_hi": np.nan}
             if run in base and split != "test":
                 b = base[run][1]
-                ratio = stats / b[_draws(len(b), seed, 37)].mean(1)
+                ratio = stats / b[frame_draws(len(b), seed, 37)].mean(1)
                 row["vs_test"] = float(err.mean() / b.mean())
-                row["vs_test_lo"], row["vs_test_hi"] = _ci(ratio)
+                row["vs_test_lo"], row["vs_test_hi"] = interval(ratio)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -58,12 +58,12 @@ def curve_table(variants: dict[tuple[str, str], dict[str, tuple[dict, np.ndarray
     rows = []
     for (session, run), vs in variants.items():
         n = len(next(iter(vs.values()))[1])
-        d = _draws(n, seed, 41)
+        d = frame_draws(n, seed, 41)
         stats = {v: err[d].mean(1) for v, (_, err, _) in vs.items()}
         ref = next((v for v, (_, _, a) in vs.items() if a.get("mode") == "reference"), None)
         for v, (m, err, a) in vs.items():
             mode, k = a.get("mode", SOURCE), a.get("k", 0)
-            lo, hi = _ci(stats[v])
+            lo, hi = interval(stats[v])
             row = {"session": session, "run": run, "target": m["target"], "unit": m["unit"], "variant": v,
                    "mode": mode, "k": np.nan if k is None else k, "frames": n,
                    "frames_trained": a.get("frames_trained", 0),
@@ -75,13 +75,13 @@ def curve_table(variants: dict[tuple[str, str], dict[str, tuple[dict, np.ndarray
                     row[f"vs_{name}"], row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = np.nan, np.nan, np.nan
                     continue
                 row[f"vs_{name}"] = float(err.mean() / vs[other][1].mean())
-                row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = _ci(stats[v] / stats[other])
+                row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = interval(stats[v] / stats[other])
             rows.append(row)
     return pd.DataFrame(rows)
 
 
 def goals(curves: pd.DataFrame, k: int = 20) -> list[str]:
-    """The issue's goals at ``k`` frames, one sentence per (session, run): the adapted run's ratios to the
+    """The adaptation goals at ``k`` frames (docs/results.md), one sentence per (session, run): the adapted run's ratios to the
     reference's (<= 1.5), the source's and the scratch run's (<= 0.5) errors, each with its interval."""
     out = []
     for (session, run), c in curves.groupby(["session", "run"], sort=False):

@@ -88,7 +88,7 @@ def adapt(cfg: DictConfig, progress: bool = True) -> dict:
         ts.val_fraction, ts.seed = s.val_fraction, s.seed
     else:  # adapted and scratch: the same schedule, so that what differs is the source's weights alone
         ts = TrainSettings(epochs=s.epochs, batch_size=s.batch_size, lr=s.lr, lr_step_epochs=s.lr_step_epochs,
-                           lr_gamma=s.lr_gamma, val_fraction=s.val_fraction, device=cfg.train.device,
+                           lr_gamma=s.lr_gamma, augment=s.augment, val_fraction=s.val_fraction, device=cfg.train.device,
                            precision=cfg.train.precision, channels_last=cfg.train.channels_last, seed=s.seed)
     start = Start(ck, s.freeze) if s.mode == "adapted" else None
     record = {"adapt": {"source": str(source_path), "session": session.name, "mode": s.mode, "k": s.k,

@@ -9,8 +9,9 @@ import torch
 from eegexp.core.camera import KINECT_V2_DEPTH, REALSENSE_D435_DEPTH, PinholeCamera
 from eegexp.core.errors import ArtifactError, ConfigError
 from eegexp.learn.adapt import draw_frames, manual_targets
+from eegexp.learn.augment import hue_rotation, photometric
 from eegexp.learn.data import Window, dataset_window, model_window, transfer_window
-from eegexp.learn.loop import Start, _loss, _target_stats
+from eegexp.learn.loop import Feed, Start, _loss, _target_stats
 
 KINECT = PinholeCamera(512, 424, 365.5, 365.5, 254.9, 205.4)  # the preset without its distortion: rays exact
 
@@ -76,3 +77,21 @@ def test_the_loss_leaves_missing_targets_out_and_their_standardization_falls_bac
 def test_a_fine_tuning_start_names_what_it_freezes():
     with pytest.raises(ValueError, match="freeze"):
         Start({}, "everything")
+
+
+def test_photometric_augmentation_changes_colours_only_and_is_drawn_from_its_generator(rng):
+    turn = hue_rotation(np.deg2rad(np.array([-30.0, 0.0, 17.0])))
+    assert np.allclose(turn @ turn.transpose(0, 2, 1), np.eye(3), atol=1e-12)  # rotations: no colour lost
+    assert np.allclose(turn @ np.ones(3), np.ones(3))  # grey stays grey
+    rgb = rng.integers(0, 256, (4, 6, 5, 3), dtype=np.uint8)
+    a = photometric(rgb, np.random.default_rng(7))
+    assert a.dtype == np.uint8 and a.shape == rgb.shape and not np.array_equal(a, rgb)
+    assert np.array_equal(a, photometric(rgb, np.random.default_rng(7)))
+    assert not np.array_equal(a[0], photometric(rgb[:1], np.random.default_rng(8))[0])
+    # the network's inputs: the colour channels differ, the depth channel is the one it was
+    depth = rng.integers(500, 900, (4, 6, 5)).astype(np.uint16)
+    ds = {"rgb": rgb, "depth": depth}
+    feed = Feed("rgbd", [0.5, 0.5, 0.5, 700.0], [0.2, 0.2, 0.2, 100.0], torch.device("cpu"), False, None)
+    plain = feed.inputs(ds, np.arange(4))
+    augmented = feed.inputs(ds, np.arange(4), "photometric", np.random.default_rng(7))
+    assert torch.equal(plain[:, 3], augmented[:, 3]) and not torch.equal(plain[:, :3], augmented[:, :3])
