@@ -1,0 +1,76 @@
+"""Where ``make test``'s wall time goes: a pytest plugin that writes each test's start, end and worker
+(pytest-xdist's), and a summary of the timeline it wrote.
+
+    .venv/bin/python -m pytest -p bench.pytest_timeline -m "not slow" -n 2 --dist loadgroup   # writes results/bench/test_timeline.jsonl
+    .venv/bin/python bench.pytest_timeline.py [results/bench/test_timeline.jsonl]
+
+The summary: each worker's busy seconds and its end, the longest tests (setup, call and teardown
+together: a test that waits for a shared fixture carries the wait), and the idle seconds of a worker
+that finished before the other (what a better split of the tests could win).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+OUT = Path(__file__).resolve().parents[1] / "results" / "bench" / "test_timeline.jsonl"
+_START: dict[str, float] = {}
+_WRITES = [True]  # not in xdist's controller, which hears of its workers' tests too
+
+
+def pytest_configure(config):
+    _WRITES[0] = not config.pluginmanager.hasplugin("dsession")
+
+
+def pytest_runtest_logstart(nodeid, location):
+    _START[nodeid] = time.time()
+
+
+def pytest_runtest_logfinish(nodeid, location):
+    if not _WRITES[0]:
+        return
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    row = {"test": nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "start": _START.pop(nodeid, None),
+           "end": time.time()}
+    with OUT.open("a") as f:  # one short line a write: the two workers' lines do not interleave
+        f.write(json.dumps(row) + "\n")
+
+
+def pytest_sessionstart(session):
+    if not hasattr(session.config, "workerinput"):  # the controller: a new timeline
+        OUT.unlink(missing_ok=True)
+        OUT.parent.mkdir(parents=True, exist_ok=True)
+        OUT.with_suffix(".start").write_text(str(time.time()))
+
+
+def summarize(path: Path, top: int = 15) -> None:
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    t0 = float(path.with_suffix(".start").read_text()) if path.with_suffix(".start").exists() else min(r["start"] for r in rows)
+    by_worker = defaultdict(list)
+    for r in rows:
+        by_worker[r["worker"]].append(r)
+    ends = {}
+    for w, rs in sorted(by_worker.items()):
+        busy = sum(r["end"] - r["start"] for r in rs)
+        ends[w] = max(r["end"] for r in rs) - t0
+        print(f"{w}: {len(rs)} tests, {busy:.0f} s in tests, last one ends at {ends[w]:.0f} s")
+    if len(ends) > 1:
+        print(f"idle at the end: {max(ends.values()) - min(ends.values()):.0f} s of the worker that ends first")
+    print(f"\nthe {top} longest (seconds, worker, from start):")
+    for r in sorted(rows, key=lambda r: r["start"] - r["end"])[:top]:
+        print(f"{r['end'] - r['start']:7.1f}  {r['worker']}  {r['start'] - t0:6.0f}  {r['test']}")
+    files = defaultdict(float)
+    for r in rows:
+        files[r["test"].split("::")[0]] += r["end"] - r["start"]
+    print("\nper file:")
+    for f, s in sorted(files.items(), key=lambda kv: -kv[1]):
+        print(f"{s:7.1f}  {f}")
+
+
+if __name__ == "__main__":
+    summarize(Path(sys.argv[1]) if len(sys.argv) > 1 else OUT)
