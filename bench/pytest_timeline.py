@@ -24,7 +24,7 @@ _WRITES = [True]  # not in xdist's controller, which hears of its workers' tests
 
 
 def pytest_configure(config):
-    _WRITES[0] = not config.pluginmanager.hasplugin("dsession")
+    _WRITES[0] = hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None)
 
 
 def pytest_runtest_logstart(nodeid, location):
