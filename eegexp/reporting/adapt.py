@@ -131,9 +131,10 @@ def render_md(shifts: pd.DataFrame, curves: pd.DataFrame) -> str:
 
 
 def figure(curves: pd.DataFrame):
-    """Error against k, a panel per (session, run): the adapted (from the source at k = 0) and the scratch
-    runs' MAE with their intervals, the source and the reference as horizontal bands."""
+    """Error against k, a panel per (session, run), on a log scale: the adapted (from the source at k = 0)
+    and the scratch runs' MAE with their intervals, the source and the reference as horizontal bands."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     groups = list(curves.groupby(["session", "run"], sort=False))
     fig = Figure(figsize=(4.2 * max(1, len(groups)), 3.4))
@@ -152,6 +153,9 @@ def figure(curves: pd.DataFrame):
                 ax.axhline(r["mae"], color=color, lw=1, label="source (k = 0)" if mode == SOURCE else
                            f"reference ({r['frames_trained']} generated)" if "frames_trained" in r else mode)
                 ax.axhspan(r["mae_lo"], r["mae_hi"], color=color, alpha=0.15)
+        ax.set_yscale("log")  # the source's error is tens of times the others'
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:g}"[0] in "235" else ""))
         ax.set_xlabel("manually labelled frames k")
         ax.set_ylabel(f"MAE vs generated labels ({c['unit'].iloc[0]})")
         ax.set_title(f"{run} on {session}", fontsize=9)
