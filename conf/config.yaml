@@ -52,7 +52,7 @@ evaluate:
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
   runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, openvino_int8]  # on the CPU, at the paper's crop: latency, MAE change
   calibration_dataset_dir: ${layout:dataset,train}  # the int8 runtimes' quantization ranges: training frames
-  calibration_frames: 16
+  calibration_frames: 64   # training frames the int8 ranges are calibrated on: with 16, a learn-scale network lost 3-13 % in int8
   split: test              # the test split evaluated (dataset.splits): test writes metrics.json, another metrics.{split}.json
 
 report:

@@ -41,9 +41,16 @@ def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
     return _session(str(path)).run(["output"], {"input": x.astype(np.float32)})[0]
 
 
+# Both int8 runtimes keep the network's first convolution in fp32: its input holds the standardized depth
+# beside the colours, whose ranges one int8 scale cannot share; quantized, it cost a learn-scale 3D model
+# (experiment=adapt's DenseNet121 RGBD, OpenVINO, 64 calibration frames) +13 % MAE, in fp32 +2 %, at
+# 35 ms a frame against int8's 28 and fp32's 50 (AMD EPYC, 2 cores, the paper's crop)
+
+
 def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray, onnx: bytes | None = None) -> bytes:
     """The network quantized to int8 by ONNX Runtime's static quantization (QDQ: weights int8 per
-    channel, activations uint8; the final Linear, the regression head, kept in fp32), its ranges
+    channel, activations uint8; the final Linear, the regression head, and the first convolution kept in
+    fp32), its ranges
     calibrated on ``calibration`` (F, C, h, w): inputs of frames the model trained on, never the
     test frames. ``onnx``: the network already exported (:func:`onnx_bytes`), else exported here."""
     import tempfile
@@ -67,9 +74,11 @@ def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray, 
         # the regression head (timm's final Linear: a Gemm) stays fp32: quantized, its outputs have 256
         # levels over their calibrated range, which cost a trained 2D model (experiment=learn) +51 % MAE
         # with 16 calibration frames; with the head in fp32 the change was -1.4 %, at the same latency
-        head = [n.name for n in onnx_lib.load(str(pre)).graph.node if n.op_type in ("Gemm", "MatMul")]
+        nodes = onnx_lib.load(str(pre)).graph.node
+        head = [n.name for n in nodes if n.op_type in ("Gemm", "MatMul")]
+        first = [next(n.name for n in nodes if n.op_type == "Conv")]  # the input's convolution (above)
         quantize_static(str(pre), str(q), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=head)
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=head + first)
         return q.read_bytes()
 
 
@@ -97,9 +106,9 @@ class OrtRunner:
 
 def int8_openvino(model, calibration: np.ndarray):
     """An OpenVINO model quantized to int8 by NNCF's post-training quantization (weights int8 per channel,
-    activations int8; the regression head's MatMul kept in fp32, as :func:`int8_onnx` keeps it, and for
-    the same reason), its ranges calibrated on ``calibration`` (F, C, h, w): inputs of frames the model
-    trained on, never the test frames."""
+    activations int8; the regression head's MatMul and the first convolution kept in fp32, as
+    :func:`int8_onnx` keeps them, and for the same reasons), its ranges calibrated on ``calibration``
+    (F, C, h, w): inputs of frames the model trained on, never the test frames."""
     try:
         import nncf
     except ImportError:
@@ -112,8 +121,9 @@ def int8_openvino(model, calibration: np.ndarray):
     nncf.set_log_level(logging.WARNING)  # not its INFO lines on what it leaves out
     frames = [calibration[i : i + 1].astype(np.float32) for i in range(len(calibration))]
     with contextlib.redirect_stdout(sys.stderr):  # its progress bars where progress goes, not in a stage's output
-        return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames),
-                             target_device=nncf.TargetDevice.CPU, ignored_scope=nncf.IgnoredScope(types=["MatMul"]))
+        first = next(op.get_friendly_name() for op in model.get_ordered_ops() if op.get_type_name() == "Convolution")
+        return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames), target_device=nncf.TargetDevice.CPU,
+                             ignored_scope=nncf.IgnoredScope(types=["MatMul"], names=[first]))
 
 
 class OpenVinoRunner:

@@ -94,3 +94,30 @@ def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_
     assert choose_runtime(timed)[0] == "onnxruntime"
     monkeypatch.setattr(inference, "installed", lambda rt: rt != "openvino")
     assert choose_runtime(rows)[0] == "onnxruntime"
+
+
+def test_both_int8_runtimes_keep_the_first_convolution_and_the_head_in_fp32():
+    """The input's convolution (standardized depth beside the colours: ranges one int8 scale cannot share)
+    and the regression head stay fp32; the convolution after them is quantized."""
+    import onnx
+    import openvino as ov
+
+    from eegexp.learn.onnx import int8_onnx, int8_openvino, onnx_bytes
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Conv2d(4, 8, 3), torch.nn.ReLU(), torch.nn.Conv2d(8, 8, 3), torch.nn.ReLU(),
+                                torch.nn.AdaptiveAvgPool2d(1), torch.nn.Flatten(), torch.nn.Linear(8, 6)).eval()
+    calib = np.random.default_rng(0).standard_normal((8, 4, 16, 16)).astype(np.float32)
+    x = torch.from_numpy(calib[:1])
+
+    graph = onnx.load_from_string(int8_onnx(model, x, calib)).graph
+    made_by = {o: n.op_type for n in graph.node for o in n.output}
+    convs = [n for n in graph.node if n.op_type == "Conv"]
+    fed = [{made_by.get(i) for i in c.input[:2]} for c in convs]
+    assert "DequantizeLinear" not in fed[0] and fed[1] == {"DequantizeLinear"}, fed
+    assert [made_by.get(n.input[1]) for n in graph.node if n.op_type == "Gemm"] == [None]  # its weights as they were
+
+    q = int8_openvino(ov.Core().read_model(onnx_bytes(model, x), b""), calib)
+    convs = [op for op in q.get_ordered_ops() if op.get_type_name() == "Convolution"]
+    fed = [op.input_value(0).get_node().get_type_name() for op in convs]
+    assert fed[0] != "FakeQuantize" and fed[1] == "FakeQuantize", fed
