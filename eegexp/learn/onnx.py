@@ -43,16 +43,15 @@ def onnx_outputs(path: Path, x: np.ndarray) -> np.ndarray:
 
 # Both int8 runtimes keep the network's first convolution in fp32: its input holds the standardized depth
 # beside the colours, whose ranges one int8 scale cannot share; quantized, it cost a learn-scale 3D model
-# (experiment=adapt's DenseNet121 RGBD, OpenVINO, 64 calibration frames) +13 % MAE, in fp32 +2 %, at
-# 35 ms a frame against int8's 28 and fp32's 50 (AMD EPYC, 2 cores, the paper's crop)
+# (experiment=adapt's DenseNet121 RGBD, OpenVINO, 64 calibration frames) +13 % MAE, in fp32 +2 %; OpenVINO's
+# DenseNet121 then runs in 29.2 ms, 26.8 with it quantized, 48.6 in fp32 (docs/benchmarks.md, AMD EPYC)
 
 
 def int8_onnx(model: torch.nn.Module, x: torch.Tensor, calibration: np.ndarray, onnx: bytes | None = None) -> bytes:
     """The network quantized to int8 by ONNX Runtime's static quantization (QDQ: weights int8 per
     channel, activations uint8; the final Linear, the regression head, and the first convolution kept in
-    fp32), its ranges
-    calibrated on ``calibration`` (F, C, h, w): inputs of frames the model trained on, never the
-    test frames. ``onnx``: the network already exported (:func:`onnx_bytes`), else exported here."""
+    fp32), its ranges calibrated on ``calibration`` (F, C, h, w): inputs of frames the model trained on,
+    never the test frames. ``onnx``: the network already exported (:func:`onnx_bytes`), else exported here."""
     import tempfile
 
     import onnx as onnx_lib
