@@ -245,3 +245,16 @@ def test_a_stage_app_composes_the_config_once(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "no */metrics.json" in r.stderr, r.stderr[-2000:]
     assert r.stdout.split() == ["1", "2"]  # once; twice where an override names hydra.mode (Hydra's get_mode)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("dataset.splits.subject.sessions=[subject_test,subject]", "adapt.sessions.subject: split 'subject' holds "
+                                                               "'subject' itself; the frames adapted on would be test frames"),
+    ("adapt.sessions.subject=train", "adapt.sessions.subject: 'train' is not a test split of dataset.splits"),
+    ("adapt.runs=[seresnext50-rgb-2d]", "adapt.runs: 'seresnext50-rgb-2d' is not a run of the grid"),
+])
+def test_an_adaptation_never_tests_on_the_frames_it_adapts_on(override, message):
+    """experiment=adapt's DAG: each shifted session is tested on a split of other sessions, with runs of the grid."""
+    with pytest.raises(ConfigError) as e:
+        compose(["experiment=adapt", override])
+    assert str(e.value).startswith(message), str(e.value)
