@@ -14,7 +14,6 @@ with its 95 % interval (frames resampled), and its training time.
 from __future__ import annotations
 
 import itertools
-import json
 import subprocess
 import sys
 import time
@@ -24,10 +23,10 @@ import numpy as np
 
 from eegexp.artifacts.dataset import read_dataset
 from eegexp.artifacts.layout import Layout, RunDir
-from eegexp.artifacts.runs import read_predictions
 from eegexp.config.composition import compose
-from eegexp.reporting.adapt import frame_draws, interval
-from eegexp.reporting.splits import frame_errors
+from eegexp.reporting.adapt import frame_draws
+from eegexp.reporting.splits import quantile_interval
+from eegexp.stages.report import run_errors
 
 VARY = ["adapt.method.freeze=none,bn,backbone"]  # without --vary
 
@@ -62,11 +61,8 @@ def main() -> None:
         seconds = stage("adapt", [*common, *(f"{k}={v}" for k, v in zip(keys, combo))])
         stage("evaluate", [*common, f"evaluate.dataset_dir={L.dataset(split).path}", f"evaluate.split={split}",
                            "evaluate.runtimes=[torch]"])
-        run = RunDir(out)
-        m = json.loads(run.metrics_of(split).read_text())
-        cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
-        err = frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])[0]
-        lo, hi = interval(err[frame_draws(len(err), 0, 41)].mean(1))
+        m, err, _ = run_errors(RunDir(out), split, ds)
+        lo, hi = quantile_interval(err[frame_draws(len(err), 0, 41)].mean(1))
         rows.append((" | ".join(combo), float(err.mean()), lo, hi, m["unit"], seconds))
     print(f"{cfg.run_name} on {session}, k = {cfg.adapt.method.k}" + (f" ({tag})" if tag else "") + ":\n")
     print(f"| {' | '.join(keys)} | MAE [95 % interval] | adapt wall time |\n|{'---|' * (len(keys) + 2)}")

@@ -52,6 +52,10 @@ LATENCY = FileSpec(
              Column("mae_delta", "float", "px or mm", "this MAE - torch's", nullable=True)),
     writer="report",
 )
+# an MAE with its bootstrap interval, as the split and adaptation tables give it
+MAE_INTERVAL = (Column("mae", "float", "px / mm", "vs the generated labels"),
+                Column("mae_lo", "float", "px / mm", "the interval's lower end (95 %)"),
+                Column("mae_hi", "float", "px / mm", "its upper end"))
 SPLITS = FileSpec(
     "report/splits.{md,csv}, report/figures/splits.png",
     "Where dataset.splits has test splits beyond test (experiment=heads): one row per test split and "
@@ -62,9 +66,7 @@ SPLITS = FileSpec(
              Column("run", "str", "", "run name"), Column("modality", "str", "", "rgb, rgbd, d"),
              Column("target", "str", "", "2d or 3d"), Column("frames", "int", "", "frames of the split"),
              Column("n_phantoms", "int", "", "its phantoms (sessions)"),
-             Column("mae", "float", "px / mm", "vs the generated labels"),
-             Column("mae_lo", "float", "px / mm", "the interval's lower end (95 %)"),
-             Column("mae_hi", "float", "px / mm", "its upper end"),
+             *MAE_INTERVAL,
              Column("dist_mean", "float", "px / mm", "mean Euclidean distance per electrode"),
              Column("per_phantom", "str", "", "each session's MAE: `session mae; ...`", nullable=True)),
     writer="report",
@@ -81,9 +83,7 @@ ADAPT = FileSpec(
              Column("k", "float", "", "labelled frames (source 0; reference: NaN, every frame)", nullable=True),
              Column("frames", "int", "", "test frames"),
              Column("frames_trained", "int", "", "the labelled frames it learned from (with validation; source 0)"),
-             Column("mae", "float", "px / mm", "vs the generated labels"),
-             Column("mae_lo", "float", "px / mm", "the interval's lower end (95 %)"),
-             Column("mae_hi", "float", "px / mm", "its upper end"),
+             *MAE_INTERVAL,
              Column("vs_reference", "float", "", "MAE / the reference's (and _lo, _hi)", nullable=True),
              Column("vs_source", "float", "", "MAE / the source's (and _lo, _hi)", nullable=True),
              Column("vs_scratch", "float", "", "an adapted run's MAE / the scratch run's of its k (and _lo, _hi)",

@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..core.data import SessionFrames
 from ..core.errors import ConfigError
-from .data import crop_frames, label_arrays, model_window
+from .data import crop_frames, finite_label_arrays, model_window
 
 
 def draw_frames(pool: np.ndarray, k: int | None, seed: int, where: str) -> np.ndarray:
@@ -46,9 +46,7 @@ def manual_targets(manual: pd.DataFrame, names: list[str]) -> tuple[np.ndarray, 
 def generated_targets(labels: pd.DataFrame, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """As :func:`manual_targets`, of a labels table (every electrode of every frame; frames with a label
     that is not finite left out, as the dataset stage leaves them)."""
-    frames, uv, xyz, visible = label_arrays(labels, names)
-    good = np.isfinite(uv).all((1, 2)) & np.isfinite(xyz).all((1, 2))
-    return frames[good], uv[good], xyz[good], visible[good]
+    return finite_label_arrays(labels, names)
 
 
 def adaptation_data(session: SessionFrames, ck: dict, frames: np.ndarray, uv: np.ndarray, xyz: np.ndarray,

@@ -199,6 +199,15 @@ def window_meta(window: Window, session: SessionFrames, reference: PinholeCamera
     return meta
 
 
+def finite_label_arrays(labels: pd.DataFrame, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`label_arrays` without the frames that have a label that is not finite (a warning each)."""
+    frames, uv, xyz, visible = label_arrays(labels, names)
+    good = np.isfinite(uv).all((1, 2)) & np.isfinite(xyz).all((1, 2))
+    for f in frames[~good]:
+        log.warning("frame %d: a label is not finite (no depth at all?); left out of the dataset", f)
+    return frames[good], uv[good], xyz[good], visible[good]
+
+
 def build_dataset(session: SessionFrames, labels: pd.DataFrame, train_labels: pd.DataFrame, names: list[str],
                   margin_px: int, scale: float, progress: bool = True,
                   reference: PinholeCamera | None = None) -> tuple[dict, dict]:
@@ -212,11 +221,7 @@ def build_dataset(session: SessionFrames, labels: pd.DataFrame, train_labels: pd
     box = crop_box(train_labels[~train_labels["electrode"].isin(FIDUCIALS)], margin_px, reference.shape)  # the
     #   electrodes' window (the fiducials, at the ears, would widen it; their targets may lie outside)
     window = transfer_window(box, reference, camera.depth, f"session {session.name}")
-    frames, uv, xyz, visible = label_arrays(labels, names)
-    good = np.isfinite(uv).all((1, 2)) & np.isfinite(xyz).all((1, 2))
-    for f in frames[~good]:
-        log.warning("frame %d: a label is not finite (no depth at all?); left out of the dataset", f)
-    frames, uv, xyz, visible = frames[good], uv[good], xyz[good], visible[good]
+    frames, uv, xyz, visible = finite_label_arrays(labels, names)
     size = input_size(box, scale)
     rgb, depth = crop_frames(session, frames, window, size, progress)
     arrays = {"rgb": rgb, "depth": depth, "targets_2d": window.to_crop(uv), "targets_3d": xyz, "visible": visible}

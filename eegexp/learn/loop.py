@@ -166,9 +166,8 @@ def _prepare(ds: dict, run: RunSpec, s: TrainSettings, name: str, start: Start |
             for p in model.parameters():
                 p.requires_grad_(id(p) in head)
         elif start.freeze == "bn":
-            for m in model.modules():
-                if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-                    m.requires_grad_(False)
+            for m in _batch_norms(model):
+                m.requires_grad_(False)
     channels_last = bool(s.channels_last) and device.type == "cuda"
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
@@ -200,9 +199,12 @@ def _train_mode(t: _Training) -> None:
     """The network in training mode, but for the batch-norm layers a fine-tuning keeps (Start.freeze)."""
     t.model.train()
     if t.freeze != "none":
-        for m in t.model.modules():
-            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-                m.eval()
+        for m in _batch_norms(t.model):
+            m.eval()
+
+
+def _batch_norms(model: torch.nn.Module) -> list[torch.nn.Module]:
+    return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
 
 
 def _resume(t: _Training, store: RunStore, fingerprint: str, epochs: int) -> None:

@@ -12,19 +12,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .splits import LEVEL, N_BOOT, _resample
+from .splits import LEVEL, N_BOOT, quantile_interval, resample
 
 SOURCE = "source"  # the variant name of the grid's run unchanged (k = 0)
 
 
-def interval(stats: np.ndarray) -> tuple[float, float]:
-    lo, hi = np.quantile(stats, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
-    return float(lo), float(hi)
-
-
 def frame_draws(n: int, seed: int, salt: int) -> np.ndarray:
     """(N_BOOT, n) frame indices drawn with replacement."""
-    return np.stack(_resample(np.zeros(n), np.random.default_rng([seed, salt]), N_BOOT))
+    return np.stack(resample(np.zeros(n), np.random.default_rng([seed, salt]), N_BOOT))
 
 
 def shift_table(errors: dict[str, dict[str, tuple[dict, np.ndarray]]], seed: int = 0) -> pd.DataFrame:
@@ -37,7 +32,7 @@ def shift_table(errors: dict[str, dict[str, tuple[dict, np.ndarray]]], seed: int
         for run, (m, err) in runs.items():
             d = frame_draws(len(err), seed, 31)
             stats = err[d].mean(1)
-            lo, hi = interval(stats)
+            lo, hi = quantile_interval(stats)
             row = {"split": split, "run": run, "target": m["target"], "unit": m["unit"], "frames": len(err),
                    "mae": float(err.mean()), "mae_lo": lo, "mae_hi": hi, "vs_test": np.nan, "vs_test_lo": np.nan,
                    "vs_test_hi": np.nan}
@@ -45,7 +40,7 @@ def shift_table(errors: dict[str, dict[str, tuple[dict, np.ndarray]]], seed: int
                 b = base[run][1]
                 ratio = stats / b[frame_draws(len(b), seed, 37)].mean(1)
                 row["vs_test"] = float(err.mean() / b.mean())
-                row["vs_test_lo"], row["vs_test_hi"] = interval(ratio)
+                row["vs_test_lo"], row["vs_test_hi"] = quantile_interval(ratio)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -63,7 +58,7 @@ def curve_table(variants: dict[tuple[str, str], dict[str, tuple[dict, np.ndarray
         ref = next((v for v, (_, _, a) in vs.items() if a.get("mode") == "reference"), None)
         for v, (m, err, a) in vs.items():
             mode, k = a.get("mode", SOURCE), a.get("k", 0)
-            lo, hi = interval(stats[v])
+            lo, hi = quantile_interval(stats[v])
             row = {"session": session, "run": run, "target": m["target"], "unit": m["unit"], "variant": v,
                    "mode": mode, "k": np.nan if k is None else k, "frames": n,
                    "frames_trained": a.get("frames_trained", 0),
@@ -75,7 +70,7 @@ def curve_table(variants: dict[tuple[str, str], dict[str, tuple[dict, np.ndarray
                     row[f"vs_{name}"], row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = np.nan, np.nan, np.nan
                     continue
                 row[f"vs_{name}"] = float(err.mean() / vs[other][1].mean())
-                row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = interval(stats[v] / stats[other])
+                row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = quantile_interval(stats[v] / stats[other])
             rows.append(row)
     return pd.DataFrame(rows)
 

@@ -39,7 +39,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     return np.nanmean(np.abs(got - truth)[:, el], axis=(1, 2)), np.asarray(sessions)
 
 
-def _resample(sessions: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:
+def resample(sessions: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:
     """``n`` bootstrap index sets: the sessions drawn with replacement, then each one's rows."""
     groups = [np.flatnonzero(sessions == s) for s in np.unique(sessions)]
     out = []
@@ -49,10 +49,14 @@ def _resample(sessions: np.ndarray, rng: np.random.Generator, n: int) -> list[np
     return out
 
 
-def interval(values: np.ndarray, draws: list[np.ndarray]) -> tuple[float, float]:
-    stats = np.array([values[d].mean() for d in draws])
+def quantile_interval(stats: np.ndarray) -> tuple[float, float]:
+    """The central :data:`LEVEL` interval of bootstrap statistics."""
     lo, hi = np.quantile(stats, [(1 - LEVEL) / 2, (1 + LEVEL) / 2])
     return float(lo), float(hi)
+
+
+def interval(values: np.ndarray, draws: list[np.ndarray]) -> tuple[float, float]:
+    return quantile_interval(np.array([values[d].mean() for d in draws]))
 
 
 def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -66,7 +70,7 @@ def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, 
         if not runs:
             continue
         sessions = next(iter(runs.values()))[2]
-        draws = _resample(sessions, np.random.default_rng([seed, 18]), N_BOOT)
+        draws = resample(sessions, np.random.default_rng([seed, 18]), N_BOOT)
         for name, (m, err, _) in runs.items():
             g = m["generated"]
             lo, hi = interval(err, draws)
@@ -87,11 +91,10 @@ def split_tables(blocks: dict[str, dict], seed: int = 0) -> tuple[pd.DataFrame, 
                 for worse, w_err in mods[i + 1:]:
                     diff = w_err - b_err
                     stats = np.array([diff[d].mean() for d in draws])
+                    lo, hi = quantile_interval(stats)
                     comparisons.append({"split": split, "target": target, "arch": arch, "best": mods[0][0],
                                         "better": better, "other": worse, "diff": float(diff.mean()),
-                                        "diff_lo": float(np.quantile(stats, (1 - LEVEL) / 2)),
-                                        "diff_hi": float(np.quantile(stats, (1 + LEVEL) / 2)),
-                                        "p_best": float(np.mean(stats > 0))})
+                                        "diff_lo": lo, "diff_hi": hi, "p_best": float(np.mean(stats > 0))})
     return pd.DataFrame(rows), pd.DataFrame(comparisons)
 
 

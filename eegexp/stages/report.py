@@ -23,12 +23,13 @@ from ..artifacts.calibration import read_report
 from ..artifacts.capture import read_camera, read_depth
 from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.labels import read_quality
-from ..artifacts.layout import ReportDir, RunDir, run_name
+from ..artifacts.layout import Layout, ReportDir, RunDir, adapt_variant, run_name
 from ..artifacts.report import LATENCY, SPLITS, read_paper_table, write_figure, write_table, write_text
 from ..artifacts.runs import read_history, read_metrics, read_predictions, read_summary
 from ..config.composition import group_option
 from ..core.data import electrode_index
 from ..core.errors import ArtifactError
+from ..reporting import adapt as rep
 from ..reporting.figures import Drawing, QualitativeFrame, best_runs, per_electrode, qualitative, training_curves
 from ..reporting.splits import figure as split_figure
 from ..reporting.splits import frame_errors, render_md, split_tables
@@ -166,18 +167,20 @@ def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, d
     return len(table)
 
 
-def _errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray]:
+def run_errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray, np.ndarray]:
+    """A run's metrics on ``split`` (dataset ``ds``), its per-frame errors and each frame's session."""
     m = read_metrics(run.metrics_of(split))
     cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
-    return m, frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])[0]
+    return (m, *frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"]))
+
+
+def _errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray]:
+    return run_errors(run, split, ds)[:2]
 
 
 def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str]) -> None:
     """``adapt.md``, ``adapt.csv`` and ``figures/adapt.png``: each test split's cost to the adapted runs of the
     grid unchanged, and each adaptation's error against its k (adapt.sessions, adapt.runs)."""
-    from ..artifacts.layout import Layout, adapt_variant
-    from ..reporting import adapt as rep
-
     L = Layout(runs_dir.parent)
     datasets = {s: read_dataset(L.dataset(s).path) for s in test_splits}
     shifts = {s: {r: _errors(L.run(r), s, datasets[s]) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
@@ -218,10 +221,7 @@ def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: l
             run = RunDir(runs_dir / name)
             if not run.metrics_of(split).exists():
                 continue  # report.allow_missing: check_grid has named it for the test split
-            m = read_metrics(run.metrics_of(split))
-            cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
-            err, sessions = frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"])
-            runs[name] = (m, err, sessions)
+            runs[name] = run_errors(run, split, ds)
         blocks[split] = {"unseen": bool(cfg.dataset.splits[split].unseen), "runs": runs}
         per_electrode[split] = {n: r[0]["generated"]["per_electrode"] for n, r in runs.items()}
     table, comparisons = split_tables(blocks, int(cfg.seed))
