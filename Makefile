@@ -65,6 +65,7 @@ bench: setup
 	$(BIN)/python bench/bench_labels.py results/tiny/capture/train
 	$(BIN)/python bench/bench_train.py
 	$(BIN)/python bench/bench_infer.py
+	$(BIN)/python bench/bench_annotate.py
 
 # after a green test run: record the exact stack so a study can be re-run on it later
 constraints:

@@ -17,6 +17,9 @@ server trusts no request for being local:
   expected are refused with 400;
 - **timeouts**: a request must arrive in full within ``request_timeout_s`` (a client that
   sends half a body frees its thread then), and a client that goes away is logged, quietly;
+- **bounded threads**: at most ``MAX_THREADS`` requests are handled at once; while all are busy
+  the server accepts no more connections, and new ones wait in the listen backlog
+  (``request_queue_size``), so a flood of requests queues instead of starting a thread each;
 - responses may not be framed or embedded by other sites (``X-Frame-Options``,
   ``Cross-Origin-Resource-Policy``).
 """
@@ -29,6 +32,7 @@ import logging
 import re
 import secrets
 import sys
+import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -45,6 +49,7 @@ log = logging.getLogger("eegexp.annotate_ui")
 TOKEN_HEADER = "X-Eegexp-Token"
 TOKEN_PLACEHOLDER = b"{{EEGEXP_TOKEN}}"
 REQUEST_TIMEOUT_S = 10.0
+MAX_THREADS = 8  # requests handled at once: one annotator's page asks a few at a time (bench/bench_annotate.py)
 
 ROUTES_GET = {
     re.compile(r"/"): "page",
@@ -117,17 +122,35 @@ def page_html(token: str) -> bytes:
 # --- the server ----------------------------------------------------------------------------------
 
 class AnnotationServer(ThreadingHTTPServer):
-    """Knows its token and the names it may be reached by; logs clients that go away quietly."""
+    """Knows its token and the names it may be reached by; handles at most ``max_threads`` requests at
+    once (the accept loop waits for a free thread); logs clients that go away quietly."""
 
     daemon_threads = True
+    request_queue_size = 128  # the listen backlog: connections waiting while every thread is busy
 
-    def __init__(self, port: int, handler, request_timeout_s: float):
+    def __init__(self, port: int, handler, request_timeout_s: float, max_threads: int | None = None):
         super().__init__(("127.0.0.1", port), handler)
         self.token = secrets.token_urlsafe(32)
         self.request_timeout_s = float(request_timeout_s)
+        self.max_threads = int(max_threads or MAX_THREADS)
+        self._free = threading.BoundedSemaphore(self.max_threads)
         bound = self.server_address[1]
         self.hosts = {f"127.0.0.1:{bound}", f"localhost:{bound}"}
         self.origins = {f"http://{h}" for h in self.hosts}
+
+    def process_request(self, request, client_address) -> None:
+        self._free.acquire()  # released by the request's thread when it is done
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._free.release()
+            raise
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._free.release()
 
     def handle_error(self, request, client_address) -> None:
         exc = sys.exc_info()[1]
@@ -268,9 +291,11 @@ def make_handler(session: AnnotationSession, request_timeout_s: float = REQUEST_
     return type("Handler", (AnnotationHandler,), {"session": session, "timeout": request_timeout_s})
 
 
-def serve(session: AnnotationSession, port: int = 0, request_timeout_s: float = REQUEST_TIMEOUT_S) -> AnnotationServer:
-    """A server on 127.0.0.1 (``port`` 0: a free one); call ``serve_forever`` on it."""
+def serve(session: AnnotationSession, port: int = 0, request_timeout_s: float = REQUEST_TIMEOUT_S,
+          max_threads: int | None = None) -> AnnotationServer:
+    """A server on 127.0.0.1 (``port`` 0: a free one) handling at most ``max_threads`` (default
+    :data:`MAX_THREADS`) requests at once; call ``serve_forever`` on it."""
     try:
-        return AnnotationServer(int(port), make_handler(session, request_timeout_s), request_timeout_s)
+        return AnnotationServer(int(port), make_handler(session, request_timeout_s), request_timeout_s, max_threads)
     except OSError as e:
         raise ConfigError(f"annotate_ui.port: cannot listen on 127.0.0.1:{port}: {e.strerror}") from None

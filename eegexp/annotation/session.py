@@ -55,7 +55,7 @@ class AnnotationSession:
         self.names = self.electrodes + self.optional
         self.search_px = int(search_px)
         self.progress_path = progress_file(self.out)
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # the server's threads: every read and edit of the marks under it
         self.session = CaptureDir(self.capture_dir)
         if not self.session.frames_csv.exists():
             raise ArtifactError(f"{self.capture_dir}: no frames.csv (is this a capture session folder?)")
@@ -161,15 +161,22 @@ class AnnotationSession:
         return not any(self._open(frame, n) for n in self.names)
 
     def n_done(self) -> int:
-        return sum(self._handled(f) for f in self.frames)
+        with self.lock:
+            return sum(self._handled(f) for f in self.frames)
 
     def frame_state(self, frame: int) -> dict:
         frame = self.check_frame(frame)
-        nxt = next((n for n in self.names if self._open(frame, n)), None)
-        elsewhere = {n: f for n in self.names if (f := self._marked_in(n)) is not None and f != frame} if self.spans else {}
-        return {"frame": frame, "marks": self.marks[frame], "current": nxt, "done": nxt is None, "elsewhere": elsewhere}
+        with self.lock:  # a copy of the marks: the response is written after the lock is let go
+            nxt = next((n for n in self.names if self._open(frame, n)), None)
+            elsewhere = {n: f for n in self.names if (f := self._marked_in(n)) is not None and f != frame} if self.spans else {}
+            return {"frame": frame, "marks": [dict(a) for a in self.marks[frame]], "current": nxt, "done": nxt is None,
+                    "elsewhere": elsewhere}
 
     def summary(self) -> dict:
+        with self.lock:
+            return self._summary()
+
+    def _summary(self) -> dict:
         first_open = next((f for f in self.frames if not self._handled(f)), self.frames[0])
         if self.mode == "reference" and not self.spans:  # continue on the frame being annotated
             first_open = next((f for f in self.frames if self.marks[f]), first_open)
@@ -234,7 +241,7 @@ class AnnotationSession:
                 self.marks[f] = [a for a in self.marks[f] if a["electrode"] != electrode or (f != frame and a.get("skipped"))]
             self.marks[frame].append({"electrode": electrode, "u": round(u, 2), "v": round(v, 2), **_xyz(p)})
             self._save(frame)
-        return self.frame_state(frame)
+            return self.frame_state(frame)
 
     def skip(self, frame, electrode) -> dict:
         frame, electrode = self.check_frame(frame), self.check_electrode(electrode)
@@ -245,7 +252,7 @@ class AnnotationSession:
             self.marks[frame] = [a for a in self.marks[frame] if a["electrode"] != electrode]
             self.marks[frame].append({"electrode": electrode, "skipped": True})
             self._save(frame)
-        return self.frame_state(frame)
+            return self.frame_state(frame)
 
     def undo(self, frame) -> dict:
         frame = self.check_frame(frame)
@@ -253,7 +260,7 @@ class AnnotationSession:
             if self.marks[frame]:
                 self.marks[frame].pop()
                 self._save(frame)
-        return self.frame_state(frame)
+            return self.frame_state(frame)
 
 
 def _number(x, name: str) -> float:

@@ -283,6 +283,60 @@ def test_slow_and_vanishing_clients_free_their_threads_quietly(study, tmp_path, 
     assert pd.read_csv(tmp_path / "manual.csv")["electrode"].tolist() == ["Fz"]  # half-sent marks wrote nothing
 
 
+def test_a_flood_of_clients_is_served_by_at_most_max_threads(study, tmp_path):
+    """While ``max_threads`` clients hold every thread (connected, nothing sent), the requests of the
+    others wait in the listen backlog: no handler starts for them until a held thread is let go; then all
+    are served, and never more than ``max_threads`` at once."""
+    import socket
+
+    from eegexp.annotation.server import AnnotationServer, make_handler
+
+    r, _ = study
+    s = AnnotationSession(r / "capture" / "test", tmp_path / "manual.csv", "manual", NAMES, 3)
+    events, lock = [], threading.Lock()
+    both_held = threading.Event()
+
+    class Counting(make_handler(s, 30.0)):
+        def handle(self):
+            with lock:
+                events.append(("start", self.client_address[1]))
+                if sum(k == "start" for k, _ in events) == 2:
+                    both_held.set()
+            try:
+                super().handle()
+            finally:
+                with lock:
+                    events.append(("end", self.client_address[1]))
+
+    srv = AnnotationServer(0, Counting, 30.0, max_threads=2)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        host, port = srv.server_address
+        held = [socket.create_connection((host, port), timeout=60) for _ in range(2)]
+        assert both_held.wait(60), "the two silent clients were not taken up"
+        held_ports = {c.getsockname()[1] for c in held}
+        results = []
+        clients = [threading.Thread(target=lambda: results.append(request(srv, "GET", "/api/session")[0]))
+                   for _ in range(10)]
+        for t in clients:
+            t.start()
+        for c in held:  # let the threads go: each silent client's handler ends on the closed stream
+            c.close()
+        for t in clients:
+            t.join(120)
+        assert results == [200] * 10
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    first_other = next(i for i, (k, p) in enumerate(events) if k == "start" and p not in held_ports)
+    assert any(k == "end" and p in held_ports for k, p in events[:first_other]), events
+    running = peak = 0
+    for k, _ in events:
+        running += 1 if k == "start" else -1
+        peak = max(peak, running)
+    assert peak == 2, events
+
+
 def _click(page, u, v):
     """Click the pixel (u, v) of the frame as a person would: through the canvas's own scale."""
     c = page.locator("canvas")
