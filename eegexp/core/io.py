@@ -22,7 +22,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        # named for its writer: a killed writer's is found and removed by remove_stale_temporaries
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     except OSError as e:
         if e.errno in DISK_FULL:
             raise disk_full(path.parent, path.name, len(data)) from None
@@ -62,6 +63,27 @@ def atomic_link(src: str | Path, path: str | Path) -> Path:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Remove the temporary files under ``folder`` that an atomic write of a process no longer running left
+    (a writer killed outright, SIGKILL or a power cut, between creating and renaming it): they are never an
+    artifact, only disk. A live writer's are kept. Returns those removed."""
+    removed = []
+    for p in Path(folder).rglob(".*.tmp"):
+        token = p.name[:-len(".tmp")].rsplit(".", 2)
+        if len(token) < 3 or not token[1].isdigit():
+            continue  # not one of ours
+        try:
+            os.kill(int(token[1]), 0)
+            continue  # its writer still runs
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # another user's live process
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -85,6 +85,10 @@ STAGES: dict[str, Stage] = {
         "report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
         lambda L, c: L.report.path,
         reads=("experiment_name", "grid.archs", "grid.modalities", "grid.targets", "report.allow_missing")),
+    "track": Stage(
+        "track", "The study's runs in MLflow (config, per-epoch losses, Table 1's metrics, latency, files) and "
+        "TensorBoard, after the report.",
+        lambda L, c: L.tracking.path, reads=("experiment_name", "grid.archs", "grid.modalities", "grid.targets", "tracking")),
     "predict": Stage(
         "predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
         lambda L, c: L.predict_dir),
@@ -181,6 +185,18 @@ def _settings(cls: type[T], values: dict) -> T:
     return cls(**kw)
 
 
+def _remove_stale_temporaries(name: str, cfg: DictConfig) -> None:
+    """What a killed run of this stage left half-written in its folder goes before it runs again."""
+    from ..artifacts import remove_stale_temporaries
+
+    out = cfg.get("out_dir")
+    if out and Path(out).is_dir():
+        removed = remove_stale_temporaries(out)
+        if removed:
+            logging.getLogger(f"eegexp.{name}").warning(
+                "removed %d temporary file(s) a killed run left under %s (e.g. %s)", len(removed), out, removed[0].name)
+
+
 def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any) -> Any:
     """Validate ``cfg`` and run ``fn(cfg, **kwargs)``; a project error becomes one line and exit 1,
     Ctrl-C exit 130 (after the stage has saved what it had)."""
@@ -188,6 +204,7 @@ def run_stage(name: str, fn: Callable[..., Any], cfg: DictConfig, **kwargs: Any)
 
     try:
         validate(cfg)
+        _remove_stale_temporaries(name, cfg)
         return fn(cfg, **kwargs)
     except EegexpError as e:
         logging.getLogger(f"eegexp.{name}").debug("error", exc_info=True)

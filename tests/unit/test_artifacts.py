@@ -128,3 +128,27 @@ def test_dataset_meta_is_written_last_and_arrays_are_memory_mapped(tmp_path):
     (tmp_path / "meta.json").unlink()
     with pytest.raises(ArtifactError, match="meta.json: not found"):
         dataset.read_dataset(tmp_path)
+
+
+def test_a_killed_writers_temporary_files_are_removed_and_a_live_ones_kept(tmp_path):
+    """What SIGKILL leaves between an atomic write's temporary file and its rename is removed before a stage
+    runs again (its writer is gone); the temporary file of a writer still running is kept."""
+    import os
+    import subprocess
+    import sys
+
+    from eegexp.artifacts import remove_stale_temporaries
+    from eegexp.core.io import atomic_write_bytes
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)  # ended: its pid names no running process (reused only after many more)
+    (tmp_path / "frames").mkdir()
+    stale = [tmp_path / f".best.pt.{dead_pid}.k2j4_x.tmp", tmp_path / "frames" / f".000001_depth.png.{dead_pid}.q9.tmp"]
+    live = tmp_path / f".model.pt.{os.getpid()}.a1b2.tmp"
+    other = tmp_path / ".notes.tmp"  # not an atomic write's
+    for p in [*stale, live, other]:
+        p.write_bytes(b"half")
+    assert sorted(remove_stale_temporaries(tmp_path)) == sorted(stale)
+    assert live.exists() and other.exists() and not any(p.exists() for p in stale)
+    atomic_write_bytes(tmp_path / "x.bin", b"whole")  # an atomic write leaves no temporary file of its own
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name, "frames", "x.bin"])
