@@ -42,6 +42,7 @@ localrules:
     calibrate,
     label_quality,
     report,
+    track,
 
 
 rule all:
@@ -52,6 +53,7 @@ rule all:
         [L.labels(s) for s in HEAD_SESSIONS],
         L.label_quality,
         L.report.file("table1.md"),
+        [L.tracking.runs] if CFG.tracking.mlflow or CFG.tracking.tensorboard else [],
         [L.localize(s).summary for s in CFG.localize.sessions],
         adapt_outputs(),
 

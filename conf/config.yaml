@@ -62,6 +62,14 @@ report:
   allow_missing: false     # true: a run of the grid without metrics.json is an empty row (with a warning)
   workers: 2               # processes drawing the figures while the tables are written (Snakemake: the rule's threads)
 
+# experiment tracking (the track rule, after the report): every run of the grid logged once, with its config
+# values, per-epoch losses, Table 1's metrics, latency and files (docs/workflow.md "Tracking")
+tracking:
+  mlflow: true             # an MLflow store: mlflow ui --backend-store-uri sqlite:///results/E/tracking/mlflow.db
+  tensorboard: true        # event files of the losses: tensorboard --logdir results/E/tracking/tensorboard
+  uri: null                # another MLflow tracking server (http://host:5000); null: results/E/tracking/mlflow.db
+  experiment: null         # the MLflow experiment; null: experiment_name
+
 # the annotation tool (eegexp annotate-ui results/E/capture/test): a page on 127.0.0.1
 annotate_ui:
   capture_dir: null        # the session to annotate; null: labels.manual_capture_dir or reference_capture_dir

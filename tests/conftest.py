@@ -139,12 +139,14 @@ def build_study(results: Path) -> str:
 
 
 def train_study(root: Path) -> bool:
-    """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report), by Snakemake."""
+    """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report, its tracking), by
+    Snakemake."""
     from tests.helpers import STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
 
     config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
     r = snakemake(["-n", "--config", *config])
-    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "localize": 1, "all": 1}, r.stdout[-3000:]
+    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "track": 1, "localize": 1, "all": 1}, \
+        r.stdout[-3000:]
     r = snakemake(["--cores", "2", "--config", *config])  # experiment=tiny: one thread a job, two side by side
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return True

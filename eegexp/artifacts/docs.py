@@ -9,13 +9,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from . import annotations, calibration, capture, dataset, labels, localize, phantom, report, runs
+from . import annotations, calibration, capture, dataset, labels, localize, phantom, report, runs, tracking
 from .spec import FileSpec
 
 FAMILIES = (
     ("Capture sessions", capture), ("Calibration", calibration), ("Annotations", annotations),
     ("Labels", labels), ("The phantom model and the registrations", phantom), ("Dataset", dataset),
     ("Runs of the grid", runs), ("Report, predict, export", report), ("A subject's montage (localize)", localize),
+    ("Experiment tracking", tracking),
 )
 MARKER = "<!-- generated from eegexp/artifacts/ by `python -m eegexp.artifacts.docs`; edit the code, not below -->"
 DOC = Path(__file__).resolve().parents[2] / "docs" / "artifacts.md"

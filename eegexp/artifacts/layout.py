@@ -280,6 +280,27 @@ class ExportDir(Folder):
 
 
 @dataclass(frozen=True)
+class TrackingDir(Folder):
+    """``tracking/``: the study's runs in an MLflow store and as TensorBoard event files."""
+
+    @property
+    def runs(self) -> Path:
+        return self.path / "runs.json"
+
+    @property
+    def store(self) -> Path:
+        return self.path / "mlflow.db"
+
+    @property
+    def artifacts(self) -> Path:
+        return self.path / "artifacts"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.path / "tensorboard"
+
+
+@dataclass(frozen=True)
 class LocalizeDir(Folder):
     """``localize/{session}/``: a subject's montage from a session's frames."""
 
@@ -455,6 +476,10 @@ class Layout:
     def report(self) -> ReportDir:
         return ReportDir(self.root / "report")
 
+    @property
+    def tracking(self) -> TrackingDir:
+        return TrackingDir(self.root / "tracking")
+
     # --- the tools beside the DAG -------------------------------------------------------------------
     @property
     def predict_dir(self) -> Path:
@@ -478,10 +503,12 @@ class Layout:
         return self.root / "benchmarks" / (f"{rule}.{key}.tsv" if key else f"{rule}.tsv")
 
     # --- the whole study -----------------------------------------------------------------------------
-    def study_outputs(self, runs: list[str], phantom: bool = False, localize: tuple[str, ...] = ()) -> list[Path]:
+    def study_outputs(self, runs: list[str], phantom: bool = False, localize: tuple[str, ...] = (),
+                      tracking: bool = False) -> list[Path]:
         """Every file the DAG declares for a study with these runs (the Snakefile's outputs); ``phantom``:
         with the phantom stage's (labels.refine or labels.electrodes beyond the paper); ``localize``: the
-        sessions whose montage it makes (localize.sessions)."""
+        sessions whose montage it makes (localize.sessions); ``tracking``: with the tracking record
+        (tracking.mlflow or tracking.tensorboard)."""
         out: list[Path] = []
         for s in SESSIONS:
             c = self.capture(s)
@@ -497,4 +524,5 @@ class Layout:
             out += [rd.model, rd.history, rd.summary, rd.metrics, rd.predictions]
         out += [self.report.file(n) for n in REPORT_FILES] + [self.report.figure(n) for n in FIGURES]
         out += [p for s in localize for d in [self.localize(s)] for p in (d.montage, d.markdown, d.figure, d.summary)]
+        out += [self.tracking.runs] if tracking else []
         return out

@@ -339,6 +339,14 @@ class ReportConf:
 
 
 @dataclass
+class TrackingConf:
+    mlflow: bool = MISSING
+    tensorboard: bool = MISSING
+    uri: Optional[str] = MISSING
+    experiment: Optional[str] = MISSING
+
+
+@dataclass
 class AnnotateUIConf:
     capture_dir: Optional[str] = MISSING
     mode: str = _f(MISSING, choices=("auto", "manual", "reference"))
@@ -424,6 +432,7 @@ class Config:
     dataset: DatasetConf = field(default_factory=DatasetConf)
     evaluate: EvaluateConf = field(default_factory=EvaluateConf)
     report: ReportConf = field(default_factory=ReportConf)
+    tracking: TrackingConf = field(default_factory=TrackingConf)
     annotate_ui: AnnotateUIConf = field(default_factory=AnnotateUIConf)
     predict: PredictConf = field(default_factory=PredictConf)
     export: ExportConf = field(default_factory=ExportConf)

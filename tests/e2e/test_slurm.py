@@ -51,7 +51,7 @@ CLUSTER_ARGS = ["--profile", "workflow/profiles/slurm", "--slurm-status-command"
                 "--slurm-init-seconds-before-status-checks", "1",
                 "--set-threads", "train=1", "evaluate=1"]
 STEADY_POLLS = "tests.helpers.slurm_snakemake"  # Snakemake asking SLURM every second, not ever more seldom
-LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report"}  # Snakefile: localrules
+LOCAL_RULES = {"all", "annotate", "manual", "calibrate", "label_quality", "report", "track"}  # Snakefile: localrules
 
 
 @pytest.fixture(scope="module")

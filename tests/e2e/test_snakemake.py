@@ -98,10 +98,10 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
         assert "Nothing to be done" in r.stdout + r.stderr, (spelling, r.stdout[-2000:])
     # an edit to code every stage imports reruns every job; an edit to the report's code only the report
     assert planned_after_edit(ROOT / "eegexp" / "core" / "errors.py", *config) == ALL_JOBS
-    assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", *config) == {"report": 1, "all": 1}
+    assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", *config) == {"report": 1, "track": 1, "all": 1}
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")
-    assert job_counts(run(["-n", "--config", *config]).stdout) == {"report": 1, "all": 1}
+    assert job_counts(run(["-n", "--config", *config]).stdout) == {"report": 1, "track": 1, "all": 1}
     t0 = time.perf_counter()
     r = run(["--cores", "2", "--config", *config])
     assert r.returncode == 0, r.stderr[-3000:]
@@ -111,7 +111,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
 
 
 ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
-            "train": 12, "evaluate": 12, "report": 1, "localize": 1, "all": 1}
+            "train": 12, "evaluate": 12, "report": 1, "track": 1, "localize": 1, "all": 1}
 
 
 def planned_after_edit(path, *config) -> dict[str, int]:
@@ -189,7 +189,7 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     planned = {line.split("\t")[0] for line in r.stdout.splitlines()[1:] if line.strip()}
     g = compose(["experiment=tiny", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
-    assert planned == {str(p) for p in Layout(dry_results / "tiny").study_outputs(runs, localize=("train",))}
+    assert planned == {str(p) for p in Layout(dry_results / "tiny").study_outputs(runs, localize=("train",), tracking=True)}
     # the labels beyond the paper add the phantom stage, and nothing else
     r = run(["--summary", "--config", "experiment=refined", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr[-2000:]
@@ -197,7 +197,7 @@ def test_planned_outputs_are_exactly_the_layouts_paths(dry_results):
     g = compose(["experiment=refined", f"paths.results={dry_results}"]).grid
     runs = [f"{a}-{m}-{t}" for a in g.archs for m in g.modalities for t in g.targets]
     assert planned == {str(p) for p in Layout(dry_results / "refined").study_outputs(runs, phantom=True,
-                                                                                    localize=("test",))}
+                                                                                    localize=("test",), tracking=True)}
 
 
 # a shifted domain beside the shared study: a subject's colours filmed by a RealSense D435 at the Kinect's place,

@@ -128,3 +128,33 @@ rule report:
         " report.calibration={input.calibration} evaluate.dataset_dir={params.dataset}"
         " evaluate.manual={input.manual}"
         " out_dir={params.out} > {log} 2>&1"
+
+
+# every run of the grid and the report in MLflow and as TensorBoard event files (tracking.*), one job after
+# the report: the trainings import no tracking library. The store under tracking/ outlives reruns, so a run
+# logged once is not logged again
+rule track:
+    input:
+        metrics=run_outputs("metrics"),
+        history=run_outputs("history"),
+        summaries=run_outputs("summary"),
+        table=L.report.file("table1.md"),
+        figures=[L.report.figure(n) for n in ("qualitative.png", "training_curves.png", "per_electrode.png")],
+        code=stage_code("track"),
+    output:
+        runs=L.tracking.runs,
+    log:
+        L.log("track"),
+    benchmark:
+        L.benchmark("track")
+    params:
+        out=lambda wc, output: Path(output.runs).parent,
+        config=job_config("track"),
+        cmd=stage("track"),
+    conda:
+        CONDA_ENV
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    shell:
+        "{params.cmd} out_dir={params.out} > {log} 2>&1"
