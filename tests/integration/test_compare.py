@@ -5,9 +5,14 @@ import json
 import shutil
 import subprocess
 
+import pytest
 import yaml
 
 from tests.helpers import PYTHON, ROOT
+
+# it copies the shared study's report/.hydra: on the worker of the e2e test that deletes and rebuilds the
+# report, never while it does
+pytestmark = pytest.mark.xdist_group("checkout")
 
 
 def _second_study(root, tmp_path):

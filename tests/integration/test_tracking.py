@@ -12,6 +12,10 @@ from eegexp.artifacts.tracking import read_runs
 
 GRID = 12
 
+# beside the e2e test, which deletes the shared study's report and reruns it (and so the track job): these
+# read the study's tracking folder, so they run on that test's worker, never while it rebuilds
+pytestmark = pytest.mark.xdist_group("checkout")
+
 
 @pytest.fixture
 def tracked(trained_study, tmp_path):
@@ -27,11 +31,15 @@ def test_mlflow_holds_every_run_of_the_grid_with_its_config_losses_and_metrics(t
 
     root, _, out = tracked
     rec = read_runs(out / "runs.json")
-    assert len(rec["runs"]) == GRID + 1 and all(r["new"] for r in rec["runs"].values())  # and the report
+    assert len(rec["runs"]) == GRID + 1  # and the report
     client = MlflowClient(tracking_uri=f"sqlite:///{out / 'mlflow.db'}")
     exp = client.get_experiment_by_name(rec["experiment"])
-    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    assert len(runs) == GRID + 1 and "report" in runs
+    found = client.search_runs([exp.experiment_id])
+    runs = {r.info.run_name: r for r in found}
+    # one MLflow run per run of the grid, whether the track job ran once or again after a rebuilt report
+    assert len(runs) == GRID + 1 and "report" in runs and len(found) <= GRID + 2, [r.info.run_name for r in found]
+    assert {n: r.info.run_id for n, r in runs.items() if n != "report"} == \
+        {n: r["run_id"] for n, r in rec["runs"].items() if n != "report"}
     run = runs["densenet121-rgbd-3d"]
     assert run.data.tags["eegexp.study"] == "tiny" and run.data.tags["eegexp.digest"] == rec["runs"]["densenet121-rgbd-3d"]["digest"]
     p = run.data.params
