@@ -44,6 +44,7 @@ _spec.loader.exec_module(slurm_cluster)
 
 RUN = "densenet121-rgbd-2d"
 ONE_RUN = ["grid.archs=[densenet121]", "grid.modalities=[rgbd]", "grid.targets=[2d]"]
+NO_TRACKING = ["tracking.mlflow=false", "tracking.tensorboard=false"]  # the local study's tracking is tested apart
 KILLED_RUN = "densenet121-rgb-2d"  # the scancel test's: neither the compared run nor the sweep's
 KILLED_GRID = ["grid.archs=[densenet121]", "grid.modalities=[rgb]", "grid.targets=[2d]"]
 KILLED_EPOCHS = 5
@@ -121,7 +122,7 @@ def cluster_study(slurm, tmp_path_factory):
     the other test worker trains the local study it is compared with). Returns (results, its --config
     arguments, the planned jobs, the jobs the cluster ran for it)."""
     results = tmp_path_factory.mktemp("cluster")
-    config = ["--config", f"paths={{results: {results}}}", *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN])]
+    config = ["--config", f"paths={{results: {results}}}", *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN, *NO_TRACKING])]
     planned = job_counts(snakemake(["-n", *CLUSTER_ARGS, *config], env=slurm).stdout)
     r = snakemake([*CLUSTER_ARGS, *config], module=STEADY_POLLS, env=slurm)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-4000:]
@@ -184,6 +185,7 @@ def test_the_study_runs_through_the_slurm_profile_as_it_runs_here(slurm, cluster
     assert ran == {k: v for k, v in planned.items() if k not in LOCAL_RULES}, (ran, planned)
     assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
     assert {"capture", "dataset", "train", "evaluate"} <= ran.keys()
+    assert "track" not in planned  # tracking off: no track job in the DAG
 
     # the outputs are those of the local run: the same frames, labels, datasets, weights, errors
     for session in ("calib", "train", "test"):
