@@ -82,6 +82,9 @@ def study_jobs(root: Path, cfg: dict) -> list[dict]:
         add("train", r, [run.model, run.history, run.summary], f"epoch {done} of {epochs}" if done is not None else "")
         add("evaluate", r, [run.metrics, run.predictions])
     add("report", None, [L.report.file("table1.md")])
+    tracking = cfg.get("tracking") or {}
+    if tracking.get("mlflow") or tracking.get("tensorboard"):
+        add("track", None, [L.tracking.runs])
     for s in (cfg.get("localize") or {}).get("sessions") or []:
         add("localize", s, [L.localize(s).summary])
     return jobs
