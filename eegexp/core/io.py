@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -65,22 +66,30 @@ def atomic_link(src: str | Path, path: str | Path) -> Path:
     return path
 
 
+_TEMPORARY = re.compile(r"\.(?P<name>.+)\.(?P<pid>[0-9]+)\.(?:[a-z0-9_]{8}|link)\.tmp")  # ours, and no one else's
+
+
 def remove_stale_temporaries(folder: str | Path) -> list[Path]:
-    """Remove the temporary files under ``folder`` that an atomic write of a process no longer running left
-    (a writer killed outright, SIGKILL or a power cut, between creating and renaming it): they are never an
-    artifact, only disk. A live writer's are kept. Returns those removed."""
+    """Remove the temporary files in ``folder`` and its subfolders (one level: a capture's frames/) that an
+    atomic write of a process no longer running left (a writer killed outright, SIGKILL or a power cut,
+    between creating and renaming it): they are never an artifact, only disk. A live writer's are kept, and
+    only files named as :func:`atomic_write_bytes` and :func:`atomic_link` name them are looked at.
+    Returns those removed."""
+    folder = Path(folder)
     removed = []
-    for p in Path(folder).rglob(".*.tmp"):
-        token = p.name[:-len(".tmp")].rsplit(".", 2)
-        if len(token) < 3 or not token[1].isdigit():
-            continue  # not one of ours
+    for p in [*folder.glob(".*.tmp"), *folder.glob("*/.*.tmp")]:
+        m = _TEMPORARY.fullmatch(p.name)
+        if m is None:
+            continue
         try:
-            os.kill(int(token[1]), 0)
+            os.kill(int(m["pid"]), 0)
             continue  # its writer still runs
         except ProcessLookupError:
             pass
         except PermissionError:
             continue  # another user's live process
+        except OverflowError:
+            continue
         p.unlink(missing_ok=True)
         removed.append(p)
     return removed

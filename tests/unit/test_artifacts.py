@@ -143,12 +143,16 @@ def test_a_killed_writers_temporary_files_are_removed_and_a_live_ones_kept(tmp_p
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     dead_pid = int(dead.stdout)  # ended: its pid names no running process (reused only after many more)
     (tmp_path / "frames").mkdir()
-    stale = [tmp_path / f".best.pt.{dead_pid}.k2j4_x.tmp", tmp_path / "frames" / f".000001_depth.png.{dead_pid}.q9.tmp"]
-    live = tmp_path / f".model.pt.{os.getpid()}.a1b2.tmp"
-    other = tmp_path / ".notes.tmp"  # not an atomic write's
-    for p in [*stale, live, other]:
+    (tmp_path / "frames" / "deeper").mkdir()
+    stale = [tmp_path / f".best.pt.{dead_pid}.k2j4_x7q.tmp", tmp_path / "frames" / f".000001_depth.png.{dead_pid}.q9zz01ab.tmp",
+             tmp_path / f".model.pt.{dead_pid}.link.tmp"]
+    live = tmp_path / f".model.pt.{os.getpid()}.a1b2c3d4.tmp"
+    others = [tmp_path / ".notes.tmp", tmp_path / f".notes.{dead_pid}.tmp",  # not an atomic write's
+              tmp_path / "frames" / "deeper" / f".x.{dead_pid}.abcdefgh.tmp"]  # deeper than a session's frames/
+    for p in [*stale, live, *others]:
         p.write_bytes(b"half")
     assert sorted(remove_stale_temporaries(tmp_path)) == sorted(stale)
-    assert live.exists() and other.exists() and not any(p.exists() for p in stale)
-    atomic_write_bytes(tmp_path / "x.bin", b"whole")  # an atomic write leaves no temporary file of its own
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name, "frames", "x.bin"])
+    assert live.exists() and all(p.exists() for p in others) and not any(p.exists() for p in stale)
+    made = atomic_write_bytes(tmp_path / "x.bin", b"whole")  # an atomic write leaves no temporary file of its own
+    assert made.read_bytes() == b"whole"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, *(p.name for p in others[:2]), "frames", "x.bin"])
