@@ -10,9 +10,9 @@ invocation), ``tracking/`` (an MLflow store: its run ids are drawn at random, it
 logging's), the measured times (the latency columns and ``seconds`` entries), which no two runs share,
 and a checkpoint's ``fingerprint`` (a hash of the training's config, which names the results folder).
 The results folder's own path appears in some files; it is replaced before comparing. The montage
-(``localize/``) is compared number by number to 1e-9 relative: Open3D's ICP adds its threads' partial
-sums in the order they finish, so two undisturbed runs differ there in the 12th digit
-(``test_two_undisturbed_montages_differ_only_in_the_last_digits``).
+(``localize/``) is compared number by number, to a nanometre (1e-6 mm, or 1e-7 relative): Open3D's ICP adds
+its threads' partial sums in the order they finish, so two undisturbed runs differ there by up to 4e-9 mm
+(2e-9 relative; ``test_two_undisturbed_montages_differ_only_in_the_last_digits``).
 
 Run by ``make test-all`` (marked slow: 5-8 minutes on 2 cores, the shared trained study besides).
 """
@@ -139,18 +139,18 @@ def comparable(path: Path, root: Path):
 ROOTS: list[str] = []  # the results folder whose checkpoint is read (its paths replaced in the strings)
 
 
-def close_numbers(a: bytes, b: bytes, rtol: float = 1e-9) -> bool:
-    """The same text but for its decimal numbers, which agree to ``rtol`` (a binary file: its MNE
-    digitization points)."""
+def close_numbers(a: bytes, b: bytes, rtol: float = 1e-7, atol: float = 1e-6) -> bool:
+    """The same text but for its decimal numbers, which agree to ``atol`` or ``rtol`` (a binary file: its
+    MNE digitization points, in metres, to ``atol`` mm)."""
     if b"\0" in a[:4096]:  # -dig.fif
-        return a == b or fif_points_close(a, b, rtol)
+        return a == b or fif_points_close(a, b, rtol, atol * 1e-3)
     if NUMBER.sub(b"#", a) != NUMBER.sub(b"#", b):
         return False
     x, y = (np.array([float(v) for v in NUMBER.findall(t)]) for t in (a, b))
-    return bool(np.allclose(x, y, rtol=rtol, atol=rtol))
+    return x.shape == y.shape and bool(np.allclose(x, y, rtol=rtol, atol=atol))
 
 
-def fif_points_close(a: bytes, b: bytes, rtol: float) -> bool:
+def fif_points_close(a: bytes, b: bytes, rtol: float, atol: float) -> bool:
     import tempfile
 
     import mne
@@ -161,7 +161,7 @@ def fif_points_close(a: bytes, b: bytes, rtol: float) -> bool:
             f = Path(d) / f"{i}-dig.fif"
             f.write_bytes(data)
             pts.append(np.array([p["r"] for p in mne.channels.read_dig_fif(f).dig]))
-    return pts[0].shape == pts[1].shape and bool(np.allclose(pts[0], pts[1], rtol=rtol, atol=rtol))
+    return pts[0].shape == pts[1].shape and bool(np.allclose(pts[0], pts[1], rtol=rtol, atol=atol))
 
 
 def drop_times(obj):
@@ -228,7 +228,7 @@ def test_a_study_killed_anywhere_is_finished_as_an_undisturbed_run_makes_it(trai
 
 
 def test_two_undisturbed_montages_differ_only_in_the_last_digits(study, tmp_path):
-    """Why the montage is compared to 1e-9, not byte for byte: the same localize twice, on the same
+    """Why the montage is compared to a nanometre, not byte for byte: the same localize twice, on the same
     labels, in one process, differs in the last digits (Open3D's ICP), and only there."""
     from eegexp.config.composition import compose
     from eegexp.stages.localize import run

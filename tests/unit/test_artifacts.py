@@ -146,7 +146,7 @@ def test_a_killed_writers_temporary_files_are_removed_and_a_live_ones_kept(tmp_p
     (tmp_path / "frames" / "deeper").mkdir()
     stale = [tmp_path / f".best.pt.{dead_pid}.k2j4_x7q.tmp", tmp_path / "frames" / f".000001_depth.png.{dead_pid}.q9zz01ab.tmp",
              tmp_path / f".model.pt.{dead_pid}.link.tmp"]
-    live = tmp_path / f".model.pt.{os.getpid()}.a1b2c3d4.tmp"
+    live = tmp_path / f".model.pt.{os.getpid()}.w2m8zq7x.tmp"
     others = [tmp_path / ".notes.tmp", tmp_path / f".notes.{dead_pid}.tmp",  # not an atomic write's
               tmp_path / "frames" / "deeper" / f".x.{dead_pid}.abcdefgh.tmp"]  # deeper than a session's frames/
     for p in [*stale, live, *others]:
