@@ -90,7 +90,6 @@ def report_record(L: Layout) -> dict:
 
 def mlflow_store(out: TrackingDir, uri: str | None, experiment: str):
     """The client and experiment id of the store (a local SQLite store under ``tracking/`` by default)."""
-    import mlflow  # noqa: F401  (its import sets up the store's plugins)
     from mlflow import MlflowClient
 
     local = uri is None

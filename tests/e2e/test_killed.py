@@ -131,12 +131,8 @@ def comparable(path: Path, root: Path):
     if path.suffix == ".json" and any(f'"{t}"'.encode() in data for t in TIMED):
         return drop_times(json.loads(data))
     if path.suffix == ".pt":
-        ROOTS[:] = [str(root)]
-        return drop_times(torch.load(path, weights_only=False, map_location="cpu"))
+        return drop_times(torch.load(path, weights_only=False, map_location="cpu"), str(root))
     return data
-
-
-ROOTS: list[str] = []  # the results folder whose checkpoint is read (its paths replaced in the strings)
 
 
 def close_numbers(a: bytes, b: bytes, rtol: float = 1e-7, atol: float = 1e-6) -> bool:
@@ -164,13 +160,14 @@ def fif_points_close(a: bytes, b: bytes, rtol: float, atol: float) -> bool:
     return pts[0].shape == pts[1].shape and bool(np.allclose(pts[0], pts[1], rtol=rtol, atol=atol))
 
 
-def drop_times(obj):
+def drop_times(obj, root: str = ""):
+    """``obj`` without the keys of measured times, its tensors as bytes, ``root`` written as <results>."""
     if isinstance(obj, dict):
-        return {k: drop_times(v) for k, v in obj.items() if k not in TIMED}
+        return {k: drop_times(v, root) for k, v in obj.items() if k not in TIMED}
     if isinstance(obj, (list, tuple)):
-        return [drop_times(v) for v in obj]
+        return [drop_times(v, root) for v in obj]
     if isinstance(obj, str):
-        return obj.replace(ROOTS[0], "<results>") if ROOTS else obj
+        return obj.replace(root, "<results>") if root else obj
     if isinstance(obj, torch.Tensor):
         return (str(obj.dtype), tuple(obj.shape), obj.detach().contiguous().view(-1).view(torch.uint8).numpy().tobytes()
                 if obj.numel() else b"")
