@@ -139,14 +139,14 @@ def build_study(results: Path) -> str:
 
 
 def train_study(root: Path) -> bool:
-    """The rest of the shared study's DAG (the 12 trainings, their evaluations, the report, its tracking), by
+    """The rest of the shared study's DAG (its 8 trainings, their evaluations, the report, its tracking), by
     Snakemake."""
-    from tests.helpers import STUDY_OVERRIDES, job_counts, snakemake, snakemake_config
+    from tests.helpers import STUDY_OVERRIDES, STUDY_RUNS, job_counts, snakemake, snakemake_config
 
     config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
     r = snakemake(["-n", "--config", *config])
-    assert job_counts(r.stdout) == {"train": 12, "evaluate": 12, "report": 1, "track": 1, "localize": 1, "all": 1}, \
-        r.stdout[-3000:]
+    expect = {"train": STUDY_RUNS, "evaluate": STUDY_RUNS, "report": 1, "track": 1, "localize": 1, "all": 1}
+    assert job_counts(r.stdout) == expect, r.stdout[-3000:]
     r = snakemake(["--cores", "2", "--config", *config])  # experiment=tiny: one thread a job, two side by side
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return True
@@ -211,7 +211,7 @@ def study(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def trained_study(study, tmp_path_factory):
-    """The shared study with the rest of its DAG run by Snakemake on this machine: the 12 trainings,
+    """The shared study with the rest of its DAG run by Snakemake on this machine: the 8 trainings,
     their evaluations and the report. The e2e test checks it; the cluster test compares its own run
     with it. Returns (root, overrides)."""
     shared_trained_study(tmp_path_factory)

@@ -11,7 +11,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.helpers import ROOT, STUDY_FRAMES, STUDY_OVERRIDES, browser_unavailable, job_counts, launch_chromium, snakemake, snakemake_config
+from tests.helpers import (
+    ROOT,
+    STUDY_FRAMES,
+    STUDY_OVERRIDES,
+    STUDY_RUNS,
+    browser_unavailable,
+    job_counts,
+    launch_chromium,
+    snakemake,
+    snakemake_config,
+)
 
 run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
@@ -49,7 +59,7 @@ def test_bad_override_fails_before_any_job(tmp_path):
 @pytest.mark.xdist_group("checkout")  # it edits modules of the checkout: on the worker of the SLURM tests
 def test_tiny_experiment_runs_through_snakemake(trained_study):
     """The shared study's whole DAG, run by Snakemake (the first half for the ``study`` fixture, the
-    12 trainings, their evaluations and the report for ``trained_study``); then the cache's promises."""
+    8 trainings, their evaluations and the report for ``trained_study``); then the cache's promises."""
     root, _ = trained_study
     tmp_path = root.parent
     study_config = snakemake_config(STUDY_OVERRIDES)
@@ -77,8 +87,8 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     q = pd.read_csv(root / "labels" / "quality.csv")
     assert set(q["reference"]) >= {"manual", "truth"}
     runs = sorted(p.name for p in (root / "runs").iterdir() if (p / "model.pt").exists())
-    assert len(runs) == 12 and "seresnext50-rgbd-3d" in runs
-    hist = pd.read_csv(root / "runs" / "densenet121-rgb-2d" / "history.csv")
+    assert len(runs) == STUDY_RUNS and "seresnext50-rgbd-3d" in runs
+    hist = pd.read_csv(root / "runs" / "densenet121-d-2d" / "history.csv")
     assert len(hist) == 2 and hist["val_loss"].notna().all()
     metrics = json.loads((root / "runs" / "seresnext50-d-3d" / "metrics.json").read_text())
     assert metrics["generated"]["mae"] > 0 and metrics["manual"]["mae"] > 0 and metrics["latency_ms"]["cpu"] > 0
@@ -86,7 +96,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     assert montage["registered"] >= 9 and montage["source"] == "labels" and "montage-dig.fif" in montage["files"]
     assert json.loads((root / "localize" / "train" / "accuracy.json").read_text())["electrodes"]["mean"] < 6.0
     md = (root / "report" / "table1.md").read_text()
-    assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + 14
+    assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + STUDY_RUNS + 2  # the paper's two rows
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours
     for fig in ("qualitative.png", "training_curves.png", "per_electrode.png"):
         assert (root / "report" / "figures" / fig).stat().st_size > 1000
@@ -106,12 +116,12 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     r = run(["--cores", "2", "--config", *config])
     assert r.returncode == 0, r.stderr[-3000:]
     print(f"report rebuilt from cached artifacts in {time.perf_counter() - t0:.1f} s (snakemake included)")
-    assert len([ln for ln in (root / "report" / "table1.md").read_text().splitlines() if ln.startswith("| ")]) == 15
+    assert len([ln for ln in (root / "report" / "table1.md").read_text().splitlines() if ln.startswith("| ")]) == 1 + STUDY_RUNS + 2
     check_html_report(tmp_path, config)
 
 
 ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 2, "label_quality": 1, "dataset": 2,
-            "train": 12, "evaluate": 12, "report": 1, "track": 1, "localize": 1, "all": 1}
+            "train": STUDY_RUNS, "evaluate": STUDY_RUNS, "report": 1, "track": 1, "localize": 1, "all": 1}
 
 
 def planned_after_edit(path, *config) -> dict[str, int]:
@@ -129,8 +139,8 @@ def planned_after_edit(path, *config) -> dict[str, int]:
 
 
 def check_html_report(results, config):
-    """``snakemake --report`` builds the results page; in a real browser, Table 1 shows its 14 rows
-    (under the note that it is a pipeline check) and every figure is an image that loaded."""
+    """``snakemake --report`` builds the results page; in a real browser, Table 1 shows its rows (its
+    runs' and the paper's two, under the note that it is a pipeline check) and every figure is an image that loaded."""
     page_file = results / "report.html"
     r = run(["--report", str(page_file), "--config", *config])
     assert r.returncode == 0, r.stderr[-3000:]
@@ -145,7 +155,7 @@ def check_html_report(results, config):
         page.get_by_text("Table 1", exact=True).first.click()
         page.locator("tbody tr", has_text="table1.html").locator("a").first.click()
         frame = page.frame_locator("iframe")
-        assert frame.locator("tr").count() == 2 + 14
+        assert frame.locator("tr").count() == 2 + STUDY_RUNS + 2  # two header rows
         assert "(5.69 ± 6.10)" in frame.locator("body").inner_text()
         assert frame.locator("p.note").inner_text().startswith("A pipeline check, not accuracy")
         page.get_by_text("Results", exact=True).first.click()

@@ -14,9 +14,14 @@ NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]  # the electrodes of
 
 
 # The shared study (tests/conftest.py: ``study``): the tiny experiment, smaller. Hydra overrides for
-# the stages; ``snakemake_config`` gives the same as Snakemake ``--config`` entries.
+# the stages; ``snakemake_config`` gives the same as Snakemake ``--config`` entries. Its grid: both
+# architectures and both targets with the depth channel (RGBD, D), 8 runs; RGB-only training is run by
+# the sweep test (tests/integration/test_train.py) and the cluster's cancelled training, and every
+# modality's input by tests/unit/test_learn.py; `make demo` trains all 12.
 STUDY_OVERRIDES = ["capture.sessions.train.n_frames=12", "capture.sessions.test.n_frames=5", "dataset.scale=0.25",
+                   "grid.modalities=[rgbd,d]",
                    "evaluate.latency_runs=3", "evaluate.runtimes=[torch]"]  # the other runtimes: test_predict
+STUDY_RUNS = 8  # 2 architectures x 2 modalities x 2 targets
 STUDY_FRAMES = {"calib": 14, "train": 12, "test": 5}
 
 

@@ -8,7 +8,7 @@ import subprocess
 import pytest
 import yaml
 
-from tests.helpers import PYTHON, ROOT
+from tests.helpers import PYTHON, ROOT, STUDY_RUNS
 
 # it copies the shared study's report/.hydra: on the worker of the e2e test that deletes and rebuilds the
 # report, never while it does
@@ -47,7 +47,7 @@ def test_compare_shows_what_differs_between_two_studies(trained_study, tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     md = (out / "compare.md").read_text()
     assert md in r.stdout and (out / "compare.html").read_text().startswith("<!doctype html>")
-    assert "1 config value(s) differ, 12 run(s) compared" in r.stdout
+    assert f"1 config value(s) differ, {STUDY_RUNS} run(s) compared" in r.stdout
     section = md.split("## Config values that differ")[1].split("## Metrics")[0]
     rows = [ln for ln in section.splitlines() if ln.startswith("| ") and not ln.startswith("| key")]
     # the one value that differs; the studies' own folders (paths, out_dir) are not a difference

@@ -16,12 +16,12 @@ def test_a_finished_study_is_all_done(trained_study):
     r = status(root, "--watch", "0.1")  # done: --watch returns at once
     assert r.returncode == 0, r.stderr
     head = r.stdout.splitlines()[0]
-    # 3 captures, calibrate, annotate, manual, 2 labels, label_quality, 2 datasets, 12 x (train, evaluate), report,
+    # 3 captures, calibrate, annotate, manual, 2 labels, label_quality, 2 datasets, 8 x (train, evaluate), report,
     # its tracking, the montage of the train session
-    assert head == f"study {root} (experiment tiny): 38 of 38 jobs done, 0 running, 0 failed, 0 waiting", head
+    assert head == f"study {root} (experiment tiny): 30 of 30 jobs done, 0 running, 0 failed, 0 waiting", head
     assert ["capture", "calib", "done", "14", "of", "14", "frames"] in [ln.split() for ln in r.stdout.splitlines()]
     assert "\x1b" not in r.stdout  # not a terminal: no control characters
-    assert ["train", "done", "(12)"] in [ln.split() for ln in r.stdout.splitlines()]
+    assert ["train", "done", "(8)"] in [ln.split() for ln in r.stdout.splitlines()]
 
 
 def test_a_study_midway_shows_what_runs_what_failed_and_what_waits(trained_study, tmp_path):
@@ -33,7 +33,7 @@ def test_a_study_midway_shows_what_runs_what_failed_and_what_waits(trained_study
     for log in (mid / "logs").glob("*"):
         if log.name.startswith(("train.", "evaluate.", "report", "track", "localize")):
             log.unlink()
-    running, failed = "densenet121-rgb-2d", "seresnext50-d-3d"
+    running, failed = "densenet121-d-2d", "seresnext50-d-3d"
     (mid / "runs" / running).mkdir(parents=True)
     (mid / "runs" / running / "history.csv").write_text(
         (root / "runs" / running / "history.csv").read_text().splitlines()[0] + "\n"
@@ -44,7 +44,7 @@ def test_a_study_midway_shows_what_runs_what_failed_and_what_waits(trained_study
     r = status(mid)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    assert lines[0] == f"study {mid} (experiment tiny): 11 of 38 jobs done, 1 running, 1 failed, 25 waiting", lines[0]
+    assert lines[0] == f"study {mid} (experiment tiny): 11 of 30 jobs done, 1 running, 1 failed, 17 waiting", lines[0]
     row = next(ln for ln in lines if ln.startswith(f"  train {running}"))
     assert row.split()[2] == "running" and row.endswith(f"epoch 1 of 2; {bar}"), row
     assert next(ln for ln in lines if ln.startswith(f"  train {failed}")).split()[2] == "failed"

@@ -9,8 +9,7 @@ import pandas as pd
 import pytest
 
 from eegexp.artifacts.tracking import read_runs
-
-GRID = 12
+from tests.helpers import STUDY_RUNS as GRID
 
 # beside the e2e test, which deletes the shared study's report and reruns it (and so the track job): these
 # read the study's tracking folder, so they run on that test's worker, never while it rebuilds

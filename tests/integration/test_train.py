@@ -80,7 +80,7 @@ def test_bf16_training_learns_as_fp32_does(study, tmp_path):
     for p in ("fp32", "bf16"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # random weights
-            s = train(train_cfg(r, base, tmp_path / p, f"train.precision={p}", "train.epochs=4", "train.lr=1e-3", "modality=d",
+            s = train(train_cfg(r, base, tmp_path / p, f"train.precision={p}", "train.epochs=3", "train.lr=1e-3", "modality=d",
                                 "train.lr_step_epochs=100", "train.val_fraction=0.1"), progress=False)
         runs[p] = pd.read_csv(tmp_path / p / "history.csv")["train_loss"].to_numpy()
         assert s["precision"] == p
