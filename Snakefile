@@ -64,11 +64,24 @@ rule all:
 freeze_at_exit()
 
 
+# the running jobs' progress (frames captured, epoch and loss) on the console, where it is a terminal
+# (eegexp/stages/status.py; EEGEXP_PROGRESS=S: every S seconds, 0: never)
+PROGRESS = []
+
+
+onstart:
+    from eegexp.stages.status import follow_in_background
+
+    PROGRESS.append(follow_in_background(Path(ROOT), CFG))
+
+
 onsuccess:
+    [t.stop() for t in PROGRESS if t]
     stop_rate_timers()
     freeze_at_exit()
 
 
 onerror:
+    [t.stop() for t in PROGRESS if t]
     stop_rate_timers()
     freeze_at_exit()

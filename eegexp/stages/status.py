@@ -5,12 +5,18 @@ no control characters).
 
 For each rule of the DAG: done (its outputs are there), running (its log is there, its outputs not yet; the
 last progress line of the log shown), failed (its log ends in an error) or waiting; the captures' frames of
-their plan, the trainings' epochs of ``train.epochs``."""
+their plan, the trainings' epochs of ``train.epochs``.
+
+:class:`ConsoleProgress` shows the running jobs' progress on the console of ``snakemake`` itself (the Snakefile
+starts it where its standard error is a terminal; ``EEGEXP_PROGRESS`` sets how often, 0 turns it off)."""
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -19,19 +25,23 @@ from ..artifacts.report import read_study_config
 from ..artifacts.runs import read_history
 from ..core.errors import ArtifactError, EegexpError
 
+_BAR = re.compile(r"\d+/\d+ \[")  # a tqdm bar's "12/30 [00:03<00:04, ..."
 
-def _last_line(log: Path) -> str:
-    """A log's last line as a person would see it: the last update of a progress bar (tqdm rewrites its line
-    with carriage returns), cut to 100 characters."""
+
+def _last_lines(log: Path) -> tuple[str, str]:
+    """A log's last line, and the last update of its progress bar where one follows the last line that is
+    not one (tqdm rewrites its line with carriage returns; a warning's lines may come after it), else the
+    last line; each cut to 100 characters."""
     try:
         with log.open("rb") as f:
             f.seek(max(0, log.stat().st_size - 4096))
             tail = f.read().decode("utf-8", "replace")
     except OSError:
-        return ""
+        return "", ""
     parts = [p.strip() for p in tail.replace("\r", "\n").split("\n") if p.strip()]
-    line = parts[-1] if parts else ""
-    return line if len(line) <= 100 else line[:97] + "..."
+    last = parts[-1] if parts else ""
+    bar = next((p for p in reversed(parts) if _BAR.search(p)), last)
+    return tuple(x if len(x) <= 100 else x[:97] + "..." for x in (last, bar))
 
 
 def _failed(line: str) -> bool:
@@ -44,8 +54,8 @@ def job_state(outputs: list[Path], log: Path) -> tuple[str, str]:
         return "done", ""
     if not log.exists():
         return "waiting", ""
-    line = _last_line(log)
-    return ("failed" if _failed(line) else "running"), line
+    last, bar = _last_lines(log)
+    return ("failed", last) if _failed(last) else ("running", bar)
 
 
 def study_jobs(root: Path, cfg: dict) -> list[dict]:
@@ -55,16 +65,17 @@ def study_jobs(root: Path, cfg: dict) -> list[dict]:
     sessions = cfg.get("capture", {}).get("sessions", {})
     jobs = []
 
-    def add(rule, key, outputs, detail=""):
+    def add(rule, key, outputs, detail="", **counts):
         state, line = job_state(outputs, L.log(rule, key))
-        jobs.append({"rule": rule, "key": key, "state": state, "detail": detail if state != "running" or not line
-                     else f"{detail}; {line}" if detail else line})
+        jobs.append({"rule": rule, "key": key, "state": state, "line": line, "bare": detail, **counts,
+                     "detail": detail if state != "running" or not line else f"{detail}; {line}" if detail else line})
 
     for s in ("calib", "train", "test"):
         c = L.capture(s)
         n = (sessions.get(s) or {}).get("n_frames")
         got = len(list(c.frames_dir.glob("*_depth.png"))) if c.frames_dir.is_dir() else 0
-        add("capture", s, [c.frames_csv, c.camera_json], f"{got} of {n} frames" if n else f"{got} frames")
+        add("capture", s, [c.frames_csv, c.camera_json], f"{got} of {n} frames" if n else f"{got} frames",
+            frames=got, planned=n)
     add("calibrate", None, [L.calibration.handeye, L.calibration.report])
     add("annotate", None, [L.reference])
     add("manual", None, [L.manual])
@@ -109,6 +120,129 @@ def render(root: Path, cfg: dict, jobs: list[dict]) -> str:
             name = f"{rule} {j['key']}" if j["key"] else rule
             lines.append(f"  {name:<36} {j['state']:<8} {j['detail']}".rstrip())
     return "\n".join(lines)
+
+
+PROGRESS_ENV = "EEGEXP_PROGRESS"
+PROGRESS_EVERY_S = 10.0
+
+
+def progress_every(environ: dict, terminal: bool) -> float | None:
+    """How often (s) a ``snakemake`` run shows its jobs' progress: ``EEGEXP_PROGRESS`` seconds (0: never),
+    else every 10 s where its console is a terminal and never elsewhere (CI, a cluster job's log: its jobs'
+    own logs hold their progress)."""
+    raw = environ.get(PROGRESS_ENV, "").strip()
+    if not raw:
+        return PROGRESS_EVERY_S if terminal else None
+    try:
+        every = float(raw)
+    except ValueError:
+        raise ArtifactError(f"{PROGRESS_ENV}={raw!r}: not a number of seconds (0: no progress on the console)") from None
+    if every < 0:
+        raise ArtifactError(f"{PROGRESS_ENV}={raw!r}: a number of seconds >= 0 (0: no progress on the console)")
+    return every or None
+
+
+def running_block(root: Path, cfg: dict, since: float, seen: dict | None = None) -> str | None:
+    """The jobs running now, one line each with its progress (a training's epoch with its progress bar's last
+    update: its step, loss and time left; the frames a capture has written of its plan, with their rate and
+    the time left where ``seen`` has watched it before), under a line of counts; None where none runs. A job
+    counts as running where its log has been written since ``since`` (a time.time()) and its outputs are not
+    all there: a log left by an earlier, interrupted run does not. ``seen``: (time, frames) of each capture
+    when first watched, kept across calls (a capture writes its bar to its log only every 10 s)."""
+    jobs = study_jobs(root, cfg)
+    L = Layout(root)
+
+    def fresh(j):
+        log = L.log(j["rule"], j["key"])
+        try:
+            return log.stat().st_mtime >= since
+        except OSError:
+            return False
+
+    running = [j for j in jobs if j["state"] == "running" and fresh(j)]
+    if not running:
+        return None
+    done = sum(j["state"] == "done" for j in jobs)
+    lines = [f"eegexp: {done} of {len(jobs)} jobs done, {len(running)} running"]
+    now = time.monotonic()
+    for j in running:
+        name = f"{j['rule']} {j['key']}" if j["key"] else j["rule"]
+        detail = j["detail"]
+        if j["rule"] == "capture" and seen is not None:
+            t0, n0 = seen.setdefault(name, (now, j["frames"]))
+            detail = j["bare"]
+            if j["frames"] > n0 and now > t0:
+                rate = (j["frames"] - n0) / (now - t0)
+                detail += f", {rate:.1f} frame/s"
+                if j["planned"]:
+                    detail += f", about {max(0, j['planned'] - j['frames']) / rate:.0f} s left"
+        lines.append(f"  {name:<36} {detail}".rstrip())
+    return "\n".join(lines)
+
+
+class ConsoleProgress(threading.Thread):
+    """Every ``every_s`` seconds, the study's running jobs (:func:`running_block`) written to ``stream``
+    where they changed: a plain block of lines, no control characters, between Snakemake's own lines. A
+    daemon thread: it never keeps the run from ending; :meth:`stop` ends it at once."""
+
+    def __init__(self, root: Path, cfg: dict, every_s: float, stream=None):
+        super().__init__(name="eegexp progress", daemon=True)
+        self.root, self.cfg, self.every_s = Path(root), cfg, float(every_s)
+        self.stream = stream if stream is not None else sys.stderr
+        self.since = time.time()
+        self._stop = threading.Event()
+        self.looks = self.shown = 0  # how often it looked at the study, and showed a block
+        self.seen: dict = {}  # each capture's (time, frames) when first watched
+
+    def run(self) -> None:
+        last = None
+        while not self._stop.wait(self.every_s):
+            self.looks += 1
+            try:
+                text = running_block(self.root, self.cfg, self.since, self.seen)
+            except (OSError, ArtifactError):  # a file being written as it is read: the next look sees it
+                continue
+            if text and text != last:
+                print(text, file=self.stream, flush=True)
+                self.shown += 1
+            last = text
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+STATUS_KEYS = ("experiment_name", "capture.sessions", "grid", "train.epochs", "tracking", "localize.sessions")
+
+
+def status_config(cfg) -> dict:
+    """What :func:`study_jobs` reads of a composed config (a DictConfig, unresolved, as the workflow holds it),
+    resolved, as a plain mapping (the whole tree does not resolve outside a stage: its ``out_dir`` names the
+    stage's job)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.is_config(cfg):
+        return cfg
+    out: dict = {}
+    for key in STATUS_KEYS:
+        node = OmegaConf.select(cfg, key)
+        value = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+        *parents, last = key.split(".")
+        d = out
+        for k in parents:
+            d = d.setdefault(k, {})
+        d[last] = value
+    return out
+
+
+def follow_in_background(root: Path, cfg) -> ConsoleProgress | None:
+    """The Snakefile's start: :class:`ConsoleProgress` of the study at ``root`` (its composed config ``cfg``,
+    a DictConfig or a mapping) on standard error, started where :func:`progress_every` says so."""
+    every = progress_every(dict(os.environ), sys.stderr.isatty())
+    if every is None:
+        return None
+    t = ConsoleProgress(root, status_config(cfg), every)
+    t.start()
+    return t
 
 
 def status(study: str) -> tuple[str, bool]:
