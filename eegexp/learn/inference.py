@@ -104,7 +104,8 @@ def latency_ms(model, ck: dict, ds: dict | None, device: torch.device, runs: int
     return 1000.0 * float(np.median(times))
 
 
-# ``runtime: auto``: the fastest runtime whose MAE stays within this fraction of fp32's (evaluate's measurement)
+# ``runtime: auto``: the fastest runtime whose MAE exceeds fp32's by at most this fraction of it (evaluate's
+# measurement; a runtime that is more accurate on the test frames is as good)
 AUTO_MAE_BOUND = 0.02
 EXACT_RUNTIMES = ("torch", "onnxruntime", "openvino")  # fp32 throughout: the network's outputs, to rounding
 
@@ -130,8 +131,8 @@ def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
                    runnable: tuple[str, ...] = RUNTIMES) -> tuple[str, str]:
     """The runtime ``auto`` runs, and why: of ``measured`` (rows of runtime, latency_ms and, where known, mae;
     torch's among them), the fastest of the ``runnable`` ones (the int8 ones only where the training frames
-    they calibrate on are there) that is faster than torch (fp32) and whose MAE is within ``bound`` of
-    torch's (a row without an MAE only where its runtime is exact, fp32); torch where none is."""
+    they calibrate on are there) that is faster than torch (fp32) and whose MAE is at most ``bound`` (a
+    fraction) above torch's (a row without an MAE only where its runtime is exact, fp32); torch where none is."""
     base = next((r for r in measured if r["runtime"] == "torch"), None)
     if base is None:
         return "torch", "no measurement of torch (fp32) to compare with"
@@ -139,7 +140,7 @@ def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
     def accurate(r: dict) -> bool:
         if r.get("mae") is None or base.get("mae") is None:
             return r["runtime"] in EXACT_RUNTIMES
-        return abs(r["mae"] - base["mae"]) <= bound * abs(base["mae"])
+        return r["mae"] - base["mae"] <= bound * abs(base["mae"])
 
     fit = [r for r in measured if r["runtime"] in runnable and r["latency_ms"] < base["latency_ms"] and accurate(r)
            and installed(r["runtime"])]

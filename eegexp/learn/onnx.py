@@ -107,7 +107,10 @@ def int8_openvino(model, calibration: np.ndarray):
     """An OpenVINO model quantized to int8 by NNCF's post-training quantization (weights int8 per channel,
     activations int8; the regression head's MatMul and the first convolution kept in fp32, as
     :func:`int8_onnx` keeps them, and for the same reasons), its ranges calibrated on ``calibration``
-    (F, C, h, w): inputs of frames the model trained on, never the test frames."""
+    (F, C, h, w): inputs of frames the model trained on, never the test frames. The activations' ranges
+    are their minimum and maximum over those frames: NNCF's default, a quantile of them, clips the large
+    activations a regression of positions needs (a learn-scale DenseNet121's MAE +2.1 % in 3D and +1.5 %
+    in 2D with it, -1.9 % and +0.0 % with the full range; docs/benchmarks.md)."""
     try:
         import nncf
     except ImportError:
@@ -117,12 +120,17 @@ def int8_openvino(model, calibration: np.ndarray):
     import logging
     import sys
 
+    from nncf.quantization.advanced_parameters import AdvancedQuantizationParameters
+    from nncf.quantization.range_estimator import RangeEstimatorParametersSet
+
     nncf.set_log_level(logging.WARNING)  # not its INFO lines on what it leaves out
     frames = [calibration[i : i + 1].astype(np.float32) for i in range(len(calibration))]
     with contextlib.redirect_stdout(sys.stderr):  # its progress bars where progress goes, not in a stage's output
         first = next(op.get_friendly_name() for op in model.get_ordered_ops() if op.get_type_name() == "Convolution")
+        full_range = AdvancedQuantizationParameters(activations_range_estimator_params=RangeEstimatorParametersSet.MINMAX)
         return nncf.quantize(model, nncf.Dataset(frames), subset_size=len(frames), target_device=nncf.TargetDevice.CPU,
-                             ignored_scope=nncf.IgnoredScope(types=["MatMul"], names=[first]))
+                             ignored_scope=nncf.IgnoredScope(types=["MatMul"], names=[first]),
+                             advanced_parameters=full_range)
 
 
 class OpenVinoRunner:

@@ -38,7 +38,7 @@ def check_runtimes(run):
 
 def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, caplog, monkeypatch):
     """``predict.runtime=auto`` beside the run evaluated under every runtime (its metrics.json, measured on this
-    machine): the fastest runtime faster than torch within 2 % of its MAE, named with why in predict's line;
+    machine): the fastest runtime faster than torch, its MAE at most 2 % above torch's, named with why in predict's line;
     with the measurement from another machine, the fp32 runtimes timed now instead."""
     import json
     import os
@@ -51,7 +51,7 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     rows = metrics["runtimes"]
     torch_row = next(r for r in rows if r["runtime"] == "torch")
     # the int8 runtimes among them: the run's training frames are there to calibrate on, as evaluate did
-    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and abs(r["mae_delta"]) <= 0.02 * torch_row["mae"]]
+    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and r["mae_delta"] <= 0.02 * torch_row["mae"]]
     expect = min(fit, key=lambda r: r["latency_ms"])["runtime"] if fit else "torch"
     capsys.readouterr()
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",

@@ -70,7 +70,7 @@ def test_missing_weights_file_warns_and_a_wrong_model_name_fails(tmp_path):
 
 def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_fp32(monkeypatch):
     """``runtime: auto`` (predict, localize): of evaluate's measurements, the fastest runtime that is faster
-    than torch (fp32) and keeps its MAE within 2 %; int8 beyond the bound and bf16 slower than fp32 (a CPU
+    than torch (fp32) and whose MAE is at most 2 % above its (lower is as good); int8 beyond the bound and bf16 slower than fp32 (a CPU
     without bf16 units) are passed over; a runtime not installed is never chosen; without torch's row, torch."""
     from eegexp.learn import inference
     from eegexp.learn.inference import choose_runtime
@@ -92,6 +92,9 @@ def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_
     timed = [{"runtime": "torch", "latency_ms": 160.0}, {"runtime": "onnxruntime_int8", "latency_ms": 40.0},
              {"runtime": "onnxruntime", "latency_ms": 90.0}]
     assert choose_runtime(timed)[0] == "onnxruntime"
+    # more accurate than fp32 on the test frames, by more than the bound: as good
+    better = [*rows[:4], {"runtime": "openvino_int8", "latency_ms": 30.0, "mae": 9.7}]
+    assert choose_runtime(better)[0] == "openvino_int8"
     monkeypatch.setattr(inference, "installed", lambda rt: rt != "openvino")
     assert choose_runtime(rows)[0] == "onnxruntime"
 
