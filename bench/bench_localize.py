@@ -3,13 +3,15 @@ frame, its electrodes matched to the domes each frame shows, the frames register
 views fused, the head frame.
 
     python bench/bench_localize.py --session results/learn/capture/train \\
-        --model results/learn/runs/densenet121-rgbd-3d/model.pt [--frames 100] [--runtime onnxruntime]
+        --model results/learn/runs/densenet121-rgbd-3d/model.pt [--frames 100] [--runtime onnxruntime] \\
+        [--dataset results/learn/dataset/train]
 
 The first ``--frames`` frames of the session, the model's network under ``--runtime`` (its weights do not
 change the inference's time; a model that has not learned makes a registration that fails early, so give
 one that has: ``experiment=learn``'s). Times (1) ``eegexp.localize.predictions.network_points`` (the frames
-read, the colour registered, cropped, batched) and (2) ``eegexp.localize.montage.localize``; the files'
-writing is not timed. The goal: 100 frames to a montage in 30 s on 2 cores.
+read, the colour registered, cropped, batched), (2) with ``--dataset``, the fiducials' error measured on the
+run's held-out training frames (``eegexp.stages.localize.held_out_offsets``) and (3)
+``eegexp.localize.montage.localize``; the files' writing is not timed. The goal: 100 frames to a montage in 30 s on 2 cores.
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ from common import RESULTS, report  # bench/common.py (the scripts run from benc
 
 from eegexp.artifacts import capture as cap
 from eegexp.artifacts import runs
-from eegexp.artifacts.dataset import crop_box_of
 from eegexp.core.data import FIDUCIALS
+from eegexp.learn.data import model_window
 from eegexp.learn.inference import example_input, make_runner
 from eegexp.learn.models import model_from_checkpoint
 from eegexp.localize.montage import localize
 from eegexp.localize.predictions import network_points
 from eegexp.localize.settings import LocalizeSettings
+from eegexp.stages.localize import held_out_offsets
 
 
 def main() -> None:
@@ -41,6 +44,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--runtime", default="onnxruntime")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--dataset", type=Path, help="the run's training dataset: its held-out frames correct a 3D "
+                    "network's fiducials, as eegexp localize does (default: none)")
     ap.add_argument("--out", type=Path, default=RESULTS / "localize.json")
     a = ap.parse_args()
     session = cap.session_frames(a.session)
@@ -51,16 +56,19 @@ def main() -> None:
     cpu = torch.device("cpu")
     runner = make_runner(model_from_checkpoint(ck, cpu), a.runtime, cpu, example_input(ck))
     t0 = time.perf_counter()
-    points, pixels = network_points(runner, ck, session, crop_box_of(ck), 3, progress=False)
+    window = model_window(ck, session.camera.depth, str(a.session))
+    points, pixels = network_points(runner, ck, session, window, 3, progress=False)
     t1 = time.perf_counter()
     fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]] if ck["target"] == "2d" and set(FIDUCIALS) <= set(names) \
         else None
+    offsets = held_out_offsets(ck, runner, str(a.dataset), "bench") if a.dataset else None
+    t_off = time.perf_counter()
     m = localize(session, points, names, LocalizeSettings(), workers=a.workers, progress=False, snap=True,
-                 fiducial_pixels=fid_px)
+                 fiducial_pixels=fid_px, fiducial_offsets=offsets)
     t2 = time.perf_counter()
     report({"frames": len(session.frames), "model": f"{ck['arch']}-{ck['modality']}-{ck['target']}",
             "runtime": a.runtime, "input": "x".join(map(str, ck["input_size"])), "predict_s": round(t1 - t0, 2),
-            "register_fuse_s": round(t2 - t1, 2), "total_s": round(t2 - t0, 2),
+            "fiducial_offsets_s": round(t_off - t1, 2), "register_fuse_s": round(t2 - t_off, 2), "total_s": round(t2 - t0, 2),
             "registered": int(m.poses.accepted.sum()), "frame": m.frame, "cores": os.cpu_count(),
             "torch_threads": torch.get_num_threads()}, a.out)
 

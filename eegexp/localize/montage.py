@@ -18,6 +18,7 @@ import numpy as np
 from ..core import geometry as geo
 from ..core.data import FIDUCIALS, SessionFrames
 from ..core.errors import ArtifactError
+from .fiducials import FiducialOffsets, apply_offsets
 from .fuse import Fused, fuse_views, on_surface, to_model_frame, triangulate
 from .register import FramePoses, register_frames
 from .settings import LocalizeSettings
@@ -87,7 +88,8 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
              poses: FramePoses | None = None, seeds: np.ndarray | None = None,
              fiducials_K: tuple[int, dict[str, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
              progress: bool = True, where: str = "", points_from: str = "predicted by a network",
-             snap: bool = False, fiducial_pixels: np.ndarray | None = None) -> Montage:
+             snap: bool = False, fiducial_pixels: np.ndarray | None = None,
+             fiducial_offsets: FiducialOffsets | None = None) -> Montage:
     """The montage of ``session`` from each frame's points ``points_K`` (F, len(names), 3; K of the frame, mm;
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
@@ -97,7 +99,9 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     ``where`` names the session in messages, ``points_from`` says what the points are; ``snap``: a network's
     electrodes matched to the domes each frame shows (:mod:`.snap`, ``s.snap``) before they seed and fuse;
     ``fiducial_pixels`` (F, 3, 2): a 2D network's NAS, LPA, RPA pixels, triangulated from the registered
-    frames' rays instead (the depth under a hidden landmark's pixel is another surface's)."""
+    frames' rays instead (the depth under a hidden landmark's pixel is another surface's);
+    ``fiducial_offsets``: the network's mean error on its fiducials (:mod:`.fiducials`), added to the fused
+    ones, the electrodes (in ``names``' order) fitted onto its reference."""
     where = where or session.name
     points_K = np.asarray(points_K, dtype=float)
     if points_K.shape[:2] != (len(session.frames), len(names)):
@@ -133,6 +137,11 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
         idx = [names.index(n) for n in FIDUCIALS]
         check_views(list(FIDUCIALS), _take(fused, idx), s.min_views, n_reg, where)
         fid_M, fid_from = {n: fused.points[names.index(n)] for n in FIDUCIALS}, f"{points_from} and fused"
+        if fiducial_offsets is not None:
+            moved = apply_offsets(fused.points[el], np.array([fid_M[n] for n in FIDUCIALS]), fiducial_offsets)
+            fid_M = dict(zip(FIDUCIALS, moved))
+            fid_from += (f", then corrected by the network's median error on {fiducial_offsets.n_frames} held-out "
+                         "labelled frames")
     elif head and fiducials_K is not None:
         fid_M, fid_from = carry_fiducials(poses, *fiducials_K, where), f"marked on frame {int(fiducials_K[0])}"
     if fid_M is not None:
@@ -147,7 +156,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     return Montage([names[i] for i in el], geo.transform_points(T, sub.points), sub.n_views, sub.n_rejected,
                    sub.spread_mm, sub.ci95_mm, frame, fid, fid_from, T, poses, views, fused.kept,
                    {n: (int(fused.n_views[i]), int(fused.n_rejected[i]), float(fused.spread_mm[i]), float(fused.ci95_mm[i]))
-                    for n in have for i in [names.index(n)]} if fid_from.endswith("fused") else {}, points_from)
+                    for n in have for i in [names.index(n)]} if "and fused" in fid_from else {}, points_from)
 
 
 def triangulate_fiducials(fused: Fused, session: SessionFrames, poses: FramePoses, names: list[str], pixels: np.ndarray,

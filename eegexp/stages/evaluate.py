@@ -33,7 +33,7 @@ from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import onnx_bytes
 from ..learn.settings import INT8_RUNTIMES
 from . import CONF_PATH, run_app, run_stage
-from .inputs import calibration_inputs
+from .runtime import calibration_inputs
 
 log = logging.getLogger("eegexp.evaluate")
 

@@ -31,6 +31,7 @@ from ..artifacts import localize as art
 from ..artifacts import runs
 from ..artifacts.annotations import fiducials_of, read_reference_json
 from ..artifacts.calibration import read_handeye
+from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
 from ..artifacts.report import write_figure, write_text
@@ -39,13 +40,14 @@ from ..core.data import FIDUCIALS, SessionFrames, to_array
 from ..core.errors import ArtifactError, ConfigError
 from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
 from ..learn.data import model_window
+from ..localize.fiducials import FiducialOffsets, learn_offsets
 from ..localize.fuse import rigid_residuals
 from ..localize.montage import Montage, localize
 from ..localize.register import given_poses, reference_index
 from ..localize.settings import LocalizeSettings
 from ..reporting.montage import montage_figure, montage_markdown
 from . import CONF_PATH, run_app, run_stage, settings
-from .inputs import network_runtime
+from .runtime import network_runtime
 
 log = logging.getLogger("eegexp.localize")
 
@@ -82,10 +84,10 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
 
 def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool,
                    calibration_dir: str | None = None, calibration_frames: int = 16
-                   ) -> tuple[np.ndarray, np.ndarray, str, str]:
+                   ) -> tuple[np.ndarray, np.ndarray, str, str, object]:
     """Each frame's points (F, N, 3) in K of the frame and their pixels (F, N, 2), from the trained network
-    under ``runtime`` (``auto``: :func:`eegexp.stages.inputs.network_runtime`; an int8 one calibrated on
-    ``calibration_dir``'s frames); and the runtime run and why."""
+    under ``runtime`` (``auto``: :func:`eegexp.stages.runtime.network_runtime`; an int8 one calibrated on
+    ``calibration_dir``'s frames); the runtime run and why, and what runs it."""
     import torch
 
     from ..learn.inference import example_input, make_runner
@@ -98,7 +100,37 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
                                           calibration_frames)
     runner = make_runner(model, runtime, device, example_input(ck), calib)
     window = model_window(ck, session.camera.depth, f"localize.input ({model_path})")
-    return (*predict(runner, ck, session, window, int(s.depth_search_px), progress=progress), runtime, why)
+    return (*predict(runner, ck, session, window, int(s.depth_search_px), progress=progress), runtime, why, runner)
+
+
+def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> FiducialOffsets | None:
+    """What a 3D network's fiducials lack on the frames of its training dataset it was validated on, not
+    trained on (:func:`eegexp.localize.fiducials.learn_offsets`); None, said in a line, where the model is
+    not a 3D one with fiducials or no dataset is given."""
+    from ..learn.data import split, targets_of
+    from ..learn.inference import predict_arrays
+
+    names = list(ck["electrodes"])
+    if ck["target"] != "3d" or not set(FIDUCIALS) <= set(names):
+        return None
+    if not dataset_dir:
+        log.info("%s: the fiducials as the network puts them (no localize.calibration_dataset_dir: no held-out "
+                 "frames to measure their error on)", where)
+        return None
+    ds = read_dataset(dataset_dir)
+    train = ck["config"]["train"]
+    _, val = split(len(ds["rgb"]), float(train["val_fraction"]), int(train["seed"]))
+    if not len(val):
+        log.info("%s: the fiducials as the network puts them (its training held no frame out)", where)
+        return None
+    frames = {k: np.asarray(ds[k])[val] for k in ("rgb", "depth")}
+    predicted = predict_arrays(runner, ck, frames, None)
+    labels = targets_of({"targets_3d": np.asarray(ds["targets_3d"])[val]}, "3d").reshape(predicted.shape)
+    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+    off = learn_offsets(predicted, labels, el, [names.index(n) for n in FIDUCIALS])
+    log.info("%s: the network's fiducials corrected by their median error on %d held-out frames of %s: NAS %.1f, "
+             "LPA %.1f, RPA %.1f mm", where, off.n_frames, dataset_dir, *np.linalg.norm(off.offsets, axis=1))
+    return off
 
 
 def label_table(cfg: DictConfig, session: SessionFrames) -> tuple[list[str], pd.DataFrame, Path]:
@@ -259,12 +291,15 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         raise ConfigError(f"localize.fiducials=head: {source} has no fiducials (NAS, LPA, RPA; made with "
                           "labels.fiducials=false) and no localize.fiducials_file is given")
     t0 = time.perf_counter()
-    fid_px, runtime = None, None
+    fid_px, runtime, offsets = None, None, None
     if lc.source == "network":
-        points, pixels, runtime, runtime_why = network_points(ck, source, lc.runtime, session, s, progress,
-                                                              lc.calibration_dataset_dir, int(lc.calibration_frames))
+        points, pixels, runtime, runtime_why, runner = network_points(ck, source, lc.runtime, session, s, progress,
+                                                                      lc.calibration_dataset_dir,
+                                                                      int(lc.calibration_frames))
         if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
             fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
+        if lc.fiducials != "none":
+            offsets = held_out_offsets(ck, runner, lc.calibration_dataset_dir, str(lc.input))
     else:
         points = to_array(labels, session.frames, names, ["x", "y", "z"])
     t1 = time.perf_counter()
@@ -279,7 +314,7 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     m = localize(session, points, names, s, poses=poses, seeds=seeds, fiducials_K=clicks,
                  head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input),
                  points_from="predicted by a network" if lc.source == "network" else "of the generated labels",
-                 snap=lc.source == "network", fiducial_pixels=fid_px)
+                 snap=lc.source == "network", fiducial_pixels=fid_px, fiducial_offsets=offsets)
     t2 = time.perf_counter()
     out = LocalizeDir(cfg.out_dir)
     out.path.mkdir(parents=True, exist_ok=True)
@@ -308,6 +343,10 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
               "seconds": {"predict": round(t1 - t0, 2), "register_fuse": round(t2 - t1, 2)}}
     if runtime is not None:
         record.update(runtime=runtime, runtime_reason=runtime_why)
+    if offsets is not None:
+        record["fiducial_correction"] = {"frames": offsets.n_frames, "dataset": str(lc.calibration_dataset_dir),
+                                         "offsets_mm": {n: np.round(o, 3).tolist() for n, o in zip(FIDUCIALS, offsets.offsets)},
+                                         "spread_mm": {n: round(float(v), 3) for n, v in zip(FIDUCIALS, offsets.spread_mm)}}
     art.write_summary(out.summary, record)
     print(f"eegexp localize: {len(m.names)} electrodes of sub-{subject} in the {m.frame} frame from "
           f"{m.poses.summary()} (predict {t1 - t0:.1f} s, {len(session.frames) / max(t1 - t0, 1e-9):.1f} frames/s; register "

@@ -39,7 +39,7 @@ from ..learn.inputs import make_inputs
 from ..learn.models import model_from_checkpoint, resolve_device
 from ..learn.onnx import export_onnx, onnx_outputs
 from . import CONF_PATH, run_app, run_stage
-from .inputs import network_runtime
+from .runtime import network_runtime
 
 log = logging.getLogger("eegexp.predict")
 

@@ -70,7 +70,7 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     import logging
 
     from eegexp.learn import models
-    from eegexp.stages.inputs import network_runtime
+    from eegexp.stages.runtime import network_runtime
 
     monkeypatch.setattr(models, "cpu_has_bf16", lambda: False)
     rts = {r["runtime"]: r["latency_ms"] for r in rows}

@@ -167,3 +167,43 @@ def test_a_constellation_matches_its_domes_through_a_common_offset(rng):
     got, fit = match_constellation(pred, blobs, 25.0)
     assert np.isnan(got[5]).all() and fit is not None
     np.testing.assert_allclose(np.delete(got, 5, axis=0), np.delete(truth, 5, axis=0))
+
+
+def test_a_networks_constant_fiducial_error_is_measured_on_labelled_frames_and_taken_out(rng):
+    """A "network" whose fiducials are off by the same vector in the head's frame in every frame, its whole
+    prediction of a frame also moved rigidly a little and noisy: the offsets measured on labelled frames are
+    that vector within the noise, and added to a new session's fused fiducials they put them back."""
+    from eegexp.localize.fiducials import apply_offsets, learn_offsets
+
+    el_H = _head(rng)
+    fid_H = np.array([[0.0, 95.0, -10.0], [-75.0, 0.0, -30.0], [75.0, 0.0, -30.0]])  # NAS, LPA, RPA
+    bias_H = np.array([[1.0, -2.0, 6.0], [3.0, 1.0, 7.0], [-3.0, 1.0, 7.0]])  # the network's, in H
+    pts_H = np.vstack([el_H, fid_H])
+    el, fi = list(range(8)), [8, 9, 10]
+
+    def frame(T_K_H, noise=0.5):
+        truth = geo.transform_points(T_K_H, pts_H)
+        wrong = geo.transform_points(T_K_H, np.vstack([el_H, fid_H + bias_H]))
+        jitter = geo.make_T(geo.rotvec_to_matrix(rng.normal(0, 0.01, 3)), rng.normal(0, 2.0, 3))
+        return geo.transform_points(jitter, wrong) + rng.normal(0, noise, wrong.shape), truth
+
+    poses = _poses(rng, 30)
+    pred, labels = map(np.stack, zip(*(frame(T) for T in poses)))
+    pred[3, 2] = np.nan  # a frame with an electrode unpredicted: left out
+    off = learn_offsets(pred, labels, el, fi)
+    assert off.n_frames == 29 and off.reference.shape == (8, 3)
+    # the offsets are -bias, in the frame of the first frame's labelled electrodes (K of frame 0)
+    expect = -bias_H @ poses[0][:3, :3].T
+    np.testing.assert_allclose(off.offsets, expect, atol=1.0)
+    assert (off.spread_mm < 3.0).all()
+    # a new session: its fused electrodes and (wrong) fiducials in another frame M
+    T_M_H = _poses(rng, 1)[0]
+    fused_el = geo.transform_points(T_M_H, el_H)
+    fused_fid = geo.transform_points(T_M_H, fid_H + bias_H)
+    fixed = apply_offsets(fused_el, fused_fid, off)
+    assert np.linalg.norm(fixed - geo.transform_points(T_M_H, fid_H), axis=1).max() < 1.0
+    unseen = fused_el.copy()
+    unseen[5] = np.nan  # an electrode no view kept: the fit onto the reference without it
+    np.testing.assert_allclose(apply_offsets(unseen, fused_fid, off), fixed, atol=1e-6)
+    with pytest.raises(ValueError, match="no frame with every electrode and fiducial"):
+        learn_offsets(np.full_like(pred, np.nan), labels, el, fi)

@@ -8,6 +8,9 @@ rule localize:
         # localize.runtime=auto chooses from the run's evaluation (its runtimes' latencies and MAE)
         metrics=lambda wc: [L.run(CFG.localize.run).metrics]
         if CFG.localize.source == "network" and CFG.localize.runtime == "auto" else [],
+        # the run's training frames: the int8 runtimes' ranges, and the held-out frames its fiducials' error is
+        # measured on
+        dataset=lambda wc: [L.dataset("train").meta] if CFG.localize.source == "network" else [],
         code=stage_code("localize"),
     output:
         montage=L.localize("{session}").montage,
