@@ -190,13 +190,13 @@ class ConsoleProgress(threading.Thread):
         self.root, self.cfg, self.every_s = Path(root), cfg, float(every_s)
         self.stream = stream if stream is not None else sys.stderr
         self.since = time.time()
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.looks = self.shown = 0  # how often it looked at the study, and showed a block
         self.seen: dict = {}  # each capture's (time, frames) when first watched
 
     def run(self) -> None:
         last = None
-        while not self._stop.wait(self.every_s):
+        while not self._halt.wait(self.every_s):
             self.looks += 1
             try:
                 text = running_block(self.root, self.cfg, self.since, self.seen)
@@ -208,7 +208,7 @@ class ConsoleProgress(threading.Thread):
             last = text
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
 
 
 STATUS_KEYS = ("experiment_name", "capture.sessions", "grid", "train.epochs", "tracking", "localize.sessions")
