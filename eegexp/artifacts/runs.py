@@ -145,7 +145,7 @@ METRICS = FileSpec(
         Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
         Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, "
             "openvino_int8) on the CPU: runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, "
-            "speedup_vs_torch, mae_delta",
+            "speedup_vs_torch, mae_delta, setup_s (once before the first frame: the ONNX export, an int8 calibration)",
             required=False),
         Key("machine", "str", "where the runtimes were timed (torch's CPU kernel level and the cores): `runtime: auto` "
             "of predict and localize chooses from them on the same", required=False),

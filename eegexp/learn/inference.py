@@ -128,11 +128,13 @@ def installed(runtime: str) -> bool:
 
 
 def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
-                   runnable: tuple[str, ...] = RUNTIMES) -> tuple[str, str]:
-    """The runtime ``auto`` runs, and why: of ``measured`` (rows of runtime, latency_ms and, where known, mae;
-    torch's among them), the fastest of the ``runnable`` ones (the int8 ones only where the training frames
-    they calibrate on are there) that is faster than torch (fp32) and whose MAE is at most ``bound`` (a
-    fraction) above torch's (a row without an MAE only where its runtime is exact, fp32); torch where none is."""
+                   runnable: tuple[str, ...] = RUNTIMES, frames: int | None = None) -> tuple[str, str]:
+    """The runtime ``auto`` runs, and why: of ``measured`` (rows of runtime, latency_ms and, where known, mae
+    and setup_s; torch's among them), the fastest of the ``runnable`` ones (the int8 ones only where the
+    training frames they calibrate on are there) that is faster than torch (fp32) and whose MAE is at most
+    ``bound`` (a fraction) above torch's (a row without an MAE only where its runtime is exact, fp32); torch
+    where none is. With ``frames``, fastest for that many frames: its setup (an export, an int8 calibration)
+    and ``frames`` times its latency, so a calibration of seconds does not pay off on a few frames."""
     base = next((r for r in measured if r["runtime"] == "torch"), None)
     if base is None:
         return "torch", "no measurement of torch (fp32) to compare with"
@@ -142,14 +144,20 @@ def choose_runtime(measured: list[dict], bound: float = AUTO_MAE_BOUND,
             return r["runtime"] in EXACT_RUNTIMES
         return r["mae"] - base["mae"] <= bound * abs(base["mae"])
 
-    fit = [r for r in measured if r["runtime"] in runnable and r["latency_ms"] < base["latency_ms"] and accurate(r)
-           and installed(r["runtime"])]
+    def cost(r: dict) -> float:  # seconds for the frames (without frames: a frame's latency)
+        return float(r.get("setup_s") or 0.0) + frames * r["latency_ms"] / 1000 if frames else r["latency_ms"]
+
+    fit = [r for r in measured if r["runtime"] in runnable and r["latency_ms"] < base["latency_ms"]
+           and cost(r) < cost(base) and accurate(r) and installed(r["runtime"])]
     if not fit:
-        return "torch", f"no runtime faster than torch ({base['latency_ms']:.1f} ms) within {bound:.0%} of its MAE"
-    best = min(fit, key=lambda r: r["latency_ms"])
+        return "torch", (f"no runtime faster than torch ({base['latency_ms']:.1f} ms"
+                         + (f" a frame, for {frames} frames" if frames else "") + f") within {bound:.0%} of its MAE")
+    best = min(fit, key=cost)
     change = f", MAE {best['mae'] - base['mae']:+.3g}" if best.get("mae") is not None and base.get("mae") is not None else ""
-    return best["runtime"], (f"{best['latency_ms']:.1f} ms a frame against torch's {base['latency_ms']:.1f} ms{change}; "
-                             f"the fastest of {', '.join(r['runtime'] for r in measured)} within {bound:.0%} of torch's MAE")
+    setup = f" after {best['setup_s']:.1f} s of setup" if frames and best.get("setup_s") else ""
+    return best["runtime"], (f"{best['latency_ms']:.1f} ms a frame{setup} against torch's {base['latency_ms']:.1f} ms"
+                             f"{change}; the fastest of {', '.join(r['runtime'] for r in measured)}"
+                             + (f" for {frames} frames" if frames else "") + f" within {bound:.0%} of torch's MAE")
 
 
 def measure_exact(model: torch.nn.Module, ck: dict, runs: int = 5) -> list[dict]:

@@ -12,6 +12,7 @@ used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json`
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 
 import hydra
@@ -46,19 +47,26 @@ def compare_runtimes(model, ck: dict, ds: dict, generated: np.ndarray, names: li
                      runs: int, calibration: np.ndarray | None = None, el: list[int] | None = None) -> list[dict]:
     """Each runtime on the CPU: its batch-1 latency at the paper's crop (:data:`PAPER_INPUT`) and its
     MAE on the test frames against the generated labels (``generated`` and ``names``: the outputs ``el``
-    of the model's, the electrodes), beside PyTorch's (fp32)."""
+    of the model's, the electrodes), beside PyTorch's (fp32); and what it costs once before the first frame
+    (``setup_s``: the ONNX export where it runs one, an int8 runtime's calibration), which ``runtime: auto``
+    weighs against the frames it will run."""
     cpu = torch.device("cpu")
     example = example_input(ck)
     rows, base, onnx = [], None, None
+    export_s = 0.0
     for rt in runtimes:
+        t0 = time.perf_counter()
         if rt in ONNX_RUNTIMES and onnx is None:
             onnx = onnx_bytes(model, example)  # exported once for every runtime that runs it
+            export_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
         runner = make_runner(model, rt, cpu, example, calibration, onnx)
+        setup_s = (export_s if rt in ONNX_RUNTIMES else 0.0) + time.perf_counter() - t1
         pred = predict_arrays(runner, ck, ds, cpu)
         mae = float(regression_metrics(pred if el is None else pred[:, el], generated, names)["mae"])
         ms = latency_ms(runner, ck, None, cpu, runs, PAPER_INPUT)
         rows.append({"runtime": rt, "device": "cpu", "input": f"{example.shape[1]}x{PAPER_INPUT[0]}x{PAPER_INPUT[1]}",
-                     "latency_ms": ms, "mae": mae})
+                     "latency_ms": ms, "mae": mae, "setup_s": round(setup_s, 3)})
         if rt == "torch":
             base = rows[-1]
     for r in rows:

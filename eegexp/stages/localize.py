@@ -97,7 +97,7 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
     device = torch.device("cpu")
     model = model_from_checkpoint(ck, device)
     runtime, why, calib = network_runtime(runtime, model, ck, model_path, "localize.runtime", calibration_dir,
-                                          calibration_frames)
+                                          calibration_frames, len(session.frames))
     runner = make_runner(model, runtime, device, example_input(ck), calib)
     window = model_window(ck, session.camera.depth, f"localize.input ({model_path})")
     return (*predict(runner, ck, session, window, int(s.depth_search_px), progress=progress), runtime, why, runner)

@@ -100,7 +100,7 @@ def predict(cfg: DictConfig, progress: bool = True) -> Path:
     dep = np.stack([d for _, d in crops])
     ds = {"rgb": rgb, "depth": dep}
     runtime, why, calib = network_runtime(pc.runtime, model, ck, pc.model, "predict.runtime", pc.calibration_dataset_dir,
-                                          int(pc.calibration_frames)) if device.type == "cpu" \
+                                          int(pc.calibration_frames), len(rgb)) if device.type == "cpu" \
         else ("torch" if pc.runtime == "auto" else pc.runtime, f"on {device}", None)
     runner = make_runner(model, runtime, device, example_input(ck), calib)
     t0 = time.perf_counter()

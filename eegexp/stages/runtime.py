@@ -30,14 +30,15 @@ def calibration_inputs(ck: dict, dataset_dir: str | Path, n: int) -> np.ndarray:
 
 
 def network_runtime(requested: str, model, ck: dict, model_path: str | Path, key: str,
-                    calibration_dir: str | Path | None = None, calibration_frames: int = 16
+                    calibration_dir: str | Path | None = None, calibration_frames: int = 16, frames: int | None = None
                     ) -> tuple[str, str, np.ndarray | None]:
     """The runtime a stage runs the network of ``model_path`` under, why, and the calibration inputs it needs
     (an int8 runtime's: :func:`calibration_inputs` of ``calibration_dir``, the run's training frames, as
     evaluate calibrates; else None). ``auto``: the choice of :func:`eegexp.learn.inference.choose_runtime`
     from the run's evaluation where it was measured on this machine (``metrics.json`` beside the model, its
     ``machine``), the int8 runtimes among those it may choose where the training frames are there, else
-    from the fp32 runtimes timed now. ``torch_bf16`` asked for on a CPU without bf16 units runs, with a
+    from the fp32 runtimes timed now; fastest for ``frames`` frames where given (a runtime's setup, an int8
+    calibration, weighed against them). ``torch_bf16`` asked for on a CPU without bf16 units runs, with a
     warning saying how much slower."""
     from ..learn.inference import choose_runtime, machine, measure_exact
     from ..learn.models import cpu_has_bf16
@@ -56,7 +57,7 @@ def network_runtime(requested: str, model, ck: dict, model_path: str | Path, key
         if rows is None:
             rows, where = measure_exact(model, ck), "timed now: no evaluation of this run on this machine"
         runnable = tuple(r for r in RUNTIMES if calibrated or r not in INT8_RUNTIMES)
-        runtime, why = choose_runtime(rows, runnable=runnable)
+        runtime, why = choose_runtime(rows, runnable=runnable, frames=frames)
         log.info("%s=auto: %s (%s; %s)", key, runtime, why, where)
         why = f"{why}; {where}"
     elif requested == "torch_bf16" and not cpu_has_bf16():

@@ -24,8 +24,9 @@ def check_runtimes(run):
     rts = {x["runtime"]: x for x in json.loads((run / "metrics.json").read_text())["runtimes"]}
     assert list(rts) == ["torch", "torch_bf16", "onnxruntime", "onnxruntime_int8", "openvino", "openvino_int8"]
     for x in rts.values():
-        assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0
+        assert x["input"] == "4x254x270" and x["device"] == "cpu" and x["latency_ms"] > 0 and x["setup_s"] >= 0
         assert x["speedup_vs_torch"] == pytest.approx(rts["torch"]["latency_ms"] / x["latency_ms"])
+    assert rts["openvino_int8"]["setup_s"] > rts["openvino"]["setup_s"]  # calibrated
     assert rts["torch"]["mae_delta"] == 0.0 and abs(rts["onnxruntime"]["mae_delta"]) < 1e-4 * rts["torch"]["mae"]
     assert abs(rts["torch_bf16"]["mae_delta"]) < 0.05 * rts["torch"]["mae"]
     # int8, its ranges from 6 training frames: a small change (measured here: +0.1 % of the MAE)
@@ -51,8 +52,15 @@ def check_auto(compose, predict, base, run, model_pt, cap, tmp_path, capsys, cap
     rows = metrics["runtimes"]
     torch_row = next(r for r in rows if r["runtime"] == "torch")
     # the int8 runtimes among them: the run's training frames are there to calibrate on, as evaluate did
-    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and r["mae_delta"] <= 0.02 * torch_row["mae"]]
-    expect = min(fit, key=lambda r: r["latency_ms"])["runtime"] if fit else "torch"
+    # fastest for the session's frames: each runtime's setup (the export, an int8 calibration) and its latency
+    n = len(pd.read_csv(cap / "frames.csv"))
+
+    def cost(r):
+        return r["setup_s"] + n * r["latency_ms"] / 1000
+
+    fit = [r for r in rows if r["latency_ms"] < torch_row["latency_ms"] and cost(r) < cost(torch_row)
+           and r["mae_delta"] <= 0.02 * torch_row["mae"]]
+    expect = min(fit, key=cost)["runtime"] if fit else "torch"
     capsys.readouterr()
     predict(compose(base + [f"predict.model={run / 'model.pt'}", f"predict.input={cap}", "predict.runtime=auto",
                             CALIBRATION, f"predict.out={tmp_path / 'auto.csv'}"]), progress=False)

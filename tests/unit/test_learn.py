@@ -95,6 +95,13 @@ def test_auto_runtime_is_the_fastest_within_the_mae_bound_and_never_slower_than_
     # more accurate than fp32 on the test frames, by more than the bound: as good
     better = [*rows[:4], {"runtime": "openvino_int8", "latency_ms": 30.0, "mae": 9.7}]
     assert choose_runtime(better)[0] == "openvino_int8"
+    # for a few frames, an int8 calibration of seconds does not pay off; for many it does
+    setup = [{**r, "setup_s": {"onnxruntime": 1.0, "openvino_int8": 20.0}.get(r["runtime"], 0.0)} for r in better]
+    # 1 s + 20 x 88 ms = 2.8 s, against 20 s + 20 x 30 ms for int8 and torch's 20 x 160 ms = 3.2 s
+    assert choose_runtime(setup, frames=20)[0] == "onnxruntime"
+    rt, why = choose_runtime(setup, frames=1000)
+    assert rt == "openvino_int8" and "after 20.0 s of setup" in why and "for 1000 frames" in why
+    assert choose_runtime([setup[0], {**setup[2], "setup_s": 100.0}], frames=10)[0] == "torch"
     monkeypatch.setattr(inference, "installed", lambda rt: rt != "openvino")
     assert choose_runtime(rows)[0] == "onnxruntime"
 
