@@ -38,7 +38,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.xdist_group("checko
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SKIP_DIRS = {"logs", "benchmarks", ".hydra", "tracking"}
-TIMED = {"latency_ms", "speedup_vs_torch", "seconds", "fingerprint"}  # measured times; the config's hash
+TIMED = {"latency_ms", "speedup_vs_torch", "setup_s", "seconds", "fingerprint"}  # measured times; the config's hash
 NUMBER = re.compile(rb"-?\d+\.\d+(?:[eE][-+]?\d+)?")
 
 
