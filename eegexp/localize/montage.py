@@ -132,11 +132,11 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
         fused = triangulate_fiducials(fused, session, poses, names, np.asarray(fiducial_pixels, dtype=float), s)
     check_views([names[i] for i in el], _take(fused, el), s.min_views, n_reg, where)
     have = [n for n in FIDUCIALS if n in names]
-    fid_M, fid_from = None, ""
+    fid_M, fid_from, fid_fused = None, "", False
     if head and len(have) == len(FIDUCIALS):
         idx = [names.index(n) for n in FIDUCIALS]
         check_views(list(FIDUCIALS), _take(fused, idx), s.min_views, n_reg, where)
-        fid_M, fid_from = {n: fused.points[names.index(n)] for n in FIDUCIALS}, f"{points_from} and fused"
+        fid_M, fid_from, fid_fused = {n: fused.points[names.index(n)] for n in FIDUCIALS}, f"{points_from} and fused", True
         if fiducial_offsets is not None:
             moved = apply_offsets(fused.points[el], np.array([fid_M[n] for n in FIDUCIALS]), fiducial_offsets)
             fid_M = dict(zip(FIDUCIALS, moved))
@@ -156,7 +156,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     return Montage([names[i] for i in el], geo.transform_points(T, sub.points), sub.n_views, sub.n_rejected,
                    sub.spread_mm, sub.ci95_mm, frame, fid, fid_from, T, poses, views, fused.kept,
                    {n: (int(fused.n_views[i]), int(fused.n_rejected[i]), float(fused.spread_mm[i]), float(fused.ci95_mm[i]))
-                    for n in have for i in [names.index(n)]} if "and fused" in fid_from else {}, points_from)
+                    for n in have for i in [names.index(n)]} if fid_fused else {}, points_from)
 
 
 def triangulate_fiducials(fused: Fused, session: SessionFrames, poses: FramePoses, names: list[str], pixels: np.ndarray,

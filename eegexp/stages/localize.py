@@ -107,7 +107,7 @@ def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> F
     """What a 3D network's fiducials lack on the frames of its training dataset it was validated on, not
     trained on (:func:`eegexp.localize.fiducials.learn_offsets`); None, said in a line, where the model is
     not a 3D one with fiducials or no dataset is given."""
-    from ..learn.data import split, targets_of
+    from ..learn.data import split
     from ..learn.inference import predict_arrays
 
     names = list(ck["electrodes"])
@@ -125,7 +125,7 @@ def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> F
         return None
     frames = {k: np.asarray(ds[k])[val] for k in ("rgb", "depth")}
     predicted = predict_arrays(runner, ck, frames, None)
-    labels = targets_of({"targets_3d": np.asarray(ds["targets_3d"])[val]}, "3d").reshape(predicted.shape)
+    labels = np.asarray(ds["targets_3d"], dtype=float)[val]  # (F, N, 3), mm in K
     el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
     off = learn_offsets(predicted, labels, el, [names.index(n) for n in FIDUCIALS])
     log.info("%s: the network's fiducials corrected by their median error on %d held-out frames of %s: NAS %.1f, "

@@ -67,7 +67,7 @@ def study_jobs(root: Path, cfg: dict) -> list[dict]:
 
     def add(rule, key, outputs, detail="", **counts):
         state, line = job_state(outputs, L.log(rule, key))
-        jobs.append({"rule": rule, "key": key, "state": state, "line": line, "bare": detail, **counts,
+        jobs.append({"rule": rule, "key": key, "state": state, "bare": detail, **counts,
                      "detail": detail if state != "running" or not line else f"{detail}; {line}" if detail else line})
 
     for s in ("calib", "train", "test"):
