@@ -2,12 +2,14 @@
 ``--profile workflow/profiles/slurm``, and the Hydra sweep through the submitit launcher, on a
 throwaway one-node SLURM cluster (scripts/slurm_cluster.py) that these tests start and stop.
 
-What is run through SLURM: the whole DAG of a one-run grid (the three captures, the labels, the
-datasets, one training, its evaluation; the light rules run where Snakemake runs, as on a login node),
-then a training of another run killed with ``scancel`` and resumed, then two trainings of the grid as a
-submitit job array.
-The grid is cut to one run because the twelve trainings already run locally in the e2e test; every
-output is compared with that local run's.
+What is run through SLURM: one job of every rule that is not a local rule, for a one-run grid (the
+test session's capture, its labels and dataset, one training, its evaluation, the montage; the light
+rules run where Snakemake runs, as on a login node), then a training of another run killed with
+``scancel`` and resumed, then two trainings of the grid as a submitit job array. The calibration and
+train sessions' captures, the calibration, the annotations and the train session's labels and dataset
+are the shared study's, linked: their jobs would repeat the local study's on one more core-minute, and
+the test session's jobs run the same rules. The grid is cut to one run because the trainings already
+run locally in the e2e test; every output is compared with that local run's.
 
 Test-only settings, on the command line beside the real profile (which keeps its GPU and memory
 requests; the test node offers them, see scripts/slurm_cluster.py): ``squeue`` for job states and no
@@ -23,6 +25,7 @@ side (the launcher asks 8, the test node has 8).
 import hashlib
 import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import time
@@ -116,12 +119,30 @@ def assert_same_weights(a_path, b_path):
     assert worst == 0.0, f"{a_path} and {b_path} differ by up to {worst}"
 
 
+# what the cluster study takes from the shared study, linked (relative to the experiment's folder)
+LINKED = ["capture/calib", "capture/train", "calibration", "annotations", "labels/train.parquet",
+          "labels/train.registration.csv", "dataset/train"]
+
+
+def link_shared(shared, mine):
+    """The shared study's files of :data:`LINKED` hard-linked into ``mine`` (no copy, nothing recomputed)."""
+    for rel in LINKED:
+        src, dst = shared / rel, mine / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_dir():
+            shutil.copytree(src, dst, copy_function=os.link)
+        else:
+            os.link(src, dst)
+
+
 @pytest.fixture(scope="module")
-def cluster_study(slurm, tmp_path_factory):
-    """The shared study's overrides, a one-run grid, run from nothing through the SLURM profile (while
-    the other test worker trains the local study it is compared with). Returns (results, its --config
-    arguments, the planned jobs, the jobs the cluster ran for it)."""
+def cluster_study(slurm, study, tmp_path_factory):
+    """The shared study's overrides, a one-run grid, run through the SLURM profile on the shared study's
+    calibration and train session (:data:`LINKED`), while the other test worker trains the local study it
+    is compared with. Returns (results, its --config arguments, the planned jobs, the jobs the cluster ran
+    for it)."""
     results = tmp_path_factory.mktemp("cluster")
+    link_shared(study[0], results / "tiny")
     config = ["--config", f"paths={{results: {results}}}", *snakemake_config([*STUDY_OVERRIDES, *ONE_RUN, *NO_TRACKING])]
     planned = job_counts(snakemake(["-n", *CLUSTER_ARGS, *config], env=slurm).stdout)
     r = snakemake([*CLUSTER_ARGS, *config], module=STEADY_POLLS, env=slurm)
@@ -184,20 +205,19 @@ def test_the_study_runs_through_the_slurm_profile_as_it_runs_here(slurm, cluster
     ran = pd.Series([j["rule"] for j in jobs]).value_counts().to_dict()
     assert ran == {k: v for k, v in planned.items() if k not in LOCAL_RULES}, (ran, planned)
     assert {j["state"] for j in jobs} == {"COMPLETED"}, jobs
-    assert {"capture", "dataset", "train", "evaluate"} <= ran.keys()
+    assert ran == dict.fromkeys(["capture", "labels", "dataset", "train", "evaluate", "localize"], 1), ran
     assert "track" not in planned  # tracking off: no track job in the DAG
+    # the linked files were read, not made again (Snakemake would have replaced them with new files)
+    for rel in ("capture/train/frames.csv", "calibration/handeye.json", "dataset/train/meta.json"):
+        assert (root / rel).stat().st_ino == (local / rel).stat().st_ino, rel
 
     # the outputs are those of the local run: the same frames, labels, datasets, weights, errors
-    for session in ("calib", "train", "test"):
-        a, b = root / "capture" / session, local / "capture" / session
-        pd.testing.assert_frame_equal(pd.read_csv(a / "frames.csv"), pd.read_csv(b / "frames.csv"))
-        assert files_digest(a / "frames") == files_digest(b / "frames")
-    for session in ("train", "test"):
-        pd.testing.assert_frame_equal(pd.read_parquet(root / "labels" / f"{session}.parquet"),
-                                      pd.read_parquet(local / "labels" / f"{session}.parquet"))
-        assert files_digest(root / "dataset" / session, "*.npy") == files_digest(local / "dataset" / session, "*.npy")
-    assert json.loads((root / "calibration" / "handeye.json").read_text()) == \
-        json.loads((local / "calibration" / "handeye.json").read_text())
+    a, b = root / "capture" / "test", local / "capture" / "test"
+    pd.testing.assert_frame_equal(pd.read_csv(a / "frames.csv"), pd.read_csv(b / "frames.csv"))
+    assert files_digest(a / "frames") == files_digest(b / "frames")
+    pd.testing.assert_frame_equal(pd.read_parquet(root / "labels" / "test.parquet"),
+                                  pd.read_parquet(local / "labels" / "test.parquet"))
+    assert files_digest(root / "dataset" / "test", "*.npy") == files_digest(local / "dataset" / "test", "*.npy")
     assert_same_weights(root / "runs" / RUN / "model.pt", local / "runs" / RUN / "model.pt")
     ma, mb = (json.loads((x / "runs" / RUN / "metrics.json").read_text()) for x in (root, local))
     for ref in ("generated", "manual"):
