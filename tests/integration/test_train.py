@@ -160,3 +160,32 @@ def test_hydra_sweep_writes_the_run_layout(study, env):
         assert (m["arch"], m["modality"], m["target"], m["in_chans"], m["epoch"]) == ("densenet121", modality, "2d", chans, 1)
         assert m["n_outputs"] == 2 * len(m["electrodes"]) and m["config"]["modality"]["name"] == modality
         assert read_history(runs / run / "history.csv")["epoch"].tolist() == [1]
+
+
+def test_optuna_sweep_searches_the_training_settings_in_folders_of_its_own(study, env):
+    """``hydra/sweeper=eegexp_optuna``: three trials of one run, each trained in its own folder of the sweep
+    with the settings Optuna sampled; the best value Optuna reports is the lowest validation loss of the
+    trials, its parameters that trial's, and the grid's run folder is left alone."""
+    import yaml
+
+    from eegexp.artifacts.runs import read_model
+
+    r, base = study
+    args = [sys.executable, "-m", "eegexp", "train", "-m", *base, "experiment_name=optuna", "model=densenet121",
+            "modality=d", "target=2d", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=1",
+            "hydra/sweeper=eegexp_optuna", "hydra.sweeper.n_trials=3"]
+    res = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    sweep = r.parent / "optuna" / "multirun" / "train"
+    trials = {}
+    for k in range(3):
+        run = sweep / str(k) / "densenet121-d-2d"
+        summary = json.loads((run / "train.json").read_text())
+        cfg = read_model(run / "model.pt")["config"]["train"]
+        trials[k] = (summary["best_val_loss"], {"train.lr": cfg["lr"], "train.batch_size": cfg["batch_size"],
+                                                "train.lr_gamma": cfg["lr_gamma"]})
+    assert len({json.dumps(p, sort_keys=True) for _, p in trials.values()}) == 3  # three settings tried
+    best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())
+    loss, params = min(trials.values(), key=lambda t: t[0])
+    assert best["best_value"] == pytest.approx(loss, rel=1e-12) and best["best_params"] == pytest.approx(params)
+    assert not (r.parent / "optuna" / "runs").exists()  # no trial wrote the grid's run folder
