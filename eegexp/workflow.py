@@ -4,8 +4,8 @@ both (and the composed tree) across Snakemake starts.
 
 A job reruns exactly when what it reads changes: its input files (Snakemake's own check), the config
 it reads (``Stage.reads``, hashed after resolution, so spelling does not matter) and the source files
-it runs (the import closure of its stage app). ``workflow/rules/common.smk`` turns these into each
-rule's params.
+it runs (the import closure of its stage app, less the config's checks: :data:`CONFIG_CHECKS`).
+``workflow/rules/common.smk`` turns these into each rule's params.
 """
 
 from __future__ import annotations
@@ -63,14 +63,15 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[
     return frozenset(found)
 
 
-def code_closure(*modules: str) -> list[Path]:
+def code_closure(*modules: str, skip: Iterable[str] = ()) -> list[Path]:
     """The source files the modules run: their import closure inside eegexp, parent packages included.
-    A change to any of them can change what the modules compute."""
+    A change to any of them can change what the modules compute. The modules of ``skip`` are left out,
+    and so is what only they import."""
     seen: dict[str, Path] = {}
-    todo = list(modules)
+    todo, skip = list(modules), set(skip)
     while todo:
         m = todo.pop()
-        if m in seen:
+        if m in seen or m in skip:
             continue
         parts = m.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # importing a.b.c runs a and a.b
@@ -82,9 +83,17 @@ def code_closure(*modules: str) -> list[Path]:
     return sorted(set(seen.values()))
 
 
+# What a job runs only to check its config: the schema's types, ranges and choices and the cross-key
+# rules. They decide whether a job starts, never what it computes; the values they let through are what
+# the job reads, and its config digest hashes those (a default, a type: the composed value changes).
+# So an edit there (a new key, a new choice) reruns no job; an edit to the values does, by the digest.
+CONFIG_CHECKS = ("eegexp.config.schema", "eegexp.config.validation")
+
+
 def stage_closure(module: str) -> list[Path]:
-    """The source files a stage's job runs: ``python -m eegexp <stage>`` (the CLI) and the stage app."""
-    return code_closure("eegexp.__main__", f"eegexp.stages.{module}")
+    """The source files a stage's job runs: ``python -m eegexp <stage>`` (the CLI) and the stage app,
+    without the config's checks (:data:`CONFIG_CHECKS`)."""
+    return code_closure("eegexp.__main__", f"eegexp.stages.{module}", skip=CONFIG_CHECKS)
 
 
 def _pruned(value):

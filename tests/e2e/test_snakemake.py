@@ -106,9 +106,11 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     for spelling in ([paths], ["experiment=tiny", paths], [paths, "seed=0", "experiment=tiny"]):
         r = run(["-n", "--config", *spelling, *snakemake_config(STUDY_OVERRIDES[::-1])])
         assert "Nothing to be done" in r.stdout + r.stderr, (spelling, r.stdout[-2000:])
-    # an edit to code every stage imports reruns every job; an edit to the report's code only the report
+    # an edit to code every stage imports reruns every job; an edit to the report's code only the report;
+    # an edit to the config's checks (a new key, a new choice) none: the values a job reads are its digest's
     assert planned_after_edit(ROOT / "eegexp" / "core" / "errors.py", *config) == ALL_JOBS
     assert planned_after_edit(ROOT / "eegexp" / "reporting" / "tables.py", *config) == {"report": 1, "track": 1, "all": 1}
+    assert planned_after_edit(ROOT / "eegexp" / "config" / "schema.py", *config) == {}
     # the report rebuilds from cached artifacts alone: deleting it reruns nothing else
     shutil.rmtree(root / "report")
     assert job_counts(run(["-n", "--config", *config]).stdout) == {"report": 1, "track": 1, "all": 1}
@@ -135,7 +137,7 @@ def planned_after_edit(path, *config) -> dict[str, int]:
         path.write_bytes(text)
         os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert r.returncode == 0, r.stderr[-2000:]
-    return job_counts(r.stdout)
+    return {} if "Nothing to be done" in r.stdout + r.stderr else job_counts(r.stdout)
 
 
 def check_html_report(results, config):
