@@ -73,7 +73,8 @@ tracking:
 # the annotation tool (eegexp annotate-ui results/E/capture/test): a page on 127.0.0.1
 annotate_ui:
   capture_dir: null        # the session to annotate; null: labels.manual_capture_dir or reference_capture_dir
-  mode: auto               # manual (labels of every frame), reference (one frame, all electrodes); auto: test -> manual
+  mode: auto               # manual (labels of every frame), reference (one frame, all electrodes); auto: test -> manual;
+  #                          fiducials: NAS, LPA, RPA, each where it is seen (a head frame for localize.fiducials_file)
   port: 0                  # 0: a free port (printed)
   open_browser: false      # open the page in the default browser
   hints: null              # generated labels shown on request; null: labels/{session}.parquet of the experiment
@@ -125,7 +126,8 @@ localize:
   handeye: ${labels.handeye}
   fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K;
   #                          head: the same, but an error where there are none; none: K
-  fiducials_file: null     # an annotation of one frame of the session with NAS, LPA, RPA (the annotation tool's reference.json)
+  fiducials_file: null     # NAS, LPA, RPA marked in the session: the annotation tool's fiducials.json (annotate_ui.mode=fiducials)
+  #                          or a reference.json with its fiducials
   subject: null            # the BIDS sub- label (null: the session folder's name)
   bids_session: null       # the BIDS ses- label (null: none)
   formats: [bids, elc, sfp, fif]

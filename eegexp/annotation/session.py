@@ -46,10 +46,12 @@ class AnnotationSession:
         self.capture_dir = Path(capture_dir)
         self.out = Path(out)
         self.mode = mode
-        # a reference that spans frames (labels.reference_mode=per_electrode): each electrode and
-        # fiducial marked once, in any frame; marking it again elsewhere moves it there
-        self.spans = bool(spans_frames) and mode == "reference"
-        self.electrodes = list(electrodes)
+        # a reference that spans frames (labels.reference_mode=per_electrode), and the fiducials mode: each
+        # name marked once, in any frame; marking it again elsewhere moves it there
+        self.spans = (bool(spans_frames) and mode == "reference") or mode == "fiducials"
+        # the fiducials mode asks for NAS, LPA and RPA alone, each where it is seen (the ears face away
+        # from most frames)
+        self.electrodes = list(FIDUCIALS) if mode == "fiducials" else list(electrodes)
         # the reference frame may also carry the fiducials (optional: they define the head frame for export)
         self.optional = list(FIDUCIALS) if mode == "reference" else []
         self.names = self.electrodes + self.optional
@@ -97,7 +99,7 @@ class AnnotationSession:
                     self.marks[int(r.frame)].append({"electrode": r.electrode, "u": float(r.u), "v": float(r.v),
                                                      **_xyz((r.x, r.y, r.z))})
         else:
-            ref = annotations.read_reference_json(self.out)
+            ref = (annotations.read_fiducials_json if self.mode == "fiducials" else annotations.read_reference_json)(self.out)
             for e in ref.get("electrodes", []) + ref.get("fiducials", []):
                 f = int(e.get("frame", ref.get("frame", -1)))
                 if f in self.marks and e.get("name") in self.names and "u" in e:
@@ -114,6 +116,9 @@ class AnnotationSession:
                      "x": _nan(a["x"]), "y": _nan(a["y"]), "z": _nan(a["z"])}
                     for f in self.frames for a in self.marks[f] if not a.get("skipped")]
             annotations.write_points(self.out, pd.DataFrame(rows, columns=POINT_COLUMNS))
+        elif self.mode == "fiducials":
+            if self._complete(frame):
+                self._write_fiducials()
         elif self._complete(frame):
             where = {n: self._marked_in(n) if self.spans else frame for n in self.names}
             if self.spans:  # the reference frame: the one with the most electrodes (the first of those)
@@ -132,6 +137,16 @@ class AnnotationSession:
             annotations.write_reference(self.out, ref)
             log.info("reference annotation of frame %d complete (electrodes in %d frame(s)) -> %s", frame,
                      len({where[n] for n in self.electrodes}), self.out)
+
+    def _write_fiducials(self) -> None:
+        where = {n: self._marked_in(n) for n in self.electrodes}
+        source = "annotation tool (eegexp annotate-ui)"
+        marks = {"session": self.capture_dir.name, "frame": where["NAS"], "annotator": source,
+                 "units": "px (u, v), mm (x, y, z in K of the frame)",
+                 "fiducials": [{"name": n, **{k: m[k] for k in ("u", "v", "x", "y", "z")}, "frame": where[n],
+                                "source": source} for n in self.electrodes for m in [self._mark(where[n], n)]]}
+        annotations.write_fiducials(self.out, marks)
+        log.info("fiducials marked in frame(s) %s -> %s", sorted(set(where.values())), self.out)
 
     # --- queries ----------------------------------------------------------------------------
 
@@ -233,8 +248,8 @@ class AnnotationSession:
         try:
             p = depth_at_click(self.depth(frame), self.camera.depth, np.array([u, v]), self.search_px)[0]
         except ValueError as e:
-            if self.mode == "reference":
-                raise BadRequest(f"{e}: the reference needs the depth under each electrode") from None
+            if self.mode != "manual":
+                raise BadRequest(f"{e}: the {self.mode} annotation needs the depth under each point") from None
             p = np.full(3, np.nan)
         with self.lock:
             for f in self.frames if self.spans else [frame]:  # spanning frames: one mark per electrode in all

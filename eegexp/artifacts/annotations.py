@@ -59,17 +59,33 @@ MANUAL = FileSpec(
     unique=("frame", "electrode"),
 )
 
+FIDUCIAL_MARKS = FileSpec(
+    "annotations/{session}/fiducials.json",
+    "The nasion and the left and right preauricular points marked in a session (the annotation tool's "
+    "fiducials mode), each in a frame where it is seen: what gives a montage its head frame "
+    "(localize.fiducials_file) where the points have no fiducials. The train session's is "
+    "`annotations/fiducials.json`.",
+    keys=(
+        Key("session", "str", "the annotated session"),
+        Key("frame", "int", "the frame the nasion was marked in"),
+        Key("annotator", "str", "who clicked"),
+        Key("units", "str", "px for u, v in the registered image; mm for x, y, z in K"),
+        Key("fiducials", "list", "NAS, LPA, RPA: name, u, v (px), x, y, z (mm, K of its frame), frame, source"),
+    ),
+    writer="annotate-ui",
+)
+
 PROGRESS = FileSpec(
-    "annotations/{reference.json,manual.csv}.progress.json",
+    "annotations/{reference.json,manual.csv,fiducials.json}.progress.json",
     "The annotation tool's state (every click, skip and frame), so a closed browser or stopped server "
     "loses nothing.",
-    keys=(Key("mode", "str", "manual or reference"), Key("session", "str", "the annotated session"),
+    keys=(Key("mode", "str", "manual, reference or fiducials"), Key("session", "str", "the annotated session"),
           Key("electrodes", "list", "names in order (fiducials last in the reference mode)"),
           Key("marks", "object", "frame -> the ordered actions: {electrode, u, v, x, y, z} or {electrode, skipped}")),
     writer="annotate-ui",
 )
 
-SPECS = (REFERENCE, MANUAL, PROGRESS)
+SPECS = (REFERENCE, MANUAL, FIDUCIAL_MARKS, PROGRESS)
 
 
 class Click(Strict):
@@ -90,6 +106,40 @@ class ReferenceFile(Strict):
     frame: int
     electrodes: list[Click]
     fiducials: list[Click] = []
+
+
+class FiducialMarks(Strict):
+    """What a head frame is made from: fiducials.json, or reference.json's fiducials (the same keys)."""
+
+    session: str
+    frame: int
+    fiducials: list[Click] = []
+
+
+def write_fiducials(path: str | Path, marks: dict) -> Path:
+    FIDUCIAL_MARKS.require_keys(marks, path, "the fiducials")
+    return write_json(path, marks)
+
+
+def read_fiducials_json(path: str | Path) -> dict:
+    """fiducials.json as written (a mapping), checked: every click finite."""
+    d = read_json(path)
+    validate_json(d, FiducialMarks, path)
+    return d
+
+
+def read_fiducial_marks(path: str | Path) -> dict[str, tuple[int, np.ndarray]]:
+    """NAS, LPA, RPA of fiducials.json or of a reference annotation: name -> (the frame it was marked in,
+    its point in K of that frame, mm). Every one of the three must be there, once."""
+    marks = read_model(path, FiducialMarks)
+    found = [f.name for f in marks.fiducials]
+    missing, dup = [n for n in FIDUCIALS if n not in found], sorted({n for n in found if found.count(n) > 1})
+    if missing or dup or len(found) != len(FIDUCIALS):
+        raise ArtifactError(f"{path}: " + (f"{missing} not marked; a head frame needs {', '.join(FIDUCIALS)}" if missing
+                            else f"fiducial(s) {dup} marked more than once" if dup
+                            else f"fiducials {found}: only {', '.join(FIDUCIALS)} make a head frame"))
+    return {f.name: (marks.frame if f.frame is None else f.frame, np.array([f.x, f.y, f.z], dtype=float))
+            for f in marks.fiducials}
 
 
 def write_reference(path: str | Path, reference: dict) -> Path:

@@ -166,7 +166,7 @@ class CalibrationDir(Folder):
 
 @dataclass(frozen=True)
 class AnnotationsDir(Folder):
-    """``annotations/``: the reference frame marked once, and the manual labels."""
+    """``annotations/``: the reference frame marked once, the manual labels, a session's fiducials."""
 
     @property
     def reference(self) -> Path:
@@ -175,6 +175,10 @@ class AnnotationsDir(Folder):
     @property
     def manual(self) -> Path:
         return self.path / "manual.csv"
+
+    @property
+    def fiducials(self) -> Path:
+        return self.path / "fiducials.json"
 
 
 @dataclass(frozen=True)

@@ -349,7 +349,7 @@ class TrackingConf:
 @dataclass
 class AnnotateUIConf:
     capture_dir: Optional[str] = MISSING
-    mode: str = _f(MISSING, choices=("auto", "manual", "reference"))
+    mode: str = _f(MISSING, choices=("auto", "manual", "reference", "fiducials"))
     port: int = _f(MISSING, ge=0, le=65535)
     open_browser: bool = MISSING
     hints: Optional[str] = MISSING

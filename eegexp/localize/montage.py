@@ -86,7 +86,7 @@ def check_views(names: list[str], fused: Fused, min_views: int, n_frames: int, w
 
 def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: LocalizeSettings,
              poses: FramePoses | None = None, seeds: np.ndarray | None = None,
-             fiducials_K: tuple[int, dict[str, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
+             fiducials_K: dict[str, tuple[int, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
              progress: bool = True, where: str = "", points_from: str = "predicted by a network",
              snap: bool = False, fiducial_pixels: np.ndarray | None = None,
              fiducial_offsets: FiducialOffsets | None = None) -> Montage:
@@ -94,8 +94,8 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
     ``poses``: the frames' poses in M known already (else registered from the images, ``seeds`` to start
-    from); ``fiducials_K``: (frame, {NAS, LPA, RPA} in K of that frame), marked on one frame, for points
-    without them; ``head``: False keeps K.
+    from); ``fiducials_K``: NAS, LPA, RPA marked in the session, each (its frame, its point in K of that
+    frame), for points without them; ``head``: False keeps K.
     ``where`` names the session in messages, ``points_from`` says what the points are; ``snap``: a network's
     electrodes matched to the domes each frame shows (:mod:`.snap`, ``s.snap``) before they seed and fuse;
     ``fiducial_pixels`` (F, 3, 2): a 2D network's NAS, LPA, RPA pixels, triangulated from the registered
@@ -143,7 +143,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
             fid_from += (f", then corrected by the network's median error on {fiducial_offsets.n_frames} held-out "
                          "labelled frames")
     elif head and fiducials_K is not None:
-        fid_M, fid_from = carry_fiducials(poses, *fiducials_K, where), f"marked on frame {int(fiducials_K[0])}"
+        fid_M, fid_from = carry_fiducials(poses, fiducials_K, where), marked_on(fiducials_K)
     if fid_M is not None:
         T = geo.head_transform(fid_M["NAS"], fid_M["LPA"], fid_M["RPA"])
         frame, fid = "head", {n: geo.transform_points(T, p) for n, p in fid_M.items()}
@@ -177,16 +177,28 @@ def triangulate_fiducials(fused: Fused, session: SessionFrames, poses: FramePose
     return Fused(points, n_views, n_rej, spread, ci, fused.kept)
 
 
-def carry_fiducials(poses: FramePoses, frame: int, fid_K: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
-    """Fiducials marked in K of ``frame`` carried into M by that frame's registration."""
-    hit = np.flatnonzero(poses.frames == int(frame))
-    if not len(hit):
-        raise ArtifactError(f"{where}: the fiducials were marked on frame {int(frame)}, which is not a frame localized")
-    j = int(hit[0])
-    if not poses.accepted[j]:
-        raise ArtifactError(f"{where}: the fiducials were marked on frame {int(frame)}, whose registration failed "
-                            f"({poses.reason[j]}); mark them on another frame")
-    return {n: geo.transform_points(poses.T_M_K[j], np.asarray(fid_K[n], dtype=float)) for n in FIDUCIALS}
+def carry_fiducials(poses: FramePoses, marks: dict[str, tuple[int, np.ndarray]], where: str) -> dict[str, np.ndarray]:
+    """Fiducials marked each in K of its frame, carried into M by that frame's registration."""
+    out = {}
+    for n in FIDUCIALS:
+        frame, p = int(marks[n][0]), np.asarray(marks[n][1], dtype=float)
+        hit = np.flatnonzero(poses.frames == frame)
+        if not len(hit):
+            raise ArtifactError(f"{where}: {n} was marked on frame {frame}, which is not a frame localized")
+        j = int(hit[0])
+        if not poses.accepted[j]:
+            raise ArtifactError(f"{where}: {n} was marked on frame {frame}, whose registration failed "
+                                f"({poses.reason[j]}); mark it on another frame")
+        out[n] = geo.transform_points(poses.T_M_K[j], p)
+    return out
+
+
+def marked_on(marks: dict[str, tuple[int, np.ndarray]]) -> str:
+    """Where the fiducials were marked, for the montage's record: "marked on frame 3", or each's frame."""
+    frames = {n: int(marks[n][0]) for n in FIDUCIALS}
+    if len(set(frames.values())) == 1:
+        return f"marked on frame {frames['NAS']}"
+    return "marked on frames " + ", ".join(f"{f} ({n})" for n, f in frames.items())
 
 
 def _take(f: Fused, idx: list[int]) -> Fused:

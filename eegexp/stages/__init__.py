@@ -112,11 +112,14 @@ BY_MODULE = {s.module: name for name, s in STAGES.items()}
 def _ui_session(L: Layout, cfg: DictConfig) -> str:
     """The session whose annotations folder the annotation tool writes by default: the session of
     ``annotate_ui.capture_dir`` where that is this study's session with a reference annotation of its
-    own (another phantom's) and the tool marks a reference; else train's (``annotations/``)."""
+    own (another phantom's) and the tool marks a reference; the fiducials of any session go to a folder
+    named as the session's (``annotations/subject07/``); else train's (``annotations/``)."""
     ui = cfg.annotate_ui
     if not ui.capture_dir or ui.mode == "manual":
         return "train"
     folder = Path(ui.capture_dir)
+    if ui.mode == "fiducials":
+        return folder.name
     own = folder.name in annotated_sessions(cfg) and L.capture(folder.name).path.resolve() == folder.resolve()
     return folder.name if own else "train"
 

@@ -3,6 +3,7 @@
 ``eegexp annotate-ui results/tiny/capture/test``            manual labels of the test frames
 ``eegexp annotate-ui results/tiny/capture/train``           the reference annotation (one frame)
 ``python -m eegexp annotate-ui annotate_ui.mode=reference``  the same as a Hydra app
+``eegexp annotate-ui path/to/session annotate_ui.mode=fiducials``  a session's NAS, LPA, RPA, for its head frame
 
 A small HTTP server bound to 127.0.0.1 (a free port unless ``annotate_ui.port`` is set)
 serves one page: the registered color frame (zoom with the wheel, pan by dragging with the
@@ -18,7 +19,11 @@ beside the output, and the output itself, exactly as the simulated annotators wr
 - ``mode=manual``: ``annotations/manual.csv`` (frame, electrode, u, v, x, y, z), 3D through
   the depth with the label stage's lookup (NaN where there is no depth near the click);
 - ``mode=reference``: ``annotations/reference.json`` once every electrode of one frame is
-  marked (clicks without depth nearby are refused: the reference needs 3D points).
+  marked (clicks without depth nearby are refused: the reference needs 3D points);
+- ``mode=fiducials``: ``annotations/{session}/fiducials.json`` (the train session's:
+  ``annotations/fiducials.json``) once the nasion and both preauricular points are marked, each in a
+  frame where it is seen; ``eegexp localize ... localize.fiducials_file=`` that file gives a montage
+  its head frame where the network or labels have no fiducials.
 
 Closing the browser or killing the server loses nothing; reopening continues. Only the files
 of the given session are served, through fixed routes with validated frame numbers, and a
@@ -53,15 +58,15 @@ def make_session(cfg: DictConfig) -> AnnotationSession:
     capture_dir = Path(ac.capture_dir) if ac.capture_dir else None
     mode = ac.mode
     if capture_dir is None:
-        if mode == "auto":
-            raise ConfigError("annotate_ui.capture_dir: give the session folder (eegexp annotate-ui results/E/capture/test) "
-                              "or annotate_ui.mode=manual|reference")
+        if mode in ("auto", "fiducials"):
+            raise ConfigError("annotate_ui.capture_dir: give the session folder (eegexp annotate-ui results/E/capture/test)"
+                              + (" or annotate_ui.mode=manual|reference" if mode == "auto" else ""))
         capture_dir = Path(cfg.labels.manual_capture_dir if mode == "manual" else cfg.labels.reference_capture_dir)
     if not capture_dir.is_dir():
         raise ConfigError(f"annotate_ui.capture_dir: {capture_dir} is not a folder")
     mode = resolve_mode(cfg, capture_dir)
     folder = AnnotationsDir(cfg.out_dir)
-    out = folder.manual if mode == "manual" else folder.reference
+    out = {"manual": folder.manual, "fiducials": folder.fiducials}.get(mode, folder.reference)
     hints = Path(ac.hints) if ac.hints else Layout(capture_dir.parent.parent).labels(capture_dir.name)
     return AnnotationSession(capture_dir, out, mode, list(cfg.eeg_cap.electrodes), int(cfg.labels.depth_search_px),
                              hints, spans_frames=cfg.labels.reference_mode == "per_electrode")

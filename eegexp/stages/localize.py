@@ -29,7 +29,7 @@ from omegaconf import DictConfig
 from ..artifacts import capture as cap
 from ..artifacts import localize as art
 from ..artifacts import runs
-from ..artifacts.annotations import fiducials_of, read_reference_json
+from ..artifacts.annotations import read_fiducial_marks
 from ..artifacts.calibration import read_handeye
 from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_parquet
@@ -166,15 +166,15 @@ def flange_seeds(cfg: DictConfig, session: SessionFrames, ref: int) -> np.ndarra
     return geo.inv(T_R_K) @ T[ref] @ geo.inv(T) @ T_R_K
 
 
-def clicked_fiducials(lc: DictConfig) -> tuple[int, dict] | None:
-    """(frame, NAS/LPA/RPA in K) of ``localize.fiducials_file``, an annotation of one frame of the session."""
+def clicked_fiducials(lc: DictConfig) -> dict[str, tuple[int, np.ndarray]] | None:
+    """NAS, LPA, RPA of ``localize.fiducials_file`` (the annotation tool's fiducials.json, or a reference
+    annotation with its fiducials): each its frame and its point in K of that frame."""
     if not lc.fiducials_file:
         return None
-    ref = read_reference_json(lc.fiducials_file)
-    fid = fiducials_of(ref)
-    if fid is None:
-        raise ArtifactError(f"localize.fiducials_file: {lc.fiducials_file} has no NAS, LPA and RPA")
-    return int(ref["frame"]), fid
+    try:
+        return read_fiducial_marks(lc.fiducials_file)
+    except ArtifactError as e:
+        raise ArtifactError(f"localize.fiducials_file: {e}") from None
 
 
 # --- outputs ---------------------------------------------------------------------------------------

@@ -134,7 +134,7 @@ def test_bad_values_are_refused_with_a_message(study, tmp_path):
     depth[200:220, 250:270] = 0
     cv2.imwrite(str(path), depth)
     s = AnnotationSession(cap, tmp_path / "reference.json", "reference", NAMES, 3)
-    with pytest.raises(BadRequest, match=r"no depth within 3 px of the click \(260.0, 210.0\).*reference needs"):
+    with pytest.raises(BadRequest, match=r"no depth within 3 px of the click \(260.0, 210.0\).*reference annotation needs"):
         s.mark(0, "Fz", 260.0, 210.0)
     s.mark(0, "Fz", 260.0, 224.0)  # 4 px below the hole: depth again
     assert not (tmp_path / "reference.json").exists()
@@ -463,3 +463,4 @@ def test_command_line_starts_the_server_for_a_session(study, tmp_path):
                          capture_output=True, text=True)
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines()[-1].startswith("eegexp annotate-ui: error: annotate_ui.capture_dir:")
+

@@ -260,3 +260,83 @@ def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path,
     assert p.returncode == 1 and p.stderr.strip().splitlines()[-1].endswith(
         "has no flange poses (a recording without frames.csv); localize.registration=images registers it from the "
         "images"), p.stderr
+
+
+FACE_LIMITS = "[45,45,45]"  # views that reach the face and the ears (the study's sessions look at the cap)
+
+
+@pytest.fixture(scope="module")
+def face_session(study, tmp_path_factory):
+    """A 16-frame session of the study's phantom with wider views (45 degrees a side), where the nasion and
+    each ear are seen in some frame; its true electrodes as the points to localize, without fiducials."""
+    from eegexp.stages.capture import capture
+
+    r, base = study
+    folder = tmp_path_factory.mktemp("face") / "face"
+    capture(_cfg(base, folder, "session=test", "capture.sessions.test.n_frames=16",
+                 f"capture.sessions.test.orientation_limits_deg={FACE_LIMITS}",
+                 f"rig.limits.orientation.limits_deg={FACE_LIMITS}"), progress=False)
+    tr = cap.read_truth_electrodes(folder, ["frame", "electrode", "x", "y", "z", "visible"])
+    points = folder.parent / "points.parquet"
+    tr[tr["visible"].astype(bool)].drop(columns="visible").to_parquet(points)
+    return folder, points
+
+
+def seen_fiducials(capture_dir):
+    """For each fiducial, a frame where the camera sees it (the depth at its true pixel within 3 mm of its
+    true depth; a frame of its own where there is one), its pixel there and its true point in K."""
+    from eegexp.capture.sim.annotator import reference_fiducials
+
+    s = cap.CaptureDir(capture_dir)
+    camera, found = cap.read_camera(s), {}
+    for frame in cap.frame_ids(s):
+        depth = cap.read_depth(s, frame, camera)
+        for f in reference_fiducials(capture_dir, frame):
+            u, v = int(round(f["u"])), int(round(f["v"]))
+            taken = frame in {g for g, *_ in found.values()}
+            if f["name"] in found or taken or not (0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]):
+                continue
+            if abs(float(depth[v, u]) - f["z"]) < 3.0:
+                found[f["name"]] = (frame, f["u"], f["v"], np.array([f["x"], f["y"], f["z"]]))
+    return found
+
+
+def test_the_head_frame_from_fiducials_marked_in_the_annotation_tool(study, face_session, tmp_path):
+    """``annotate_ui.mode=fiducials``: NAS, LPA and RPA each marked in a frame where it is seen (nothing else
+    is asked for; a restarted session continues); fiducials.json, written once all three are
+    marked, gives the montage of points without fiducials its head frame, each fiducial carried by its own
+    frame's registration: the head frame within the clicks' error of the truth's."""
+    from eegexp.annotation.session import AnnotationSession, BadRequest
+    from eegexp.artifacts.annotations import read_fiducial_marks
+    from eegexp.stages.localize import run
+
+    r, base = study
+    folder, points = face_session
+    seen = seen_fiducials(folder)
+    assert set(seen) == {"NAS", "LPA", "RPA"} and len({f for f, *_ in seen.values()}) == 3, seen
+    out = tmp_path / "fiducials.json"
+    s = AnnotationSession(folder, out, "fiducials", NAMES, 3)
+    assert s.names == ["NAS", "LPA", "RPA"] and s.summary()["spans_frames"]
+    with pytest.raises(BadRequest, match="'Fz' is not on the cap"):
+        s.mark(seen["NAS"][0], "Fz", *seen["NAS"][1:3])  # the fiducials only
+    for name in ("NAS", "LPA"):
+        frame, u, v, _ = seen[name]
+        s.skip(frame, "RPA")  # not seen here: marked in another frame
+        s.mark(frame, name, u, v)
+    assert not out.exists()  # two of three
+    s = AnnotationSession(folder, out, "fiducials", NAMES, 3)  # the server restarted: nothing lost
+    frame, u, v, _ = seen["RPA"]
+    s.mark(frame, "RPA", u, v)
+    marks = read_fiducial_marks(out)
+    for name, (frame, *_, truth) in seen.items():
+        assert marks[name][0] == frame and np.linalg.norm(marks[name][1] - truth) < 3.0, (name, marks[name], truth)
+
+    run(_cfg(base, tmp_path / "montage", "localize.source=labels", f"localize.input={folder}",
+             f"localize.labels={points}", f"localize.fiducials_file={out}", "localize.fiducials=head"), progress=False)
+    rec = json.loads((tmp_path / "montage" / "montage.json").read_text())
+    assert rec["frame"] == "head"
+    assert rec["fiducials_from"] == "marked on frames " + ", ".join(f"{seen[n][0]} ({n})" for n in ("NAS", "LPA", "RPA"))
+    acc = json.loads((tmp_path / "montage" / "accuracy.json").read_text())
+    # the clicks' 3D points, through the depth, are 2-3 mm off; the head frame 1-2 degrees, the shape exact
+    assert max(acc["fiducials"].values()) < 3.5 and acc["head_frame"]["rotation_deg"] < 2.5, acc
+    assert acc["electrodes"]["rigid_mean"] < 1.0 and acc["electrodes"]["mean"] < 3.0, acc
