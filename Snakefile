@@ -32,6 +32,13 @@ include: "workflow/rules/localize.smk"
 include: "workflow/rules/adapt.smk"
 
 
+# A rule this run caches between workflows (--cache, CACHED) runs without its benchmark: Snakemake
+# refuses both on one rule, since a result taken from the cache has no run time to record.
+for name in CACHED:
+    if hasattr(rules, name):
+        getattr(rules, name).rule._benchmark = None
+
+
 # light jobs run where snakemake runs (a cluster's login node), not as cluster jobs
 localrules:
     all,

@@ -106,16 +106,33 @@ def _pruned(value):
     return value
 
 
+def _in_study(value, roots: tuple[str, ...]):
+    """``value`` with every path inside the study's folder (``roots``: as the config spells it, and
+    absolute) written relative to it: a study made again in another results folder (a lab's second
+    checkout) hashes alike."""
+    if isinstance(value, dict):
+        return {k: _in_study(v, roots) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_in_study(v, roots) for v in value]
+    if isinstance(value, str):
+        for root in roots:
+            if value == root or value.startswith(root + "/"):
+                return "<study>" + value[len(root):]
+    return value
+
+
 def config_digest(cfg: DictConfig, keys: Iterable[str], **fmt: str) -> str:
     """A hash of the resolved values of config ``keys`` (``{session}`` etc. filled from ``fmt``): equal
-    for every spelling of one config (defaults spelled out, overrides reordered), different when a
-    value a stage uses changes. A null counts as the key's absence (:func:`_pruned`)."""
+    for every spelling of one config (defaults spelled out, overrides reordered) and in every results
+    folder (:func:`_in_study`), different when a value a stage uses changes. A null counts as the key's
+    absence (:func:`_pruned`)."""
     parts = {}
     for k in keys:
         key = k.format(**fmt)
         node = OmegaConf.select(cfg, key, throw_on_missing=True)
         parts[key] = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-    return hashlib.sha256(json.dumps(_pruned(parts), sort_keys=True, default=str).encode()).hexdigest()[:16]
+    roots = (str(cfg.paths.root).rstrip("/"), os.path.abspath(str(cfg.paths.root)))
+    return hashlib.sha256(json.dumps(_in_study(_pruned(parts), roots), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _key(paths: Iterable[Path], *texts: str) -> str:

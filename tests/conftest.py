@@ -124,30 +124,44 @@ def dry_results(tmp_path_factory):
 
 
 STUDY_FIXTURES = ("study", "trained_study")
+
+
+def study_cache(results: Path) -> dict:
+    """The between-workflow cache the shared study keeps its datasets and trainings in (a folder beside it,
+    ``SNAKEMAKE_OUTPUT_CACHE``), as the environment of its Snakemake runs; tests/e2e/test_cache.py makes
+    the study again from it in another results folder."""
+    cache = results.parent / f"{results.name}-cache"
+    cache.mkdir(exist_ok=True)
+    return {**os.environ, "SNAKEMAKE_OUTPUT_CACHE": str(cache)}
+
+
 def build_study(results: Path) -> str:
     """The first half of the tiny experiment's DAG (smaller: tests.helpers.STUDY_OVERRIDES), up to the
-    datasets and the label quality, by Snakemake, under ``results``."""
+    datasets and the label quality, by Snakemake, under ``results``; its datasets kept in the
+    between-workflow cache (:func:`study_cache`)."""
     from eegexp.artifacts.layout import Layout
-    from tests.helpers import STUDY_OVERRIDES, snakemake, snakemake_config
+    from tests.helpers import CACHED_RULES, STUDY_OVERRIDES, snakemake, snakemake_config
 
     L = Layout(results / "tiny")
     targets = [L.dataset("train").meta, L.dataset("test").meta, L.label_quality]
-    r = snakemake(["--cores", "2", "--config", *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]),
-                   "--", *map(str, targets)])
+    r = snakemake(["--cores", "2", "--cache", *CACHED_RULES, "--config",
+                   *snakemake_config([f"paths.results={results}", *STUDY_OVERRIDES]), "--", *map(str, targets)],
+                  env=study_cache(results))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return str(results)
 
 
 def train_study(root: Path) -> bool:
     """The rest of the shared study's DAG (its 8 trainings, their evaluations, the report, its tracking), by
-    Snakemake."""
-    from tests.helpers import STUDY_OVERRIDES, STUDY_RUNS, job_counts, snakemake, snakemake_config
+    Snakemake; its trainings kept in the between-workflow cache."""
+    from tests.helpers import CACHED_RULES, STUDY_OVERRIDES, STUDY_RUNS, job_counts, snakemake, snakemake_config
 
     config = [f"paths={{results: {root.parent}}}", *snakemake_config(STUDY_OVERRIDES)]
     r = snakemake(["-n", "--config", *config])
     expect = {"train": STUDY_RUNS, "evaluate": STUDY_RUNS, "report": 1, "track": 1, "localize": 1, "all": 1}
     assert job_counts(r.stdout) == expect, r.stdout[-3000:]
-    r = snakemake(["--cores", "2", "--config", *config])  # experiment=tiny: one thread a job, two side by side
+    # experiment=tiny: one thread a job, two side by side
+    r = snakemake(["--cores", "2", "--cache", *CACHED_RULES, "--config", *config], env=study_cache(root.parent))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return True
 

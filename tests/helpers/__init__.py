@@ -23,6 +23,7 @@ STUDY_OVERRIDES = ["capture.sessions.train.n_frames=12", "capture.sessions.test.
                    "evaluate.latency_runs=3", "evaluate.runtimes=[torch]"]  # the other runtimes: test_predict
 STUDY_RUNS = 8  # 2 architectures x 2 modalities x 2 targets
 STUDY_FRAMES = {"calib": 14, "train": 12, "test": 5}
+CACHED_RULES = ["dataset", "train"]  # the shared study keeps their outputs in a between-workflow cache
 
 
 def snakemake_config(overrides: list[str]) -> list[str]:

@@ -12,8 +12,8 @@ rule calibrate:
     benchmark:
         L.benchmark("calibrate")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        out=lambda wc, output: Path(output.handeye).parent,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        out=lambda wc, output: study_path(Path(output.handeye).parent),
         config=job_config("calibrate"),
         cmd=stage("calibrate"),
     conda:

@@ -10,7 +10,7 @@ rule capture:
     benchmark:
         L.benchmark("capture", "{session}")
     params:
-        out=lambda wc, output: Path(output.frames).parent,
+        out=lambda wc, output: study_path(Path(output.frames).parent),
         config=job_config("capture"),
         cmd=stage("capture"),
     conda:

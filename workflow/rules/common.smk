@@ -3,7 +3,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from eegexp.artifacts.layout import Layout, adapt_variant, run_name
+from eegexp.artifacts.layout import DATASET_ARRAYS, Layout, adapt_variant, run_name
 from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
@@ -54,10 +54,10 @@ def reference_of(session):
 
 
 class Command:
-    """A stage's command line with this run's overrides, as a rule's ``cmd`` param. Not a str on
-    purpose: Snakemake leaves params it cannot serialize out of its rerun check, so the spelling of
-    --config (defaults spelled out, overrides reordered) never reruns a job; what a job computes from
-    the config is its ``config`` param (job_config), and tests/e2e holds both to it."""
+    """Command-line text as a param Snakemake leaves out of its rerun check (it cannot serialize it): an
+    override that names the outputs, such as the evaluation's split, never reruns a job by itself. (The
+    between-workflow cache's hash needs every param of the jobs it reaches as JSON, so not for those; see
+    Portable.)"""
 
     def __init__(self, text):
         self.text = text
@@ -66,9 +66,48 @@ class Command:
         return self.text
 
 
+class Portable(str):
+    """A rule param as Snakemake records it, the same in every checkout and results folder (its rerun
+    check; the between-workflow cache's hash, which fails on a value it cannot write as JSON and misses
+    on a path of this study), and as the shell command reads it: this run's text. Given by a function,
+    so that Snakemake does not fill wildcards into it (which would give back a plain str)."""
+
+    def __new__(cls, recorded, text):
+        p = super().__new__(cls, recorded)
+        p.text = str(text)
+        return p
+
+    def __str__(self):
+        return self.text
+
+    def __format__(self, spec):
+        return format(self.text, spec)
+
+
+STUDY = Path(ROOT).absolute()
+
+
+def study_path(path):
+    """A path param: recorded relative to the study's folder (a path outside it as it is), written as it is."""
+    p = Path(path)
+    try:
+        recorded = p.absolute().relative_to(STUDY).as_posix()
+    except ValueError:
+        recorded = p.as_posix()
+    return Portable(recorded, p)
+
+
 def stage(name):
-    """The command line of a stage's Hydra app (the STAGES registry) with this run's overrides."""
-    return Command(f"{PYTHON} -m eegexp {name} {HYDRA_ARGS}")
+    """The command line of a stage's Hydra app (the STAGES registry) with this run's overrides, as a
+    param recorded as ``eegexp <stage>``: the config a job reads is its ``config`` param (job_config), so
+    another spelling of --config (defaults spelled out, overrides reordered) reruns no job."""
+    cmd = Portable(f"eegexp {name}", f"{PYTHON} -m eegexp {name} {HYDRA_ARGS}")
+    return lambda wildcards: cmd
+
+
+# the rules whose outputs this run keeps in the between-workflow cache (snakemake --cache dataset train,
+# with SNAKEMAKE_OUTPUT_CACHE; docs/cluster.md)
+CACHED = set(workflow.workflow_settings.cache or [])
 
 
 WILDCARD_OVERRIDES = {"session": "session", "arch": "model", "modality": "modality", "target": "target",

@@ -9,8 +9,8 @@ rule annotate:
     benchmark:
         L.benchmark("annotate")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        out=lambda wc, output: Path(output[0]).parent,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        out=lambda wc, output: study_path(Path(output[0]).parent),
         config=job_config("annotate"),
         cmd=stage("annotate"),
     conda:
@@ -46,8 +46,8 @@ rule manual:
     benchmark:
         L.benchmark("manual")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        out=lambda wc, output: Path(output[0]).parent,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        out=lambda wc, output: study_path(Path(output[0]).parent),
         config=job_config("manual"),
         cmd=stage("manual"),
     conda:
@@ -77,8 +77,8 @@ rule phantom:
     benchmark:
         L.benchmark("phantom")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        out=lambda wc, output: Path(output[0]).parent,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        out=lambda wc, output: study_path(Path(output[0]).parent),
         config=job_config("phantom"),
         cmd=stage("phantom"),
     threads: 2
@@ -124,10 +124,10 @@ rule labels:
     benchmark:
         L.benchmark("labels", "{session}")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        reference_capture=lambda wc, input: Path(input.reference_frames).parent,
-        out=lambda wc, output: Path(output[0]).parent,
-        phantom=lambda wc: L.phantom_dir_of(reference_session(CFG, wc.session)).path,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        reference_capture=lambda wc, input: study_path(Path(input.reference_frames).parent),
+        out=lambda wc, output: study_path(Path(output[0]).parent),
+        phantom=lambda wc: study_path(L.phantom_dir_of(reference_session(CFG, wc.session)).path),
         config=job_config("labels"),
         cmd=stage("labels"),
     threads: LABEL_THREADS
@@ -162,10 +162,10 @@ rule label_quality:
     benchmark:
         L.benchmark("label_quality")
     params:
-        capture=lambda wc, input: Path(input.frames).parent,
-        out=lambda wc, output: Path(output[0]).parent,
-        reference_capture=lambda wc, input: Path(input.reference_frames).parent,
-        phantom=L.phantom,
+        capture=lambda wc, input: study_path(Path(input.frames).parent),
+        out=lambda wc, output: study_path(Path(output[0]).parent),
+        reference_capture=lambda wc, input: study_path(Path(input.reference_frames).parent),
+        phantom=lambda wc: study_path(L.phantom),
         config=job_config("label_quality"),
         cmd=stage("label_quality"),
     conda:

@@ -8,13 +8,14 @@ rule dataset:
         code=stage_code("dataset"),
     output:
         meta=L.dataset("{split}").meta,
+        **{name: L.dataset("{split}").array(name) for name in DATASET_ARRAYS},  # all, for the cache to keep
     log:
         L.log("dataset", "{split}"),
     benchmark:
         L.benchmark("dataset", "{split}")
     params:
         session=lambda wc: split_sessions(wc.split)[0],
-        out=lambda wc, output: Path(output.meta).parent,
+        out=lambda wc, output: study_path(Path(output.meta).parent),
         config=job_config("dataset"),
         cmd=stage("dataset"),
     conda:
@@ -39,8 +40,8 @@ rule train:
     benchmark:
         L.benchmark("train", RUN)
     params:
-        dataset=lambda wc, input: Path(input.dataset).parent,
-        out=lambda wc, output: Path(output.model).parent,
+        dataset=lambda wc, input: study_path(Path(input.dataset).parent),
+        out=lambda wc, output: study_path(Path(output.model).parent),
         config=job_config("train"),
         cmd=stage("train"),
     conda:
