@@ -522,7 +522,7 @@ class Layout:
         out += [self.phantom_model, self.phantom_electrodes] if phantom else []
         out += [self.labels(s) for s in LABELLED_SESSIONS] + [self.registration(s) for s in LABELLED_SESSIONS]
         out += [self.label_quality, self.label_quality_figure]
-        out += [self.dataset(s).meta for s in LABELLED_SESSIONS]
+        out += [f for s in LABELLED_SESSIONS for f in (self.dataset(s).meta, *map(self.dataset(s).array, DATASET_ARRAYS))]
         for r in runs:
             rd = self.run(r)
             out += [rd.model, rd.history, rd.summary, rd.metrics, rd.predictions]

@@ -26,6 +26,7 @@ from tests.helpers import (
 run = snakemake  # python -m snakemake ARGS in the checkout (tests.helpers)
 
 
+@pytest.mark.xdist_group("checkout")  # not beside test_tiny_experiment's edit of the config code: a cache miss
 def test_dry_run_prints_the_dag(dry_results):
     r = run(["-n", "--config", f"paths={{results: {dry_results}}}"])
     assert r.returncode == 0, r.stderr
