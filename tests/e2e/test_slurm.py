@@ -250,3 +250,26 @@ def test_the_sweep_submits_a_job_array_into_the_same_run_folders(slurm, cluster_
     assert {j["state"] for j in new} == {"COMPLETED"}, new
     for run in ("densenet121-d-2d", "densenet121-d-3d"):
         assert_same_weights(results / "tiny" / "runs" / run / "model.pt", local / "runs" / run / "model.pt")
+
+
+def test_an_optuna_search_submits_each_batch_of_trials_as_a_job_array(slurm, cluster_study):
+    """``hydra/sweeper=eegexp_optuna hydra/launcher=eegexp_slurm``: a batch of two trials (``n_jobs``) is one
+    SLURM job array; each trial returns its validation loss from its task, and Optuna's best value is the
+    lower of the two trials'."""
+    import yaml
+
+    results = cluster_study[0]
+    before = {j["id"] for j in slurm_jobs(slurm)}
+    args = [PYTHON, "-m", "eegexp", "train", "-m", f"paths.results={results}", *STUDY_OVERRIDES, "experiment_name=optuna",
+            "hydra/launcher=eegexp_slurm", "hydra.launcher.cpus_per_task=1", "hydra/sweeper=eegexp_optuna",
+            "hydra.sweeper.n_trials=2", "hydra.sweeper.n_jobs=2", "model=densenet121", "modality=d", "target=2d",
+            "train.epochs=1", f"train.dataset_dir={results / 'tiny' / 'dataset' / 'train'}"]
+    r = subprocess.run(args, cwd=ROOT, env={**slurm, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    new = jobs_when_ended(slurm, {j["id"] for j in slurm_jobs(slurm) if j["id"] not in before})
+    assert len(new) == 2 and len({j["id"].split("_")[0] for j in new}) == 1, new  # one array of two tasks
+    assert {j["state"] for j in new} == {"COMPLETED"}, new
+    sweep = results / "optuna" / "multirun" / "train"
+    losses = [json.loads((sweep / str(k) / "densenet121-d-2d" / "train.json").read_text())["best_val_loss"] for k in (0, 1)]
+    best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())
+    assert best["best_value"] == pytest.approx(min(losses), rel=1e-12), (best, losses)

@@ -191,3 +191,27 @@ def test_reference_json_round_trips_and_a_missing_or_bad_electrode_is_named(ref,
             path.write_text(json.dumps(broken))
             with pytest.raises(ArtifactError, match=rf"^{path}: key electrodes\[{i}\]\.{key} = "):
                 annotations.read_reference(path, NAMES)
+
+
+def test_fiducial_marks_read_each_fiducial_with_its_frame_and_name_what_is_missing(tmp_path):
+    """fiducials.json (the annotation tool's fiducials mode) and a reference annotation's fiducials read alike:
+    name -> (its frame, else the file's; its point); a missing, doubled or foreign fiducial is one error naming
+    the file."""
+    def click(name, frame=None):
+        return {"name": name, "u": 1.0, "v": 2.0, "x": 3.0, "y": 4.0, "z": 5.0, **({} if frame is None else {"frame": frame})}
+
+    path = tmp_path / "fiducials.json"
+    annotations.write_fiducials(path, {"session": "s", "frame": 3, "annotator": "a", "units": "mm",
+                                       "fiducials": [click("NAS"), click("LPA", 7), click("RPA", 9)]})
+    marks = annotations.read_fiducial_marks(path)
+    assert {n: f for n, (f, _) in marks.items()} == {"NAS": 3, "LPA": 7, "RPA": 9}
+    assert np.array_equal(marks["LPA"][1], [3.0, 4.0, 5.0])
+    for fids, want in (([click("NAS"), click("LPA")], r"\['RPA'\] not marked"),
+                       ([click("NAS"), click("LPA"), click("LPA"), click("RPA")], r"fiducial\(s\) \['LPA'\] marked more than once"),
+                       ([click("NAS"), click("LPA"), click("RPA"), click("Cz")], r"fiducials \[.*Cz.\]: only NAS, LPA, RPA")):
+        path.write_text(json.dumps({"session": "s", "frame": 3, "fiducials": fids}))
+        with pytest.raises(ArtifactError, match=f"{path}: {want}"):
+            annotations.read_fiducial_marks(path)
+    path.write_text(json.dumps({"session": "s", "frame": 3, "fiducials": [{**click("NAS"), "x": None}]}))
+    with pytest.raises(ArtifactError, match=str(path)):
+        annotations.read_fiducial_marks(path)
