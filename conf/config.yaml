@@ -125,7 +125,8 @@ localize:
   #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
   handeye: ${labels.handeye}
   fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K;
-  #                          head: the same, but an error where there are none; none: K
+  #                          head: the same, but an error where there are none; marked: from localize.fiducials_file
+  #                          whatever the model predicts; none: K
   fiducials_file: null     # NAS, LPA, RPA marked in the session: the annotation tool's fiducials.json (annotate_ui.mode=fiducials)
   #                          or a reference.json with its fiducials
   subject: null            # the BIDS sub- label (null: the session folder's name)

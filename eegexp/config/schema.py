@@ -397,7 +397,7 @@ class LocalizeConf:
     calibration_frames: int = _f(MISSING, ge=1)
     registration: str = _f(MISSING, choices=("images", "flange", "truth"))
     handeye: str = MISSING
-    fiducials: str = _f(MISSING, choices=("auto", "head", "none"))
+    fiducials: str = _f(MISSING, choices=("auto", "head", "marked", "none"))
     fiducials_file: Optional[str] = MISSING
     subject: Optional[str] = MISSING
     bids_session: Optional[str] = MISSING

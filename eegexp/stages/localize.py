@@ -290,6 +290,9 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     if lc.fiducials == "head" and clicks is None and not set(FIDUCIALS) <= set(names):
         raise ConfigError(f"localize.fiducials=head: {source} has no fiducials (NAS, LPA, RPA; made with "
                           "labels.fiducials=false) and no localize.fiducials_file is given")
+    if lc.fiducials == "marked" and clicks is None:
+        raise ConfigError("localize.fiducials=marked: no localize.fiducials_file (the annotation tool's fiducials.json: "
+                          "eegexp annotate-ui SESSION annotate_ui.mode=fiducials)")
     t0 = time.perf_counter()
     fid_px, runtime, offsets = None, None, None
     if lc.source == "network":
@@ -298,10 +301,13 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
                                                                       int(lc.calibration_frames))
         if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
             fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
-        if lc.fiducials != "none":
+        if lc.fiducials in ("auto", "head"):
             offsets = held_out_offsets(ck, runner, lc.calibration_dataset_dir, str(lc.input))
     else:
         points = to_array(labels, session.frames, names, ["x", "y", "z"])
+    if lc.fiducials == "marked":  # the head frame from the marks, whatever fiducials the points have
+        keep = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+        points, names, fid_px, offsets = points[:, keep], [names[i] for i in keep], None, None
     t1 = time.perf_counter()
     ref = reference_index(points[:, [i for i, n in enumerate(names) if n not in FIDUCIALS]])
     poses, seeds = None, None

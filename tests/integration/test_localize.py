@@ -145,7 +145,7 @@ def _cli(base, out, *extra):
                           capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("case", ["too_few_frames", "no_depth", "no_fiducials"])
+@pytest.mark.parametrize("case", ["too_few_frames", "no_depth", "no_fiducials", "marked_without_marks"])
 def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
     r, base = study
     folder = r / "capture" / "test"
@@ -159,6 +159,9 @@ def test_a_session_that_cannot_be_registered_is_one_line(study, tmp_path, case):
         extra = ["localize.source=labels", f"localize.labels={tmp_path / 'test.parquet'}", f"localize.input={folder}",
                  "localize.fiducials=head"]
         want = "has no fiducials (NAS, LPA, RPA; made with labels.fiducials=false) and no localize.fiducials_file"
+    elif case == "marked_without_marks":
+        extra += [f"localize.input={folder}", "localize.fiducials=marked"]
+        want = "localize.fiducials=marked: no localize.fiducials_file"
     else:  # the session's depth images all empty
         blind = tmp_path / "blind"
         shutil.copytree(folder, blind, ignore=shutil.ignore_patterns("truth"))
@@ -340,3 +343,16 @@ def test_the_head_frame_from_fiducials_marked_in_the_annotation_tool(study, face
     # the clicks' 3D points, through the depth, are 2-3 mm off; the head frame 1-2 degrees, the shape exact
     assert max(acc["fiducials"].values()) < 3.5 and acc["head_frame"]["rotation_deg"] < 2.5, acc
     assert acc["electrodes"]["rigid_mean"] < 1.0 and acc["electrodes"]["mean"] < 3.0, acc
+
+    # points with fiducials of their own (here: the truth's, 6 mm off) take the marks' head frame where
+    # localize.fiducials=marked: the same montage as the points without them
+    tr = cap.read_truth_electrodes(folder, ["frame", "electrode", "x", "y", "z", "visible"])
+    own = pd.concat([pd.read_parquet(points), *(tr[tr.electrode == "Cz"].assign(electrode=n, z=lambda t: t.z + 6.0)
+                                                 for n in ("NAS", "LPA", "RPA"))])
+    own[["frame", "electrode", "x", "y", "z"]].to_parquet(tmp_path / "own.parquet")
+    run(_cfg(base, tmp_path / "marked", "localize.source=labels", f"localize.input={folder}",
+             f"localize.labels={tmp_path / 'own.parquet'}", f"localize.fiducials_file={out}", "localize.fiducials=marked"),
+        progress=False)
+    a, b = (pd.read_csv(d / "montage.csv").set_index("name") for d in (tmp_path / "montage", tmp_path / "marked"))
+    assert np.abs(a.loc[NAMES, ["x", "y", "z"]].to_numpy() - b.loc[NAMES, ["x", "y", "z"]].to_numpy()).max() < 1e-6
+    assert json.loads((tmp_path / "marked" / "montage.json").read_text())["fiducials_from"] == rec["fiducials_from"]
