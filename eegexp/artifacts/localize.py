@@ -82,9 +82,9 @@ SUMMARY = FileSpec(
         Key("seconds", "object", "wall time of predict, register, fuse", required=False),
         Key("runtime", "str", "what ran the network (localize.runtime; auto's choice)", required=False),
         Key("runtime_reason", "str", "why that runtime: auto's measurement, or asked for", required=False),
-        Key("fiducial_correction", "object", "a 3D network's fiducials corrected by their median error on the held-out "
-            "frames of its training dataset: frames, dataset, offsets_mm and spread_mm of NAS, LPA, RPA (in the frame "
-            "of the first frame's labelled electrodes)", required=False),
+        Key("fiducial_correction", "object", "a network's fiducials corrected by their error on the held-out frames "
+            "of its training dataset (3D: the median; 2D: what its pixels' rays aim off by): frames, dataset, offsets_mm "
+            "and spread_mm of NAS, LPA, RPA (in the frame of the first frame's labelled electrodes)", required=False),
     ),
     writer="localize",
 )

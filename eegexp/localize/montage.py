@@ -140,7 +140,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
         if fiducial_offsets is not None:
             moved = apply_offsets(fused.points[el], np.array([fid_M[n] for n in FIDUCIALS]), fiducial_offsets)
             fid_M = dict(zip(FIDUCIALS, moved))
-            fid_from += (f", then corrected by the network's median error on {fiducial_offsets.n_frames} held-out "
+            fid_from += (f", then corrected by the network's error on {fiducial_offsets.n_frames} held-out "
                          "labelled frames")
     elif head and fiducials_K is not None:
         fid_M, fid_from = carry_fiducials(poses, fiducials_K, where), marked_on(fiducials_K)

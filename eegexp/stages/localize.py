@@ -36,11 +36,12 @@ from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
 from ..artifacts.report import write_figure, write_text
 from ..core import geometry as geo
+from ..core.camera import PinholeCamera
 from ..core.data import FIDUCIALS, SessionFrames, to_array
 from ..core.errors import ArtifactError, ConfigError
 from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
-from ..learn.data import model_window
-from ..localize.fiducials import FiducialOffsets, learn_offsets
+from ..learn.data import crop_box_of, from_crop, model_window, split
+from ..localize.fiducials import FiducialOffsets, learn_offsets, learn_ray_offsets
 from ..localize.fuse import rigid_residuals
 from ..localize.montage import Montage, localize
 from ..localize.register import given_poses, reference_index
@@ -104,14 +105,14 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
 
 
 def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> FiducialOffsets | None:
-    """What a 3D network's fiducials lack on the frames of its training dataset it was validated on, not
-    trained on (:func:`eegexp.localize.fiducials.learn_offsets`); None, said in a line, where the model is
-    not a 3D one with fiducials or no dataset is given."""
-    from ..learn.data import split
+    """What a network's fiducials lack on the frames of its training dataset it was validated on, not
+    trained on (a 3D network's: :func:`eegexp.localize.fiducials.learn_offsets`; a 2D network's, from the
+    rays through its pixels: :func:`~eegexp.localize.fiducials.learn_ray_offsets`); None, said in a line,
+    where the model has no fiducials or no dataset is given."""
     from ..learn.inference import predict_arrays
 
     names = list(ck["electrodes"])
-    if ck["target"] != "3d" or not set(FIDUCIALS) <= set(names):
+    if not set(FIDUCIALS) <= set(names):
         return None
     if not dataset_dir:
         log.info("%s: the fiducials as the network puts them (no localize.calibration_dataset_dir: no held-out "
@@ -126,9 +127,19 @@ def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> F
     frames = {k: np.asarray(ds[k])[val] for k in ("rgb", "depth")}
     predicted = predict_arrays(runner, ck, frames, None)
     labels = np.asarray(ds["targets_3d"], dtype=float)[val]  # (F, N, 3), mm in K
-    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
-    off = learn_offsets(predicted, labels, el, [names.index(n) for n in FIDUCIALS])
-    log.info("%s: the network's fiducials corrected by their median error on %d held-out frames of %s: NAS %.1f, "
+    el, fi = [i for i, n in enumerate(names) if n not in FIDUCIALS], [names.index(n) for n in FIDUCIALS]
+    if ck["target"] == "3d":
+        off = learn_offsets(predicted, labels, el, fi)
+    else:  # pixels inside the crop: the rays of the dataset's camera through them
+        meta = ds["meta"]
+        if meta.get("depth_camera") is None:
+            log.info("%s: the fiducials as the network puts them (%s records no camera to cast rays from)", where,
+                     dataset_dir)
+            return None
+        camera = PinholeCamera.from_dict(meta["depth_camera"], f"{dataset_dir}: depth_camera")
+        px = from_crop(predicted[:, fi], crop_box_of(meta))
+        off = learn_ray_offsets(camera.backproject_pixels(px, np.ones(px.shape[:-1])), labels, el, fi)
+    log.info("%s: the network's fiducials corrected by their error on %d held-out frames of %s: NAS %.1f, "
              "LPA %.1f, RPA %.1f mm", where, off.n_frames, dataset_dir, *np.linalg.norm(off.offsets, axis=1))
     return off
 

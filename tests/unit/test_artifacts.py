@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from eegexp.artifacts import annotations, calibration, capture, dataset, docs, labels, runs
-from eegexp.artifacts.layout import SESSIONS, Layout, run_name
+from eegexp.artifacts.layout import DATASET_ARRAYS, SESSIONS, Layout, run_name
 from eegexp.core.errors import ArtifactError
 
 
@@ -34,9 +34,9 @@ def test_layout_is_the_documented_tree(tmp_path):
     with pytest.raises(KeyError, match="no report file"):
         L.report.file("table2.md")
     outs = L.study_outputs([run_name("densenet121", "rgb", "2d")])
-    # labels: two sessions' labels and registrations, the quality table and its figure; a run: model,
-    # history, train.json, metrics, predictions
-    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 6 + 2 + 5 + 7 + 3
+    # labels: two sessions' labels and registrations, the quality table and its figure; a dataset: its meta
+    # and arrays; a run: model, history, train.json, metrics, predictions
+    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 6 + 2 * (1 + len(DATASET_ARRAYS)) + 5 + 7 + 3
     # the labels beyond the paper: the phantom's model and its electrodes besides
     assert set(L.study_outputs([run_name("densenet121", "rgb", "2d")], phantom=True)) - set(outs) == {
         L.root / "labels/phantom/model.ply", L.root / "labels/phantom/phantom.json"}
