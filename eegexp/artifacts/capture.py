@@ -89,7 +89,9 @@ RIG = FileSpec(
 JOURNAL = FileSpec(
     "capture/{session}/journal.jsonl",
     "Capture progress, one JSON line per frame after a header line `{\"plan\": fingerprint}`; a frame is "
-    "journaled only once its PNGs are on disk, so a rerun resumes after the last line.",
+    "journaled only once its PNGs are on disk and linked into `.kept/` (hard links: a second name, no copy), so "
+    "a rerun resumes after the last line, the images taken back from `.kept/` where Snakemake removed the "
+    "`frames/` folder (a declared output) of a failed or killed capture.",
     writer="capture",
 )
 
@@ -333,6 +335,45 @@ def append_journal(journal, row: dict) -> None:
 def write_journal(folder: str | Path | CaptureDir, head: dict, rows: list[dict]) -> Path:
     text = json.dumps(head) + "\n" + "".join(json.dumps(r) + "\n" for r in rows)
     return atomic_write_text(session(folder).journal, text)
+
+
+def keep_frames(folder: str | Path | CaptureDir, frames) -> None:
+    """The images of ``frames`` linked into ``.kept/`` (:attr:`CaptureDir.kept_dir`; no copy): the frames
+    folder is a declared output, which Snakemake removes where a capture fails or is killed, and what a
+    capture took is what its rerun resumes from."""
+    cd = session(folder)
+    cd.kept_dir.mkdir(exist_ok=True)
+    for i in frames:
+        for p in cd.frame_pngs(i):
+            q = cd.kept_dir / p.name
+            if q.exists() and os.path.samefile(p, q):
+                continue
+            q.unlink(missing_ok=True)
+            os.link(p, q)
+
+
+def restore_frames(folder: str | Path | CaptureDir, frames) -> int:
+    """How many of ``frames`` (in order) have their images, those missing from the frames folder linked back
+    from ``.kept/``: the journal's frames up to the first whose images are in neither."""
+    cd = session(folder)
+    cd.frames_dir.mkdir(parents=True, exist_ok=True)
+    for n, i in enumerate(frames):
+        for p in cd.frame_pngs(i):
+            q = cd.kept_dir / p.name
+            if p.exists():
+                continue
+            if not q.exists():
+                return n
+            os.link(q, p)
+    return len(frames)
+
+
+def forget_kept(folder: str | Path | CaptureDir) -> None:
+    """``.kept/`` emptied: a capture of another plan starts."""
+    cd = session(folder)
+    if cd.kept_dir.is_dir():
+        for q in cd.kept_dir.iterdir():
+            q.unlink()
 
 
 # --- truth (simulator) ----------------------------------------------------------------------------

@@ -72,6 +72,12 @@ class CaptureDir(Folder):
         return self.path / "truth"
 
     @property
+    def kept_dir(self) -> Path:
+        """``.kept/``: a second name (a hard link) for every journaled frame's images, which a rerun takes them
+        back from where the frames folder was removed (Snakemake removes a failed job's declared outputs)."""
+        return self.path / ".kept"
+
+    @property
     def truth_static(self) -> Path:
         return self.truth_dir / "static.json"
 
@@ -516,7 +522,7 @@ class Layout:
         out: list[Path] = []
         for s in SESSIONS:
             c = self.capture(s)
-            out += [c.frames_csv, c.camera_json, c.rig_json]
+            out += [c.frames_csv, c.camera_json, c.rig_json, c.frames_dir, c.truth_dir]  # the simulator's study
         cal = self.calibration
         out += [cal.handeye, cal.report, cal.detections, self.reference, self.manual]
         out += [self.phantom_model, self.phantom_electrodes] if phantom else []

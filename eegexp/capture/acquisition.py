@@ -2,8 +2,10 @@
 continuous capture, the journal that makes a capture resumable, and the session's files.
 
 Progress goes to ``journal.jsonl`` one line per frame (fsync'd after the frame's images are
-on disk), so an interrupted capture resumes where it stopped: no frame lost, duplicated or
-out of order. A rerun of a finished capture with the same plan re-captures nothing.
+on disk and linked into ``.kept/``), so an interrupted capture resumes where it stopped: no frame
+lost, duplicated or out of order, even where its frames folder was removed (Snakemake removes the
+declared outputs of a failed or killed job; the frames come back from ``.kept/``). A rerun of a
+finished capture with the same plan re-captures nothing.
 """
 
 from __future__ import annotations
@@ -63,7 +65,8 @@ def plan_fingerprint(parts: dict, T_R_EF: np.ndarray, code: str | None) -> str:
 
 
 def read_journal(out_dir: Path, fingerprint: str, reproducible: bool = False) -> list[dict]:
-    """The frames already captured, in order; a torn last line or a frame whose images are gone ends it.
+    """The frames already captured, in order; a torn last line or a frame whose images are gone (from the
+    frames folder, and from ``.kept/``, which links them back) ends it.
 
     A journal of a different plan is an error (real frames are never overwritten), unless the
     rig is ``reproducible`` (the simulator): then the session is simply rendered anew.
@@ -87,7 +90,7 @@ def read_journal(out_dir: Path, fingerprint: str, reproducible: bool = False) ->
             row = json.loads(line)
         except json.JSONDecodeError:
             break  # torn write: the process died mid-line
-        if row.get("frame") != len(rows) or not all(p.exists() for p in cd.frame_pngs(len(rows))):
+        if row.get("frame") != len(rows) or cap.restore_frames(cd, [len(rows)]) < 1:
             break
         rows.append(row)
     return rows
@@ -135,6 +138,8 @@ def capture_frames(
         stale.unlink()  # a write the last run did not finish; its frame is not in the journal
     rows = read_journal(out_dir, fingerprint, rig.reproducible)
     n = len(T_R_EF_plan)
+    if not rows:
+        cap.forget_kept(out_dir)
     if rows:
         log.info("resuming %s at frame %d of %d", out_dir, len(rows), n)
     _start_journal(out_dir, fingerprint, rows)
@@ -156,6 +161,7 @@ def capture_frames(
             pending = None
             for f in futures:
                 f.result()  # re-raises a failed write: that frame is not journaled
+            cap.keep_frames(out_dir, [row["frame"]])
             cap.append_journal(journal, row)
             rows.append(row)
             bar.update(1)
@@ -206,13 +212,18 @@ def capture_continuous(
     path = cd.journal
     if path.exists():
         head, lines = cap.read_journal_lines(cd)
-        if head.get("plan") == fingerprint and head.get("complete"):
+        if head.get("plan") == fingerprint and head.get("complete") and \
+                cap.restore_frames(cd, [json.loads(x)["frame"] for x in lines]) == len(lines):
             if head.get("interrupted"):
                 log.warning("%s: this continuous capture was interrupted and kept with %d frames; move the folder "
                             "away to capture the whole path anew", out_dir, len(lines))
             return [json.loads(x) for x in lines], False, None
-        raise ArtifactError(f"{path}: an unfinished or different capture is here; a continuous capture cannot resume "
-                            f"mid-path. Move {out_dir} away to capture anew. Nothing was overwritten.")
+        if not (head.get("plan") == fingerprint and head.get("complete")):
+            raise ArtifactError(f"{path}: an unfinished or different capture is here; a continuous capture cannot resume "
+                                f"mid-path. Move {out_dir} away to capture anew. Nothing was overwritten.")
+        raise ArtifactError(f"{path}: this continuous capture's images are gone (from {cd.frames_dir} and "
+                            f"{cd.kept_dir}); move {out_dir} away to capture anew")
+    cap.forget_kept(cd)
     robot = rig.robot
     check_first_move(rig, T_R_EF_plan[0], limits, 0)
     robot.move_to(T_R_EF_plan[0])  # to the start, stop-and-go
@@ -273,6 +284,7 @@ def capture_continuous(
     if len(grabbed) - len(rows):
         log.warning("dropped %d of %d frames: no logged pose within capture.continuous.max_pose_gap_s = %g s",
                     len(grabbed) - len(rows), len(grabbed), cont.max_pose_gap_s)
+    cap.keep_frames(cd, [r["frame"] for r in rows])
     cap.write_journal(cd, {"plan": fingerprint, "complete": True, "interrupted": interrupted,
                            "dropped": len(grabbed) - len(rows), "reconnects": poses.reconnects,
                            "error": poses.error}, rows)

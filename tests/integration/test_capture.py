@@ -1,6 +1,7 @@
 """The capture stage: the artifact contract, determinism, resume, refusal of bad plans."""
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -77,10 +78,13 @@ def test_rerun_of_a_finished_capture_recaptures_nothing(tmp_path):
     capture(cfg, progress=False)
     png = out / "frames" / "000000_color.png"
     stamp = png.stat().st_mtime_ns
-    (out / "frames.csv").unlink()  # as Snakemake does before rerunning a job
+    # as Snakemake does before it reruns the job: its declared outputs removed, the images' folder too
+    (out / "frames.csv").unlink()
+    shutil.rmtree(out / "frames")
+    shutil.rmtree(out / "truth")
     capture(cfg, progress=False)
-    assert png.stat().st_mtime_ns == stamp
-    assert (out / "frames.csv").exists()
+    assert png.stat().st_mtime_ns == stamp  # the same file, linked back from .kept/, not captured again
+    assert (out / "frames.csv").exists() and (out / "truth" / "static.json").exists()
 
 
 def test_killed_capture_resumes_without_loss_duplication_or_reordering(reference, tmp_path, env):
@@ -98,6 +102,7 @@ def test_killed_capture_resumes_without_loss_duplication_or_reordering(reference
     done = len(read_journal(out, json.loads(journal.read_text().splitlines()[0])["plan"]))
     assert 2 <= done < 4, "the capture was not interrupted mid-way"
     assert not (out / "frames.csv").exists()
+    shutil.rmtree(out / "frames")  # Snakemake removes a killed job's declared outputs before its rerun
     r = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert f"resuming {out} at frame {done}" in r.stderr

@@ -34,9 +34,10 @@ def test_layout_is_the_documented_tree(tmp_path):
     with pytest.raises(KeyError, match="no report file"):
         L.report.file("table2.md")
     outs = L.study_outputs([run_name("densenet121", "rgb", "2d")])
-    # labels: two sessions' labels and registrations, the quality table and its figure; a dataset: its meta
-    # and arrays; a run: model, history, train.json, metrics, predictions
-    assert len(outs) == len(set(outs)) == 3 * len(SESSIONS) + 3 + 2 + 6 + 2 * (1 + len(DATASET_ARRAYS)) + 5 + 7 + 3
+    # a capture: frames.csv, camera.json, rig.json, the images, the truth; labels: two sessions' labels and
+    # registrations, the quality table and its figure; a dataset: its meta and arrays; a run: model,
+    # history, train.json, metrics, predictions
+    assert len(outs) == len(set(outs)) == 5 * len(SESSIONS) + 3 + 2 + 6 + 2 * (1 + len(DATASET_ARRAYS)) + 5 + 7 + 3
     # the labels beyond the paper: the phantom's model and its electrodes besides
     assert set(L.study_outputs([run_name("densenet121", "rgb", "2d")], phantom=True)) - set(outs) == {
         L.root / "labels/phantom/model.ply", L.root / "labels/phantom/phantom.json"}

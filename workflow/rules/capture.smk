@@ -5,6 +5,10 @@ rule capture:
         frames=L.capture("{session}").frames_csv,
         camera=L.capture("{session}").camera_json,
         rig=L.capture("{session}").rig_json,
+        # the images, for the between-workflow cache to keep (a killed capture's rerun resumes from .kept/:
+        # Snakemake removes this folder first), and the simulator's truth
+        images=directory(L.capture("{session}").frames_dir),
+        **({"truth": directory(L.capture("{session}").truth_dir)} if CFG.rig.backend == "sim" else {}),
     log:
         L.log("capture", "{session}"),
     benchmark:
