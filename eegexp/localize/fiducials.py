@@ -66,9 +66,12 @@ def learn_ray_offsets(rays: np.ndarray, labels: np.ndarray, electrodes: list[int
     label less the offset ``o``, turned into the frame: ``P_j (y_j - R_j^T o) = 0`` with ``P_j`` the
     projection across ray ``j`` and ``R_j`` the frame's constellation onto the reference's; solved by
     least squares, then again without the frames whose ray misses by more than 3 robust deviations (at
-    least 1 mm). ``spread_mm``: the kept rays' RMS distance from their aimed points. A frame with a point
-    that is not finite is left out; fewer than 3 left: a ValueError (the rays of one view leave the offset
-    along them unknown)."""
+    least 1 mm). The frames' views span a few tens of degrees, which pins an offset across the rays but
+    hardly along them: directions whose singular value is under half the largest are left at zero (the
+    minimum-norm solution; on the learn-scale 2D network the full solution put NAS and RPA 32-43 mm off
+    along the view and the montage's head frame 14 degrees off). ``spread_mm``: the kept rays' RMS
+    distance from their aimed points. A frame with a point that is not finite is left out; fewer than 3
+    left: a ValueError."""
     D, Y = np.asarray(rays, dtype=float), np.asarray(labels, dtype=float)
     use = np.isfinite(D).all((1, 2)) & np.isfinite(Y[:, electrodes + fiducials]).all((1, 2))
     if use.sum() < 3:
@@ -84,7 +87,7 @@ def learn_ray_offsets(rays: np.ndarray, labels: np.ndarray, electrodes: list[int
         A, b = P @ R.transpose(0, 2, 1), np.einsum("fij,fj->fi", P, Y[:, fi])
         keep = np.ones(len(Y), dtype=bool)
         for _ in range(2):
-            o = np.linalg.lstsq(A[keep].reshape(-1, 3), b[keep].reshape(-1), rcond=None)[0]
+            o = np.linalg.lstsq(A[keep].reshape(-1, 3), b[keep].reshape(-1), rcond=0.5)[0]
             miss = np.linalg.norm(np.einsum("fij,j->fi", A, o) - b, axis=1)
             med = np.median(miss[keep])
             keep = miss <= max(med + 3 * 1.4826 * np.median(np.abs(miss[keep] - med)), 1.0)

@@ -210,28 +210,45 @@ def test_a_networks_constant_fiducial_error_is_measured_on_labelled_frames_and_t
 
 
 def test_a_2d_networks_fiducial_rays_give_the_offset_they_aim_off_by(rng):
-    """A 2D "network" whose fiducial pixels aim at the fiducial moved by one vector in the head's frame, from
-    frames of varied poses, the rays a little noisy and one frame's ray wild: the offsets from the rays and
-    the labels are minus that vector within 1 mm (the wild ray left out), and added to the point the rays of a
-    new session meet they put the fiducials back."""
+    """A 2D "network" whose fiducial pixels aim at the fiducial moved by one vector in the head's frame, the
+    rays a little noisy and one frame's ray wild. From views that span the head widely, the offsets are minus
+    that vector within 1 mm (the wild ray left out), and added to the point a new session's rays meet they
+    put the fiducials back; from views within some 30 degrees, as a session's are, the part across the views
+    is found within 1 mm and the part along them, which the rays hardly pin, is left out, not guessed."""
     from eegexp.localize.fiducials import apply_offsets, learn_ray_offsets
 
     el_H = _head(rng)
     fid_H = np.array([[0.0, 95.0, -10.0], [-75.0, 0.0, -30.0], [75.0, 0.0, -30.0]])  # NAS, LPA, RPA
     bias_H = np.array([[2.0, -4.0, 12.0], [6.0, 3.0, 15.0], [-6.0, 3.0, 15.0]])  # what the pixels aim off by, in H
     el, fi = list(range(8)), [8, 9, 10]
-    poses = _poses(rng, 30)
-    labels = np.stack([geo.transform_points(T, np.vstack([el_H, fid_H])) for T in poses])
-    aimed = np.stack([geo.transform_points(T, fid_H + bias_H) for T in poses])  # in K of each frame
-    rays = aimed + rng.normal(0, 0.5, aimed.shape)  # through the pixel from the camera's centre
+
+    def views(poses):
+        labels = np.stack([geo.transform_points(T, np.vstack([el_H, fid_H])) for T in poses])
+        aimed = np.stack([geo.transform_points(T, fid_H + bias_H) for T in poses])  # in K of each frame
+        return aimed + rng.normal(0, 0.5, aimed.shape), labels  # rays through the pixels from the camera's centre
+
+    wide = np.stack([geo.make_T(geo.rotvec_to_matrix(rng.normal(0, 1.0, 3)), [0, 0, 600]) for _ in range(30)])
+    rays, labels = views(wide)
     rays[7, 1] += [80.0, 0.0, 0.0]  # a wild LPA pixel
     rays[4, 0] = np.nan  # a frame without a prediction: left out
     off = learn_ray_offsets(rays, labels, el, fi)
     assert off.n_frames == 28  # the wild one out too
-    expect = -bias_H @ poses[0][:3, :3].T  # in the frame of the first kept frame's labels (K of frame 0)
+    expect = -bias_H @ wide[0][:3, :3].T  # in the frame of the first kept frame's labels (K of frame 0)
     np.testing.assert_allclose(off.offsets, expect, atol=1.0)
     T_M_H = _poses(rng, 1)[0]
     fixed = apply_offsets(geo.transform_points(T_M_H, el_H), geo.transform_points(T_M_H, fid_H + bias_H), off)
     assert np.linalg.norm(fixed - geo.transform_points(T_M_H, fid_H), axis=1).max() < 1.0
+
+    narrow = _poses(rng, 30)
+    rays, labels = views(narrow)
+    off = learn_ray_offsets(rays, labels, el, fi)
+    expect = -bias_H @ narrow[0][:3, :3].T
+    for k in range(3):  # each fiducial's mean ray, turned into frame 0's K
+        d = rays[:, k] / np.linalg.norm(rays[:, k], axis=1, keepdims=True)
+        view = np.mean([narrow[0][:3, :3] @ T[:3, :3].T @ u for T, u in zip(narrow, d)], axis=0)
+        view /= np.linalg.norm(view)
+        np.testing.assert_allclose(off.offsets[k] - (off.offsets[k] @ view) * view,
+                                   expect[k] - (expect[k] @ view) * view, atol=1.0)
+        assert abs(off.offsets[k] @ view) <= abs(expect[k] @ view) + 1.0
     with pytest.raises(ValueError, match="2 frame.s. with every fiducial's ray and label"):
         learn_ray_offsets(rays[:2], labels[:2], el, fi)
