@@ -192,14 +192,18 @@ def test_a_study_killed_anywhere_is_finished_as_an_undisturbed_run_makes_it(trai
         ("during the labels, as they are computed", lambda g: "labels train:" in log_text(root / "logs" / "labels.train.log")
          and stage_cpu(g, "labels") > 0),
         ("during a training, after its first epoch", lambda g: last_epoch(root / "runs") >= 1 and stage_cpu(g, "train") > 0),
-        ("during an evaluation", lambda g: stage_cpu(g, "evaluate") >= 6.0),
+        ("during an evaluation", lambda g: stage_cpu(g, "evaluate") >= 2.0),  # imports begun (5-6 CPU-s on AVX2)
     ]
     seen = []
     for i, (what, moment) in enumerate(moments):
         args = run if i == 0 else [*run, "--rerun-incomplete"]
         seen.append(f"{what}: {kill_when(args, moment, what)}")
-        if i == 0:  # what a user sees after the kill, and then does as it says
-            r = subprocess.run(snakemake_cmd(*run), cwd=ROOT, capture_output=True, text=True)  # refused: locked
+        if i == 0:  # what a user sees after the kill, and then does as it says: the capture's images
+            # (a declared folder, part-written) are incomplete, and the folder is locked
+            r = subprocess.run(snakemake_cmd(*run), cwd=ROOT, capture_output=True, text=True)
+            said = r.stderr + r.stdout
+            assert r.returncode != 0 and "--rerun-incomplete" in said and "capture/train/frames" in said, said[-2000:]
+            r = subprocess.run(snakemake_cmd(*run, "--rerun-incomplete"), cwd=ROOT, capture_output=True, text=True)
             assert r.returncode != 0 and "--unlock" in r.stderr + r.stdout, r.stderr[-2000:]
         r = subprocess.run(snakemake_cmd("--unlock", *config), cwd=ROOT, capture_output=True, text=True)
         assert r.returncode == 0, r.stderr[-2000:]
