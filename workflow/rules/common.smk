@@ -105,7 +105,7 @@ def stage(name):
     return lambda wildcards: cmd
 
 
-# the rules whose outputs this run keeps in the between-workflow cache (snakemake --cache dataset train,
+# the rules whose outputs this run keeps in the between-workflow cache (snakemake --cache capture dataset train,
 # with SNAKEMAKE_OUTPUT_CACHE; docs/cluster.md)
 CACHED = set(workflow.workflow_settings.cache or [])
 
