@@ -464,3 +464,43 @@ def test_command_line_starts_the_server_for_a_session(study, tmp_path):
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines()[-1].startswith("eegexp annotate-ui: error: annotate_ui.capture_dir:")
 
+
+
+def test_fiducials_in_a_browser_each_in_a_frame_of_its_own(study, tmp_path, server, browser):
+    """The fiducials mode's page asks for NAS, LPA and RPA only; `s` passes one that this frame does not show,
+    `n` goes on to the next frame, where the one marked already is not asked again; fiducials.json has each
+    in the frame it was marked in. (The study's sessions show the ears in almost no frame: a point with
+    depth near Cz stands in for each.)"""
+    from eegexp.artifacts.annotations import read_fiducial_marks
+
+    r, _ = study
+    cap = r / "capture" / "train"
+    out = tmp_path / "annotations" / "fiducials.json"
+    s = AnnotationSession(cap, out, "fiducials", NAMES, 3)
+    host, port = server(s).server_address
+    first, second = s.frames[0], s.frames[1]
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    page.goto(f"http://{host}:{port}/")
+    page.wait_for_selector("canvas[data-frame]")
+    assert page.locator("#what").inner_text().startswith("Fiducials of session")
+    assert page.locator("#electrodes li").all_inner_texts() == ["NAS", "LPA", "RPA"]
+    assert page.locator("canvas").get_attribute("data-frame") == str(first)
+    _wait_current(page, "NAS")
+    t0, t1 = truth_uv(cap, first), truth_uv(cap, second)
+    _click(page, float(t0.loc["Cz", "u"]), float(t0.loc["Cz", "v"]))
+    _wait_current(page, "LPA")
+    page.keyboard.press("s")  # not in this frame
+    _wait_current(page, "RPA")
+    page.keyboard.press("s")
+    _wait_current(page, "")
+    page.keyboard.press("n")
+    page.wait_for_function(f"document.querySelector('canvas').dataset.frame === '{second}'")
+    _wait_current(page, "LPA")  # NAS is marked, in the first frame
+    _click(page, float(t1.loc["C3", "u"]), float(t1.loc["C3", "v"]))
+    _wait_current(page, "RPA")
+    assert not out.exists()
+    _click(page, float(t1.loc["C4", "u"]), float(t1.loc["C4", "v"]))
+    _wait_current(page, "")
+    page.close()
+    marks = read_fiducial_marks(out)
+    assert {n: f for n, (f, _) in marks.items()} == {"NAS": first, "LPA": second, "RPA": second}
