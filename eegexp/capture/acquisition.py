@@ -138,10 +138,10 @@ def capture_frames(
         stale.unlink()  # a write the last run did not finish; its frame is not in the journal
     rows = read_journal(out_dir, fingerprint, rig.reproducible)
     n = len(T_R_EF_plan)
-    if not rows:
-        cap.forget_kept(out_dir)
     if rows:
         log.info("resuming %s at frame %d of %d", out_dir, len(rows), n)
+    else:
+        cap.forget_kept(out_dir)  # links of another plan's frames, or of none
     _start_journal(out_dir, fingerprint, rows)
     if len(rows) >= n:
         return rows[:n]
@@ -212,17 +212,17 @@ def capture_continuous(
     path = cd.journal
     if path.exists():
         head, lines = cap.read_journal_lines(cd)
-        if head.get("plan") == fingerprint and head.get("complete") and \
-                cap.restore_frames(cd, [json.loads(x)["frame"] for x in lines]) == len(lines):
-            if head.get("interrupted"):
-                log.warning("%s: this continuous capture was interrupted and kept with %d frames; move the folder "
-                            "away to capture the whole path anew", out_dir, len(lines))
-            return [json.loads(x) for x in lines], False, None
-        if not (head.get("plan") == fingerprint and head.get("complete")):
+        if head.get("plan") != fingerprint or not head.get("complete"):
             raise ArtifactError(f"{path}: an unfinished or different capture is here; a continuous capture cannot resume "
                                 f"mid-path. Move {out_dir} away to capture anew. Nothing was overwritten.")
-        raise ArtifactError(f"{path}: this continuous capture's images are gone (from {cd.frames_dir} and "
-                            f"{cd.kept_dir}); move {out_dir} away to capture anew")
+        rows = [json.loads(x) for x in lines]
+        if cap.restore_frames(cd, [r["frame"] for r in rows]) < len(rows):
+            raise ArtifactError(f"{path}: this continuous capture's images are gone (from {cd.frames_dir} and "
+                                f"{cd.kept_dir}); move {out_dir} away to capture anew")
+        if head.get("interrupted"):
+            log.warning("%s: this continuous capture was interrupted and kept with %d frames; move the folder "
+                        "away to capture the whole path anew", out_dir, len(rows))
+        return rows, False, None
     cap.forget_kept(cd)
     robot = rig.robot
     check_first_move(rig, T_R_EF_plan[0], limits, 0)
