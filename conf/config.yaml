@@ -49,6 +49,7 @@ evaluate:
   model: null              # default: model.pt of the run folder (out_dir)
   dataset_dir: ${layout:dataset,test}
   manual: ${layout:manual}
+  captures: ${layout:captures}  # on the simulator, the test frames' truth too: capture/{session}/truth/
   latency_runs: 20         # batch-1 inferences timed after a warm-up (median)
   runtimes: [torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, openvino_int8]  # on the CPU, at the paper's crop: latency, MAE change
   calibration_dataset_dir: ${layout:dataset,train}  # the int8 runtimes' quantization ranges: training frames

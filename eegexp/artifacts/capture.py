@@ -19,7 +19,7 @@ from pydantic import PositiveInt, ValidationInfo, field_validator
 
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera
-from ..core.data import SessionFrames, table_poses
+from ..core.data import SessionFrames, table_poses, to_array
 from ..core.errors import ArtifactError
 from ..core.io import atomic_write_text, read_csv, read_json, read_png, write_csv, write_json, write_png
 from .jsonfiles import Finite, Positive, Rigid, Strict, fixed, read_model
@@ -397,6 +397,27 @@ def read_truth_electrodes(folder: str | Path | CaptureDir, columns: list[str] | 
         )
     spec = TRUTH_ELECTRODES if columns is None else TRUTH_ELECTRODES.subset(columns)
     return check_table(read_csv(path), spec, path)
+
+
+def truth_targets(captures: str | Path, sessions: list[str], frames, names: list[str],
+                  cols: list[str]) -> np.ndarray | None:
+    """The simulator's truth for each row of a dataset (its capture session ``sessions[i]`` under ``captures``,
+    its frame ``frames[i]``): (rows, len(names), len(cols)), the columns of truth/electrodes.csv (u, v: the
+    session's image pixels; x, y, z: K of the frame, mm), NaN for a name the truth has not (a fiducial).
+    None where a session has no truth (a real rig's)."""
+    sessions, frames = np.asarray(sessions), np.asarray(frames)
+    out = np.full((len(frames), len(names), len(cols)), np.nan)
+    for s in dict.fromkeys(sessions.tolist()):
+        cd = CaptureDir(Path(captures) / s)
+        if not cd.has_truth:
+            return None
+        rows = np.flatnonzero(sessions == s)
+        truth = read_truth_electrodes(cd, ["frame", "electrode", *cols])
+        missing = sorted(set(frames[rows].tolist()) - set(truth["frame"].tolist()))
+        if missing:
+            raise ArtifactError(f"{cd.truth_electrodes}: frame(s) {missing[:5]} missing")
+        out[rows] = to_array(truth, frames[rows], names, cols)
+    return out
 
 
 def write_truth(folder: str | Path | CaptureDir, static: dict, poses_df: pd.DataFrame,

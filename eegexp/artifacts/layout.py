@@ -393,6 +393,11 @@ class Layout:
     def capture(self, session: str) -> CaptureDir:
         return CaptureDir(self.root / "capture" / session)
 
+    @property
+    def captures(self) -> Path:
+        """The folder of every capture session (``capture/``)."""
+        return self.root / "capture"
+
     # --- calibration, annotations, labels ---------------------------------------------------
     @property
     def calibration(self) -> CalibrationDir:

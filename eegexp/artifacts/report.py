@@ -76,7 +76,8 @@ ADAPT = FileSpec(
     "Where adapt.sessions names shifted sessions: in adapt.md what each test split costs the adapted runs of "
     "the grid unchanged (MAE and its ratio to the unshifted test's, 95 % intervals resampling frames), and per "
     "adaptation a row of adapt.csv: its error against its k, and its ratios to the reference's, the source's and "
-    "the scratch run's (the same resampled frames); the figure: error against k.",
+    "the scratch run's (the same resampled frames); each against the generated labels and, on the simulator, "
+    "against its truth (a block of adapt.md each); the figure: error against k (against the truth where there is one).",
     columns=(Column("session", "str", "", "the shifted session adapted on"), Column("run", "str", "", "the grid's run"),
              Column("target", "str", "", "2d or 3d"), Column("variant", "str", "", "source, {mode}-k{k}"),
              Column("mode", "str", "", "source, adapted, scratch, reference"),
@@ -87,7 +88,9 @@ ADAPT = FileSpec(
              Column("vs_reference", "float", "", "MAE / the reference's (and _lo, _hi)", nullable=True),
              Column("vs_source", "float", "", "MAE / the source's (and _lo, _hi)", nullable=True),
              Column("vs_scratch", "float", "", "an adapted run's MAE / the scratch run's of its k (and _lo, _hi)",
-                    nullable=True)),
+                    nullable=True),
+             Column("against", "str", "", "what the errors are measured against: generated (the labels) or truth "
+                    "(the simulator's electrodes)")),
     writer="report",
 )
 FIGURE_FILES = FileSpec(

@@ -142,6 +142,8 @@ METRICS = FileSpec(
         Key("fiducials", "object", "the fiducials a model learned beside them (labels.fiducials) vs their generated "
             "labels: the same fields, per_electrode per fiducial", required=False),
         Key("manual", "object", "vs the manual labels (the same fields)", required=False),
+        Key("truth", "object", "on the simulator, vs its true electrodes of each frame, hidden ones too (the same fields; "
+            "2D in the network's units, as generated)", required=False),
         Key("latency_ms", "object", "device -> median batch-1 inference time (ms), on the dataset's inputs"),
         Key("runtimes", "list[object]", "per runtime (torch, torch_bf16, onnxruntime, onnxruntime_int8, openvino, "
             "openvino_int8) on the CPU: runtime, device, input, latency_ms at the paper's crop, mae vs the generated labels, "

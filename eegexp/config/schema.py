@@ -322,6 +322,7 @@ class EvaluateConf:
     model: Optional[str] = MISSING
     dataset_dir: str = MISSING
     manual: str = MISSING
+    captures: str = MISSING  # the sessions' folders: their truth, on the simulator
     latency_runs: int = _f(MISSING, ge=1)
     runtimes: list[str] = _f(MISSING, choices=RUNTIMES)  # on the CPU
     calibration_dataset_dir: str = MISSING      # the int8 runtimes: their ranges from these (training) frames

@@ -1,10 +1,11 @@
 """Adaptation in the report: what each shift of the look costs the grid's runs, and how many manually
 labelled frames of the shifted domain win it back (``adapt.md``, ``adapt.csv``, ``figures/adapt.png``).
 
-Each error is the MAE per coordinate against the shifted test split's generated labels, with a 95 %
-interval that resamples its frames (one session: the frames are what varies). A ratio's interval
-resamples both sides: on the same frames (the same draws) where both runs are tested on one split, on
-their own frames where they are not (a shift's split against the unshifted test split).
+Each error is the MAE per coordinate against the shifted test split's generated labels and, on the
+simulator, against its true electrodes (a block each), with a 95 % interval that resamples its frames
+(one session: the frames are what varies). A ratio's interval resamples both sides: on the same frames
+(the same draws) where both runs are tested on one split, on their own frames where they are not (a
+shift's split against the unshifted test split).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def curve_table(variants: dict[tuple[str, str], dict[str, tuple[dict, np.ndarray
                    "frames_trained": a.get("frames_trained", 0),
                    "mae": float(err.mean()), "mae_lo": lo, "mae_hi": hi}
             scratch = f"scratch-k{k}" if mode == "adapted" else None
-            for name, other in (("reference", ref), ("source", SOURCE if v != SOURCE else None),
+            for name, other in (("reference", ref), ("source", SOURCE if v != SOURCE and SOURCE in vs else None),
                                 ("scratch", scratch if scratch in vs else None)):
                 if other is None or other == v:
                     row[f"vs_{name}"], row[f"vs_{name}_lo"], row[f"vs_{name}_hi"] = np.nan, np.nan, np.nan
@@ -96,44 +97,71 @@ def goals(curves: pd.DataFrame, k: int = 20) -> list[str]:
     return out
 
 
+AGAINST = {"truth": "the simulator's true electrodes", "generated": "the generated labels"}
+
+
 def render_md(shifts: pd.DataFrame, curves: pd.DataFrame) -> str:
-    lines = ["# Adaptation: a shifted domain and a few hand-labelled frames", "",
-             f"MAE per coordinate vs the shifted test split's generated labels, with its {LEVEL:.0%} interval "
-             "(frames resampled).", ""]
-    if len(shifts):
-        lines += ["## What each shift costs the unadapted runs", "",
-                  "| split | run | frames | MAE [interval] | x the unshifted test's [interval] |", "|---|---|---|---|---|"]
-        for r in shifts.itertuples():
-            ratio = "" if np.isnan(r.vs_test) else f"{r.vs_test:.2f} [{r.vs_test_lo:.2f}, {r.vs_test_hi:.2f}]"
-            lines.append(f"| {r.split} | {r.run} | {r.frames} | {r.mae:.2f} {r.unit} [{r.mae_lo:.2f}, {r.mae_hi:.2f}] "
-                         f"| {ratio} |")
-        lines.append("")
-    if len(curves):
-        lines += ["## Labelled frames against error", "",
-                  "| session | run | variant | k | MAE [interval] | x reference | x source | x scratch (same k) |",
-                  "|---|---|---|---|---|---|---|---|"]
-
-        def ratio(r, name):
-            v = getattr(r, f"vs_{name}")
-            return "" if np.isnan(v) else f"{v:.2f} [{getattr(r, f'vs_{name}_lo'):.2f}, {getattr(r, f'vs_{name}_hi'):.2f}]"
-
-        for r in curves.itertuples():
-            k = "all" if np.isnan(r.k) else int(r.k)
-            lines.append(f"| {r.session} | {r.run} | {r.variant} | {k} | {r.mae:.2f} {r.unit} [{r.mae_lo:.2f}, "
-                         f"{r.mae_hi:.2f}] | {ratio(r, 'reference')} | {ratio(r, 'source')} | {ratio(r, 'scratch')} |")
-        lines += ["", *[f"- {g}" for g in goals(curves)], ""]
+    """Both tables and the goals, a block for each reference the errors are measured against (``against``:
+    the generated labels, and on the simulator its truth)."""
+    lines = ["# Adaptation: a shifted domain and a few hand-labelled frames", ""]
+    order = [a for a in ("truth", "generated") if a in set(shifts.get("against", [])) | set(curves.get("against", []))]
+    for against in order:
+        sh = shifts[shifts["against"] == against] if len(shifts) else shifts
+        cu = curves[curves["against"] == against] if len(curves) else curves
+        lines += [f"## Against {AGAINST[against]}", "",
+                  f"MAE per coordinate of the shifted test split's frames vs {AGAINST[against]}, with its "
+                  f"{LEVEL:.0%} interval (frames resampled).", ""]
+        lines += _shift_lines(sh) + _curve_lines(cu)
     return "\n".join(lines)
+
+
+def _shift_lines(shifts: pd.DataFrame) -> list[str]:
+    if not len(shifts):
+        return []
+    lines = ["### What each shift costs the unadapted runs", "",
+             "| split | run | frames | MAE [interval] | x the unshifted test's [interval] |", "|---|---|---|---|---|"]
+    for r in shifts.itertuples():
+        ratio = "" if np.isnan(r.vs_test) else f"{r.vs_test:.2f} [{r.vs_test_lo:.2f}, {r.vs_test_hi:.2f}]"
+        lines.append(f"| {r.split} | {r.run} | {r.frames} | {r.mae:.2f} {r.unit} [{r.mae_lo:.2f}, {r.mae_hi:.2f}] "
+                     f"| {ratio} |")
+    return lines + [""]
+
+
+def _curve_lines(curves: pd.DataFrame) -> list[str]:
+    if not len(curves):
+        return []
+    lines = ["### Labelled frames against error", "",
+             "| session | run | variant | k | MAE [interval] | x reference | x source | x scratch (same k) |",
+             "|---|---|---|---|---|---|---|---|"]
+
+    def ratio(r, name):
+        v = getattr(r, f"vs_{name}")
+        return "" if np.isnan(v) else f"{v:.2f} [{getattr(r, f'vs_{name}_lo'):.2f}, {getattr(r, f'vs_{name}_hi'):.2f}]"
+
+    for r in curves.itertuples():
+        k = "all" if np.isnan(r.k) else int(r.k)
+        lines.append(f"| {r.session} | {r.run} | {r.variant} | {k} | {r.mae:.2f} {r.unit} [{r.mae_lo:.2f}, "
+                     f"{r.mae_hi:.2f}] | {ratio(r, 'reference')} | {ratio(r, 'source')} | {ratio(r, 'scratch')} |")
+    return lines + ["", *[f"- {g}" for g in goals(curves)], ""]
 
 
 def figure(curves: pd.DataFrame):
     """Error against k, a panel per (session, run), on a log scale: the adapted (from the source at k = 0)
-    and the scratch runs' MAE with their intervals, the source and the reference as horizontal bands."""
+    and the scratch runs' MAE with their intervals, the source and the reference as horizontal bands;
+    against the truth where ``curves`` has it, else the generated labels."""
     from matplotlib.figure import Figure
     from matplotlib.ticker import FuncFormatter
 
+    against = "truth" if "truth" in set(curves.get("against", [])) else "generated"
+    if "against" in curves:
+        curves = curves[curves["against"] == against]
     groups = list(curves.groupby(["session", "run"], sort=False))
-    fig = Figure(figsize=(4.2 * max(1, len(groups)), 3.4))
-    axes = fig.subplots(1, max(1, len(groups)), squeeze=False)[0]
+    n_cols = min(4, max(1, len(groups)))  # a row of at most four panels (each shift adapted alone: ten)
+    n_rows = -(-max(1, len(groups)) // n_cols)
+    fig = Figure(figsize=(4.2 * n_cols, 3.4 * n_rows))
+    axes = fig.subplots(n_rows, n_cols, squeeze=False).ravel()
+    for ax in axes[len(groups):]:
+        ax.set_visible(False)
     for ax, ((session, run), c) in zip(axes, groups):
         for mode, color in (("adapted", "C0"), ("scratch", "C1")):
             # the adapted curve starts at the source itself (k = 0: no frame yet)
@@ -152,7 +180,7 @@ def figure(curves: pd.DataFrame):
         ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
         ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:g}"[0] in "235" else ""))
         ax.set_xlabel("manually labelled frames k")
-        ax.set_ylabel(f"MAE vs generated labels ({c['unit'].iloc[0]})")
+        ax.set_ylabel(f"MAE vs {'the truth' if against == 'truth' else 'generated labels'} ({c['unit'].iloc[0]})")
         ax.set_title(f"{run} on {session}", fontsize=9)
         ax.legend(fontsize=7)
     fig.tight_layout()

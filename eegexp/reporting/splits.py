@@ -20,9 +20,11 @@ N_BOOT = 2000
 LEVEL = 0.95
 
 
-def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray, np.ndarray]:
+def frame_errors(pred: pd.DataFrame, ds: dict, target: str, against: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Per row of the dataset ``ds``: the MAE of a run's predictions (its ``predictions`` table, image
-    px or mm in K) against the generated labels, and the row's session. 2D errors are in the network's
+    px or mm in K) against the generated labels (or ``against``: (rows, N, k) in the same units, the
+    simulator's truth), and the row's session. 2D errors are in the network's
     units, as the metrics' are: the pixels of the train camera's crop, which are the session camera's
     image pixels but where the session is of another camera (the dataset's ``camera_transfer``)."""
     meta = ds["meta"]
@@ -33,7 +35,7 @@ def frame_errors(pred: pd.DataFrame, ds: dict, target: str) -> tuple[np.ndarray,
     p = pred.set_index(key)[cols]
     idx = [(s, f, e) if len(key) == 3 else (f, e) for s, f in zip(sessions, frames) for e in names]
     got = p.reindex(pd.MultiIndex.from_tuples(idx, names=key)).to_numpy(float).reshape(len(frames), len(names), -1)
-    truth = np.asarray(ds[f"targets_{target}"], dtype=float)
+    truth = np.asarray(ds[f"targets_{target}"] if against is None else against, dtype=float)
     if target == "2d":
         got = dataset_window(meta).to_crop(got)
     return np.nanmean(np.abs(got - truth)[:, el], axis=(1, 2)), np.asarray(sessions)

@@ -3,9 +3,10 @@
 ``python -m eegexp evaluate model=densenet121 modality=rgbd target=3d``
 
 Predicts every test frame, and measures the predictions against the generated labels (all
-electrodes, as the paper does; the fiducials a model learned beside them apart, in ``fiducials``)
-and against the manual labels (where an annotation exists) with the paper's metrics (MAE, rMAE,
-aCC) plus per-electrode Euclidean distances; times inference at batch 1 after a warm-up (median of ``evaluate.latency_runs``) on the device
+electrodes, as the paper does; the fiducials a model learned beside them apart, in ``fiducials``),
+against the manual labels (where an annotation exists) and, on the simulator, against its truth
+(``capture/{session}/truth/``), with the paper's metrics (MAE, rMAE, aCC) plus per-electrode Euclidean
+distances; times inference at batch 1 after a warm-up (median of ``evaluate.latency_runs``) on the device
 used, and on the CPU as well. Writes ``predictions.parquet`` and ``metrics.json``.
 """
 
@@ -21,7 +22,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig
 
-from ..artifacts import annotations, runs
+from ..artifacts import annotations, capture, runs
 from ..artifacts.dataset import read_dataset, row_sessions
 from ..artifacts.layout import RunDir
 from ..core.camera import PinholeCamera
@@ -125,6 +126,10 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
         res["manual"] = _clean(regression_metrics(pred_img[:, el], manual, enames))
     else:
         log.warning("%s: no manual labels; only the generated ones are compared", manual_path)
+    truth = capture.truth_targets(ec.captures, sessions, frames, enames, cols)
+    if truth is not None:  # the simulator's electrodes, in the network's units as the generated labels are
+        res["truth"] = _clean(regression_metrics(pred[:, el], window.to_crop(truth) if target == "2d" else truth,
+                                                 enames))
     res["latency_ms"] = {str(device): latency_ms(model, ck, ds, device, int(ec.latency_runs))}
     if device.type != "cpu":
         res["latency_ms"]["cpu"] = latency_ms(model.cpu(), ck, ds, torch.device("cpu"), int(ec.latency_runs))
@@ -143,10 +148,10 @@ def evaluate(cfg: DictConfig, progress: bool = True) -> dict:
         recs[c] = pred_img[..., j].ravel()
     runs.write_predictions(run.predictions_of(ec.split), recs)
     runs.write_metrics(run.metrics_of(ec.split), res)
-    g, m = res["generated"], res.get("manual", {})
-    log.info("%s on %s: vs generated MAE %.2f %s, vs manual MAE %s, %.1f ms/frame on %s", run.name, ec.split, g["mae"],
-             res["unit"],
-             f"{m['mae']:.2f}" if m.get("mae") is not None else "-", res["latency_ms"][str(device)], device)
+    g, m, t = res["generated"], res.get("manual", {}), res.get("truth", {})
+    log.info("%s on %s: vs generated MAE %.2f %s, vs manual MAE %s, vs the truth %s, %.1f ms/frame on %s", run.name,
+             ec.split, g["mae"], res["unit"], f"{m['mae']:.2f}" if m.get("mae") is not None else "-",
+             f"{t['mae']:.2f}" if t.get("mae") is not None else "-", res["latency_ms"][str(device)], device)
     return res
 
 

@@ -20,7 +20,7 @@ from omegaconf import DictConfig
 
 from ..artifacts.annotations import read_manual
 from ..artifacts.calibration import read_report
-from ..artifacts.capture import read_camera, read_depth
+from ..artifacts.capture import read_camera, read_depth, truth_targets
 from ..artifacts.dataset import crop_box_of, read_dataset, row_sessions
 from ..artifacts.labels import read_quality
 from ..artifacts.layout import Layout, ReportDir, RunDir, adapt_variant, run_name
@@ -29,6 +29,7 @@ from ..artifacts.runs import read_history, read_metrics, read_predictions, read_
 from ..config.composition import group_option
 from ..core.data import electrode_index
 from ..core.errors import ArtifactError
+from ..learn.data import dataset_window
 from ..reporting import adapt as rep
 from ..reporting.figures import Drawing, QualitativeFrame, best_runs, per_electrode, qualitative, training_curves
 from ..reporting.splits import figure as split_figure
@@ -174,8 +175,21 @@ def run_errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray, np.
     return (m, *frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"]))
 
 
-def _errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray]:
-    return run_errors(run, split, ds)[:2]
+def _errors(run: RunDir, split: str, ds: dict, against: dict | None = None) -> tuple[dict, np.ndarray]:
+    """A run's metrics on ``split`` and its per-frame errors, against the generated labels or, with ``against``
+    (target -> (rows, N, k)), the truth of the run's target."""
+    m = read_metrics(run.metrics_of(split))
+    cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
+    ref = None if against is None else against[m["target"]]
+    return m, frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"], ref)[0]
+
+
+def split_truth(captures: Path, ds: dict) -> dict[str, np.ndarray] | None:
+    """The simulator's truth of a dataset's rows, per target in the network's units as its targets are
+    (None: a session without truth)."""
+    meta = ds["meta"]
+    t = truth_targets(captures, row_sessions(meta), meta["frames"], meta["electrodes"], ["u", "v", "x", "y", "z"])
+    return None if t is None else {"2d": dataset_window(meta).to_crop(t[..., :2]), "3d": t[..., 2:]}
 
 
 def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str]) -> None:
@@ -183,26 +197,36 @@ def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: l
     grid unchanged, and each adaptation's error against its k (adapt.sessions, adapt.runs)."""
     L = Layout(runs_dir.parent)
     datasets = {s: read_dataset(L.dataset(s).path) for s in test_splits}
-    shifts = {s: {r: _errors(L.run(r), s, datasets[s]) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
-              for s in test_splits}
+    truths = {s: split_truth(L.captures, datasets[s]) for s in test_splits}
+    # against the generated labels, and on the simulator against the truth (where every split has it)
+    references = {"generated": None, **({"truth": truths} if all(t is not None for t in truths.values()) else {})}
     modes = list(cfg.adapt.modes)
     variants = [adapt_variant(m, k) for m in modes if m != "reference" for k in cfg.adapt.ks]
     variants += [adapt_variant("reference", None)] if "reference" in modes else []
-    curves = {}
-    for session, split in cfg.adapt.sessions.items():
-        for r in cfg.adapt.runs:
-            vs = {}
-            if L.run(r).metrics_of(split).exists():
-                vs[rep.SOURCE] = (*_errors(L.run(r), split, datasets[split]), {"mode": rep.SOURCE, "k": 0})
-            for v in variants:
-                d = L.adapt_run(session, r, v)
-                if d.metrics_of(split).exists():
-                    summary = read_summary(d.summary)
-                    vs[v] = (*_errors(d, split, datasets[split]),
-                             {**summary["adapt"], "frames_trained": summary["train_frames"] + summary["val_frames"]})
-            if vs:
-                curves[(session, r)] = vs
-    shift_rows, curve_rows = rep.shift_table(shifts, int(cfg.seed)), rep.curve_table(curves, int(cfg.seed))
+    shift_rows, curve_rows = [], []
+    for against, truth in references.items():
+        def errors(run, split, truth=truth):
+            return _errors(run, split, datasets[split], None if truth is None else truth[split])
+
+        shifts = {s: {r: errors(L.run(r), s) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
+                  for s in test_splits}
+        curves = {}
+        for session, split in cfg.adapt.sessions.items():
+            for r in cfg.adapt.runs:
+                vs = {}
+                if L.run(r).metrics_of(split).exists():
+                    vs[rep.SOURCE] = (*errors(L.run(r), split), {"mode": rep.SOURCE, "k": 0})
+                for v in variants:
+                    d = L.adapt_run(session, r, v)
+                    if d.metrics_of(split).exists():
+                        summary = read_summary(d.summary)
+                        vs[v] = (*errors(d, split), {**summary["adapt"],
+                                                     "frames_trained": summary["train_frames"] + summary["val_frames"]})
+                if vs:
+                    curves[(session, r)] = vs
+        shift_rows.append(rep.shift_table(shifts, int(cfg.seed)).assign(against=against))
+        curve_rows.append(rep.curve_table(curves, int(cfg.seed)).assign(against=against))
+    shift_rows, curve_rows = pd.concat(shift_rows, ignore_index=True), pd.concat(curve_rows, ignore_index=True)
     write_table(out.adapt_csv, curve_rows)
     write_text(out.adapt_md, rep.render_md(shift_rows, curve_rows))
     if len(curve_rows):

@@ -4,6 +4,7 @@ import json
 import os
 import re
 import shutil
+import subprocess
 import time
 import warnings
 
@@ -12,6 +13,7 @@ import pandas as pd
 import pytest
 
 from tests.helpers import (
+    PYTHON,
     ROOT,
     STUDY_FRAMES,
     STUDY_OVERRIDES,
@@ -276,5 +278,23 @@ def _adapt_through_snakemake(mine, results, run_name):
     assert meta["depth_camera"]["width"] == 848 and meta["camera_transfer"]["scale"][0] == pytest.approx(426 / 365.5)
     metrics = json.loads((adapted / "adapted-k4" / "metrics.subject.json").read_text())
     assert metrics["split"] == "subject" and np.isfinite(metrics["generated"]["mae"])
+    # and against the simulator's truth: the predictions' error from the test session's truth/electrodes.csv
+    pred = pd.read_parquet(adapted / "adapted-k4" / "predictions.subject.parquet")
+    truth = pd.read_csv(mine / "capture" / "subject_test" / "truth" / "electrodes.csv")
+    both = pred.merge(truth, on=["frame", "electrode"], suffixes=("", "_true"))  # the electrodes, not the fiducials
+    assert len(both) == 4 * len(metrics["generated"]["per_electrode"])
+    xyz = ["x", "y", "z"]
+    mae = np.abs(both[xyz].to_numpy() - both[[f"{c}_true" for c in xyz]].to_numpy()).mean()
+    assert metrics["truth"]["mae"] == pytest.approx(mae) and metrics["truth"]["mae"] != metrics["generated"]["mae"]
     r = run(["-n", *config, "--", targets[0]])
     assert r.returncode == 0 and "Nothing to be done" in r.stdout, r.stdout[-3000:]
+    # the report's adaptation block: each error against the generated labels and against the truth
+    r = subprocess.run([PYTHON, "-m", "eegexp", "report", "experiment=e2e_adapt_test", f"paths.results={results}",
+                        *STUDY_OVERRIDES, "report.allow_missing=true", f"out_dir={results / 'report'}"], cwd=ROOT,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    curves = pd.read_csv(results / "report" / "adapt.csv").set_index(["against", "variant"])
+    assert curves.loc[("truth", "adapted-k4"), "mae"] == pytest.approx(metrics["truth"]["mae"])
+    assert curves.loc[("generated", "adapted-k4"), "mae"] == pytest.approx(metrics["generated"]["mae"])
+    md = (results / "report" / "adapt.md").read_text()
+    assert md.index("## Against the simulator's true electrodes") < md.index("## Against the generated labels")

@@ -59,6 +59,7 @@ use rule evaluate as evaluate_adapted with:
         dataset=L.dataset("{split}").meta,
         calibration=L.dataset("train").meta,
         manual=L.manual,
+        truth=lambda wc: truth_of(wc.split),
         code=stage_code("evaluate"),
     output:
         metrics=ADAPT_RUN.metrics_of("{split}"),

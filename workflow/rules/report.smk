@@ -7,6 +7,7 @@ rule evaluate:
         dataset=L.dataset("test").meta,
         calibration=L.dataset("train").meta,  # onnxruntime_int8's quantization ranges
         manual=L.manual,
+        truth=truth_of("test"),
         code=stage_code("evaluate"),
     output:
         metrics=L.run(RUN).metrics,
@@ -42,6 +43,7 @@ use rule evaluate as evaluate_split with:
         dataset=L.dataset("{split}").meta,
         calibration=L.dataset("train").meta,
         manual=L.manual,
+        truth=lambda wc: truth_of(wc.split),
         code=stage_code("evaluate"),
     output:
         metrics=L.run(RUN).metrics_of("{split}"),
@@ -75,6 +77,7 @@ rule report:
                                                                                                 ".parquet"))
                              for m in adapt_outputs()],
         adapted_summaries=[Path(m).with_name("train.json") for m in adapt_outputs()],
+        adapted_truth=sorted({t for s in ADAPT_SESSIONS.values() for t in truth_of(s)}),  # adapt.md's errors
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
         manual=L.manual,
