@@ -34,7 +34,7 @@ from eegexp.learn.models import model_from_checkpoint
 from eegexp.localize.montage import localize
 from eegexp.localize.predictions import network_points
 from eegexp.localize.settings import LocalizeSettings
-from eegexp.stages.localize import held_out_offsets
+from eegexp.stages.localize import blob_finder, held_out_offsets
 
 
 def main() -> None:
@@ -46,6 +46,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--dataset", type=Path, help="the run's training dataset: its held-out frames correct a 3D "
                     "network's fiducials, as eegexp localize does (default: none)")
+    ap.add_argument("--snap-reads-again", action="store_true", help="the snap decodes each frame's images again, "
+                    "as before it took the light blobs found while the prediction had them")
     ap.add_argument("--out", type=Path, default=RESULTS / "localize.json")
     a = ap.parse_args()
     session = cap.session_frames(a.session)
@@ -57,19 +59,22 @@ def main() -> None:
     runner = make_runner(model_from_checkpoint(ck, cpu), a.runtime, cpu, example_input(ck))
     t0 = time.perf_counter()
     window = model_window(ck, session.camera.depth, str(a.session))
-    points, pixels = network_points(runner, ck, session, window, 3, progress=False)
+    s = LocalizeSettings()
+    finder = None if a.snap_reads_again else blob_finder(names, session, s)
+    points, pixels, blobs = network_points(runner, ck, session, window, 3, progress=False, per_frame=finder)
     t1 = time.perf_counter()
     fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]] if ck["target"] == "2d" and set(FIDUCIALS) <= set(names) \
         else None
     offsets = held_out_offsets(ck, runner, str(a.dataset), "bench") if a.dataset else None
     t_off = time.perf_counter()
-    m = localize(session, points, names, LocalizeSettings(), workers=a.workers, progress=False, snap=True,
-                 fiducial_pixels=fid_px, fiducial_offsets=offsets)
+    m = localize(session, points, names, s, workers=a.workers, progress=False, snap=True,
+                 fiducial_pixels=fid_px, fiducial_offsets=offsets, blobs=blobs)
     t2 = time.perf_counter()
     report({"frames": len(session.frames), "model": f"{ck['arch']}-{ck['modality']}-{ck['target']}",
             "runtime": a.runtime, "input": "x".join(map(str, ck["input_size"])), "predict_s": round(t1 - t0, 2),
             "fiducial_offsets_s": round(t_off - t1, 2), "register_fuse_s": round(t2 - t_off, 2), "total_s": round(t2 - t0, 2),
-            "registered": int(m.poses.accepted.sum()), "frame": m.frame, "cores": os.cpu_count(),
+            "registered": int(m.poses.accepted.sum()), "frame": m.frame,
+            "snap": "reads the images again" if a.snap_reads_again else "blobs found in the prediction", "cores": os.cpu_count(),
             "torch_threads": torch.get_num_threads()}, a.out)
 
 

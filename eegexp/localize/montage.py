@@ -89,7 +89,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
              fiducials_K: dict[str, tuple[int, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
              progress: bool = True, where: str = "", points_from: str = "predicted by a network",
              snap: bool = False, fiducial_pixels: np.ndarray | None = None,
-             fiducial_offsets: FiducialOffsets | None = None) -> Montage:
+             fiducial_offsets: FiducialOffsets | None = None, blobs: list | None = None) -> Montage:
     """The montage of ``session`` from each frame's points ``points_K`` (F, len(names), 3; K of the frame, mm;
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
@@ -101,7 +101,9 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     ``fiducial_pixels`` (F, 3, 2): a 2D network's NAS, LPA, RPA pixels, triangulated from the registered
     frames' rays instead (the depth under a hidden landmark's pixel is another surface's);
     ``fiducial_offsets``: the network's mean error on its fiducials (:mod:`.fiducials`), added to the fused
-    ones, the electrodes (in ``names``' order) fitted onto its reference."""
+    ones, the electrodes (in ``names``' order) fitted onto its reference; ``blobs``: each frame's light blobs
+    around its predicted electrodes (:func:`.snap.frame_blobs`), found while the predictions were made, for
+    the snap (else it reads the images again)."""
     where = where or session.name
     points_K = np.asarray(points_K, dtype=float)
     if points_K.shape[:2] != (len(session.frames), len(names)):
@@ -110,7 +112,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     if snap and s.snap:
         fid = [i for i in range(len(names)) if i not in el]
         snapped, riders = snap_session(session, points_K[:, el], points_K[:, fid], s.snap_mm, s.crop_margin_mm,
-                                       s.blob_whiteness, *map(int, s.blob_pixels))
+                                       s.blob_whiteness, *map(int, s.blob_pixels), blobs=blobs)
         log.info("%s: %d of %d predicted electrodes matched to a dome they show", where,
                  int(np.isfinite(snapped).all(-1).sum()), int(np.isfinite(points_K[:, el]).all(-1).sum()))
         points_K = points_K.copy()

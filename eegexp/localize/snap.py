@@ -66,26 +66,42 @@ def match_constellation(pred: np.ndarray, blobs: np.ndarray, max_mm: float, roun
     return out, T
 
 
-def snap_session(session, points_K: np.ndarray, riders_K: np.ndarray, max_mm: float, margin_mm: float,
-                 min_whiteness: float, min_pixels: int, max_pixels: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every frame's predicted electrodes (F, N, 3; K of the frame) matched to the electrode domes it shows
-    (:func:`light_blobs` within ``margin_mm`` of the predictions, :func:`match_constellation`; NaN where
-    none matched), and the points that ride with them (F, R, 3: the fiducials the network placed with the
-    same error) moved by the frame's fit (NaN where the frame had none). ``session``: a
-    :class:`eegexp.core.data.SessionFrames`."""
+def frame_blobs(depth_mm: np.ndarray, color: np.ndarray, camera: RGBDCamera, points_K: np.ndarray, margin_mm: float,
+                min_whiteness: float, min_pixels: int, max_pixels: int) -> np.ndarray | None:
+    """A frame's light blobs (:func:`light_blobs`) within ``margin_mm`` of its predicted electrodes
+    (N, 3; K of the frame), the ones :func:`snap_session` matches them to; None where fewer than 3 are
+    predicted."""
     from ..labels.registration import bounding_sphere
 
+    fin = np.isfinite(points_K).all(1)
+    if fin.sum() < 3:
+        return None
+    c, r = bounding_sphere(points_K[fin], margin_mm)
+    return light_blobs(depth_mm, color, camera, c, r, min_whiteness, min_pixels, max_pixels)
+
+
+def snap_session(session, points_K: np.ndarray, riders_K: np.ndarray, max_mm: float, margin_mm: float,
+                 min_whiteness: float, min_pixels: int, max_pixels: int, blobs: list | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Every frame's predicted electrodes (F, N, 3; K of the frame) matched to the electrode domes it shows
+    (:func:`frame_blobs`, :func:`match_constellation`; NaN where none matched), and the points that ride
+    with them (F, R, 3: the fiducials the network placed with the same error) moved by the frame's fit (NaN
+    where the frame had none). ``session``: a :class:`eegexp.core.data.SessionFrames`; ``blobs``: each
+    frame's :func:`frame_blobs` of these points, found already while its images were read (else read here)."""
     out = np.full(points_K.shape, np.nan)
     riders = np.full(riders_K.shape, np.nan)
     for j, f in enumerate(session.frames):
         p = points_K[j]
-        fin = np.isfinite(p).all(1)
-        if fin.sum() < 3:
+        if blobs is not None:
+            found = blobs[j]
+        elif np.isfinite(p).all(1).sum() >= 3:
+            found = frame_blobs(session.load_depth(int(f)), session.load_color(int(f)), session.camera, p, margin_mm,
+                                min_whiteness, min_pixels, max_pixels)
+        else:
+            found = None
+        if found is None:
             continue
-        c, r = bounding_sphere(p[fin], margin_mm)
-        blobs = light_blobs(session.load_depth(int(f)), session.load_color(int(f)), session.camera, c, r, min_whiteness,
-                            min_pixels, max_pixels)
-        out[j], T = match_constellation(p, blobs, max_mm)
+        out[j], T = match_constellation(p, found, max_mm)
         if T is not None:
             riders[j] = geo.transform_points(T, riders_K[j])
     return out, riders

@@ -46,6 +46,7 @@ from ..localize.fuse import rigid_residuals
 from ..localize.montage import Montage, localize
 from ..localize.register import given_poses, reference_index
 from ..localize.settings import LocalizeSettings
+from ..localize.snap import frame_blobs
 from ..reporting.montage import montage_figure, montage_markdown
 from . import CONF_PATH, run_app, run_stage, settings
 from .runtime import network_runtime
@@ -85,10 +86,12 @@ def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
 
 def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFrames, s: LocalizeSettings, progress: bool,
                    calibration_dir: str | None = None, calibration_frames: int = 16
-                   ) -> tuple[np.ndarray, np.ndarray, str, str, object]:
+                   ) -> tuple[np.ndarray, np.ndarray, list | None, str, str, object]:
     """Each frame's points (F, N, 3) in K of the frame and their pixels (F, N, 2), from the trained network
     under ``runtime`` (``auto``: :func:`eegexp.stages.runtime.network_runtime`; an int8 one calibrated on
-    ``calibration_dir``'s frames); the runtime run and why, and what runs it."""
+    ``calibration_dir``'s frames); where ``s.snap``, each frame's light blobs around its predicted electrodes
+    (:func:`eegexp.localize.snap.frame_blobs`, found while its images are decoded); the runtime run and
+    why, and what runs it."""
     import torch
 
     from ..learn.inference import example_input, make_runner
@@ -101,7 +104,24 @@ def network_points(ck: dict, model_path: Path, runtime: str, session: SessionFra
                                           calibration_frames, len(session.frames))
     runner = make_runner(model, runtime, device, example_input(ck), calib)
     window = model_window(ck, session.camera.depth, f"localize.input ({model_path})")
-    return (*predict(runner, ck, session, window, int(s.depth_search_px), progress=progress), runtime, why, runner)
+    found = predict(runner, ck, session, window, int(s.depth_search_px), progress=progress,
+                    per_frame=blob_finder(ck["electrodes"], session, s))
+    return (*found, runtime, why, runner)
+
+
+def blob_finder(names: list[str], session: SessionFrames, s: LocalizeSettings):
+    """What the snap matches a frame's predicted electrodes to (:func:`eegexp.localize.snap.frame_blobs`), as
+    a function of the frame's depth, colour and predicted points (in ``names``' order) that the prediction
+    calls while it has them decoded; None where ``s.snap`` is off."""
+    if not s.snap:
+        return None
+    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+
+    def blobs(depth, color, points):
+        return frame_blobs(depth, color, session.camera, points[el], s.crop_margin_mm, s.blob_whiteness,
+                           *map(int, s.blob_pixels))
+
+    return blobs
 
 
 def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> FiducialOffsets | None:
@@ -305,11 +325,11 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         raise ConfigError("localize.fiducials=marked: no localize.fiducials_file (the annotation tool's fiducials.json: "
                           "eegexp annotate-ui SESSION annotate_ui.mode=fiducials)")
     t0 = time.perf_counter()
-    fid_px, runtime, offsets = None, None, None
+    fid_px, runtime, offsets, blobs = None, None, None, None
     if lc.source == "network":
-        points, pixels, runtime, runtime_why, runner = network_points(ck, source, lc.runtime, session, s, progress,
-                                                                      lc.calibration_dataset_dir,
-                                                                      int(lc.calibration_frames))
+        points, pixels, blobs, runtime, runtime_why, runner = network_points(ck, source, lc.runtime, session, s,
+                                                                             progress, lc.calibration_dataset_dir,
+                                                                             int(lc.calibration_frames))
         if ck["target"] == "2d" and set(FIDUCIALS) <= set(names):  # hidden landmarks: rays, not the depth there
             fid_px = pixels[:, [names.index(n) for n in FIDUCIALS]]
         if lc.fiducials in ("auto", "head"):
@@ -331,7 +351,7 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     m = localize(session, points, names, s, poses=poses, seeds=seeds, fiducials_K=clicks,
                  head=lc.fiducials != "none", workers=int(lc.workers), progress=progress, where=str(lc.input),
                  points_from="predicted by a network" if lc.source == "network" else "of the generated labels",
-                 snap=lc.source == "network", fiducial_pixels=fid_px, fiducial_offsets=offsets)
+                 snap=lc.source == "network", fiducial_pixels=fid_px, fiducial_offsets=offsets, blobs=blobs)
     t2 = time.perf_counter()
     out = LocalizeDir(cfg.out_dir)
     out.path.mkdir(parents=True, exist_ok=True)

@@ -242,6 +242,18 @@ def test_a_networks_errors_are_taken_out_by_the_domes_the_frames_show(study, rng
     assert np.nanmean(rigid_residuals(m.points, want)) < 3.0
     one = geo.transform_points(m.T_frame_M, pts[ref, :8])
     assert np.nanmean(rigid_residuals(one, want)) > 4.0  # what the fusion improved on
+    # the blobs found while the prediction had each frame's images (eegexp localize's way) give the same montage
+    from eegexp.stages.localize import blob_finder
+
+    find = blob_finder([*NAMES, "NAS", "LPA", "RPA"], session, LocalizeSettings())
+    blobs = [find(session.load_depth(int(f)), session.load_color(int(f)), p) for f, p in zip(session.frames, pts)]
+    assert all(b is not None and len(b) >= 7 for b in blobs)  # the 8 domes, less one where a frame hides it
+    again = localize(session, pts, [*NAMES, "NAS", "LPA", "RPA"], LocalizeSettings(), snap=True, progress=False,
+                     blobs=blobs)
+    # (to the last bits of Open3D's threaded registration, which differ between two runs of either)
+    np.testing.assert_allclose(again.points, m.points, atol=1e-6)
+    np.testing.assert_allclose(again.views_M, m.views_M, atol=1e-6)
+    assert np.array_equal(np.isnan(again.views_M), np.isnan(m.views_M))  # the same views snapped and kept
 
 
 def test_a_recording_without_robot_poses_gives_the_same_montage(study, tmp_path, labels_montage):
