@@ -168,20 +168,60 @@ def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, d
     return len(table)
 
 
-def run_errors(run: RunDir, split: str, ds: dict) -> tuple[dict, np.ndarray, np.ndarray]:
-    """A run's metrics on ``split`` (dataset ``ds``), its per-frame errors and each frame's session."""
-    m = read_metrics(run.metrics_of(split))
-    cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
-    return (m, *frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"]))
-
-
-def _errors(run: RunDir, split: str, ds: dict, against: dict | None = None) -> tuple[dict, np.ndarray]:
-    """A run's metrics on ``split`` and its per-frame errors, against the generated labels or, with ``against``
-    (target -> (rows, N, k)), the truth of the run's target."""
+def run_errors(run: RunDir, split: str, ds: dict, against: dict | None = None) -> tuple[dict, np.ndarray, np.ndarray]:
+    """A run's metrics on ``split`` (dataset ``ds``), its per-frame errors and each frame's session; the errors
+    against the generated labels, or with ``against`` (target -> (rows, N, k)) against that."""
     m = read_metrics(run.metrics_of(split))
     cols = ["u", "v"] if m["target"] == "2d" else ["x", "y", "z"]
     ref = None if against is None else against[m["target"]]
-    return m, frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"], ref)[0]
+    return (m, *frame_errors(read_predictions(run.predictions_of(split), cols), ds, m["target"], ref))
+
+
+def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str]) -> None:
+    """``adapt.md``, ``adapt.csv`` and ``figures/adapt.png``: each test split's cost to the adapted runs of the
+    grid unchanged, and each adaptation's error against its k (adapt.sessions, adapt.runs); against the
+    generated labels, and on the simulator against the truth as well."""
+    L = Layout(runs_dir.parent)
+    datasets = {s: read_dataset(L.dataset(s).path) for s in test_splits}
+    truths = {s: split_truth(L.captures, datasets[s]) for s in test_splits}
+    references = {"generated": None, **({"truth": truths} if all(t is not None for t in truths.values()) else {})}
+    shift_rows, curve_rows = [], []
+    for against, truth in references.items():
+        def errors(run, split, truth=truth):
+            return run_errors(run, split, datasets[split], None if truth is None else truth[split])[:2]
+
+        shifts = {s: {r: errors(L.run(r), s) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
+                  for s in test_splits}
+        shift_rows.append(rep.shift_table(shifts, int(cfg.seed)).assign(against=against))
+        curve_rows.append(rep.curve_table(adapt_curves(cfg, L, errors), int(cfg.seed)).assign(against=against))
+    shift_rows, curve_rows = pd.concat(shift_rows, ignore_index=True), pd.concat(curve_rows, ignore_index=True)
+    write_table(out.adapt_csv, curve_rows)
+    write_text(out.adapt_md, rep.render_md(shift_rows, curve_rows))
+    if len(curve_rows):
+        write_figure(out.adapt_figure, rep.figure(curve_rows))
+
+
+def adapt_curves(cfg: DictConfig, L: Layout, errors) -> dict:
+    """(session, run) -> variant -> (metrics, per-frame errors, its adapt record) of each adaptation of the DAG
+    that has its evaluation, the grid's run itself as the source; ``errors(run, split)`` gives the first two."""
+    modes = list(cfg.adapt.modes)
+    variants = [adapt_variant(m, k) for m in modes if m != "reference" for k in cfg.adapt.ks]
+    variants += [adapt_variant("reference", None)] if "reference" in modes else []
+    curves = {}
+    for session, split in cfg.adapt.sessions.items():
+        for r in cfg.adapt.runs:
+            vs = {}
+            if L.run(r).metrics_of(split).exists():
+                vs[rep.SOURCE] = (*errors(L.run(r), split), {"mode": rep.SOURCE, "k": 0})
+            for v in variants:
+                d = L.adapt_run(session, r, v)
+                if d.metrics_of(split).exists():
+                    summary = read_summary(d.summary)
+                    vs[v] = (*errors(d, split), {**summary["adapt"],
+                                                 "frames_trained": summary["train_frames"] + summary["val_frames"]})
+            if vs:
+                curves[(session, r)] = vs
+    return curves
 
 
 def split_truth(captures: Path, ds: dict) -> dict[str, np.ndarray] | None:
@@ -190,47 +230,6 @@ def split_truth(captures: Path, ds: dict) -> dict[str, np.ndarray] | None:
     meta = ds["meta"]
     t = truth_targets(captures, row_sessions(meta), meta["frames"], meta["electrodes"], ["u", "v", "x", "y", "z"])
     return None if t is None else {"2d": dataset_window(meta).to_crop(t[..., :2]), "3d": t[..., 2:]}
-
-
-def adapt_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str]) -> None:
-    """``adapt.md``, ``adapt.csv`` and ``figures/adapt.png``: each test split's cost to the adapted runs of the
-    grid unchanged, and each adaptation's error against its k (adapt.sessions, adapt.runs)."""
-    L = Layout(runs_dir.parent)
-    datasets = {s: read_dataset(L.dataset(s).path) for s in test_splits}
-    truths = {s: split_truth(L.captures, datasets[s]) for s in test_splits}
-    # against the generated labels, and on the simulator against the truth (where every split has it)
-    references = {"generated": None, **({"truth": truths} if all(t is not None for t in truths.values()) else {})}
-    modes = list(cfg.adapt.modes)
-    variants = [adapt_variant(m, k) for m in modes if m != "reference" for k in cfg.adapt.ks]
-    variants += [adapt_variant("reference", None)] if "reference" in modes else []
-    shift_rows, curve_rows = [], []
-    for against, truth in references.items():
-        def errors(run, split, truth=truth):
-            return _errors(run, split, datasets[split], None if truth is None else truth[split])
-
-        shifts = {s: {r: errors(L.run(r), s) for r in cfg.adapt.runs if L.run(r).metrics_of(s).exists()}
-                  for s in test_splits}
-        curves = {}
-        for session, split in cfg.adapt.sessions.items():
-            for r in cfg.adapt.runs:
-                vs = {}
-                if L.run(r).metrics_of(split).exists():
-                    vs[rep.SOURCE] = (*errors(L.run(r), split), {"mode": rep.SOURCE, "k": 0})
-                for v in variants:
-                    d = L.adapt_run(session, r, v)
-                    if d.metrics_of(split).exists():
-                        summary = read_summary(d.summary)
-                        vs[v] = (*errors(d, split), {**summary["adapt"],
-                                                     "frames_trained": summary["train_frames"] + summary["val_frames"]})
-                if vs:
-                    curves[(session, r)] = vs
-        shift_rows.append(rep.shift_table(shifts, int(cfg.seed)).assign(against=against))
-        curve_rows.append(rep.curve_table(curves, int(cfg.seed)).assign(against=against))
-    shift_rows, curve_rows = pd.concat(shift_rows, ignore_index=True), pd.concat(curve_rows, ignore_index=True)
-    write_table(out.adapt_csv, curve_rows)
-    write_text(out.adapt_md, rep.render_md(shift_rows, curve_rows))
-    if len(curve_rows):
-        write_figure(out.adapt_figure, rep.figure(curve_rows))
 
 
 def split_report(cfg: DictConfig, runs_dir: Path, out: ReportDir, test_splits: list[str], note: str | None) -> None:

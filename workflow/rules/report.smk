@@ -77,7 +77,8 @@ rule report:
                                                                                                 ".parquet"))
                              for m in adapt_outputs()],
         adapted_summaries=[Path(m).with_name("train.json") for m in adapt_outputs()],
-        adapted_truth=sorted({t for s in ADAPT_SESSIONS.values() for t in truth_of(s)}),  # adapt.md's errors
+        # adapt.md's errors against the truth: every test split's (the shifts' costs, the adaptations')
+        adapted_truth=sorted({t for s in TEST_SPLITS for t in truth_of(s)}) if ADAPT_SESSIONS else [],
         calibration=L.calibration.report,
         dataset=L.dataset("test").meta,
         manual=L.manual,
