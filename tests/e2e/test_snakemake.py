@@ -95,6 +95,14 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     assert len(hist) == 2 and hist["val_loss"].notna().all()
     metrics = json.loads((root / "runs" / "seresnext50-d-3d" / "metrics.json").read_text())
     assert metrics["generated"]["mae"] > 0 and metrics["manual"]["mae"] > 0 and metrics["latency_ms"]["cpu"] > 0
+    # and against the simulator's truth, a 2D run's in pixels: its predictions against truth/electrodes.csv
+    m2d = json.loads((root / "runs" / "densenet121-d-2d" / "metrics.json").read_text())
+    both = pd.read_parquet(root / "runs" / "densenet121-d-2d" / "predictions.parquet").merge(
+        pd.read_csv(root / "capture" / "test" / "truth" / "electrodes.csv"), on=["frame", "electrode"],
+        suffixes=("", "_true"))
+    assert len(both) == STUDY_FRAMES["test"] * len(m2d["truth"]["per_electrode"])
+    mae = np.abs(both[["u", "v"]].to_numpy() - both[["u_true", "v_true"]].to_numpy()).mean()
+    assert m2d["truth"]["mae"] == pytest.approx(mae) and m2d["truth"]["mae"] != m2d["generated"]["mae"]
     montage = json.loads((root / "localize" / "train" / "montage.json").read_text())  # from the generated labels
     assert montage["registered"] >= 9 and montage["source"] == "labels" and "montage-dig.fif" in montage["files"]
     assert json.loads((root / "localize" / "train" / "accuracy.json").read_text())["electrodes"]["mean"] < 6.0
