@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import geometry as geo
-from ..core.data import FIDUCIALS, SessionFrames
+from ..core.data import FIDUCIALS, SessionFrames, electrode_index
 from ..core.errors import ArtifactError
 from .fiducials import FiducialOffsets, apply_offsets
 from .fuse import Fused, fuse_views, on_surface, to_model_frame, triangulate
@@ -108,7 +108,7 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     points_K = np.asarray(points_K, dtype=float)
     if points_K.shape[:2] != (len(session.frames), len(names)):
         raise ValueError(f"points_K {points_K.shape} does not match {len(session.frames)} frames x {len(names)} names")
-    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+    el = electrode_index(names)
     if snap and s.snap:
         fid = [i for i in range(len(names)) if i not in el]
         snapped, riders = snap_session(session, points_K[:, el], points_K[:, fid], s.snap_mm, s.crop_margin_mm,

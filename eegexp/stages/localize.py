@@ -37,7 +37,7 @@ from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
 from ..artifacts.report import write_figure, write_text
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera
-from ..core.data import FIDUCIALS, SessionFrames, to_array
+from ..core.data import FIDUCIALS, SessionFrames, electrode_index, to_array
 from ..core.errors import ArtifactError, ConfigError
 from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
 from ..learn.data import crop_box_of, from_crop, model_window, split
@@ -115,7 +115,7 @@ def blob_finder(names: list[str], session: SessionFrames, s: LocalizeSettings):
     calls while it has them decoded; None where ``s.snap`` is off."""
     if not s.snap:
         return None
-    el = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+    el = electrode_index(names)
 
     def blobs(depth, color, points):
         return frame_blobs(depth, color, session.camera, points[el], s.crop_margin_mm, s.blob_whiteness,
@@ -147,7 +147,7 @@ def held_out_offsets(ck: dict, runner, dataset_dir: str | None, where: str) -> F
     frames = {k: np.asarray(ds[k])[val] for k in ("rgb", "depth")}
     predicted = predict_arrays(runner, ck, frames, None)
     labels = np.asarray(ds["targets_3d"], dtype=float)[val]  # (F, N, 3), mm in K
-    el, fi = [i for i, n in enumerate(names) if n not in FIDUCIALS], [names.index(n) for n in FIDUCIALS]
+    el, fi = electrode_index(names), [names.index(n) for n in FIDUCIALS]
     if ck["target"] == "3d":
         off = learn_offsets(predicted, labels, el, fi)
     else:  # pixels inside the crop: the rays of the dataset's camera through them
@@ -337,10 +337,10 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
     else:
         points = to_array(labels, session.frames, names, ["x", "y", "z"])
     if lc.fiducials == "marked":  # the head frame from the marks, whatever fiducials the points have
-        keep = [i for i, n in enumerate(names) if n not in FIDUCIALS]
+        keep = electrode_index(names)
         points, names, fid_px, offsets = points[:, keep], [names[i] for i in keep], None, None
     t1 = time.perf_counter()
-    ref = reference_index(points[:, [i for i, n in enumerate(names) if n not in FIDUCIALS]])
+    ref = reference_index(points[:, electrode_index(names)])
     poses, seeds = None, None
     if lc.registration == "truth":
         if not CaptureDir(lc.input).has_truth:
