@@ -8,7 +8,7 @@ rule capture:
         # the images, for the between-workflow cache to keep (a killed capture's rerun resumes from .kept/:
         # Snakemake removes this folder first), and the simulator's truth
         images=directory(L.capture("{session}").frames_dir),
-        **({"truth": directory(L.capture("{session}").truth_dir)} if CFG.rig.backend == "sim" else {}),
+        **({"truth": directory(L.capture("{session}").truth_dir)} if SIMULATED else {}),
     log:
         L.log("capture", "{session}"),
     benchmark:

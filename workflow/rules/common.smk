@@ -38,9 +38,12 @@ def split_sessions(split):
     return sorted(CFG.dataset.splits[split].sessions)
 
 
+SIMULATED = CFG.rig.backend == "sim"  # captures with the simulator's truth/ beside their frames
+
+
 def truth_of(split):
     """On the simulator, the truth of a split's sessions, which its evaluations compare with as well."""
-    return [L.capture(s).truth_dir for s in split_sessions(split)] if CFG.rig.backend == "sim" else []
+    return [L.capture(s).truth_dir for s in split_sessions(split)] if SIMULATED else []
 
 
 USES_PHANTOM = uses_phantom(CFG.labels)  # labels beyond the calibration: the phantom stage's model
