@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "bench" / "test_timeline.jsonl"
-_START: dict[str, float] = {}
+_START: dict[str, tuple[float, float]] = {}
 _WRITES = [True]  # not in xdist's controller, which hears of its workers' tests too
 
 
@@ -27,16 +28,24 @@ def pytest_configure(config):
     _WRITES[0] = hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None)
 
 
+def _cpu() -> float:
+    """This worker's CPU seconds so far, its own and its finished children's (the stage processes a test
+    starts; the shared study's thread and its Snakemake land in whichever test runs beside them)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def pytest_runtest_logstart(nodeid, location):
-    _START[nodeid] = time.time()
+    _START[nodeid] = (time.time(), _cpu())
 
 
 def pytest_runtest_logfinish(nodeid, location):
     if not _WRITES[0]:
         return
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    row = {"test": nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "start": _START.pop(nodeid, None),
-           "end": time.time()}
+    start, cpu = _START.pop(nodeid, (None, None))
+    row = {"test": nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "start": start,
+           "end": time.time(), "cpu": None if cpu is None else _cpu() - cpu}
     with OUT.open("a") as f:  # one short line a write: the two workers' lines do not interleave
         f.write(json.dumps(row) + "\n")
 
@@ -61,15 +70,17 @@ def summarize(path: Path, top: int = 15) -> None:
         print(f"{w}: {len(rs)} tests, {busy:.0f} s in tests, last one ends at {ends[w]:.0f} s")
     if len(ends) > 1:
         print(f"idle at the end: {max(ends.values()) - min(ends.values()):.0f} s of the worker that ends first")
-    print(f"\nthe {top} longest (seconds, worker, from start):")
+    print(f"\nthe {top} longest (seconds, CPU-s, worker, from start):")
     for r in sorted(rows, key=lambda r: r["start"] - r["end"])[:top]:
-        print(f"{r['end'] - r['start']:7.1f}  {r['worker']}  {r['start'] - t0:6.0f}  {r['test']}")
-    files = defaultdict(float)
+        print(f"{r['end'] - r['start']:7.1f} {r.get('cpu') or 0.0:7.1f}  {r['worker']}  {r['start'] - t0:6.0f}  {r['test']}")
+    files = defaultdict(lambda: [0.0, 0.0])
     for r in rows:
-        files[r["test"].split("::")[0]] += r["end"] - r["start"]
-    print("\nper file:")
-    for f, s in sorted(files.items(), key=lambda kv: -kv[1]):
-        print(f"{s:7.1f}  {f}")
+        f = files[r["test"].split("::")[0]]
+        f[0] += r["end"] - r["start"]
+        f[1] += r.get("cpu") or 0.0
+    print("\nper file (seconds, CPU-s of the worker and the processes it waited for):")
+    for f, (s, c) in sorted(files.items(), key=lambda kv: -kv[1][0]):
+        print(f"{s:7.1f} {c:7.1f}  {f}")
 
 
 if __name__ == "__main__":
