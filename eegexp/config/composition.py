@@ -4,6 +4,7 @@ overrides, the sessions) is in :mod:`.tree`."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 from hydra import compose as hydra_compose
@@ -24,6 +25,28 @@ def compose(overrides: list[str] | None = None, config_dir: str | Path | None = 
     with initialize_config_dir(config_dir=str(Path(config_dir or conf_dir()).resolve()), version_base="1.3"):
         cfg = hydra_compose(config_name="config", overrides=list(overrides or []))
     return validate(cfg)
+
+
+def is_value_override(override: str, groups: set[str]) -> bool:
+    """Whether a command-line override only sets a value (``session=test``, ``adapt.method.k=null``): no
+    config group chosen, nothing added or deleted, nothing of Hydra's own. Composing with it is composing
+    without it and then setting the value, which is what Hydra itself does last."""
+    key, sep, _ = override.partition("=")
+    return bool(sep) and key[:1] not in "+~" and key not in groups and key.split(".")[0] != "hydra"
+
+
+def with_values(cfg: DictConfig, overrides: list[str], config_groups: set[str]) -> DictConfig:
+    """A copy of the composed tree ``cfg`` with the value overrides ``overrides`` (:func:`is_value_override`)
+    set as Hydra sets them after composing (its parser, its setter), validated: the tree that composing
+    with them gives, without a second composition (0.35 s each, a hundred in a large study's DAG).
+    ``config_groups``: the tree's groups (:func:`~eegexp.config.tree.groups`), for the overrides' check."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    check_overrides(list(overrides), config_groups)
+    out = copy.deepcopy(cfg)
+    ConfigLoaderImpl._apply_overrides_to_config(OverridesParser.create().parse_overrides(list(overrides)), out)
+    return validate(out)
 
 
 def group_option(group: str, name: str) -> DictConfig:

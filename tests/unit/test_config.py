@@ -258,3 +258,34 @@ def test_an_adaptation_never_tests_on_the_frames_it_adapts_on(override, message)
     with pytest.raises(ConfigError) as e:
         compose(["experiment=adapt", override])
     assert str(e.value).startswith(message), str(e.value)
+
+
+def test_a_jobs_values_set_on_its_groups_tree_give_the_tree_hydra_composes(tmp_path):
+    """The workflow composes once for each choice of config groups and sets a job's values (its session,
+    split, adaptation) on that tree: every key equal to Hydra's own composition with all of them, so the
+    jobs' digests, and what reruns, are as before; a bad value is refused as composing refuses it."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from eegexp.config.composition import is_value_override
+    from eegexp.config.tree import groups
+    from eegexp.workflow import WorkflowCache
+
+    base = Path(__file__).resolve().parents[2]
+    over = ["experiment=adapt_shifts", f"paths.results={tmp_path}"]
+    cache = WorkflowCache(base, over, tmp_path / "cache")
+    g = groups(base / "conf")
+    jobs = [("session=camera_pool",), ("evaluate.split=light",),
+            ("model=densenet121", "adapt.method.k=null", "modality=rgbd", "adapt.method.mode=scratch",
+             "session=wall_pool", "evaluate.split=wall", "target=3d")]
+    assert [is_value_override(e, g) for e in ("model=densenet121", "session=x", "+seed=1", "hydra.job.name=x")] == [
+        False, True, False, False]
+    for extra in jobs:
+        fast = OmegaConf.to_container(cache.compose(extra), resolve=False)
+        assert fast == OmegaConf.to_container(compose([*over, *extra]), resolve=False), extra
+    assert cache.compose(jobs[2]).adapt.method.k is None
+    with pytest.raises(ConfigError, match="session"):
+        cache.compose(("session=nosuch",))
+    with pytest.raises(ConfigError, match="adapt.method.kk"):
+        cache.compose(("adapt.method.kk=3",))
