@@ -32,7 +32,8 @@ def is_value_override(override: str, groups: set[str]) -> bool:
     config group chosen, nothing added or deleted, nothing of Hydra's own. Composing with it is composing
     without it and then setting the value, which is what Hydra itself does last."""
     key, sep, _ = override.partition("=")
-    return bool(sep) and key[:1] not in "+~" and key not in groups and key.split(".")[0] != "hydra"
+    return (bool(sep) and key[:1] not in "+~" and not {"@", "/"} & set(key) and key not in groups
+            and key.split(".")[0] != "hydra")
 
 
 def with_values(cfg: DictConfig, overrides: list[str], config_groups: set[str]) -> DictConfig:

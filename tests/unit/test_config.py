@@ -279,8 +279,9 @@ def test_a_jobs_values_set_on_its_groups_tree_give_the_tree_hydra_composes(tmp_p
     jobs = [("session=camera_pool",), ("evaluate.split=light",),
             ("model=densenet121", "adapt.method.k=null", "modality=rgbd", "adapt.method.mode=scratch",
              "session=wall_pool", "evaluate.split=wall", "target=3d")]
-    assert [is_value_override(e, g) for e in ("model=densenet121", "session=x", "+seed=1", "hydra.job.name=x")] == [
-        False, True, False, False]
+    assert [is_value_override(e, g) for e in ("model=densenet121", "session=x", "+seed=1", "hydra.job.name=x",
+                                              "model@other=densenet121", "adapt.method.k=null")] == [
+        False, True, False, False, False, True]
     for extra in jobs:
         fast = OmegaConf.to_container(cache.compose(extra), resolve=False)
         assert fast == OmegaConf.to_container(compose([*over, *extra]), resolve=False), extra
