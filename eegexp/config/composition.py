@@ -31,9 +31,11 @@ def is_value_override(override: str, groups: set[str]) -> bool:
     """Whether a command-line override only sets a value (``session=test``, ``adapt.method.k=null``): no
     config group chosen, nothing added or deleted, nothing of Hydra's own. Composing with it is composing
     without it and then setting the value, which is what Hydra itself does last."""
-    key, sep, _ = override.partition("=")
-    return (bool(sep) and key[:1] not in "+~" and not {"@", "/"} & set(key) and key not in groups
-            and key.split(".")[0] != "hydra")
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    o = OverridesParser.create().parse_override(override)
+    return not (o.is_add() or o.is_force_add() or o.is_delete() or o.is_hydra_override() or o.package is not None
+                or o.key_or_group in groups)
 
 
 def with_values(cfg: DictConfig, overrides: list[str], config_groups: set[str]) -> DictConfig:
