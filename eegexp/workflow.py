@@ -3,8 +3,8 @@
 both (and the composed tree) across Snakemake starts.
 
 A job reruns exactly when what it reads changes: its input files (Snakemake's own check), the config
-it reads (``Stage.reads``, hashed after resolution, so spelling does not matter) and the source files
-it runs (the import closure of its stage app, less the config's checks: :data:`CONFIG_CHECKS`).
+it reads (:data:`eegexp.stages.reads.READS`, hashed after resolution, so spelling does not matter) and the
+source files it runs (the import closure of its stage app, less the config's checks: :data:`CONFIG_CHECKS`).
 ``workflow/rules/common.smk`` turns these into each rule's params.
 """
 

@@ -32,63 +32,48 @@ class Stage:
     module: str                                   # eegexp.stages.<module>
     help: str
     out_dir: Callable[[Layout, DictConfig], Path]  # where it writes when no out_dir is given
-    reads: tuple[str, ...] = ()                   # the config it uses ({session}: the job's): a change reruns it
 
 
 STAGES: dict[str, Stage] = {
     "capture": Stage(
         "capture", "Move the robot through planned poses and record RGB-D frames (paper 2.1).",
-        lambda L, c: L.capture(c.session).path,
-        reads=("seed", "rig", "eeg_cap", "calibration.checkerboard", "capture.sessions.{session}", "capture.workspace",
-               "capture.mode", "capture.continuous", "capture.order", "capture.png_compression", "capture.plan_file")),
+        lambda L, c: L.capture(c.session).path),
     "calibrate": Stage(
         "calibrate", "Hand-eye calibration from the checkerboard session: QR24 and OpenCV's methods (paper 2.1).",
-        lambda L, c: L.calibration.path, reads=("seed", "calibration")),
+        lambda L, c: L.calibration.path),
     "annotate": Stage(
         "annotate", "The reference annotation: the electrodes of one train frame, clicks to 3D (paper 2.2).",
-        lambda L, c: L.annotations.path,
-        reads=("seed", "eeg_cap", "labels.reference_frame", "labels.reference_mode", "labels.depth_search_px",
-               "labels.annotation_noise_px")),
+        lambda L, c: L.annotations.path),
     "manual": Stage(
-        "manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path,
-        reads=("seed", "eeg_cap", "labels.depth_search_px", "labels.manual_noise_px", "labels.manual_min_cos")),
+        "manual", "The manual labels of the test frames (paper 2.2).", lambda L, c: L.annotations.path),
     "phantom": Stage(
         "phantom", "A model of the phantom (the reference cloud or a TSDF fusion) and its electrodes from many views.",
-        lambda L, c: L.phantom,
-        reads=("eeg_cap", "capture.workspace", "labels.refine", "labels.fused", "labels.electrodes", "labels.views")),
+        lambda L, c: L.phantom),
     "labels": Stage(
         "labels", "Transfer the reference annotation to every frame of a session, eq. (1)-(2) (paper 2.2).",
-        lambda L, c: L.label_dir.path,
-        reads=("labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine", "labels.electrodes",
-               "labels.pixel", "labels.fiducials")),
+        lambda L, c: L.label_dir.path),
     "label_quality": Stage(
         "label_quality", "Generated labels against the manual ones (and the simulator's truth).",
-        lambda L, c: L.label_dir.path,
-        reads=("eeg_cap", "labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine.method",
-               "labels.electrodes", "labels.pixel", "labels.fiducials")),
+        lambda L, c: L.label_dir.path),
     "dataset": Stage(
         "dataset", "Crop registered color and depth to the workspace; 2D/3D targets as memory-mapped arrays (paper 2.3).",
-        lambda L, c: L.dataset(c.session).path,
-        reads=("eeg_cap", "labels.fiducials", "dataset.margin_px", "dataset.scale")),
+        lambda L, c: L.dataset(c.session).path),
     "train": Stage(
         "train", "Train one CNN of the grid {arch}-{modality}-{target}; -m sweeps the grid (paper 2.3).",
-        lambda L, c: L.run(c.run_name).path, reads=("model", "modality", "target", "train", "weights_dir")),
+        lambda L, c: L.run(c.run_name).path),
     "adapt": Stage(
         "adapt", "A trained run carried to another domain: fine-tuned on k manually labelled frames of a session.",
-        lambda L, c: L.adapt_run(c.session, c.run_name, adapt_variant(c.adapt.method.mode, c.adapt.method.k)).path,
-        reads=("model", "modality", "target", "train", "weights_dir", "adapt.method")),
+        lambda L, c: L.adapt_run(c.session, c.run_name, adapt_variant(c.adapt.method.mode, c.adapt.method.k)).path),
     "evaluate": Stage(
         "evaluate", "One run on the test frames: MAE, rMAE, aCC vs generated and manual labels; latency (Table 1).",
-        lambda L, c: L.run(c.run_name).path,
-        reads=("model", "evaluate.latency_runs", "evaluate.runtimes", "evaluate.calibration_frames", "train.device")),
+        lambda L, c: L.run(c.run_name).path),
     "report": Stage(
         "report", "Table 1 (md, tex, csv), the calibration table and figures, from cached artifacts.",
-        lambda L, c: L.report.path,
-        reads=("experiment_name", "grid.archs", "grid.modalities", "grid.targets", "report.allow_missing")),
+        lambda L, c: L.report.path),
     "track": Stage(
         "track", "The study's runs in MLflow (config, per-epoch losses, Table 1's metrics, latency, files) and "
         "TensorBoard, after the report.",
-        lambda L, c: L.tracking.path, reads=("experiment_name", "grid.archs", "grid.modalities", "grid.targets", "tracking")),
+        lambda L, c: L.tracking.path),
     "predict": Stage(
         "predict", "A trained model.pt on new frames (a session, PNGs or the camera): electrode positions, latency, ONNX.",
         lambda L, c: L.predict_dir),
@@ -98,10 +83,7 @@ STAGES: dict[str, Stage] = {
     "localize": Stage(
         "localize", "A subject's montage: a trained run on a session's frames, registered, fused, in the head frame; "
         "BIDS, .elc, .sfp, -dig.fif.",
-        lambda L, c: L.localize(Path(c.localize.input).name).path,
-        reads=("eeg_cap", "localize.frames", "localize.source", "localize.runtime", "localize.registration",
-               "localize.fiducials", "localize.fiducials_file", "localize.subject", "localize.bids_session",
-               "localize.formats", "localize.method")),
+        lambda L, c: L.localize(Path(c.localize.input).name).path),
     "annotate-ui": Stage(
         "annotate_ui", "The annotation tool: a local web page to mark the reference frame or the manual labels.",
         lambda L, c: L.annotations_of(_ui_session(L, c)).path),

@@ -18,8 +18,8 @@ from eegexp.core.errors import ConfigError
 from eegexp.core.metrics import regression_metrics
 from eegexp.learn.data import build_dataset, build_split, from_crop
 from eegexp.reporting.splits import frame_errors, split_tables, verdict
-from eegexp.stages import STAGES
 from eegexp.stages.capture import capture
+from eegexp.stages.reads import READS
 from eegexp.workflow import config_digest
 from tests.helpers import job_counts, snakemake
 
@@ -31,7 +31,7 @@ def test_a_digest_hashes_the_config_values_as_they_are():
     their defaults too (the default splits, ``start_at_home: false``), but for the nulls: a null key means
     what its absence means, so a key added with a null default (a session's ``domains``) reruns nothing."""
     cfg = compose(["experiment=tiny"])
-    reads = STAGES["capture"].reads
+    reads = READS["capture"]
     nodes = {k.format(session="test"): OmegaConf.select(cfg, k.format(session="test")) for k in reads}
     values = {k: OmegaConf.to_container(n, resolve=True) if OmegaConf.is_config(n) else n for k, n in nodes.items()}
     session = values["capture.sessions.test"]

@@ -290,3 +290,23 @@ def test_a_jobs_values_set_on_its_groups_tree_give_the_tree_hydra_composes(tmp_p
         cache.compose(("session=nosuch",))
     with pytest.raises(ConfigError, match="adapt.method.kk"):
         cache.compose(("adapt.method.kk=3",))
+
+
+def test_what_each_stage_reads_is_a_key_of_the_tree_and_in_no_jobs_code():
+    """READS names every stage of the registry and only those, each key one the composed tree has (a
+    misspelt key would hash nothing and rerun nothing); and no stage's code closure holds the module, so
+    declaring a new key there reruns only the jobs whose digests the key's value changes."""
+    from omegaconf import OmegaConf
+
+    from eegexp.stages import STAGES
+    from eegexp.stages.reads import READS
+    from eegexp.workflow import stage_closure
+
+    assert list(READS) == list(STAGES)
+    cfg = compose(["experiment=heads"])
+    for stage, keys in READS.items():
+        for key in keys:
+            node = OmegaConf.select(cfg, key.format(session="train"), default=KeyError)
+            assert node is not KeyError, (stage, key)
+    reads = [p for s in STAGES.values() for p in stage_closure(s.module) if p.name == "reads.py"]
+    assert not reads, reads

@@ -7,6 +7,7 @@ from eegexp.artifacts.layout import DATASET_ARRAYS, Layout, adapt_variant, run_n
 from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
+from eegexp.stages.reads import READS
 from eegexp.workflow import WorkflowCache, stage_closure
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
@@ -128,13 +129,13 @@ def wildcard_override(name, value):
 
 
 def job_config(name):
-    """A param for a stage's jobs: the hash of the resolved config the stage reads (STAGES[name].reads),
+    """A param for a stage's jobs: the hash of the resolved config the stage reads (READS[name]),
     composed with the job's wildcards as the job's command composes it."""
 
     def digest(wildcards):
         wc = dict(wildcards.items())
         extra = tuple(wildcard_override(k, v) for k, v in sorted(wc.items()) if k in WILDCARD_OVERRIDES)
-        return CACHE.digest(name, STAGES[name].reads, extra, wc)
+        return CACHE.digest(name, READS[name], extra, wc)
 
     return digest
 
