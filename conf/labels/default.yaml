@@ -17,6 +17,10 @@ manual_min_cos: 0.5          # the simulated person marks electrodes seen within
 min_visible_fraction: 0.5     # below it the labels stage warns, naming the calibration (91 % on the simulator)
 fiducials: true              # the reference annotation's NAS, LPA, RPA labelled in every frame (pixel: projected) and
                              # learned beside the electrodes, which alone Table 1 counts; the head frame of localize
+fiducial_views: null         # the simulated digitizer takes the fiducials in this many frames in all, spread over the
+                             # session (null: the reference frame's alone); the phantom stage carries each by its
+                             # frame's registration and takes the median: the refined labels' fiducials
+digitizer_noise_mm: null     # the simulated digitizer's error, per axis (null: none, the truth itself)
 
 # Beyond the paper: labels better than the calibration allows. The paper's choices are
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.

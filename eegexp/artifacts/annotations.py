@@ -47,6 +47,10 @@ REFERENCE = FileSpec(
             "another frame than the file's (x, y, z, normal then in K of that frame)"),
         Key("fiducials", "list", "optional NAS, LPA, RPA: name, u, v, x, y, z, source (define the head frame)",
             required=False),
+        Key("fiducial_views", "list", "optional: the fiducials marked again in other frames, each where it is seen: "
+            "name, frame, u, v, x, y, z (K of that frame), source; the phantom stage carries each into the model "
+            "frame by its frame's registration and takes each fiducial's median with its mark in `fiducials`",
+            required=False),
     ),
     writer="annotate",
 )
@@ -70,7 +74,8 @@ FIDUCIAL_MARKS = FileSpec(
         Key("frame", "int", "the frame the nasion was marked in"),
         Key("annotator", "str", "who clicked"),
         Key("units", "str", "px for u, v in the registered image; mm for x, y, z in K"),
-        Key("fiducials", "list", "NAS, LPA, RPA: name, u, v (px), x, y, z (mm, K of its frame), frame, source"),
+        Key("fiducials", "list", "NAS, LPA, RPA: name, u, v (px), x, y, z (mm, K of its frame), frame, source; "
+            "one marked in several frames (once in each) is in it as often, and the montage takes their median"),
     ),
     writer="annotate-ui",
 )
@@ -106,6 +111,7 @@ class ReferenceFile(Strict):
     frame: int
     electrodes: list[Click]
     fiducials: list[Click] = []
+    fiducial_views: list[Click] = []
 
 
 class FiducialMarks(Strict):
@@ -114,6 +120,7 @@ class FiducialMarks(Strict):
     session: str
     frame: int
     fiducials: list[Click] = []
+    fiducial_views: list[Click] = []  # reference.json's: marked again in other frames
 
 
 def write_fiducials(path: str | Path, marks: dict) -> Path:
@@ -128,18 +135,26 @@ def read_fiducials_json(path: str | Path) -> dict:
     return d
 
 
-def read_fiducial_marks(path: str | Path) -> dict[str, tuple[int, np.ndarray]]:
-    """NAS, LPA, RPA of fiducials.json or of a reference annotation: name -> (the frame it was marked in,
-    its point in K of that frame, mm). Every one of the three must be there, once."""
+def read_fiducial_marks(path: str | Path) -> dict[str, list[tuple[int, np.ndarray]]]:
+    """NAS, LPA, RPA of fiducials.json or of a reference annotation: name -> every mark of it, (the frame it
+    was marked in, its point in K of that frame), in the file's order (a reference's ``fiducial_views``
+    after its ``fiducials``). Each of the three must be there; one may be marked in several frames, once in
+    each."""
     marks = read_model(path, FiducialMarks)
-    found = [f.name for f in marks.fiducials]
-    missing, dup = [n for n in FIDUCIALS if n not in found], sorted({n for n in found if found.count(n) > 1})
-    if missing or dup or len(found) != len(FIDUCIALS):
+    clicks = [*marks.fiducials, *marks.fiducial_views]
+    found = [f.name for f in clicks]
+    missing, foreign = [n for n in FIDUCIALS if n not in found], [n for n in found if n not in FIDUCIALS]
+    where = [(f.name, marks.frame if f.frame is None else f.frame) for f in clicks]
+    dup = sorted({w for w in where if where.count(w) > 1})
+    if missing or foreign or dup:
         raise ArtifactError(f"{path}: " + (f"{missing} not marked; a head frame needs {', '.join(FIDUCIALS)}" if missing
-                            else f"fiducial(s) {dup} marked more than once" if dup
-                            else f"fiducials {found}: only {', '.join(FIDUCIALS)} make a head frame"))
-    return {f.name: (marks.frame if f.frame is None else f.frame, np.array([f.x, f.y, f.z], dtype=float))
-            for f in marks.fiducials}
+                            else f"fiducials {found}: only {', '.join(FIDUCIALS)} make a head frame" if foreign
+                            else f"fiducial(s) {[n for n, _ in dup]} marked more than once in frame(s) "
+                            f"{[fr for _, fr in dup]}"))
+    out: dict[str, list[tuple[int, np.ndarray]]] = {n: [] for n in FIDUCIALS}
+    for f, (_, fr) in zip(clicks, where):
+        out[f.name].append((int(fr), np.array([f.x, f.y, f.z], dtype=float)))
+    return out
 
 
 def write_reference(path: str | Path, reference: dict) -> Path:

@@ -45,7 +45,9 @@ ELECTRODES = FileSpec(
             "for a reference that spans frames, through the marked frame's registered pose), moved_mm, n_views, "
             "spread_mm, dome_mm, marked_frame, carried_by (reference frame, registration, or calibration where "
             "that frame's registration was not accepted)"),
-        Key("fiducials", "list[object]", "name, x, y, z (M, mm): the reference's NAS, LPA, RPA, where it has them",
+        Key("fiducials", "list[object]", "name, x, y, z (M, mm): the reference's NAS, LPA, RPA, where it has them; "
+            "marked in more frames (reference.json's fiducial_views), each carried by its frame's registration, "
+            "their median, with n_views, spread_mm and the frames used: what the refined labels' fiducials are",
             required=False),
         Key("model_points", "int", "points of model.ply"),
         Key("frames", "object", "frame numbers of the training session: fused, views"),
@@ -100,11 +102,22 @@ class PhantomElectrode(Strict):
     carried_by: Literal["reference frame", "registration", "calibration"] | None = None
 
 
+class PhantomFiducial(Strict):
+    name: str
+    x: Finite
+    y: Finite
+    z: Finite
+    n_views: NonNegativeInt | None = None  # fused from marks in this many frames; None: the reference frame's
+    spread_mm: NonNegativeFloat | None = None
+    frames: list[int] | None = None
+
+
 class PhantomFile(Strict):
     model: Literal["reference", "fused"]
     source: Literal["click", "views"]
     T_EF_K_ref: list[list[Finite]]
     electrodes: list[PhantomElectrode]
+    fiducials: list[PhantomFiducial] = []
     model_points: NonNegativeInt
     frames: dict
 

@@ -278,6 +278,9 @@ class LabelsConf:
     pixel: str = _f(MISSING, choices=PIXEL_METHODS)
     workers: int = _f(MISSING, ge=1)
     fiducials: bool = MISSING  # NAS, LPA, RPA labelled and learned beside the electrodes (the head frame of localize)
+    fiducial_views: Optional[int] = _f(MISSING, ge=1, le=50)  # the simulated digitizer takes the fiducials in this
+    # many frames (null: the reference frame's alone); the phantom fuses them (its fiducials, the refined labels')
+    digitizer_noise_mm: Optional[float] = _f(MISSING, ge=0)  # the simulated digitizer's error per axis (null: none)
 
 
 @dataclass

@@ -42,14 +42,36 @@ class Phantom:
     carried_by: np.ndarray  # (N,) "reference frame", "registration" or "calibration"
     frames: dict[str, list[int]] = field(default_factory=dict)  # the frames fused and the views
     solved: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (T_R_EF, T_M_K) accepted
+    fiducials: dict[str, dict] = field(default_factory=dict)  # fused from marks in many frames (fuse_fiducial_marks)
+
+
+def fuse_fiducial_marks(marks: list[tuple[str, int, np.ndarray]], T_M_K_of: dict[int, np.ndarray]) -> dict[str, dict]:
+    """Each fiducial from its marks (name, frame, point in K of that frame) carried into M by their frames'
+    poses ``T_M_K_of`` (a mark in a frame without one is left out): the per-axis median ``point`` (M, mm),
+    ``n_views`` marks, ``spread_mm`` (their median distance from it) and the ``frames`` used. A median, so
+    that one slipped click among three or more does not move it."""
+    out: dict[str, dict] = {}
+    for name in dict.fromkeys(n for n, _, _ in marks):
+        used = [(fr, geo.transform_points(T_M_K_of[fr], p)) for n, fr, p in marks if n == name and fr in T_M_K_of]
+        if not used:
+            continue
+        pts = np.array([p for _, p in used])
+        med = np.median(pts, axis=0)
+        out[name] = {"point": med, "n_views": len(used), "spread_mm": float(np.median(np.linalg.norm(pts - med, axis=1))),
+                     "frames": [int(fr) for fr, _ in used]}
+    return out
 
 
 def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R_EF_ref: np.ndarray,
                   s: RefineSettings, f: FuseSettings, electrodes: str, v: ViewSettings,
                   electrode_radius_mm: float, electrode_height_mm: float, workers: int = 1,
-                  progress: bool = True, where: str = "reference") -> Phantom:
+                  progress: bool = True, where: str = "reference",
+                  fiducial_marks: list[tuple[str, int, np.ndarray]] | None = None) -> Phantom:
     """The phantom of ``session`` (the reference annotation's), registering with ``s`` (its method must
-    not be none). ``where`` names the reference annotation in messages."""
+    not be none). ``where`` names the reference annotation in messages. ``fiducial_marks`` (name, frame,
+    point in K of that frame): the fiducials marked in more frames than the reference frame, each carried
+    into M by its frame's registered pose (the reference frame's by eq. (1), the model's anchor) and fused
+    (:func:`fuse_fiducial_marks`); None or marks in the reference frame alone: no fused fiducials."""
     T_EF_K_ref = geo.inv(T_R_EF_ref) @ T_R_K
     el_M = geo.transform_points(T_EF_K_ref, ref.points_K)
     n_M = ref.normals_K @ T_EF_K_ref[:3, :3].T
@@ -100,6 +122,21 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
                 carried[i] = "registration"
         log.info("%d of %d electrodes marked in other frames carried by their frames' registrations",
                  int(np.sum(carried == "registration")), len(own))
+    fiducials: dict[str, dict] = {}
+    other = sorted({int(fr) for _, fr, _ in fiducial_marks or [] if int(fr) != int(ref.frame)})
+    if other:
+        position = {int(x): j for j, x in enumerate(all_frames)}
+        unknown = [fr for fr in other if fr not in position]
+        if unknown:
+            raise ArtifactError(f"{where}: fiducial_views: frame(s) {unknown} are not in session {session.name}")
+        fr = np.array(other)
+        regs = register_session(session, fr, T_init[[position[x] for x in other]], el_M, model, s, workers, progress,
+                                desc="phantom: the fiducials' frames")
+        T_of = {int(x): g.T_EF_K for x, g in zip(fr, regs) if g.accepted}
+        T_of[int(ref.frame)] = T_EF_K_ref
+        fiducials = fuse_fiducial_marks(fiducial_marks, T_of)
+        log.info("the fiducials from %d marked frames (%d registered): %s", len(other), len(T_of) - 1,
+                 ", ".join(f"{k} {d['n_views']} views, spread {d['spread_mm']:.2f} mm" for k, d in fiducials.items()))
     n = len(ref.names)
     points, n_views, spread = clicks_M, np.zeros(n, int), np.full(n, np.nan)
     dome = np.full(n, np.nan)
@@ -115,4 +152,5 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
             points, dome = snap_to_domes(model.points, points, electrode_radius_mm, electrode_height_mm)
         solved += [(T_R_EF[i], g.T_EF_K) for i, g in zip(idx, regs) if g.accepted]
         record_frames["views"] = [int(x) for x in fr]
-    return Phantom(model, T_EF_K_ref, clicks_M, n_M, points, n_views, spread, dome, carried, record_frames, solved)
+    return Phantom(model, T_EF_K_ref, clicks_M, n_M, points, n_views, spread, dome, carried, record_frames, solved,
+                   fiducials)

@@ -86,7 +86,7 @@ def check_views(names: list[str], fused: Fused, min_views: int, n_frames: int, w
 
 def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: LocalizeSettings,
              poses: FramePoses | None = None, seeds: np.ndarray | None = None,
-             fiducials_K: dict[str, tuple[int, np.ndarray]] | None = None, head: bool = True, workers: int = 1,
+             fiducials_K: dict[str, list[tuple[int, np.ndarray]]] | None = None, head: bool = True, workers: int = 1,
              progress: bool = True, where: str = "", points_from: str = "predicted by a network",
              snap: bool = False, fiducial_pixels: np.ndarray | None = None,
              fiducial_offsets: FiducialOffsets | None = None, blobs: list | None = None) -> Montage:
@@ -94,8 +94,8 @@ def localize(session: SessionFrames, points_K: np.ndarray, names: list[str], s: 
     NaN: none), in ``names``' order; those of :data:`FIDUCIALS` among them are the fiducials.
 
     ``poses``: the frames' poses in M known already (else registered from the images, ``seeds`` to start
-    from); ``fiducials_K``: NAS, LPA, RPA marked in the session, each (its frame, its point in K of that
-    frame), for points without them; ``head``: False keeps K.
+    from); ``fiducials_K``: NAS, LPA, RPA marked in the session, each's marks (its frame, its point in K of that
+    frame; several: their median in M), for points without them; ``head``: False keeps K.
     ``where`` names the session in messages, ``points_from`` says what the points are; ``snap``: a network's
     electrodes matched to the domes each frame shows (:mod:`.snap`, ``s.snap``) before they seed and fuse;
     ``fiducial_pixels`` (F, 3, 2): a 2D network's NAS, LPA, RPA pixels, triangulated from the registered
@@ -179,28 +179,35 @@ def triangulate_fiducials(fused: Fused, session: SessionFrames, poses: FramePose
     return Fused(points, n_views, n_rej, spread, ci, fused.kept)
 
 
-def carry_fiducials(poses: FramePoses, marks: dict[str, tuple[int, np.ndarray]], where: str) -> dict[str, np.ndarray]:
-    """Fiducials marked each in K of its frame, carried into M by that frame's registration."""
+def carry_fiducials(poses: FramePoses, marks: dict[str, list[tuple[int, np.ndarray]]], where: str) -> dict[str, np.ndarray]:
+    """Fiducials marked in K of their frames, each mark carried into M by its frame's registration; a fiducial
+    marked in several frames is their per-axis median (a mark on a frame not localized or not registered is
+    left out, with a warning, while another is left)."""
     out = {}
     for n in FIDUCIALS:
-        frame, p = int(marks[n][0]), np.asarray(marks[n][1], dtype=float)
-        hit = np.flatnonzero(poses.frames == frame)
-        if not len(hit):
-            raise ArtifactError(f"{where}: {n} was marked on frame {frame}, which is not a frame localized")
-        j = int(hit[0])
-        if not poses.accepted[j]:
-            raise ArtifactError(f"{where}: {n} was marked on frame {frame}, whose registration failed "
-                                f"({poses.reason[j]}); mark it on another frame")
-        out[n] = geo.transform_points(poses.T_M_K[j], p)
+        carried, lost = [], []
+        for frame, p in marks[n]:
+            hit = np.flatnonzero(poses.frames == int(frame))
+            if not len(hit):
+                lost.append(f"frame {frame}, which is not a frame localized")
+            elif not poses.accepted[int(hit[0])]:
+                lost.append(f"frame {frame}, whose registration failed ({poses.reason[int(hit[0])]})")
+            else:
+                carried.append(geo.transform_points(poses.T_M_K[int(hit[0])], np.asarray(p, dtype=float)))
+        if not carried:
+            raise ArtifactError(f"{where}: {n} was marked on {'; '.join(lost)}; mark it on another frame")
+        if lost:
+            log.warning("%s: %s's marks on %s are left out; %d kept", where, n, "; ".join(lost), len(carried))
+        out[n] = np.median(np.array(carried), axis=0)
     return out
 
 
-def marked_on(marks: dict[str, tuple[int, np.ndarray]]) -> str:
-    """Where the fiducials were marked, for the montage's record: "marked on frame 3", or each's frame."""
-    frames = {n: int(marks[n][0]) for n in FIDUCIALS}
-    if len(set(frames.values())) == 1:
-        return f"marked on frame {frames['NAS']}"
-    return "marked on frames " + ", ".join(f"{f} ({n})" for n, f in frames.items())
+def marked_on(marks: dict[str, list[tuple[int, np.ndarray]]]) -> str:
+    """Where the fiducials were marked, for the montage's record: "marked on frame 3", or each's frames."""
+    frames = {n: [int(f) for f, _ in marks[n]] for n in FIDUCIALS}
+    if len({tuple(f) for f in frames.values()}) == 1 and len(frames["NAS"]) == 1:
+        return f"marked on frame {frames['NAS'][0]}"
+    return "marked on frames " + ", ".join(f"{', '.join(map(str, f))} ({n})" for n, f in frames.items())
 
 
 def _take(f: Fused, idx: list[int]) -> Fused:

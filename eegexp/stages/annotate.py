@@ -22,7 +22,12 @@ from omegaconf import DictConfig
 from ..artifacts import annotations as art
 from ..artifacts import capture as cap
 from ..artifacts.layout import AnnotationsDir, CaptureDir
-from ..capture.sim.annotator import reference_clicks, reference_clicks_per_electrode, reference_fiducials
+from ..capture.sim.annotator import (
+    fiducial_view_marks,
+    reference_clicks,
+    reference_clicks_per_electrode,
+    reference_fiducials,
+)
 from ..core.errors import ArtifactError
 from ..labels.transfer import clicks_to_reference
 from . import CONF_PATH, run_app, run_stage
@@ -53,9 +58,15 @@ def annotate(cfg: DictConfig, progress: bool = True) -> Path:
                                          int(cfg.seed), int(lc.depth_search_px))
     ref = clicks_to_reference(cap.session_frames(capture_dir), frame, names, clicks, int(lc.depth_search_px),
                               f"simulated (truth + {lc.annotation_noise_px} px noise)", frames=frames)
-    fid = reference_fiducials(capture_dir.path, frame)
+    fid = reference_fiducials(capture_dir.path, frame, lc.digitizer_noise_mm, int(cfg.seed))
     if fid:
         ref["fiducials"] = fid
+        views = fiducial_view_marks(capture_dir.path, frame, int(lc.fiducial_views or 1), lc.digitizer_noise_mm,
+                                    int(cfg.seed))
+        if views:
+            ref["fiducial_views"] = views
+            log.info("the fiducials digitized in %d more frames: %s", len(views) // len(fid),
+                     sorted({v["frame"] for v in views}))
     art.write_reference(out, ref)
     spans = "" if frames is None else f", each electrode in its own frame ({len(set(frames))} frames)"
     log.info("reference annotation of frame %d (%d electrodes%s) -> %s", frame, len(names), spans, out)

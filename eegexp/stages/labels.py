@@ -24,6 +24,7 @@ from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
 from ..config import uses_phantom
 from ..core import geometry as geo
+from ..core.data import FIDUCIALS
 from ..labels.registration import register_session
 from ..labels.settings import RefineSettings
 from ..labels.transfer import generate_labels, with_fiducials
@@ -54,10 +55,10 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
                                     desc=f"refine {cfg.session}")
             T_M_K = np.array([g.T_EF_K for g in regs])
         refined = {"T_M_K": T_M_K, "points_M": ph["points"], "normals_M": ph["normals"]}
-        if lc.fiducials:  # into the model frame by eq. (1) at the reference pose, as the phantom's clicks
+        if lc.fiducials:
             n = len(names)
-            refined["points_M"] = np.vstack([ph["points"], geo.transform_points(geo.inv(T_R_EF_ref) @ T_R_K,
-                                                                                 reference.points_K[n:])])
+            refined["points_M"] = np.vstack([ph["points"], phantom_fiducials(ph, reference.points_K[n:], T_R_EF_ref,
+                                                                             T_R_K)])
             refined["normals_M"] = np.vstack([ph["normals"], reference.normals_K[n:]])
     df = generate_labels(session, T_R_K, reference, T_R_EF_ref, lc.visible_max_distance_mm,
                          int(lc.search_radius_px), progress, refined=refined, pixel=str(lc.pixel))
@@ -81,6 +82,15 @@ def labels(cfg: DictConfig, progress: bool = True) -> Path:
                     "miss the surface point to a wrong calibration; check %s", 100 * visible, cfg.session,
                     lc.min_visible_fraction, lc.handeye)
     return out
+
+
+def phantom_fiducials(ph: dict, fiducials_K: np.ndarray, T_R_EF_ref: np.ndarray, T_R_K: np.ndarray) -> np.ndarray:
+    """NAS, LPA, RPA in the model frame M: the phantom's, where it fused them from marks in many frames;
+    else the reference's (K of the reference frame) by eq. (1) at the reference pose, as the phantom's clicks."""
+    fused = {f["name"]: f for f in ph.get("fiducials") or [] if f.get("n_views")}
+    if set(FIDUCIALS) <= set(fused):
+        return np.array([[fused[k]["x"], fused[k]["y"], fused[k]["z"]] for k in FIDUCIALS], dtype=float)
+    return geo.transform_points(geo.inv(T_R_EF_ref) @ T_R_K, fiducials_K)
 
 
 def registration_table(frames: np.ndarray, T_R_EF, T_R_EF_ref, T_M_K, regs, method: str) -> pd.DataFrame:

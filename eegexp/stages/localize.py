@@ -197,9 +197,9 @@ def flange_seeds(cfg: DictConfig, session: SessionFrames, ref: int) -> np.ndarra
     return geo.inv(T_R_K) @ T[ref] @ geo.inv(T) @ T_R_K
 
 
-def clicked_fiducials(lc: DictConfig) -> dict[str, tuple[int, np.ndarray]] | None:
+def clicked_fiducials(lc: DictConfig) -> dict[str, list[tuple[int, np.ndarray]]] | None:
     """NAS, LPA, RPA of ``localize.fiducials_file`` (the annotation tool's fiducials.json, or a reference
-    annotation with its fiducials): each its frame and its point in K of that frame."""
+    annotation with its fiducials and fiducial_views): each's marks, its frame and its point in K of that frame."""
     if not lc.fiducials_file:
         return None
     try:

@@ -19,7 +19,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from ..artifacts import capture as cap
-from ..artifacts.annotations import fiducials_of, read_reference_json
+from ..artifacts.annotations import fiducials_of, read_fiducial_marks, read_reference_json
 from ..artifacts.layout import CaptureDir, PhantomDir
 from ..artifacts.phantom import write_phantom
 from ..core import geometry as geo
@@ -44,9 +44,12 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     T_R_K, ref, T_R_EF_ref, session = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
                                                       cfg.capture.workspace.center)
     vs = settings(ViewSettings, lc.views)
+    raw = read_reference_json(lc.reference)
+    marks = [(n, fr, p) for n, views in read_fiducial_marks(lc.reference).items() for fr, p in views] \
+        if raw.get("fiducial_views") else None
     ph = build_phantom(session, T_R_K, ref, T_R_EF_ref, registration_settings(lc), settings(FuseSettings, lc.fused),
                        str(lc.electrodes), vs, float(cfg.eeg_cap.electrode_radius_mm),
-                       float(cfg.eeg_cap.electrode_height_mm), int(lc.workers), progress, str(lc.reference))
+                       float(cfg.eeg_cap.electrode_height_mm), int(lc.workers), progress, str(lc.reference), marks)
     model, T_EF_K_ref = ph.model, ph.T_EF_K_ref
     moved = np.linalg.norm(ph.points_M - ph.clicks_M, axis=1)
     electrodes = [{
@@ -60,9 +63,11 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         "model": str(lc.refine.model), "source": str(lc.electrodes), "T_EF_K_ref": T_EF_K_ref.tolist(),
         "electrodes": electrodes, "model_points": len(model.points), "frames": ph.frames,
     }
-    raw = read_reference_json(lc.reference)
     fid = fiducials_of(raw)
-    if fid:
+    if ph.fiducials:  # marked in many frames: each carried by its frame's registration, their median
+        record["fiducials"] = [{"name": k, **dict(zip("xyz", map(float, d["point"]))), "n_views": d["n_views"],
+                                "spread_mm": d["spread_mm"], "frames": d["frames"]} for k, d in ph.fiducials.items()]
+    elif fid:
         record["fiducials"] = [{"name": k, **dict(zip("xyz", map(float, geo.transform_points(T_EF_K_ref, p))))}
                                for k, p in fid.items()]
     if len(ph.solved) >= 10:

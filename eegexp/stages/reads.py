@@ -14,7 +14,7 @@ READS: dict[str, tuple[str, ...]] = {
                 "capture.png_compression", "capture.plan_file"),
     "calibrate": ("seed", "calibration"),
     "annotate": ("seed", "eeg_cap", "labels.reference_frame", "labels.reference_mode", "labels.depth_search_px",
-                 "labels.annotation_noise_px"),
+                 "labels.annotation_noise_px", "labels.fiducial_views", "labels.digitizer_noise_mm"),
     "manual": ("seed", "eeg_cap", "labels.depth_search_px", "labels.manual_noise_px", "labels.manual_min_cos"),
     "phantom": ("eeg_cap", "capture.workspace", "labels.refine", "labels.fused", "labels.electrodes", "labels.views"),
     "labels": ("labels.visible_max_distance_mm", "labels.search_radius_px", "labels.refine", "labels.electrodes",

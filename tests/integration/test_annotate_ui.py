@@ -503,4 +503,4 @@ def test_fiducials_in_a_browser_each_in_a_frame_of_its_own(study, tmp_path, serv
     _wait_current(page, "")
     page.close()
     marks = read_fiducial_marks(out)
-    assert {n: f for n, (f, _) in marks.items()} == {"NAS": first, "LPA": second, "RPA": second}
+    assert {n: [f for f, _ in m] for n, m in marks.items()} == {"NAS": [first], "LPA": [second], "RPA": [second]}

@@ -281,3 +281,52 @@ def test_a_reference_that_spans_frames_in_a_browser(study, tmp_path, browser):
     finally:
         srv.shutdown()
         srv.server_close()
+
+
+def test_fiducials_digitized_in_more_frames_are_fused_by_the_phantom_and_label_every_frame(study, tmp_path, compose_cfg):
+    """labels.fiducial_views: the simulated digitizer takes each fiducial again in frames spread over the
+    session (the truth in each one's K, or with labels.digitizer_noise_mm that much off); the phantom stage
+    carries every reading into the model frame by its frame's registration and records each fiducial's
+    median; the refined labels' fiducials are those, carried into each frame by its registered pose."""
+    import shutil
+
+    import pandas as pd
+
+    from eegexp.capture.sim.annotator import reference_fiducials
+    from eegexp.core.data import FIDUCIALS
+    from eegexp.stages.annotate import annotate
+    from eegexp.stages.labels import labels
+    from eegexp.stages.phantom import phantom
+
+    root, base = study
+    work = tmp_path / "tiny"
+    for d in ("capture/train", "calibration"):
+        shutil.copytree(root / d, work / d)
+    train = work / "capture" / "train"
+    over = [*base, f"paths.results={tmp_path}", "labels.refine.method=icp", "labels.refine.model=reference",
+            "labels.fiducial_views=4"]
+    noisy = json.loads(annotate(compose_cfg(*over, "labels.digitizer_noise_mm=1.0", f"out_dir={tmp_path / 'noisy'}"),
+                                progress=False).read_text())
+    ref = json.loads(annotate(compose_cfg(*over, f"out_dir={work / 'annotations'}"), progress=False).read_text())
+    views = ref["fiducial_views"]
+    frames = sorted({v["frame"] for v in views})
+    assert len(frames) == 3 and ref["frame"] not in frames and frames[-1] - frames[0] >= 8, frames  # spread over 12
+    for v in views:
+        truth = {f["name"]: f for f in reference_fiducials(train, v["frame"])}[v["name"]]
+        assert [v[k] for k in "xyz"] == [truth[k] for k in "xyz"]
+    off = [np.linalg.norm([a[k] - b[k] for k in "xyz"]) for a, b in zip(noisy["fiducial_views"], views)]
+    assert [(a["name"], a["frame"]) for a in noisy["fiducial_views"]] == [(v["name"], v["frame"]) for v in views]
+    assert 0.3 < np.median(off) < 3.5, off  # 1 mm per axis: about 1.5 mm in 3D
+    phantom(compose_cfg(*over, f"out_dir={work / 'labels' / 'phantom'}"), progress=False)
+    rec = json.loads((work / "labels" / "phantom" / "phantom.json").read_text())
+    fid = {f["name"]: f for f in rec["fiducials"]}
+    assert set(fid) == set(FIDUCIALS)
+    for n in FIDUCIALS:
+        assert 2 <= fid[n]["n_views"] <= 4 and ref["frame"] in fid[n]["frames"], fid[n]
+    out = labels(compose_cfg(*over, "session=train", f"out_dir={work / 'labels'}"), progress=False)
+    df = pd.read_parquet(out).set_index(["frame", "electrode"])
+    reg = pd.read_csv(work / "labels" / "train.registration.csv")
+    M = np.array([[fid[n][k] for k in "xyz"] for n in FIDUCIALS])
+    for T, fr in zip(cap.poses(reg), reg["frame"]):
+        got = df.loc[[(int(fr), n) for n in FIDUCIALS], ["x", "y", "z"]].to_numpy(float)
+        np.testing.assert_allclose(got, geo.transform_points(geo.inv(T), M), atol=1e-6)

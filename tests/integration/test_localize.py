@@ -344,7 +344,8 @@ def test_the_head_frame_from_fiducials_marked_in_the_annotation_tool(study, face
     s.mark(frame, "RPA", u, v)
     marks = read_fiducial_marks(out)
     for name, (frame, *_, truth) in seen.items():
-        assert marks[name][0] == frame and np.linalg.norm(marks[name][1] - truth) < 3.0, (name, marks[name], truth)
+        [(fr, p)] = marks[name]
+        assert fr == frame and np.linalg.norm(p - truth) < 3.0, (name, marks[name], truth)
 
     run(_cfg(base, tmp_path / "montage", "localize.source=labels", f"localize.input={folder}",
              f"localize.labels={points}", f"localize.fiducials_file={out}", "localize.fiducials=head"), progress=False)

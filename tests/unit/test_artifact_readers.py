@@ -195,8 +195,8 @@ def test_reference_json_round_trips_and_a_missing_or_bad_electrode_is_named(ref,
 
 def test_fiducial_marks_read_each_fiducial_with_its_frame_and_name_what_is_missing(tmp_path):
     """fiducials.json (the annotation tool's fiducials mode) and a reference annotation's fiducials read alike:
-    name -> (its frame, else the file's; its point); a missing, doubled or foreign fiducial is one error naming
-    the file."""
+    name -> its marks (each's frame, else the file's; its point); a missing or foreign fiducial, or one marked
+    twice in a frame, is one error naming the file."""
     def click(name, frame=None):
         return {"name": name, "u": 1.0, "v": 2.0, "x": 3.0, "y": 4.0, "z": 5.0, **({} if frame is None else {"frame": frame})}
 
@@ -204,8 +204,8 @@ def test_fiducial_marks_read_each_fiducial_with_its_frame_and_name_what_is_missi
     annotations.write_fiducials(path, {"session": "s", "frame": 3, "annotator": "a", "units": "mm",
                                        "fiducials": [click("NAS"), click("LPA", 7), click("RPA", 9)]})
     marks = annotations.read_fiducial_marks(path)
-    assert {n: f for n, (f, _) in marks.items()} == {"NAS": 3, "LPA": 7, "RPA": 9}
-    assert np.array_equal(marks["LPA"][1], [3.0, 4.0, 5.0])
+    assert {n: [f for f, _ in m] for n, m in marks.items()} == {"NAS": [3], "LPA": [7], "RPA": [9]}
+    assert np.array_equal(marks["LPA"][0][1], [3.0, 4.0, 5.0])
     for fids, want in (([click("NAS"), click("LPA")], r"\['RPA'\] not marked"),
                        ([click("NAS"), click("LPA"), click("LPA"), click("RPA")], r"fiducial\(s\) \['LPA'\] marked more than once"),
                        ([click("NAS"), click("LPA"), click("RPA"), click("Cz")], r"fiducials \[.*Cz.\]: only NAS, LPA, RPA")):
@@ -215,3 +215,26 @@ def test_fiducial_marks_read_each_fiducial_with_its_frame_and_name_what_is_missi
     path.write_text(json.dumps({"session": "s", "frame": 3, "fiducials": [{**click("NAS"), "x": None}]}))
     with pytest.raises(ArtifactError, match=str(path)):
         annotations.read_fiducial_marks(path)
+
+
+def test_a_references_fiducial_views_are_read_after_its_fiducials_and_a_bad_view_is_named(tmp_path):
+    """reference.json's fiducial_views (the fiducials marked again in other frames) read with its fiducials:
+    each fiducial's marks (frame, point), the reference frame's first; a view of no fiducial, or a second
+    mark in a frame (a view without its frame is in the file's), is one error naming the file."""
+    def click(name, frame=None, x=3.0):
+        return {"name": name, "u": 1.0, "v": 2.0, "x": x, "y": 4.0, "z": 5.0, **({} if frame is None else {"frame": frame})}
+
+    path = tmp_path / "reference.json"
+    ref = {"session": "s", "frame": 3, "electrodes": [], "fiducials": [click(n) for n in ("NAS", "LPA", "RPA")],
+           "fiducial_views": [click("NAS", 5, 7.0), click("LPA", 5), click("NAS", 8)]}
+    path.write_text(json.dumps(ref))
+    marks = annotations.read_fiducial_marks(path)
+    assert {n: [f for f, _ in m] for n, m in marks.items()} == {"NAS": [3, 5, 8], "LPA": [3, 5], "RPA": [3]}
+    assert np.array_equal(marks["NAS"][1][1], [7.0, 4.0, 5.0])
+    for views, want in (([click("NAS")], r"fiducial\(s\) \['NAS'\] marked more than once in frame\(s\) \[3\]"),
+                        ([click("Cz", 5)], r"fiducials \[.*'Cz'\]: only NAS, LPA, RPA"),
+                        ([click("LPA", 5), click("LPA", 5)], r"fiducial\(s\) \['LPA'\] marked more than once in frame\(s\) \[5\]"),
+                        ([{**click("NAS", 5), "z": float("nan")}], r"key fiducial_views\[0\]\.z = ")):
+        path.write_text(json.dumps({**ref, "fiducial_views": views}))
+        with pytest.raises(ArtifactError, match=f"^{path}: {want}"):
+            annotations.read_fiducial_marks(path)

@@ -252,3 +252,39 @@ def test_a_2d_networks_fiducial_rays_give_the_offset_they_aim_off_by(rng):
         assert abs(off.offsets[k] @ view) <= abs(expect[k] @ view) + 1.0
     with pytest.raises(ValueError, match="2 frame.s. with every fiducial's ray and label"):
         learn_ray_offsets(rays[:2], labels[:2], el, fi)
+
+
+def test_fiducials_marked_in_several_frames_are_carried_each_by_its_frames_pose_and_their_median_taken(rng, caplog):
+    """A fiducial marked in several frames: each mark into M by its frame's registration, the per-axis
+    median of them, one slipped mark of three left behind; a mark on a frame whose registration failed is
+    left out with a warning while another is left, and is one error naming it where none is."""
+    from scipy.spatial.transform import Rotation
+
+    from eegexp.core.data import FIDUCIALS
+    from eegexp.core.errors import ArtifactError
+    from eegexp.localize.montage import carry_fiducials, marked_on
+    from eegexp.localize.register import FramePoses
+
+    truth = dict(zip(FIDUCIALS, ([0.0, 95.0, -20.0], [-75.0, 0.0, -40.0], [75.0, 0.0, -40.0])))
+    frames = np.array([2, 5, 9, 11])
+    T = np.stack([geo.make_T(Rotation.random(random_state=int(f)).as_matrix(), rng.uniform(-200, 200, 3)) for f in frames])
+    ok = np.array([True, True, True, False])
+    poses = FramePoses(frames, T, ok, np.array(["", "", "", "fitness"]), np.ones(4), np.ones(4), 0, "test")
+
+    def mark(n, j, off=0.0):
+        return int(frames[j]), geo.transform_points(geo.inv(T[j]), np.asarray(truth[n]) + off)
+
+    marks = {"NAS": [mark("NAS", 0), mark("NAS", 1, 0.2), mark("NAS", 2, 30.0)],
+             "LPA": [mark("LPA", 1), mark("LPA", 3, 50.0)], "RPA": [mark("RPA", 2)]}
+    with caplog.at_level("WARNING", logger="eegexp.localize"):
+        got = carry_fiducials(poses, marks, "s")
+    assert np.linalg.norm(got["NAS"] - truth["NAS"]) < 0.35  # the median of 0, 0.2 and 30 mm off per axis
+    assert np.allclose(got["LPA"], truth["LPA"]) and np.allclose(got["RPA"], truth["RPA"])
+    assert "LPA's marks on frame 11, whose registration failed (fitness) are left out; 1 kept" in caplog.text
+    assert marked_on(marks) == "marked on frames 2, 5, 9 (NAS), 5, 11 (LPA), 9 (RPA)"
+    assert marked_on({n: [mark(n, 0)] for n in FIDUCIALS}) == "marked on frame 2"
+    with pytest.raises(ArtifactError, match=r"^s: RPA was marked on frame 11, whose registration failed \(fitness\); "
+                       "mark it on another frame$"):
+        carry_fiducials(poses, {**marks, "RPA": [mark("RPA", 3)]}, "s")
+    with pytest.raises(ArtifactError, match="^s: RPA was marked on frame 4, which is not a frame localized"):
+        carry_fiducials(poses, {**marks, "RPA": [(4, np.zeros(3))]}, "s")

@@ -99,3 +99,27 @@ def test_depth_lookup_at_holes():
     # the normal of a fronto-parallel plane faces the camera
     n = surface_normal(depth, cam, np.array([300, 50]))
     assert n[2] < -0.99
+
+
+def test_fiducials_marked_in_many_frames_are_carried_by_their_poses_and_one_slipped_click_does_not_move_them(rng):
+    """Each mark into M by its frame's pose, then the per-axis median: marks of known points from known
+    poses with 0.3 mm of noise give the points back within the noise; a click 25 mm off among five
+    does not move them; a mark in a frame without a pose is left out and not counted."""
+    from scipy.spatial.transform import Rotation
+
+    from eegexp.labels.phantom import fuse_fiducial_marks
+
+    truth = {"NAS": np.array([0.0, 95.0, -20.0]), "LPA": np.array([-75.0, 0.0, -40.0]), "RPA": np.array([75.0, 0.0, -40.0])}
+    poses = {fr: geo.make_T(Rotation.random(random_state=fr).as_matrix(), rng.uniform(-300, 300, 3) + [0, 0, 800])
+             for fr in range(5)}
+    marks = [(n, fr, geo.transform_points(geo.inv(T), p) + 0.3 * rng.standard_normal(3))
+             for fr, T in poses.items() for n, p in truth.items()]
+    marks[4] = (marks[4][0], marks[4][1], marks[4][2] + [25.0, 0.0, 0.0])  # LPA of frame 1 slipped
+    marks.append(("RPA", 99, np.array([1e3, 1e3, 1e3])))  # frame 99 was not registered
+    fused = fuse_fiducial_marks(marks, poses)
+    assert list(fused) == ["NAS", "LPA", "RPA"]
+    for n, p in truth.items():
+        assert fused[n]["n_views"] == 5 and fused[n]["frames"] == [0, 1, 2, 3, 4]
+        assert np.linalg.norm(fused[n]["point"] - p) < 1.0, (n, fused[n]["point"], p)
+    assert fused["LPA"]["spread_mm"] < 1.5  # the median distance: the slipped click is one of five
+    assert fuse_fiducial_marks([("NAS", 99, np.zeros(3))], poses) == {}

@@ -149,16 +149,35 @@ def manual_clicks(capture_dir: Path, names: list[str], noise_px: float, seed: in
     return vis[["frame", "electrode", "u", "v"]].reset_index(drop=True)
 
 
-def reference_fiducials(capture_dir: Path, frame: int) -> list[dict]:
+def reference_fiducials(capture_dir: Path, frame: int, noise_mm: float | None = None, seed: int = 0) -> list[dict]:
     """The nasion and preauricular points of the phantom in K at ``frame``, as a person would
     digitize them (a stylus on the phantom, in 3D; they need not be in view), with the pixel
-    they project to. Empty where the truth has none."""
+    they project to; ``noise_mm``: the digitizer's error, isotropic Gaussian per axis (None: none).
+    Empty where the truth has none."""
     static = cap.read_truth_static(capture_dir) or {}
     if "fiducials_H" not in static:
         return []
     poses = cap.read_truth_poses(capture_dir).set_index("frame")
     T_K_H = geo.pose_to_T(poses.loc[frame, ["K_x", "K_y", "K_z", "K_rx", "K_ry", "K_rz"]].to_numpy(float))
     pts = geo.transform_points(T_K_H, np.asarray(static["fiducials_H"], dtype=float))
+    source = "simulated digitizer (truth)"
+    if noise_mm:
+        pts = pts + noise_mm * np.random.default_rng([seed, 53, int(frame)]).standard_normal(pts.shape)
+        source = f"simulated digitizer (truth + {noise_mm} mm noise)"
     uv = cap.read_camera(capture_dir).depth.project(pts)
     return [{"name": n, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "u": float(q[0]), "v": float(q[1]),
-             "source": "simulated digitizer (truth)"} for n, p, q in zip(static["fiducial_names"], pts, uv)]
+             "source": source} for n, p, q in zip(static["fiducial_names"], pts, uv)]
+
+
+def fiducial_view_marks(capture_dir: Path, ref_frame: int, n_views: int, noise_mm: float | None,
+                        seed: int) -> list[dict]:
+    """The fiducials digitized again in ``n_views - 1`` frames besides ``ref_frame``, spread evenly over
+    the session (as :func:`reference_fiducials`: a stylus on the phantom at those robot poses, in K; they
+    need not be in view, and on this rig the camera, looking down on the cap, sees the nasion and the ears
+    at grazing angles if at all), each with its ``frame``. Empty where the truth has no fiducials."""
+    frames = [int(f) for f in cap.read_truth_poses(capture_dir)["frame"] if int(f) != int(ref_frame)]
+    if n_views <= 1 or not frames:
+        return []
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(n_views - 1, len(frames))).round().astype(int))
+    return [{**f, "frame": frames[j]} for j in pick
+            for f in reference_fiducials(capture_dir, frames[j], noise_mm, seed)]
