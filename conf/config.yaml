@@ -80,6 +80,8 @@ annotate_ui:
   open_browser: false      # open the page in the default browser
   hints: null              # generated labels shown on request; null: labels/{session}.parquet of the experiment
   request_timeout_s: 10.0  # a request must arrive in full within this (a stalled client frees its thread)
+  fiducial_views: 1        # the fiducials mode asks for each fiducial in this many frames (the montage takes
+  #                          the median of its marks: each frame's registration error averaged out)
 
 # prediction on new frames (eegexp predict): a trained model.pt -> electrode positions
 predict:

@@ -42,7 +42,7 @@ class AnnotationSession:
     """
 
     def __init__(self, capture_dir: Path, out: Path, mode: str, electrodes: list[str], search_px: int,
-                 hints: Path | None = None, spans_frames: bool = False):
+                 hints: Path | None = None, spans_frames: bool = False, views: int = 1):
         self.capture_dir = Path(capture_dir)
         self.out = Path(out)
         self.mode = mode
@@ -52,6 +52,9 @@ class AnnotationSession:
         # the fiducials mode asks for NAS, LPA and RPA alone, each where it is seen (the ears face away
         # from most frames)
         self.electrodes = list(FIDUCIALS) if mode == "fiducials" else list(electrodes)
+        # the fiducials mode may ask for each in several frames (the montage takes the median of their marks);
+        # a mark in another frame is then one more, not a move, and the file is written once each has one
+        self.views = max(int(views), 1) if mode == "fiducials" else 1
         # the reference frame may also carry the fiducials (optional: they define the head frame for export)
         self.optional = list(FIDUCIALS) if mode == "reference" else []
         self.names = self.electrodes + self.optional
@@ -66,7 +69,7 @@ class AnnotationSession:
         self.height, self.width = self.camera.depth.shape
         self.hints = self._load_hints(hints)
         self.marks: dict[int, list[dict]] = {f: [] for f in self.frames}
-        self._where: dict[str, int] | None = None  # spanning frames: where each name is marked (_marked_in)
+        self._where: dict[str, list[int]] | None = None  # spanning frames: where each name is marked (_marked_in)
         self._load()
 
     # --- persistence ----------------------------------------------------------------------
@@ -139,25 +142,34 @@ class AnnotationSession:
                      len({where[n] for n in self.electrodes}), self.out)
 
     def _write_fiducials(self) -> None:
-        where = {n: self._marked_in(n) for n in self.electrodes}
+        where = {n: self._marked_frames(n) for n in self.electrodes}
         source = "annotation tool (eegexp annotate-ui)"
-        marks = {"session": self.capture_dir.name, "frame": where["NAS"], "annotator": source,
+        marks = {"session": self.capture_dir.name, "frame": where["NAS"][0], "annotator": source,
                  "units": "px (u, v), mm (x, y, z in K of the frame)",
-                 "fiducials": [{"name": n, **{k: m[k] for k in ("u", "v", "x", "y", "z")}, "frame": where[n],
-                                "source": source} for n in self.electrodes for m in [self._mark(where[n], n)]]}
+                 "fiducials": [{"name": n, **{k: m[k] for k in ("u", "v", "x", "y", "z")}, "frame": f, "source": source}
+                               for n in self.electrodes for f in where[n] for m in [self._mark(f, n)]]}
         annotations.write_fiducials(self.out, marks)
-        log.info("fiducials marked in frame(s) %s -> %s", sorted(set(where.values())), self.out)
+        log.info("fiducials marked in frame(s) %s -> %s", sorted({f for fs in where.values() for f in fs}), self.out)
 
     # --- queries ----------------------------------------------------------------------------
 
     def _mark(self, frame: int, name: str) -> dict | None:
         return next((a for a in self.marks[frame] if a["electrode"] == name), None)
 
-    def _marked_in(self, name: str) -> int | None:
-        """The frame where ``name`` is marked (a reference that spans frames), or None."""
+    def _marked_frames(self, name: str) -> list[int]:
+        """The frames where ``name`` is marked (a reference that spans frames: one; the fiducials mode: as many
+        as it asks for, or more), in the session's order."""
         if self._where is None:  # one pass over the marks, kept until the next edit
-            self._where = {a["electrode"]: f for f in self.frames for a in self.marks[f] if not a.get("skipped")}
-        return self._where.get(name)
+            self._where = {}
+            for f in self.frames:
+                for a in self.marks[f]:
+                    if not a.get("skipped"):
+                        self._where.setdefault(a["electrode"], []).append(f)
+        return self._where.get(name, [])
+
+    def _marked_in(self, name: str) -> int | None:
+        """The (first) frame where ``name`` is marked (a reference that spans frames), or None."""
+        return next(iter(self._marked_frames(name)), None)
 
     def _complete(self, frame: int) -> bool:
         if self.spans:
@@ -169,7 +181,7 @@ class AnnotationSession:
         marked in another frame)."""
         if self._mark(frame, name) is not None:
             return False
-        return not (self.spans and self._marked_in(name) is not None)
+        return not (self.spans and len(self._marked_frames(name)) >= self.views)
 
     def _handled(self, frame: int) -> bool:
         """Every name of the frame marked or skipped (the fiducials too, in the reference mode)."""
@@ -200,7 +212,7 @@ class AnnotationSession:
                 "frames": [{"frame": f, "done": self._handled(f), "n": sum(not a.get("skipped") for a in self.marks[f])}
                            for f in self.frames],
                 "start": first_open, "has_hints": bool(self.hints), "search_px": self.search_px,
-                "spans_frames": self.spans}
+                "spans_frames": self.spans, "views": self.views}
 
     def check_frame(self, frame) -> int:
         """A frame number of this session: an int (not a bool, not a float) or a string of digits (a URL's)."""
@@ -252,7 +264,7 @@ class AnnotationSession:
                 raise BadRequest(f"{e}: the {self.mode} annotation needs the depth under each point") from None
             p = np.full(3, np.nan)
         with self.lock:
-            for f in self.frames if self.spans else [frame]:  # spanning frames: one mark per electrode in all
+            for f in self.frames if self.spans and self.views == 1 else [frame]:  # spanning: one mark in all
                 self.marks[f] = [a for a in self.marks[f] if a["electrode"] != electrode or (f != frame and a.get("skipped"))]
             self.marks[frame].append({"electrode": electrode, "u": round(u, 2), "v": round(v, 2), **_xyz(p)})
             self._save(frame)

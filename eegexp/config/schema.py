@@ -358,6 +358,7 @@ class AnnotateUIConf:
     open_browser: bool = MISSING
     hints: Optional[str] = MISSING
     request_timeout_s: float = _f(MISSING, gt=0)  # a request must arrive in full within this
+    fiducial_views: int = _f(MISSING, ge=1, le=50)  # the fiducials mode asks for each in this many frames
 
 
 @dataclass

@@ -22,7 +22,8 @@ beside the output, and the output itself, exactly as the simulated annotators wr
   marked (clicks without depth nearby are refused: the reference needs 3D points);
 - ``mode=fiducials``: ``annotations/{session}/fiducials.json`` (the train session's:
   ``annotations/fiducials.json``) once the nasion and both preauricular points are marked, each in a
-  frame where it is seen; ``eegexp localize ... localize.fiducials_file=`` that file gives a montage
+  frame where it is seen (with ``annotate_ui.fiducial_views=n``, asked for in n frames each; the file
+  is written again with every further mark); ``eegexp localize ... localize.fiducials_file=`` that file gives a montage
   its head frame where the network or labels have no fiducials.
 
 Closing the browser or killing the server loses nothing; reopening continues. Only the files
@@ -69,7 +70,8 @@ def make_session(cfg: DictConfig) -> AnnotationSession:
     out = {"manual": folder.manual, "fiducials": folder.fiducials}.get(mode, folder.reference)
     hints = Path(ac.hints) if ac.hints else Layout(capture_dir.parent.parent).labels(capture_dir.name)
     return AnnotationSession(capture_dir, out, mode, list(cfg.eeg_cap.electrodes), int(cfg.labels.depth_search_px),
-                             hints, spans_frames=cfg.labels.reference_mode == "per_electrode")
+                             hints, spans_frames=cfg.labels.reference_mode == "per_electrode",
+                             views=int(ac.fiducial_views))
 
 
 def annotate_ui(cfg: DictConfig, progress: bool = True) -> Path:

@@ -504,3 +504,32 @@ def test_fiducials_in_a_browser_each_in_a_frame_of_its_own(study, tmp_path, serv
     page.close()
     marks = read_fiducial_marks(out)
     assert {n: [f for f, _ in m] for n, m in marks.items()} == {"NAS": [first], "LPA": [second], "RPA": [second]}
+
+
+def test_the_fiducials_mode_asks_for_each_fiducial_in_as_many_frames_as_set(study, tmp_path):
+    """annotate_ui.fiducial_views=2: a mark in another frame is one more, not a move; a fiducial stays asked
+    for until it has its two marks; fiducials.json is written once each has one and again with each further
+    mark, and a restarted session has them all. (Points with depth near Cz stand in for the fiducials.)"""
+    from eegexp.artifacts.annotations import read_fiducial_marks
+
+    r, _ = study
+    cap = r / "capture" / "train"
+    out = tmp_path / "fiducials.json"
+    s = AnnotationSession(cap, out, "fiducials", NAMES, 3, views=2)
+    assert s.summary()["views"] == 2
+    f0, f1, f2 = s.frames[:3]
+    for name, at in (("NAS", "Cz"), ("LPA", "C3"), ("RPA", "C4")):
+        t = truth_uv(cap, f0).loc[at]
+        s.mark(f0, name, float(t.u), float(t.v))
+    assert {n: [f for f, _ in m] for n, m in read_fiducial_marks(out).items()} == {"NAS": [f0], "LPA": [f0], "RPA": [f0]}
+    assert s.frame_state(f1)["current"] == "NAS"  # each has one mark of two
+    t = truth_uv(cap, f1).loc["Cz"]
+    s.mark(f1, "NAS", float(t.u), float(t.v))
+    s.mark(f1, "NAS", float(t.u) + 1.0, float(t.v))  # marked again in the same frame: moved there
+    assert s.frame_state(f1)["current"] == "LPA"
+    s.skip(f1, "LPA")
+    assert s.frame_state(f2)["current"] == "LPA"  # NAS has its two
+    s = AnnotationSession(cap, out, "fiducials", NAMES, 3, views=2)  # the server restarted
+    marks = read_fiducial_marks(out)
+    assert {n: [f for f, _ in m] for n, m in marks.items()} == {"NAS": [f0, f1], "LPA": [f0], "RPA": [f0]}
+    assert s.frame_state(f2)["current"] == "LPA" and s._mark(f1, "NAS")["u"] == round(float(t.u) + 1.0, 2)
