@@ -14,7 +14,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from ..core.errors import ConfigError
 from .schema import Config, dict_of_dataclass, optional_dataclass
-from .tree import head_sessions, phantom_of, reference_session
+from .tree import head_sessions, phantom_of, reference_session, uses_phantom
 
 BASE_SESSIONS = ("calib", "train", "test")  # every study has them: the paper's three
 SESSION_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -111,6 +111,10 @@ def validate(cfg: DictConfig) -> DictConfig:
     if cfg.labels.reference_mode == "per_electrode" and cfg.labels.reference_frame is not None:
         raise ConfigError(f"labels.reference_frame: {cfg.labels.reference_frame} names one frame, but "
                           "labels.reference_mode=per_electrode picks a frame for each electrode; leave it null")
+    if (cfg.labels.fiducial_views or 1) > 1 and not uses_phantom(cfg.labels):
+        raise ConfigError(f"labels.fiducial_views: {cfg.labels.fiducial_views} frames' fiducials are fused by the "
+                          "phantom stage, which labels use only with labels.refine.method (icp, colored) or "
+                          "labels.electrodes=views (experiment=refined); the paper's labels take the reference frame's")
     _validate_rig(cfg)
     return cfg
 

@@ -310,3 +310,13 @@ def test_what_each_stage_reads_is_a_key_of_the_tree_and_in_no_jobs_code():
             assert node is not KeyError, (stage, key)
     reads = [p for s in STAGES.values() for p in stage_closure(s.module) if p.name == "reads.py"]
     assert not reads, reads
+
+
+def test_fiducial_views_without_the_phantom_that_fuses_them_are_refused():
+    """labels.fiducial_views is the phantom stage's to fuse: with the paper's labels (no refinement, the
+    click's electrodes) it would change nothing, so it is one error naming the keys that use it."""
+    with pytest.raises(ConfigError, match=r"^labels.fiducial_views: 5 frames' fiducials are fused by the phantom "
+                       r"stage, which labels use only with labels.refine.method"):
+        compose(["labels.fiducial_views=5"])
+    assert compose(["labels.fiducial_views=5", "labels.refine.method=icp"]).labels.fiducial_views == 5
+    assert compose(["labels.fiducial_views=1"]).labels.fiducial_views == 1
