@@ -298,21 +298,25 @@ def face_session(study, tmp_path_factory):
 
 
 def seen_fiducials(capture_dir):
-    """For each fiducial, a frame where the camera sees it (the depth at its true pixel within 3 mm of its
-    true depth; a frame of its own where there is one), its pixel there and its true point in K."""
+    """For each fiducial, a frame where the camera sees it (the depth where camera.json projects its true
+    point within 3 mm of its true depth; a frame of its own where there is one), that pixel and its point in
+    K as the simulated digitizer gives it."""
     from eegexp.capture.sim.annotator import reference_fiducials
 
     s = cap.CaptureDir(capture_dir)
     camera, found = cap.read_camera(s), {}
-    for frame in cap.frame_ids(s):
+    static = cap.read_truth_static(s)
+    poses = cap.poses(cap.read_truth_poses(s).set_index("frame").loc[cap.frame_ids(s)].reset_index(), "K_")
+    for frame, T_K_H in zip(cap.frame_ids(s), poses):
         depth = cap.read_depth(s, frame, camera)
-        for f in reference_fiducials(capture_dir, frame):
-            u, v = int(round(f["u"])), int(round(f["v"]))
+        true_K = geo.transform_points(T_K_H, np.asarray(static["fiducials_H"], dtype=float))
+        for f, p, (u, v) in zip(reference_fiducials(capture_dir, frame), true_K, camera.depth.project(true_K)):
+            ui, vi = int(round(u)), int(round(v))
             taken = frame in {g for g, *_ in found.values()}
-            if f["name"] in found or taken or not (0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]):
+            if f["name"] in found or taken or not (0 <= ui < depth.shape[1] and 0 <= vi < depth.shape[0]):
                 continue
-            if abs(float(depth[v, u]) - f["z"]) < 3.0:
-                found[f["name"]] = (frame, f["u"], f["v"], np.array([f["x"], f["y"], f["z"]]))
+            if abs(float(depth[vi, ui]) - p[2]) < 3.0:
+                found[f["name"]] = (frame, float(u), float(v), np.array([f["x"], f["y"], f["z"]]))
     return found
 
 

@@ -13,6 +13,7 @@ import pandas as pd
 
 from ...artifacts import capture as cap
 from ...core import geometry as geo
+from ...core.camera import PinholeCamera
 from ...core.errors import ConfigError
 
 
@@ -151,9 +152,15 @@ def manual_clicks(capture_dir: Path, names: list[str], noise_px: float, seed: in
 
 def reference_fiducials(capture_dir: Path, frame: int, noise_mm: float | None = None, seed: int = 0) -> list[dict]:
     """The nasion and preauricular points of the phantom in K at ``frame``, as a person would
-    digitize them (a stylus on the phantom, in 3D; they need not be in view), with the pixel
-    they project to; ``noise_mm``: the digitizer's error, isotropic Gaussian per axis (None: none).
-    Empty where the truth has none."""
+    digitize them (a stylus on the phantom, in 3D; they need not be in view), with their pixel;
+    ``noise_mm``: the digitizer's error, isotropic Gaussian per axis (None: none). Empty where the
+    truth has none.
+
+    The point is given as the camera's model puts it, as a click at its true pixel would be: the pixel
+    the true camera sees it at, back through the session's camera.json at its true depth. A digitizer
+    brought into K through what the camera sees shares the camera's intrinsics' error (its principal
+    point, 1 px at most here: up to 3 mm at 1 m), as every point from the depth images does; in the true
+    K it would stand that far from all of them. A point outside the image keeps its true place."""
     static = cap.read_truth_static(capture_dir) or {}
     if "fiducials_H" not in static:
         return []
@@ -164,7 +171,11 @@ def reference_fiducials(capture_dir: Path, frame: int, noise_mm: float | None = 
     if noise_mm:
         pts = pts + noise_mm * np.random.default_rng([seed, 53, int(frame)]).standard_normal(pts.shape)
         source = f"simulated digitizer (truth + {noise_mm} mm noise)"
-    uv = cap.read_camera(capture_dir).depth.project(pts)
+    true_camera = PinholeCamera.from_dict(static["depth_camera"], str(cap.session(capture_dir).truth_static))
+    uv = true_camera.project(pts)
+    H, W = true_camera.shape
+    seen = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)  # outside: the model holds no more
+    pts[seen] = cap.read_camera(capture_dir).depth.backproject_pixels(uv[seen], pts[seen, 2])
     return [{"name": n, "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "u": float(q[0]), "v": float(q[1]),
              "source": source} for n, p, q in zip(static["fiducial_names"], pts, uv)]
 
