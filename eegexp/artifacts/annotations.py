@@ -136,11 +136,16 @@ def read_fiducials_json(path: str | Path) -> dict:
 
 
 def read_fiducial_marks(path: str | Path) -> dict[str, list[tuple[int, np.ndarray]]]:
-    """NAS, LPA, RPA of fiducials.json or of a reference annotation: name -> every mark of it, (the frame it
-    was marked in, its point in K of that frame), in the file's order (a reference's ``fiducial_views``
-    after its ``fiducials``). Each of the three must be there; one may be marked in several frames, once in
+    """:func:`fiducial_marks` of the file at ``path``."""
+    return fiducial_marks(read_json(path), path)
+
+
+def fiducial_marks(data: dict, path: str | Path) -> dict[str, list[tuple[int, np.ndarray]]]:
+    """NAS, LPA, RPA of fiducials.json or of a reference annotation (``data``, read from ``path``): name ->
+    every mark of it, (the frame it was marked in, its point in K of that frame), in the file's order (a
+    reference's ``fiducial_views`` after its ``fiducials``). Each of the three must be there; one may be marked in several frames, once in
     each."""
-    marks = read_model(path, FiducialMarks)
+    marks = validate_json(data, FiducialMarks, path)
     clicks = [*marks.fiducials, *marks.fiducial_views]
     found = [f.name for f in clicks]
     missing, foreign = [n for n in FIDUCIALS if n not in found], [n for n in found if n not in FIDUCIALS]

@@ -19,7 +19,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from ..artifacts import capture as cap
-from ..artifacts.annotations import fiducials_of, read_fiducial_marks, read_reference_json
+from ..artifacts.annotations import fiducial_marks, fiducials_of, read_reference_json
 from ..artifacts.layout import CaptureDir, PhantomDir
 from ..artifacts.phantom import write_phantom
 from ..core import geometry as geo
@@ -45,7 +45,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
                                                       cfg.capture.workspace.center)
     vs = settings(ViewSettings, lc.views)
     raw = read_reference_json(lc.reference)
-    marks = [(n, fr, p) for n, views in read_fiducial_marks(lc.reference).items() for fr, p in views] \
+    marks = [(n, fr, p) for n, views in fiducial_marks(raw, lc.reference).items() for fr, p in views] \
         if raw.get("fiducial_views") else None
     ph = build_phantom(session, T_R_K, ref, T_R_EF_ref, registration_settings(lc), settings(FuseSettings, lc.fused),
                        str(lc.electrodes), vs, float(cfg.eeg_cap.electrode_radius_mm),
