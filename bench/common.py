@@ -23,10 +23,13 @@ def report(rows: dict | list[dict], out: Path) -> None:
     print(f"written to {out}")
 
 
-def two_checkouts(doc: str, rounds: int, out: Path) -> tuple[argparse.Namespace, dict[str, tuple[Path, Path, str]]]:
+def two_checkouts(doc: str, rounds: int, out: Path, more_args=None) -> tuple[argparse.Namespace, dict[str, tuple[Path, Path, str]]]:
     """The command line of a bench that runs this checkout's study and, with ``--other``, another
-    checkout's in turns: the arguments, and per version (checkout, results root, Python)."""
+    checkout's in turns: the arguments, and per version (checkout, results root, Python). ``more_args``
+    adds the bench's own options to the parser."""
     ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    if more_args:
+        more_args(ap)
     ap.add_argument("--results", type=Path, required=True, help="the results root of this checkout's study")
     ap.add_argument("--experiment", default="tiny")
     ap.add_argument("--rounds", type=int, default=rounds)

@@ -67,9 +67,38 @@ def group_processes(pgid: int) -> list[tuple[int, str, float]]:
     return out
 
 
-def stage_cpu(pgid: int, stage: str) -> float:
-    """The most CPU seconds any running job of ``stage`` (``python -m eegexp <stage>``) has used."""
-    return max((cpu for _, cmd, cpu in group_processes(pgid) if f" -m eegexp {stage} " in cmd), default=0.0)
+def forked_processes(log: Path) -> list[tuple[int, str, float]]:
+    """The live jobs that the study's prefork server (eegexp/prefork.py) forked, which are its children
+    and each a process group of its own, not Snakemake's, from the server's log (``logs/prefork.log``):
+    pid, the job's command line as ``python -m eegexp <stage> ...``, CPU seconds so far."""
+    text = log_text(log)
+    servers = set(re.findall(r"serving at \S+ \(pid (\d+)\)", text))
+    out = []
+    for pid, argv in re.findall(r"job (\d+): (.*)", text):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue  # ended
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[1] in servers and fields[0] not in ("Z", "X"):  # its parent a server: not a pid used again
+            out.append((int(pid), f"python -m eegexp {argv}", (int(fields[11]) + int(fields[12])) / CLK_TCK))
+    return out
+
+
+def is_live(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")
+
+
+def stage_cpu(pgid: int, stage: str, root: Path) -> float:
+    """The most CPU seconds any running job of ``stage`` has used: a process of Snakemake's group
+    (``python -m eegexp.prefork <stage>``, the job's command, which runs it unless the server forks it)
+    or a child of the study's prefork server."""
+    jobs = group_processes(pgid) + forked_processes(root / "logs" / "prefork.log")
+    return max((cpu for _, cmd, cpu in jobs if re.search(rf" -m eegexp(\.prefork)? {stage} ", cmd)), default=0.0)
 
 
 def log_text(path: Path) -> str:
@@ -93,14 +122,15 @@ def last_epoch(runs: Path) -> int:
 def job_name(cmd: str) -> str:
     """A stage job's command line, short: the stage and the values that name the job."""
     words = cmd.split()
-    stage = words[words.index("eegexp") + 1]
+    stage = words[next(i for i, w in enumerate(words) if w in ("eegexp", "eegexp.prefork")) + 1]
     keys = ("session=", "model=", "modality=", "target=")
     return " ".join([stage, *(w for w in words if w.startswith(keys))])
 
 
-def kill_when(args: list[str], moment, what: str, guard_s: float = 900.0) -> str:
+def kill_when(args: list[str], moment, what: str, root: Path, guard_s: float = 900.0) -> str:
     """Start Snakemake (``args``) in a process group of its own; once ``moment(pgid)`` holds, SIGKILL the
-    whole group at once. Returns what the running jobs were, from their command lines."""
+    whole group at once: the jobs that the study's prefork server forked, each a group of its own, die
+    with the server. Returns what the running jobs were, from their command lines."""
     proc = subprocess.Popen(snakemake_cmd(*args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     give_up = time.monotonic() + guard_s
@@ -109,13 +139,15 @@ def kill_when(args: list[str], moment, what: str, guard_s: float = 900.0) -> str
             assert proc.poll() is None, f"the study ended (exit {proc.returncode}) before {what}"
             assert time.monotonic() < give_up, f"no {what} after {guard_s:g} s"
             time.sleep(0.05)
-        running = sorted({job_name(cmd) for _, cmd, _ in group_processes(proc.pid)
-                          if " -m eegexp " in cmd and "/python" in cmd.split()[0]})
+        forked = forked_processes(root / "logs" / "prefork.log")
+        running = sorted({job_name(cmd) for _, cmd, _ in group_processes(proc.pid) + forked
+                          if re.search(r" -m eegexp(\.prefork)? (?!--serve)", cmd) and "python" in cmd.split()[0]})
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
-    while group_processes(proc.pid):  # a killed process is gone once the kernel has torn it down
-        assert time.monotonic() < give_up, f"killed jobs still running: {group_processes(proc.pid)}"
+    alive = lambda: group_processes(proc.pid) + [pid for pid, _, _ in forked if is_live(pid)]  # noqa: E731
+    while alive():  # a killed process is gone once the kernel has torn it down
+        assert time.monotonic() < give_up, f"killed jobs still running: {alive()}"
         time.sleep(0.05)
     return "; ".join(running)
 
@@ -188,16 +220,16 @@ def test_a_study_killed_anywhere_is_finished_as_an_undisturbed_run_makes_it(trai
 
     moments = [
         ("during the capture of the training frames", lambda g: len(list((root / "capture" / "train" / "frames").glob(
-            "*_depth.png"))) >= 4 and stage_cpu(g, "capture") > 0),
+            "*_depth.png"))) >= 4 and stage_cpu(g, "capture", root) > 0),
         ("during the labels, as they are computed", lambda g: "labels train:" in log_text(root / "logs" / "labels.train.log")
-         and stage_cpu(g, "labels") > 0),
-        ("during a training, after its first epoch", lambda g: last_epoch(root / "runs") >= 1 and stage_cpu(g, "train") > 0),
-        ("during an evaluation", lambda g: stage_cpu(g, "evaluate") >= 2.0),  # imports begun (5-6 CPU-s on AVX2)
+         and stage_cpu(g, "labels", root) > 0),
+        ("during a training, after its first epoch", lambda g: last_epoch(root / "runs") >= 1 and stage_cpu(g, "train", root) > 0),
+        ("during an evaluation", lambda g: stage_cpu(g, "evaluate", root) >= 2.0),  # imports begun (5-6 CPU-s on AVX2)
     ]
     seen = []
     for i, (what, moment) in enumerate(moments):
         args = run if i == 0 else [*run, "--rerun-incomplete"]
-        seen.append(f"{what}: {kill_when(args, moment, what)}")
+        seen.append(f"{what}: {kill_when(args, moment, what, root)}")
         if i == 0:  # what a user sees after the kill, and then does as it says: the capture's images
             # (a declared folder, part-written) are incomplete, and the folder is locked
             r = subprocess.run(snakemake_cmd(*run), cwd=ROOT, capture_output=True, text=True)

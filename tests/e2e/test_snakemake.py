@@ -106,6 +106,15 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     montage = json.loads((root / "localize" / "train" / "montage.json").read_text())  # from the generated labels
     assert montage["registered"] >= 9 and montage["source"] == "labels" and "montage-dig.fif" in montage["files"]
     assert json.loads((root / "localize" / "train" / "accuracy.json").read_text())["electrodes"]["mean"] < 6.0
+    # most trainings and evaluations were forked from the run's prefork server (eegexp/prefork.py; those
+    # before it had imported started by themselves), each ending well, and the server refused none of them
+    served = (root / "logs" / "prefork.log").read_text()
+    starts, ends = re.findall(r"job \d+: (\S+)", served), re.findall(r"job \d+ ended: (.*)", served)
+    forked = {stage: starts.count(stage) for stage in ("train", "evaluate")}
+    assert sum(forked.values()) >= STUDY_RUNS and set(ends) == {"exit 0"} and len(ends) == len(starts), served
+    refused = [p.name for stage in forked for p in (root / "logs").glob(f"{stage}.*.log")
+               if "starts a process of its own" in p.read_text()]
+    assert not refused, refused
     md = (root / "report" / "table1.md").read_text()
     assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + STUDY_RUNS + 2  # the paper's two rows
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours

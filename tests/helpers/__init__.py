@@ -94,6 +94,28 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-component-update", "--disable-sync"]
 
 
+def start_prefork_server(sock: Path, log: Path, env: dict, *args: str) -> subprocess.Popen:
+    """A prefork server (eegexp/prefork.py) at ``sock`` in ``env``, its lines into ``log``, with more
+    ``--serve`` options (``--preload``, ``--entry``); it imports while the caller goes on (wait for
+    ``"serving at"`` in ``log``), and ends with the calling process at the latest."""
+    with open(log, "w") as out:
+        return subprocess.Popen([PYTHON, "-m", "eegexp.prefork", "--serve", str(sock), "--parent", str(os.getpid()), *args],
+                                cwd=ROOT, env=env,
+                                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+
+
+def wait_for_line(log: Path, text: str, proc: subprocess.Popen, timeout: float = 300) -> None:
+    """Until ``text`` is in the file ``log`` (an event, polled); fails where ``proc`` ends first, or after
+    ``timeout`` seconds."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not (log.exists() and text in log.read_text()):
+        assert proc.poll() is None, f"ended before {text!r}:\n{log.read_text()[-2000:]}"
+        assert time.monotonic() < deadline, f"waited {timeout:.0f} s for {text!r} in {log}"
+        time.sleep(0.05)
+
+
 def chromium_path() -> str | None:
     return os.environ.get("EEGEXP_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -14,7 +14,7 @@ import torch
 from eegexp.artifacts.dataset import read_dataset as load_dataset
 from eegexp.artifacts.runs import RESUMABLE
 from eegexp.learn.data import from_crop
-from tests.helpers import ROOT, train_cfg
+from tests.helpers import ROOT, start_prefork_server, train_cfg, wait_for_line
 
 
 def test_dataset_arrays_and_targets(study):
@@ -110,6 +110,10 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
     out = tmp_path / "resume"
     args = [sys.executable, "-m", "eegexp", "train", *base, "model=densenet121", "modality=d", "target=3d",
             f"out_dir={out}", f"train.dataset_dir={r / 'dataset' / 'train'}", "train.epochs=3"]
+    # the uninterrupted run at the end is forked from a prefork server (eegexp/prefork.py), which
+    # imports the train stage meanwhile: it has to be what a process of its own computes
+    sock, server_log = tmp_path / "prefork.socket", tmp_path / "prefork.log"
+    server = start_prefork_server(sock, server_log, env, "--preload", "eegexp.stages.train")
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     hist = out / "history.csv"
     deadline = time.time() + 300
@@ -134,9 +138,13 @@ def test_killed_training_resumes_where_it_stopped(study, tmp_path, env):
     # schedule and both random generators restored from last.pt. Its losses are the same to the last bit,
     # and so are the best weights (the last epoch's where it is the best)
     whole = tmp_path / "whole"
-    r3 = subprocess.run([f"out_dir={whole}" if a == f"out_dir={out}" else a for a in args], cwd=ROOT, env=env,
-                        capture_output=True, text=True)
+    wait_for_line(server_log, "serving at", server)
+    forked = [sys.executable, "-m", "eegexp.prefork", *(f"out_dir={whole}" if a == f"out_dir={out}" else a for a in args[3:])]
+    r3 = subprocess.run(forked, cwd=ROOT, env={**env, "EEGEXP_PREFORK": str(sock)}, capture_output=True, text=True)
+    server.terminate()
+    server.wait(timeout=60)
     assert r3.returncode == 0, r3.stderr[-2000:]
+    assert "job " in server_log.read_text() and "exit 0" in server_log.read_text(), server_log.read_text()
     pd.testing.assert_frame_equal(h.drop(columns=["seconds"]), pd.read_csv(whole / "history.csv").drop(columns=["seconds"]),
                                   check_exact=True)
     a, b = (torch.load(d / "best.pt", weights_only=True) for d in (out, whole))

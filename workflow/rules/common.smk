@@ -1,10 +1,12 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
+import os
 import shlex
 import sys
 from pathlib import Path
 
 from eegexp.artifacts.layout import DATASET_ARRAYS, Layout, adapt_variant, run_name
 from eegexp.config import annotated_sessions, head_sessions, overrides_from_mapping, reference_session, uses_phantom
+from eegexp import prefork
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
 from eegexp.stages.reads import READS
@@ -109,9 +111,28 @@ def study_path(path):
 def stage(name):
     """The command line of a stage's Hydra app (the STAGES registry) with this run's overrides, as a
     param recorded as ``eegexp <stage>``: the config a job reads is its ``config`` param (job_config), so
-    another spelling of --config (defaults spelled out, overrides reordered) reruns no job."""
-    cmd = Portable(f"eegexp {name}", f"{PYTHON} -m eegexp {name} {HYDRA_ARGS}")
+    another spelling of --config (defaults spelled out, overrides reordered) reruns no job. The command
+    is ``eegexp <stage>`` forked from this run's warm process where one takes it (eegexp/prefork.py)."""
+    cmd = Portable(f"eegexp {name}", f"{PYTHON} -m eegexp.prefork {name} {HYDRA_ARGS}")
     return lambda wildcards: cmd
+
+
+# the stages whose jobs the run's warm process serves (eegexp.prefork.PRELOAD: they import torch)
+WARM_STAGES = {m.rsplit(".", 1)[1] for m in prefork.PRELOAD}
+
+
+def start_prefork():
+    """The warm process of this run (eegexp/prefork.py), where it saves more than its own start: jobs
+    run on this machine (not SLURM's), at least two of them import torch, and ``EEGEXP_PREFORK`` is not
+    0. Its jobs are those of ``grid.threads`` threads (the trainings' and evaluations'); None else."""
+    if (os.environ.get(prefork.ENV) == "0" or workflow.touch
+            or getattr(workflow.executor_plugin, "name", None) != "local"):
+        return None
+    warm = [j for j in workflow.dag.needrun_jobs() if j.rule.name.split("_")[0] in WARM_STAGES]  # evaluate_adapted too
+    if len(warm) < 2:
+        return None
+    threads = min(CFG.grid.threads, workflow.cores)
+    return prefork.start(threads, L.log("prefork"))
 
 
 # the rules whose outputs this run keeps in the between-workflow cache (snakemake --cache capture dataset train,

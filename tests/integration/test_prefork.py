@@ -1,0 +1,121 @@
+"""The prefork server (eegexp/prefork.py): a job forked from it is the job's own process to whoever runs,
+reads or kills it, and a job it cannot run as a new process would starts by itself."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.helpers import ROOT, start_prefork_server, wait_for_line
+
+JOB = "tests.helpers.prefork_job:main"
+CLIENT = ("import sys; from eegexp.prefork import run_via_server; r = run_via_server(sys.argv[1:]); "
+          "print('by itself' if r is None else r); sys.exit(0 if r is None else r)")
+
+
+def wait_for(cond, what: str, timeout: float = 300):
+    """Until ``cond()`` is true (an event, polled), failing after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            pytest.fail(f"waited {timeout:.0f} s for {what}")
+        time.sleep(0.05)
+
+
+def gone(pid: int) -> bool:
+    """Whether the process has ended (a zombie not yet reaped counts)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+
+
+@pytest.fixture
+def server(tmp_path, env):
+    """A server with the job of tests/helpers/prefork_job.py, preloading a module of its own (it sets a
+    variable when imported); its socket, environment, log and the module's file."""
+    probe = tmp_path / "mods" / "prefork_probe.py"
+    probe.parent.mkdir()
+    probe.write_text("import os\nos.environ['PREFORK_IMPORTED'] = 'by the import'\n")
+    env = {**env, "PYTHONPATH": os.pathsep.join([str(probe.parent), str(ROOT)])}
+    sock, log = tmp_path / "socket", tmp_path / "server.log"
+    proc = start_prefork_server(sock, log, env, "--preload", "prefork_probe", "--entry", JOB)
+    wait_for_line(log, "serving at", proc)
+    yield {"socket": sock, "env": {**env, "EEGEXP_PREFORK": str(sock)}, "log": log, "probe": probe, "proc": proc}
+    proc.terminate()
+    proc.wait(timeout=60)
+
+
+def client(server, *argv, env=None, **kw):
+    return subprocess.run([sys.executable, "-c", CLIENT, *argv], cwd=kw.pop("cwd", ROOT), env=env or server["env"],
+                          capture_output=True, text=True, timeout=120, **kw)
+
+
+def test_a_forked_job_has_the_commands_streams_folder_and_environment(server, tmp_path):
+    r = client(server, "show", "x=1", env={**server["env"], "PREFORK_PROBE": "the job's", "TMPDIR": str(tmp_path)},
+               input="from stdin", cwd=tmp_path)
+    # PREFORK_PROBE differs from the server's environment: refused, the job starts by itself
+    assert r.stdout.strip() == "by itself" and "PREFORK_PROBE is not the server's" in r.stderr
+    r = client(server, "show", "x=1", env={**server["env"], "TMPDIR": str(tmp_path)}, input="from stdin", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    shown = json.loads(r.stdout.splitlines()[0])
+    assert shown["cwd"] == str(tmp_path) and shown["stdin"] == "from stdin" and shown["argv"] == ["show", "x=1"]
+    assert r.stderr == "a line on stderr\n"
+    assert shown["ppid"] == server["proc"].pid and shown["pgid"] == shown["pid"]  # forked, in a group of its own
+    assert shown["imported"] == "by the import"  # what the server's imports set, as a job's own would
+    assert f"job {shown['pid']}: show" in server["log"].read_text()
+
+
+def test_exit_statuses_pass_through(server):
+    assert client(server, "exit", "3").returncode == 3
+    r = client(server, "raise")
+    assert r.returncode == 1 and "RuntimeError: a failing job" in r.stderr
+    wait_for(lambda: "exit 1" in server["log"].read_text(), "the server's record of the failed job")
+
+
+def test_a_changed_module_ends_the_server_and_its_jobs_start_by_themselves(server):
+    assert client(server, "exit", "0").returncode == 0
+    server["probe"].write_text(server["probe"].read_text() + "# changed\n")
+    r = client(server, "exit", "0")
+    assert r.stdout.strip() == "by itself" and "prefork_probe.py changed since the server imported it" in r.stderr
+    server["proc"].wait(timeout=60)  # no job left: it ends
+    assert "changed on disk" in server["log"].read_text()
+    r = client(server, "exit", "0")  # and no server answers
+    assert r.stdout.strip() == "by itself" and r.stderr == ""
+
+
+@pytest.mark.parametrize("kill", ["SIGKILL", "SIGTERM"])
+def test_a_killed_command_takes_its_child_with_it(server, tmp_path, kill):
+    pidfile = tmp_path / "pid"
+    proc = subprocess.Popen([sys.executable, "-m", "eegexp.prefork", "wait", str(pidfile)], cwd=ROOT, env=server["env"])
+    wait_for(pidfile.exists, "the job to start")
+    child = int(pidfile.read_text())
+    assert child != proc.pid
+    proc.send_signal(getattr(signal, kill))
+    assert proc.wait(timeout=60) == -getattr(signal, kill)  # SIGTERM: passed on, and the command dies of it
+    wait_for(lambda: gone(child), "the child to end")
+
+
+def test_a_killed_server_takes_its_children_and_their_commands_say_so(server, tmp_path):
+    pidfile = tmp_path / "pid"
+    proc = subprocess.Popen([sys.executable, "-m", "eegexp.prefork", "wait", str(pidfile)], cwd=ROOT, env=server["env"],
+                            stderr=subprocess.PIPE, text=True)
+    wait_for(pidfile.exists, "the job to start")
+    server["proc"].kill()
+    assert proc.wait(timeout=60) == 1
+    assert "ended before its job did" in proc.stderr.read()
+    wait_for(lambda: gone(int(pidfile.read_text())), "the child to end")
+
+
+def test_no_server_or_slurm_and_the_job_starts_by_itself(tmp_path, env):
+    assert client({"env": {**env, "EEGEXP_PREFORK": str(tmp_path / "none")}}, "exit", "0").stdout.strip() == "by itself"
+    r = subprocess.run([sys.executable, "-m", "eegexp.prefork", "--help"], cwd=ROOT, capture_output=True, text=True,
+                       env={**env, "EEGEXP_PREFORK": str(tmp_path / "none"), "SLURM_JOB_ID": "1"})
+    assert r.returncode == 0 and r.stdout.startswith("usage: eegexp <stage>")  # eegexp's own CLI, run here
