@@ -188,6 +188,9 @@ class _Server:
         self.stale: str | None = None
         self.jobs: dict[int, socket.socket] = {}  # child pid -> its command's connection
         signal.signal(signal.SIGTERM, lambda *a: self.stopping.append("SIGTERM"))
+        # a Ctrl-C at the terminal reaches each job through its command (which passes it on), not by
+        # the server's end, which would kill every child before it could act on it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         self.wake_r, self.wake_w = os.pipe()
         os.set_blocking(self.wake_w, False)
         signal.set_wakeup_fd(self.wake_w)

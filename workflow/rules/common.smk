@@ -131,8 +131,11 @@ def start_prefork():
     warm = [j for j in workflow.dag.needrun_jobs() if j.rule.name.split("_")[0] in WARM_STAGES]  # evaluate_adapted too
     if len(warm) < 2:
         return None
-    threads = min(CFG.grid.threads, workflow.cores)
-    return prefork.start(threads, L.log("prefork"))
+    try:
+        return prefork.start(min(CFG.grid.threads, workflow.cores), L.log("prefork"))
+    except OSError as e:  # no temporary folder to listen in, say: every job starts by itself
+        print(f"eegexp.prefork: not started ({e}); every job starts a process of its own", file=sys.stderr)
+        return None
 
 
 # the rules whose outputs this run keeps in the between-workflow cache (snakemake --cache capture dataset train,
