@@ -155,11 +155,15 @@ def changed_module(files: dict[str, tuple[int, int]]) -> str | None:
 
 
 def env_difference(job: dict[str, str], server: dict[str, str]) -> str | None:
-    """A variable (beyond :data:`PER_JOB`) whose value differs between a job's environment and the
-    server's, or None."""
-    for k in sorted((job.keys() | server.keys()) - PER_JOB):
+    """How a job's environment differs from the server's beyond :data:`PER_JOB` (its threads first,
+    which Snakemake sets per rule), or None."""
+    order = {k: i for i, k in enumerate(THREAD_VARS)}
+    keys = sorted((job.keys() | server.keys()) - PER_JOB, key=lambda k: (order.get(k, len(order)), k))
+    for k in keys:
         if job.get(k) != server.get(k):
-            return k
+            if k in THREAD_VARS:
+                return f"its {job.get(k) or 'default'} threads ({k}) are not the server's {server.get(k) or 'default'}"
+            return f"its environment's {k} is not the server's"
     return None
 
 
@@ -245,10 +249,8 @@ class _Server:
             conn.close()
             return
         self.stale = self.stale or changed_module(self.files)
-        k = env_difference(request["env"], self.env)
         refused = (f"{self.stale} changed since the server imported it" if self.stale else
-                   f"its environment's {k} is not the server's" if k else
-                   "no standard streams" if len(fds) != 3 else None)
+                   env_difference(request["env"], self.env) or ("no standard streams" if len(fds) != 3 else None))
         if refused:
             _send(conn, {"refused": refused})
             conn.close()

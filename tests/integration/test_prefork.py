@@ -63,6 +63,10 @@ def test_a_forked_job_has_the_commands_streams_folder_and_environment(server, tm
                input="from stdin", cwd=tmp_path)
     # PREFORK_PROBE differs from the server's environment: refused, the job starts by itself
     assert r.stdout.strip() == "by itself" and "PREFORK_PROBE is not the server's" in r.stderr
+    # so does one of other threads (Snakemake sets them per rule), said so
+    threads = {v: "3" for v in ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    r = client(server, "show", env={**server["env"], **threads}, input="")
+    assert r.stdout.strip() == "by itself" and "its 3 threads (OMP_NUM_THREADS) are not the server's" in r.stderr, r.stderr
     r = client(server, "show", "x=1", env={**server["env"], "TMPDIR": str(tmp_path)}, input="from stdin", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     shown = json.loads(r.stdout.splitlines()[0])

@@ -132,9 +132,9 @@ def test_refined_labels_model_each_phantom_from_its_own_annotation(tmp_path):
     counts = job_counts(r.stdout)
     assert counts["phantom"] == 1 and counts["phantom_session"] == 5 and counts["labels"] == 10
     L = Layout(tmp_path / "heads")
-    labels_b_test = next(line for line in r.stdout.splitlines() if "-m eegexp labels " in line and "session=b_test" in line)
+    labels_b_test = next(line for line in r.stdout.splitlines() if "-m eegexp.prefork labels " in line and "session=b_test" in line)
     assert f"labels.phantom={L.phantom_dir_of('b').path} " in labels_b_test
-    labels_test = next(line for line in r.stdout.splitlines() if "-m eegexp labels " in line and "session=test " in line)
+    labels_test = next(line for line in r.stdout.splitlines() if "-m eegexp.prefork labels " in line and "session=test " in line)
     assert f"labels.phantom={L.phantom} " in labels_test
 
 
