@@ -145,30 +145,37 @@ def _key(paths: Iterable[Path], *texts: str) -> str:
     return h.hexdigest()
 
 
+RESULTS_OVERRIDE = "paths.results="  # the results folder, in which no job's digest differs
+
+
 class WorkflowCache:
     """What every start of Snakemake computes from the config tree and the code, kept on disk.
 
     Composing the config (0.6 s), each job's config digest (0.3 s each, a dozen in a grid) and each
     stage's code closure (0.4 s for all) would otherwise cost every ``snakemake`` call, a dry run or a
     report rebuild, a second and more. Each entry is keyed by everything it is computed from: the
-    composed config and the digests by the overrides, every file of conf/, the config code, the
-    registry and Hydra's version; the closures by the content of every eegexp source file. A change
+    composed config by the overrides, every file of conf/, the config code, the registry and Hydra's
+    version; the digests by the same but for the results folder (``paths.results``), in which no digest
+    differs; the closures by the content of every eegexp source file. A change
     to any of those recomputes them; a failed composition is never kept, so a bad override fails as
     before. With the cache current Hydra is never imported (``compose`` imports it on a miss).
     One file an entry, so that two Snakemake starts of different configs at once (two test workers,
     two experiments) never write over each other's entries; the newest ``keep`` files are kept.
     """
 
-    def __init__(self, base: Path, overrides: list[str], folder: Path, keep: int = 10):
+    def __init__(self, base: Path, overrides: list[str], folder: Path, keep: int = 30):
         self.base, self.overrides, self.folder, self.keep = Path(base), list(overrides), Path(folder), keep
         package = self.base / "eegexp"
-        self.tree_key = _key(
-            [*sorted((self.base / "conf").rglob("*.yaml")), *sorted((package / "config").glob("*.py")),
-             package / "artifacts" / "layout.py", package / "stages" / "__init__.py",
-             Path(importlib.util.find_spec("hydra").origin)],  # Hydra's __init__, its __version__ (found, not imported)
-            json.dumps(self.overrides))
+        tree_files = [*sorted((self.base / "conf").rglob("*.yaml")), *sorted((package / "config").glob("*.py")),
+                      package / "artifacts" / "layout.py", package / "stages" / "__init__.py",
+                      Path(importlib.util.find_spec("hydra").origin)]  # Hydra's __init__, its __version__ (found, not imported)
+        self.tree_key = _key(tree_files, json.dumps(self.overrides))
+        # a job's digest is the same in every results folder (config_digest), so the digests are kept
+        # apart from the folder's own tree, for every folder of the same config (a test's, a second disk)
+        in_any_folder = [o for o in self.overrides if not o.startswith(RESULTS_OVERRIDE)]
+        self.digests_key = f"digests-{_key(tree_files, json.dumps(in_any_folder))}"
         self.code_key = f"code-{_key(sorted(package.rglob('*.py')))}"
-        self._tree, self._code = self._load(self.tree_key), self._load(self.code_key)
+        self._tree, self._digests, self._code = (self._load(k) for k in (self.tree_key, self.digests_key, self.code_key))
         self._composed: dict[tuple[str, ...], DictConfig] = {}
         self._groups: set[str] | None = None
 
@@ -180,7 +187,7 @@ class WorkflowCache:
 
     def _save(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        for key, entry in ((self.tree_key, self._tree), (self.code_key, self._code)):
+        for key, entry in ((self.tree_key, self._tree), (self.digests_key, self._digests), (self.code_key, self._code)):
             tmp = self.folder / f"{key}.{os.getpid()}.tmp"
             tmp.write_text(json.dumps(entry))
             os.replace(tmp, self.folder / f"{key}.json")
@@ -217,12 +224,11 @@ class WorkflowCache:
 
     def digest(self, stage: str, reads: Iterable[str], extra: tuple[str, ...], wildcards: dict[str, str]) -> str:
         """:func:`config_digest` of a job of ``stage``: the tree composed with the job's ``extra`` overrides."""
-        digests = self._tree.setdefault("digests", {})
         key = json.dumps([stage, list(extra), sorted(wildcards.items())])
-        if key not in digests:
-            digests[key] = config_digest(self.compose(extra), reads, **wildcards)
+        if key not in self._digests:
+            self._digests[key] = config_digest(self.compose(extra), reads, **wildcards)
             self._save()
-        return digests[key]
+        return self._digests[key]
 
     def code(self, stage: str, closure: Callable[[], list[Path]]) -> list[str]:
         """The source files of ``stage`` (``closure()``, from the cache where it is current)."""

@@ -320,3 +320,32 @@ def test_fiducial_views_without_the_phantom_that_fuses_them_are_refused():
         compose(["labels.fiducial_views=5"])
     assert compose(["labels.fiducial_views=5", "labels.refine.method=icp"]).labels.fiducial_views == 5
     assert compose(["labels.fiducial_views=1"]).labels.fiducial_views == 1
+
+
+def test_every_jobs_digest_is_the_same_in_any_results_folder_and_computed_once_for_them_all(tmp_path):
+    """The workflow keeps the jobs' digests for every results folder of one config: computed apart, in two
+    folders, each job's digest is the same (the values a job reads, the folder's path made ``<study>``), so a
+    second folder of the config (a test's, a lab's second disk) composes nothing for them."""
+    from pathlib import Path
+
+    from eegexp.stages.reads import READS
+    from eegexp.workflow import WorkflowCache
+
+    base = Path(__file__).resolve().parents[2]
+    jobs = [("capture", {"session": "train"}), ("capture", {"session": "test"}), ("labels", {"session": "train"}),
+            ("phantom", {"session": "train"}), ("dataset", {"split": "test"}), ("localize", {"session": "train"}),
+            ("train", {"arch": "densenet121", "modality": "rgbd", "target": "3d"}),
+            ("evaluate", {"arch": "seresnext50", "modality": "d", "target": "2d", "split": "test"}), ("report", {})]
+    names = {"session": "session", "arch": "model", "modality": "modality", "target": "target", "split": "evaluate.split"}
+
+    def digests(cache):
+        return [cache.digest(stage, READS[stage], tuple(f"{names[k]}={v}" for k, v in sorted(wc.items())), wc)
+                for stage, wc in jobs]
+
+    over = ["experiment=tiny", "capture.sessions.train.n_frames=12"]
+    apart = [digests(WorkflowCache(base, [f"paths.results={tmp_path / d}", *over], tmp_path / f"cache-{d}")) for d in "ab"]
+    assert apart[0] == apart[1]
+    shared = WorkflowCache(base, [f"paths.results={tmp_path / 'c'}", *over], tmp_path / "cache-a")
+    assert digests(shared) == apart[0] and not shared._composed  # taken from the first folder's, none composed
+    other = digests(WorkflowCache(base, [f"paths.results={tmp_path / 'c'}", "experiment=tiny"], tmp_path / "cache-a"))
+    assert other[0] != apart[0][0] and other[1] == apart[0][1]  # another config: the train capture's digest is another
