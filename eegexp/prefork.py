@@ -277,6 +277,10 @@ class _Server:
                 os.write(2, traceback.format_exc().encode())
             finally:
                 os._exit(code)
+        try:  # the child's group made here too, so that a kill of it can never come before the group
+            os.setpgid(pid, pid)
+        except OSError:
+            pass  # the child made it first
         for fd in fds:
             os.close(fd)
         _send(conn, {"pid": pid})
