@@ -425,11 +425,33 @@ class Server:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
+FOLDER = "eegexp-prefork-{pid}-"  # a server's folder in the temporary one, named by the process it serves
+
+
+def remove_stale_folders(tmp: Path) -> list[Path]:
+    """Remove the servers' folders in ``tmp`` whose process has ended (a run killed outright leaves its
+    server's folder behind, with the socket in it); the ones removed."""
+    gone = []
+    for d in Path(tmp).glob(FOLDER.format(pid="*") + "*"):
+        pid = d.name.split("-")[2]
+        if not pid.isdigit():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+            gone.append(d)
+        except PermissionError:
+            pass  # another user's process: alive
+    return gone
+
+
 def start(threads: int, log: Path) -> Server:
     """Start a server for this process's jobs: in the environment Snakemake gives a job of ``threads``
     threads, its lines appended to ``log``, and ``$EEGEXP_PREFORK`` set here for the jobs to find it.
     It ends with this process if :meth:`Server.stop` is not called."""
-    folder = tempfile.mkdtemp(prefix="eegexp-prefork-")  # the user's own (mode 700)
+    remove_stale_folders(Path(tempfile.gettempdir()))
+    folder = tempfile.mkdtemp(prefix=FOLDER.format(pid=os.getpid()))  # the user's own (mode 700)
     path = os.path.join(folder, "socket")
     env = {**os.environ, **{v: str(threads) for v in THREAD_VARS}}
     log.parent.mkdir(parents=True, exist_ok=True)

@@ -123,3 +123,18 @@ def test_no_server_or_slurm_and_the_job_starts_by_itself(tmp_path, env):
     r = subprocess.run([sys.executable, "-m", "eegexp.prefork", "--help"], cwd=ROOT, capture_output=True, text=True,
                        env={**env, "EEGEXP_PREFORK": str(tmp_path / "none"), "SLURM_JOB_ID": "1"})
     assert r.returncode == 0 and r.stdout.startswith("usage: eegexp <stage>")  # eegexp's own CLI, run here
+
+
+def test_the_folders_of_servers_whose_run_has_ended_are_removed(tmp_path):
+    """A run killed outright leaves its server's folder (the socket in it) behind; the next run's start
+    removes it, and only it: a live run's folder stays."""
+    from eegexp.prefork import FOLDER, remove_stale_folders
+
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead, live = (tmp_path / (FOLDER.format(pid=p) + "x1y2") for p in (ended.stdout.strip(), os.getpid()))
+    for d in (dead, live):
+        d.mkdir()
+        (d / "socket").touch()
+    (tmp_path / "eegexp-prefork-other").mkdir()  # not a server's name: left alone
+    assert remove_stale_folders(tmp_path) == [dead]
+    assert not dead.exists() and live.exists() and (tmp_path / "eegexp-prefork-other").exists()
