@@ -11,6 +11,7 @@ source files it runs (the import closure of its stage app, less the config's che
 from __future__ import annotations
 
 import ast
+import fcntl
 import functools
 import hashlib
 import importlib.util
@@ -186,13 +187,20 @@ class WorkflowCache:
             return {}
 
     def _save(self) -> None:
+        """Write the entries, each merged with what another start wrote to it meanwhile (every value is
+        a function of its key: two starts of one config in two folders, or of two sets of targets, add
+        different jobs' digests to one entry), under a lock, so that no start drops another's."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        for key, entry in ((self.tree_key, self._tree), (self.digests_key, self._digests), (self.code_key, self._code)):
-            tmp = self.folder / f"{key}.{os.getpid()}.tmp"
-            tmp.write_text(json.dumps(entry))
-            os.replace(tmp, self.folder / f"{key}.json")
-        for old in sorted(self.folder.glob("*.json"), key=lambda f: f.stat().st_mtime)[:-self.keep]:
-            old.unlink(missing_ok=True)
+        with open(self.folder / ".lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            for key, entry in ((self.tree_key, self._tree), (self.digests_key, self._digests), (self.code_key, self._code)):
+                for k, v in self._load(key).items():
+                    entry.setdefault(k, v)
+                tmp = self.folder / f"{key}.{os.getpid()}.tmp"
+                tmp.write_text(json.dumps(entry))
+                os.replace(tmp, self.folder / f"{key}.json")
+            for old in sorted(self.folder.glob("*.json"), key=lambda f: f.stat().st_mtime)[:-self.keep]:
+                old.unlink(missing_ok=True)
 
     def compose(self, extra: tuple[str, ...] = ()) -> DictConfig:
         """The config tree composed by Hydra with the overrides and ``extra`` (validated), from ``base/conf``.

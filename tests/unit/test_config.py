@@ -349,3 +349,23 @@ def test_every_jobs_digest_is_the_same_in_any_results_folder_and_computed_once_f
     assert digests(shared) == apart[0] and not shared._composed  # taken from the first folder's, none composed
     other = digests(WorkflowCache(base, [f"paths.results={tmp_path / 'c'}", "experiment=tiny"], tmp_path / "cache-a"))
     assert other[0] != apart[0][0] and other[1] == apart[0][1]  # another config: the train capture's digest is another
+
+
+def test_two_starts_of_one_config_keep_each_others_digests(tmp_path):
+    """Two Snakemake starts of one config at once (two test workers, two folders, two sets of targets)
+    each add their jobs' digests to one entry: the later write keeps the earlier's, so no start finds a
+    job's digest gone and composes again."""
+    from pathlib import Path
+
+    from eegexp.stages.reads import READS
+    from eegexp.workflow import WorkflowCache
+
+    base = Path(__file__).resolve().parents[2]
+    over = ["experiment=tiny"]
+    a, b = (WorkflowCache(base, [f"paths.results={tmp_path / d}", *over], tmp_path / "cache") for d in "ab")
+    da = a.digest("capture", READS["capture"], ("session=train",), {"session": "train"})  # a's job, saved
+    db = b.digest("capture", READS["capture"], ("session=test",), {"session": "test"})  # b loaded before a saved
+    later = WorkflowCache(base, [f"paths.results={tmp_path / 'c'}", *over], tmp_path / "cache")
+    assert later.digest("capture", READS["capture"], ("session=train",), {"session": "train"}) == da
+    assert later.digest("capture", READS["capture"], ("session=test",), {"session": "test"}) == db
+    assert not later._composed
