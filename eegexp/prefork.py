@@ -406,7 +406,7 @@ def _fresh_random_state() -> None:
         sys.modules["torch"].seed()
 
 
-class Server:
+class ServerProcess:
     """A server process started by :func:`start`; :meth:`stop` ends it and its jobs' children."""
 
     def __init__(self, process: subprocess.Popen, folder: str, path: str):
@@ -446,10 +446,10 @@ def remove_stale_folders(tmp: Path) -> list[Path]:
     return gone
 
 
-def start(threads: int, log: Path) -> Server:
+def start(threads: int, log: Path) -> ServerProcess:
     """Start a server for this process's jobs: in the environment Snakemake gives a job of ``threads``
     threads, its lines appended to ``log``, and ``$EEGEXP_PREFORK`` set here for the jobs to find it.
-    It ends with this process if :meth:`Server.stop` is not called."""
+    It ends with this process if :meth:`ServerProcess.stop` is not called."""
     remove_stale_folders(Path(tempfile.gettempdir()))
     folder = tempfile.mkdtemp(prefix=FOLDER.format(pid=os.getpid()))  # the user's own (mode 700)
     path = os.path.join(folder, "socket")
@@ -459,7 +459,7 @@ def start(threads: int, log: Path) -> Server:
         process = subprocess.Popen([sys.executable, "-m", "eegexp.prefork", "--serve", path, "--parent", str(os.getpid())],
                                    env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
     os.environ[ENV] = path
-    return Server(process, folder, path)
+    return ServerProcess(process, folder, path)
 
 
 if __name__ == "__main__":
