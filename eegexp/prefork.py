@@ -64,7 +64,9 @@ _PR_SET_PDEATHSIG = 1
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m eegexp.prefork <stage> ...``: the stage forked by the server where one takes it,
-    else run here, as ``eegexp <stage> ...``. ``python -m eegexp.prefork --serve SOCKET ...``: a server."""
+    else run here, as ``eegexp <stage> ...``. ``python -m eegexp.prefork --via SOCKET MODULE:FUNCTION
+    ARGS ...``: the same for another server's entry (``--entry``), run here as ``FUNCTION(ARGS)`` where
+    that server does not take it. ``python -m eegexp.prefork --serve SOCKET ...``: a server."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--serve"]:
         p = argparse.ArgumentParser(prog="python -m eegexp.prefork")
@@ -75,11 +77,15 @@ def main(argv: list[str] | None = None) -> None:
         a = p.parse_args(argv)
         serve(a.serve, a.preload.split(",") if a.preload else [], a.entry, a.parent)
         return
-    status = run_via_server(argv)
+    path, entry = None, ENTRY
+    if argv[:1] == ["--via"]:
+        if len(argv) < 3 or ":" not in argv[2]:
+            sys.exit("usage: python -m eegexp.prefork --via SOCKET MODULE:FUNCTION [ARGS ...]")
+        path, entry, argv = argv[1], argv[2], argv[3:]
+    status = run_via_server(argv, path)
     if status is None:
-        from eegexp.cli import main as cli_main
-
-        cli_main(argv)
+        sys.argv = [sys.argv[0], *argv]  # as a child of the server has them
+        load_entry(entry)(argv)
         return
     if status < 0:  # the child died of a signal: so does its command, as a shell reports it
         signal.signal(-status, signal.SIG_DFL)
@@ -98,7 +104,7 @@ def run_via_server(argv: list[str], path: str | None = None) -> int | None:
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         conn.connect(path)
-        body = json.dumps({"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ)}).encode()
+        body = json.dumps({"argv": argv, "argv0": sys.argv[0], "cwd": os.getcwd(), "env": dict(os.environ)}).encode()
         socket.send_fds(conn, [_HEADER.pack(len(body)) + body], [0, 1, 2])
         reader = conn.makefile("r")
         first = json.loads(reader.readline() or "{}")
@@ -167,6 +173,12 @@ def env_difference(job: dict[str, str], server: dict[str, str]) -> str | None:
     return None
 
 
+def load_entry(entry: str):
+    """The function ``module:function`` names (the module imported)."""
+    module, _, function = entry.partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
 def serve(path: str, preload=PRELOAD, entry: str = ENTRY, parent: int | None = None, log=None) -> None:
     """Import ``preload``, then listen on the Unix socket ``path`` and fork a child for each job asked
     for, which runs ``entry`` (``module:function``, given the job's arguments). Until SIGTERM, the
@@ -180,8 +192,7 @@ class _Server:
         t0, self.env = time.perf_counter(), dict(os.environ)
         for m in preload:
             importlib.import_module(m)
-        module, _, function = entry.partition(":")
-        self.entry = getattr(importlib.import_module(module), function)
+        self.entry = load_entry(entry)
         self.files = module_files()
         # what the imports set in the environment (cv2 sets LD_LIBRARY_PATH, torch its inductor cache):
         # a job's own imports would set it too, so it is applied to each job's environment
@@ -368,6 +379,7 @@ def _run_child(entry, request: dict, fds: list[int], imported: dict[str, str | N
         else:
             os.environ[k] = v
     sys.path[0] = cwd  # as ``python -m`` puts it
+    sys.argv = [request.get("argv0", sys.argv[0]), *request["argv"]]  # the job's command's own
     _fresh_random_state()
     code = 0
     try:

@@ -1,6 +1,7 @@
 """What the tests share besides fixtures: the checkout's paths, a quick capture's overrides, the
 system Chromium (driven by Playwright), and the RTDE server (:mod:`.rtde_server`)."""
 
+import atexit
 import contextlib
 import os
 import shutil
@@ -57,10 +58,60 @@ def snakemake_cmd(args, module: str = "snakemake") -> list[str]:
 RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under way (tests/conftest.py stops them)
 
 
+# A test's Snakemake run is ``python -m snakemake`` less its imports (1.9 s of CPU: every executor plugin,
+# pandas, SQLAlchemy; then the Snakefile's eegexp modules and Hydra): forked from a warm process of this
+# test worker that made them once (eegexp/prefork.py, ``--via``), in the worker's own environment. A run
+# in another environment (``env=``) or through another module starts by itself, and so does every run
+# the warm process refuses (the checkout's code changed since it imported: it then ends, and the next run
+# starts a new one) or that comes while it imports. EEGEXP_WARM_SNAKEMAKE=0: every run by itself.
+WARM_PRELOAD = ("snakemake.cli", "eegexp.workflow", "eegexp.stages.reads", "eegexp.speedups", "eegexp.reporting.tables",
+                "eegexp.config.composition")
+_WARM: list = []  # this process's warm Snakemake: [server process, its socket, the environment it has]
+
+
+def _worker_env() -> dict[str, str]:
+    """This process's environment less what pytest changes at every test (``PYTEST_CURRENT_TEST``)."""
+    return {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
+
+
+def warm_snakemake() -> str | None:
+    """The socket of this process's warm Snakemake, started here where none runs or where this process's
+    environment has changed since it started (an import here sets a variable: cv2 its library path), or
+    None with ``EEGEXP_WARM_SNAKEMAKE=0``. A new one imports while its first runs start by themselves."""
+    import tempfile
+
+    if os.environ.get("EEGEXP_WARM_SNAKEMAKE") == "0":
+        return None
+    env = _worker_env()
+    if not _WARM or _WARM[0].poll() is not None or _WARM[2] != env:
+        if not _WARM:
+            atexit.register(_stop_warm)
+        _stop_warm()
+        folder = Path(tempfile.mkdtemp(prefix="eegexp-warm-snakemake-"))
+        sock = folder / "socket"
+        _WARM[:] = [start_prefork_server(sock, folder / "log", env, "--preload", ",".join(WARM_PRELOAD),
+                                         "--entry", "snakemake.cli:main"), str(sock), env]
+    return _WARM[1]
+
+
+def _stop_warm() -> None:
+    """End this process's warm Snakemake (its runs under way end with it) and remove its folder."""
+    if _WARM:
+        _WARM[0].terminate()
+        _WARM[0].wait()
+        shutil.rmtree(Path(_WARM[1]).parent, ignore_errors=True)
+
+
 def snakemake(args, module: str = "snakemake", **kw):
-    """:func:`snakemake_cmd` run in the checkout; the completed process (output captured). While it runs
-    it is in :data:`RUNNING`, where the shared study's background build can stop it."""
-    proc = subprocess.Popen(snakemake_cmd(args, module), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    """:func:`snakemake_cmd` run in the checkout (forked from the warm Snakemake where it can be: see
+    :data:`WARM_PRELOAD`); the completed process (output captured). While it runs it is in
+    :data:`RUNNING`, where the shared study's background build can stop it."""
+    cmd = snakemake_cmd(args, module)
+    sock = warm_snakemake() if module == "snakemake" and "env" not in kw else None
+    if sock is not None:
+        cmd = [sys.executable, "-m", "eegexp.prefork", "--via", sock, "snakemake.cli:main", *cmd[3:]]
+        kw["env"] = _worker_env()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
     RUNNING.append(proc)
     try:
         out, err = proc.communicate()

@@ -12,7 +12,7 @@ def main(argv: list[str]) -> None:
     if what == "show":
         print(json.dumps({"cwd": os.getcwd(), "probe": os.environ.get("PREFORK_PROBE"), "stdin": sys.stdin.read(),
                           "argv": argv, "pid": os.getpid(), "ppid": os.getppid(), "pgid": os.getpgid(0),
-                          "imported": os.environ.get("PREFORK_IMPORTED")}))
+                          "imported": os.environ.get("PREFORK_IMPORTED"), "sys_argv": sys.argv}))
         sys.stderr.write("a line on stderr\n")
     elif what == "exit":
         sys.exit(int(rest[0]))

@@ -77,6 +77,32 @@ def test_a_forked_job_has_the_commands_streams_folder_and_environment(server, tm
     assert f"job {shown['pid']}: show" in server["log"].read_text()
 
 
+def test_a_command_via_a_server_runs_its_entry_there_or_else_here(server, tmp_path):
+    """``python -m eegexp.prefork --via SOCKET MODULE:FUNCTION ARGS``: another entry than the stages' (the
+    tests' warm Snakemake), forked by that server, or run in the command's own process where none answers;
+    ``sys.argv`` the same either way."""
+    def via(sock, *argv):
+        proc = subprocess.Popen([sys.executable, "-m", "eegexp.prefork", "--via", str(sock), JOB, *argv], cwd=ROOT,
+                                env=server["env"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        out, err = proc.communicate(timeout=120)
+        return proc, out, err
+
+    proc, out, err = via(server["socket"], "show", "a=1")
+    assert proc.returncode == 0, err
+    forked = json.loads(out.splitlines()[0])
+    assert forked["ppid"] == server["proc"].pid and forked["argv"] == ["show", "a=1"]
+    proc, out, err = via(tmp_path / "no-socket", "show", "a=1")
+    assert proc.returncode == 0, err
+    here = json.loads(out.splitlines()[0])
+    assert here["pid"] == proc.pid and here["imported"] is None
+    assert forked["sys_argv"] == here["sys_argv"] and here["sys_argv"][1:] == ["show", "a=1"]
+    assert via(server["socket"], "exit", "3")[0].returncode == 3
+    r = subprocess.run([sys.executable, "-m", "eegexp.prefork", "--via", str(server["socket"])], cwd=ROOT,
+                       env=server["env"], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and r.stderr.startswith("usage: python -m eegexp.prefork --via SOCKET MODULE:FUNCTION")
+
+
 def test_exit_statuses_pass_through(server):
     assert client(server, "exit", "3").returncode == 3
     r = client(server, "raise")
