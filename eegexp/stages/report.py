@@ -16,7 +16,7 @@ from pathlib import Path
 import hydra
 import numpy as np
 import pandas as pd
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts.annotations import read_manual
 from ..artifacts.calibration import read_report
@@ -26,9 +26,9 @@ from ..artifacts.labels import read_quality
 from ..artifacts.layout import Layout, ReportDir, RunDir, adapt_variant, run_name
 from ..artifacts.report import LATENCY, SPLITS, read_paper_table, write_figure, write_table, write_text
 from ..artifacts.runs import read_history, read_metrics, read_predictions, read_summary
-from ..config.composition import group_option
+from ..config.tree import conf_dir
 from ..core.data import electrode_index
-from ..core.errors import ArtifactError
+from ..core.errors import ArtifactError, ConfigError
 from ..learn.data import dataset_window
 from ..reporting import adapt as rep
 from ..reporting.figures import Drawing, QualitativeFrame, best_runs, per_electrode, qualitative, training_curves
@@ -135,6 +135,14 @@ def qualitative_frame(runs_dir: Path, best: dict[str, str], dataset_dir: Path, m
                      predicted_3d=predicted("3d", ["x", "y", "z"]),
                      manual_3d=man[["x", "y", "z"]].to_numpy() if len(man) else np.zeros((0, 3)))
     return QualitativeFrame(**frame)
+
+
+def group_option(group: str, name: str) -> DictConfig:
+    """One option of a config group as written in conf/ (e.g. ``model/densenet121.yaml``)."""
+    path = conf_dir() / group / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"{group}: no option {name!r} ({path} does not exist)")
+    return OmegaConf.load(path)
 
 
 def tables(cfg: DictConfig, out: ReportDir, runs_dir: Path, metrics: dict[str, dict], quality: pd.DataFrame | None) -> int:

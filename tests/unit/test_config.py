@@ -260,6 +260,54 @@ def test_an_adaptation_never_tests_on_the_frames_it_adapts_on(override, message)
     assert str(e.value).startswith(message), str(e.value)
 
 
+def hydras_own(overrides, config_dir=None):
+    """Hydra's own composition with every override (no tree kept, no value set after it), validated."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from eegexp.config.tree import conf_dir
+    from eegexp.config.validation import validate
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(config_dir or conf_dir()), version_base="1.3"):
+        return validate(hydra_compose(config_name="config", overrides=list(overrides)))
+
+
+def test_compose_keeps_the_tree_of_its_group_choices_and_sets_the_values_as_hydra_does(tmp_path, monkeypatch):
+    """``compose`` has Hydra compose the tree of the overrides that choose config groups once a process, and
+    sets the values on a copy: every key equal to Hydra's own composition with all of them (a value before
+    the group it lies in, one set twice), a bad value refused as before, the trees handed out independent,
+    and a changed file of conf/ composed again."""
+    from omegaconf import OmegaConf
+
+    import eegexp.config.composition as composition
+    from eegexp.config.tree import conf_dir
+
+    calls = []
+    hydra_compose = composition.hydra_compose
+    monkeypatch.setattr(composition, "hydra_compose", lambda **k: calls.append(k["overrides"]) or hydra_compose(**k))
+    monkeypatch.setattr(composition, "_COMPOSED", {})
+    cases = [[], ["session=test", "capture.sessions.test.n_frames=4", "model=seresnext50"],
+             ["capture.sessions.small.n_frames=4", "experiment=heads", "seed=3"],
+             ["experiment=adapt_shifts", "adapt.method.k=null", "train.epochs=3", "train.epochs=4"]]
+    for ov in cases:
+        assert OmegaConf.to_container(compose(ov)) == OmegaConf.to_container(hydras_own(ov)), ov
+    assert calls == [[], ["model=seresnext50"], ["experiment=heads"], ["experiment=adapt_shifts"]]
+    a = compose(["session=test", "seed=5"])  # values alone: the tree of no group choice, kept
+    a.seed = 99
+    assert compose(["session=test"]).seed == 0 and compose(["model=seresnext50"]).model.arch == "seresnext50"
+    assert len(calls) == 4
+    with pytest.raises(ConfigError, match=r"capture.sessions.test.n_frames: -1 must be >= 1"):
+        compose(["capture.sessions.test.n_frames=-1"])
+    conf = tmp_path / "conf"
+    shutil.copytree(conf_dir(), conf)
+    assert compose([], config_dir=conf).experiment_name == "tiny"
+    text = (conf / "experiment" / "tiny.yaml").read_text()
+    (conf / "experiment" / "tiny.yaml").write_text(text.replace("experiment_name: tiny", "experiment_name: tiny2"))
+    assert compose([], config_dir=conf).experiment_name == "tiny2" and len(calls) == 6
+
+
 def test_a_jobs_values_set_on_its_groups_tree_give_the_tree_hydra_composes(tmp_path):
     """The workflow composes once for each choice of config groups and sets a job's values (its session,
     split, adaptation) on that tree: every key equal to Hydra's own composition with all of them, so the
@@ -284,7 +332,7 @@ def test_a_jobs_values_set_on_its_groups_tree_give_the_tree_hydra_composes(tmp_p
         False, True, False, False, False, True]
     for extra in jobs:
         fast = OmegaConf.to_container(cache.compose(extra), resolve=False)
-        assert fast == OmegaConf.to_container(compose([*over, *extra]), resolve=False), extra
+        assert fast == OmegaConf.to_container(hydras_own([*over, *extra]), resolve=False), extra
     assert cache.compose(jobs[2]).adapt.method.k is None
     with pytest.raises(ConfigError, match="session"):
         cache.compose(("session=nosuch",))
