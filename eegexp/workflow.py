@@ -178,7 +178,6 @@ class WorkflowCache:
         self.code_key = f"code-{_key(sorted(package.rglob('*.py')))}"
         self._tree, self._digests, self._code = (self._load(k) for k in (self.tree_key, self.digests_key, self.code_key))
         self._composed: dict[tuple[str, ...], DictConfig] = {}
-        self._groups: set[str] | None = None
 
     def _load(self, key: str) -> dict:
         try:
@@ -203,24 +202,14 @@ class WorkflowCache:
                 old.unlink(missing_ok=True)
 
     def compose(self, extra: tuple[str, ...] = ()) -> DictConfig:
-        """The config tree composed by Hydra with the overrides and ``extra`` (validated), from ``base/conf``.
-        The values among ``extra`` (a job's session, split, adaptation) are set on the tree composed with
-        its config groups alone (:func:`~eegexp.config.composition.with_values`): the same tree, one Hydra
-        composition for each choice of groups rather than each job (a cold dry run of
+        """The config tree composed by Hydra with the overrides and ``extra`` (validated), from ``base/conf``:
+        one Hydra composition for each choice of config groups, the values among ``extra`` (a job's session,
+        split, adaptation) set on it (:func:`~eegexp.config.composition.compose`; a cold dry run of
         ``experiment=adapt_shifts``: 93 compositions to 3)."""
         if extra not in self._composed:
             from .config import composition  # Hydra's import, only where the cache has no entry
-            from .config.tree import groups
 
-            conf = self.base / "conf"
-            if self._groups is None:
-                self._groups = groups(conf)
-            values = tuple(e for e in extra if composition.is_value_override(e, self._groups))
-            if values:
-                chosen = self.compose(tuple(e for e in extra if e not in values))
-                self._composed[extra] = composition.with_values(chosen, list(values), self._groups)
-            else:
-                self._composed[extra] = composition.compose([*self.overrides, *extra], config_dir=conf)
+            self._composed[extra] = composition.compose([*self.overrides, *extra], config_dir=self.base / "conf")
         return self._composed[extra]
 
     def config(self) -> DictConfig:
