@@ -44,10 +44,12 @@ import time
 from pathlib import Path
 
 ENV = "EEGEXP_PREFORK"  # the server's socket; unset, empty or 0: every job starts by itself
-# variables that differ between a run's jobs, or between them and the run, and that no import reads:
-# the per-job temporary folders Snakemake sets (its tmpdir resource), and what the shell of a job's
-# command sets or drops (a non-interactive bash has no prompts)
-PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "OLDPWD", "PS1", "PS2", ENV})
+# variables that differ between a run's jobs, or between them and the run, or between runs, and that no
+# import reads: the per-job temporary folders Snakemake sets (its tmpdir resource), what the shell of a
+# job's command sets or drops (a non-interactive bash has no prompts), and the folder of Snakemake's
+# between-workflow cache (read when a run opens its cache, never by an import)
+PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "OLDPWD", "PS1", "PS2", ENV,
+                     "SNAKEMAKE_OUTPUT_CACHE"})
 # what Snakemake sets to a job's threads, and what the server's imports read when they load
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")

@@ -60,10 +60,11 @@ RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under
 
 # A test's Snakemake run is ``python -m snakemake`` less its imports (1.9 s of CPU: every executor plugin,
 # pandas, SQLAlchemy; then the Snakefile's eegexp modules and Hydra): forked from a warm process of this
-# test worker that made them once (eegexp/prefork.py, ``--via``), in the worker's own environment. A run
-# in another environment (``env=``) or through another module starts by itself, and so does every run
-# the warm process refuses (the checkout's code changed since it imported: it then ends, and the next run
-# starts a new one) or that comes while it imports. EEGEXP_WARM_SNAKEMAKE=0: every run by itself.
+# test worker that made them once (eegexp/prefork.py, ``--via``), in the worker's own environment (or one
+# that differs from it only in what no import reads: the between-workflow cache's folder). A run in
+# another environment (``env=``: SLURM's) or through another module starts by itself, and so does every
+# run the warm process refuses (the checkout's code changed since it imported: it then ends, and the next
+# run starts a new one) or that comes while it imports. EEGEXP_WARM_SNAKEMAKE=0: every run by itself.
 WARM_PRELOAD = ("snakemake.cli", "eegexp.workflow", "eegexp.stages.reads", "eegexp.speedups", "eegexp.reporting.tables",
                 "eegexp.config.composition")
 _WARM: list = []  # this process's warm Snakemake: [server process, its socket, the environment it has]
@@ -106,11 +107,16 @@ def snakemake(args, module: str = "snakemake", **kw):
     """:func:`snakemake_cmd` run in the checkout (forked from the warm Snakemake where it can be: see
     :data:`WARM_PRELOAD`); the completed process (output captured). While it runs it is in
     :data:`RUNNING`, where the shared study's background build can stop it."""
+    from eegexp.prefork import env_difference
+
     cmd = snakemake_cmd(args, module)
-    sock = warm_snakemake() if module == "snakemake" and "env" not in kw else None
+    env = {k: v for k, v in kw.pop("env", os.environ).items() if k != "PYTEST_CURRENT_TEST"}
+    # the warm one where the run's environment is the worker's but for what no import reads (the shared
+    # study's and test_cache's between-workflow cache)
+    sock = warm_snakemake() if module == "snakemake" and env_difference(env, _worker_env()) is None else None
     if sock is not None:
         cmd = [sys.executable, "-m", "eegexp.prefork", "--via", sock, "snakemake.cli:main", *cmd[3:]]
-        kw["env"] = _worker_env()
+    kw["env"] = env
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
     RUNNING.append(proc)
     try:
