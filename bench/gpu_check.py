@@ -29,13 +29,20 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's eegexp
-from eegexp.learn.models import make_model  # noqa: E402
-from eegexp.learn.settings import ModelSettings
 
 PAPER = {"frames": 3000, "epochs": 300, "runs_per_arch": 6, "crop": (254, 270), "batch": 10}
 MODELS = {"densenet121": "densenet121", "seresnext50": "seresnext50_32x4d"}
 DRY_MODELS = {"resnet10t": "resnet10t"}  # --dry --models resnet10t: every step of the check in seconds (the test)
 ALL_MODELS = {**MODELS, **DRY_MODELS}
+
+
+def network(arch: str) -> torch.nn.Module:
+    """The network ``arch`` as the train stage makes it (4 input channels, RGBD; 24 outputs). Its imports
+    (timm, eegexp) come here, after the check for a CUDA device: a machine without one is told so at once."""
+    from eegexp.learn.models import make_model
+    from eegexp.learn.settings import ModelSettings
+
+    return make_model(ModelSettings(name=ALL_MODELS[arch]), 4, 24)
 
 
 def dataset(n: int, h: int, w: int):
@@ -64,7 +71,7 @@ def sync(device):
 def train_rate(arch: str, device, size, batch: int, steps: int, compiled: bool, dry: bool) -> float:
     """Training images/s: Adam steps with bf16 autocast (loss in fp32) and channels_last."""
     torch.manual_seed(0)
-    model = make_model(ModelSettings(name=ALL_MODELS[arch]), 4, 24).to(device)
+    model = network(arch).to(device)
     model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=1e-5)
     fwd = torch.compile(model, backend="eager" if dry else "inductor") if compiled else model
@@ -94,7 +101,7 @@ def train_rate(arch: str, device, size, batch: int, steps: int, compiled: bool, 
 
 @torch.no_grad()
 def latency_ms(arch: str, device, size, runs: int) -> float:
-    model = make_model(ModelSettings(name=ALL_MODELS[arch]), 4, 24).to(device).eval()
+    model = network(arch).to(device).eval()
     model = model.to(memory_format=torch.channels_last)
     x = torch.randn(1, 4, *size, device=device).contiguous(memory_format=torch.channels_last)
     times = []
