@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,6 +69,11 @@ RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under
 WARM_PRELOAD = ("snakemake.cli", "eegexp.workflow", "eegexp.stages.reads", "eegexp.speedups", "eegexp.reporting.tables",
                 "eegexp.config.composition")
 _WARM: list = []  # this process's warm Snakemake: [server process, its socket, the environment it has]
+# the runs under way through each warm Snakemake (the tests' and the shared study's thread's), and those
+# replaced while runs were under way through them: a server ends only after its last run, which ends with it
+_USING: dict[str, int] = {}
+_REPLACED: dict[str, subprocess.Popen] = {}
+_LOCK = threading.Lock()
 
 
 def _worker_env() -> dict[str, str]:
@@ -75,32 +81,54 @@ def _worker_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
 
 
-def warm_snakemake() -> str | None:
-    """The socket of this process's warm Snakemake, started here where none runs or where this process's
-    environment has changed since it started (an import here sets a variable: cv2 its library path), or
-    None with ``EEGEXP_WARM_SNAKEMAKE=0``. A new one imports while its first runs start by themselves."""
+def _use_warm_snakemake() -> str | None:
+    """The socket of this process's warm Snakemake for one run (give it back with :func:`_done_with`),
+    started here where none runs or where this process's environment has changed since it started (an
+    import here sets a variable: cv2 its library path), or None with ``EEGEXP_WARM_SNAKEMAKE=0``. A new
+    one imports while its first runs start by themselves; the one it replaces ends after its last run."""
     import tempfile
 
     if os.environ.get("EEGEXP_WARM_SNAKEMAKE") == "0":
         return None
     env = _worker_env()
-    if not _WARM or _WARM[0].poll() is not None or _WARM[2] != env:
-        if not _WARM:
-            atexit.register(_stop_warm)
-        _stop_warm()
-        folder = Path(tempfile.mkdtemp(prefix="eegexp-warm-snakemake-"))
-        sock = folder / "socket"
-        _WARM[:] = [start_prefork_server(sock, folder / "log", env, "--preload", ",".join(WARM_PRELOAD),
-                                         "--entry", "snakemake.cli:main"), str(sock), env]
-    return _WARM[1]
+    with _LOCK:
+        if not _WARM or _WARM[0].poll() is not None or _WARM[2] != env:
+            if not _WARM:
+                atexit.register(_stop_warm)
+            else:
+                _REPLACED[_WARM[1]] = _WARM[0]
+                _stop_replaced()
+            folder = Path(tempfile.mkdtemp(prefix="eegexp-warm-snakemake-"))
+            sock = folder / "socket"
+            _WARM[:] = [start_prefork_server(sock, folder / "log", env, "--preload", ",".join(WARM_PRELOAD),
+                                             "--entry", "snakemake.cli:main"), str(sock), env]
+        _USING[_WARM[1]] = _USING.get(_WARM[1], 0) + 1
+        return _WARM[1]
+
+
+def _done_with(sock: str) -> None:
+    with _LOCK:
+        _USING[sock] -= 1
+        _stop_replaced()
+
+
+def _stop_server(process: subprocess.Popen, sock: str) -> None:
+    process.terminate()
+    process.wait()
+    shutil.rmtree(Path(sock).parent, ignore_errors=True)
+
+
+def _stop_replaced() -> None:
+    """End the replaced warm Snakemakes no run uses any more (under :data:`_LOCK`)."""
+    for sock in [s for s in _REPLACED if not _USING.get(s)]:
+        _stop_server(_REPLACED.pop(sock), sock)
 
 
 def _stop_warm() -> None:
-    """End this process's warm Snakemake (its runs under way end with it) and remove its folder."""
-    if _WARM:
-        _WARM[0].terminate()
-        _WARM[0].wait()
-        shutil.rmtree(Path(_WARM[1]).parent, ignore_errors=True)
+    """End this process's warm Snakemakes (at its exit: their runs under way end with them) and remove
+    their folders."""
+    for sock, process in [*_REPLACED.items(), *([(_WARM[1], _WARM[0])] if _WARM else [])]:
+        _stop_server(process, sock)
 
 
 def snakemake(args, module: str = "snakemake", **kw):
@@ -113,16 +141,19 @@ def snakemake(args, module: str = "snakemake", **kw):
     env = {k: v for k, v in kw.pop("env", os.environ).items() if k != "PYTEST_CURRENT_TEST"}
     # the warm one where the run's environment is the worker's but for what no import reads (the shared
     # study's and test_cache's between-workflow cache)
-    sock = warm_snakemake() if module == "snakemake" and env_difference(env, _worker_env()) is None else None
+    sock = _use_warm_snakemake() if module == "snakemake" and env_difference(env, _worker_env()) is None else None
     if sock is not None:
         cmd = [sys.executable, "-m", "eegexp.prefork", "--via", sock, "snakemake.cli:main", *cmd[3:]]
-    kw["env"] = env
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-    RUNNING.append(proc)
     try:
-        out, err = proc.communicate()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kw)
+        RUNNING.append(proc)
+        try:
+            out, err = proc.communicate()
+        finally:
+            RUNNING.remove(proc)
     finally:
-        RUNNING.remove(proc)
+        if sock is not None:
+            _done_with(sock)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
