@@ -121,6 +121,7 @@ def _stop_server(process: subprocess.Popen, sock: str) -> None:
 def _stop_replaced() -> None:
     """End the replaced warm Snakemakes no run uses any more (under :data:`_LOCK`)."""
     for sock in [s for s in _REPLACED if not _USING.get(s)]:
+        _USING.pop(sock, None)
         _stop_server(_REPLACED.pop(sock), sock)
 
 
