@@ -66,8 +66,11 @@ RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under
 # another environment (``env=``: SLURM's) or through another module starts by itself, and so does every
 # run the warm process refuses (the checkout's code changed since it imported: it then ends, and the next
 # run starts a new one) or that comes while it imports. EEGEXP_WARM_SNAKEMAKE=0: every run by itself.
+# Besides Snakemake and the Snakefile's imports: smart_open, with which Snakemake reads the Snakefile (it
+# imports requests and urllib3, 140 modules), and the plugin registries filled (tests/helpers/snakemake_plugins.py):
+# a forked dry run of the tiny study 0.77 machine CPU-s against 1.12 without those two (in turns, AMD EPYC)
 WARM_PRELOAD = ("snakemake.cli", "eegexp.workflow", "eegexp.stages.reads", "eegexp.speedups", "eegexp.reporting.tables",
-                "eegexp.config.composition")
+                "eegexp.config.composition", "smart_open", "tests.helpers.snakemake_plugins")
 _WARM: list = []  # this process's warm Snakemake: [server process, its socket, the environment it has]
 # the runs under way through each warm Snakemake (the tests' and the shared study's thread's), and those
 # replaced while runs were under way through them: a server ends only after its last run, which ends with it
