@@ -148,11 +148,12 @@ ALL_JOBS = {"capture": 3, "calibrate": 1, "annotate": 1, "manual": 1, "labels": 
 
 def planned_after_edit(path, *config) -> dict[str, int]:
     """The jobs a dry run plans once the module ``path`` is edited (a comment line added), with the
-    file put back as it was afterwards, content and time."""
+    file put back as it was afterwards, content and time. The dry run is a process of its own: the warm
+    Snakemake imported the module as it was, and its runs after this one find it so again."""
     st, text = path.stat(), path.read_bytes()
     try:
         path.write_bytes(text + b"\n# an edit\n")
-        r = run(["-n", "--config", *config])
+        r = run(["-n", "--config", *config], warm=False)
     finally:
         path.write_bytes(text)
         os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))

@@ -135,17 +135,20 @@ def _stop_warm() -> None:
         _stop_server(process, sock)
 
 
-def snakemake(args, module: str = "snakemake", **kw):
+def snakemake(args, module: str = "snakemake", warm: bool = True, **kw):
     """:func:`snakemake_cmd` run in the checkout (forked from the warm Snakemake where it can be: see
     :data:`WARM_PRELOAD`); the completed process (output captured). While it runs it is in
-    :data:`RUNNING`, where the shared study's background build can stop it."""
+    :data:`RUNNING`, where the shared study's background build can stop it. ``warm=False``: a run of its
+    own, for a run while a module of the checkout is edited: the warm Snakemake, asked then, would refuse
+    it and end (it imported the module as it was), and the one started after it would import the edit."""
     from eegexp.prefork import env_difference
 
     cmd = snakemake_cmd(args, module)
     env = {k: v for k, v in kw.pop("env", os.environ).items() if k != "PYTEST_CURRENT_TEST"}
     # the warm one where the run's environment is the worker's but for what no import reads (the shared
     # study's and test_cache's between-workflow cache)
-    sock = _use_warm_snakemake() if module == "snakemake" and env_difference(env, _worker_env()) is None else None
+    forkable = warm and module == "snakemake" and env_difference(env, _worker_env()) is None
+    sock = _use_warm_snakemake() if forkable else None
     if sock is not None:
         cmd = [sys.executable, "-m", "eegexp.prefork", "--via", sock, "snakemake.cli:main", *cmd[3:]]
     try:
