@@ -1,12 +1,15 @@
 """Stage jobs forked from a warm process: the imports of torch, timm and the stage apps paid once a run.
 
 Every job of a study is a new Python process, and a training or an evaluation spends 6-7 CPU-s of
-its start importing torch, torchvision and timm before any work (docs/benchmarks.md, "Start-up and
-exit"). So a Snakemake run on this machine starts a server beside it (:func:`start`): one process
-that imports the stage apps once and listens on a Unix socket. A job's command,
-``python -m eegexp.prefork <stage> [key=value ...]``, hands its arguments, working folder,
-environment and standard streams to that process (:func:`run_via_server`), which forks a child that
-runs ``eegexp <stage>`` as the job's own process would and passes the child's exit status back.
+its start importing torch, torchvision and timm before any work, a capture or a labels job 1-2 CPU-s
+importing NumPy, OpenCV, Open3D and Hydra (docs/benchmarks.md, "Start-up and exit"). So a Snakemake run
+on this machine starts servers beside it (:func:`start`), one for each thread count its stage jobs
+have: a process that listens on a Unix socket and imports, once, the stage app of the first job of
+each stage. A job's command, ``python -m eegexp.prefork <stage> [key=value ...]``, hands its
+arguments, working folder, environment and standard streams to the server of its threads
+(:func:`run_via_server`), which forks a child that runs ``eegexp <stage>`` as the job's own process
+would and passes the child's exit status back. A job that comes while the server imports waits for
+it rather than importing the same beside it.
 
 Where no server answers, or one cannot run the job as a new process would, the command runs the
 stage itself: the results are the same either way, only the start differs. A server refuses a job
@@ -41,6 +44,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 ENV = "EEGEXP_PREFORK"  # the server's socket; unset, empty or 0: every job starts by itself
@@ -53,10 +57,7 @@ PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "O
 # what Snakemake sets to a job's threads, and what the server's imports read when they load
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-# the stage apps whose imports the server makes once: those of the jobs that import torch
-PRELOAD = ("eegexp.stages.train", "eegexp.stages.evaluate", "eegexp.stages.predict", "eegexp.stages.adapt",
-           "eegexp.stages.localize")
-ENTRY = "eegexp.cli:main"  # what a child runs with the job's arguments
+ENTRY = "eegexp.cli:main"  # what a child runs with the job's arguments (its stage imported by the server: job_modules)
 FORWARDED = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
 _HEADER = struct.Struct("!I")
 _PR_SET_PDEATHSIG = 1
@@ -74,10 +75,11 @@ def main(argv: list[str] | None = None) -> None:
         p = argparse.ArgumentParser(prog="python -m eegexp.prefork")
         p.add_argument("--serve", metavar="SOCKET", required=True)
         p.add_argument("--parent", type=int, help="end when this process does")
-        p.add_argument("--preload", default=",".join(PRELOAD), help="modules to import, comma-separated")
+        p.add_argument("--fd", type=int, help="the socket's listening file descriptor, made by the caller")
+        p.add_argument("--preload", default="", help="modules to import before serving, comma-separated")
         p.add_argument("--entry", default=ENTRY, help="module:function a child runs with the job's arguments")
         a = p.parse_args(argv)
-        serve(a.serve, a.preload.split(",") if a.preload else [], a.entry, a.parent)
+        serve(a.serve, a.preload.split(",") if a.preload else [], a.entry, a.parent, listen_fd=a.fd)
         return
     path, entry = None, ENTRY
     if argv[:1] == ["--via"]:
@@ -103,6 +105,8 @@ def run_via_server(argv: list[str], path: str | None = None) -> int | None:
     path = os.environ.get(ENV, "") if path is None else path
     if path in ("", "0") or "SLURM_JOB_ID" in os.environ:
         return None
+    if os.path.isdir(path):  # a run's servers, one for each thread count (start): the one of this job's threads
+        path = socket_path(path, os.environ.get("OMP_NUM_THREADS", ""))
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         conn.connect(path)
@@ -181,25 +185,43 @@ def load_entry(entry: str):
     return getattr(importlib.import_module(module), function)
 
 
-def serve(path: str, preload=PRELOAD, entry: str = ENTRY, parent: int | None = None, log=None) -> None:
-    """Import ``preload``, then listen on the Unix socket ``path`` and fork a child for each job asked
-    for, which runs ``entry`` (``module:function``, given the job's arguments). Until SIGTERM, the
-    ``parent`` process's end, or (once a module it imported changed on disk) its last child's end.
-    The socket is there only once the imports are done: a job before then starts by itself."""
-    _Server(path, preload, entry, parent, log or sys.stderr).run()
+def serve(path: str, preload=(), entry: str = ENTRY, parent: int | None = None, log=None,
+          listen_fd: int | None = None) -> None:
+    """Listen on the Unix socket ``path`` (or on ``listen_fd``, a socket bound there and listening), import
+    ``preload``, then fork a child for each job asked for, which runs ``entry`` (``module:function``,
+    given the job's arguments; for the stages' entry, the job's stage is imported here first). Until
+    SIGTERM, the ``parent`` process's end, or (once a module it imported changed on disk) its last
+    child's end. A job that comes during the imports waits for them."""
+    _Server(path, preload, entry, parent, log or sys.stderr, listen_fd).run()
+
+
+def job_modules(argv: list[str]) -> list[str]:
+    """What a job of the stages' entry (``eegexp <stage> ...``) imports beyond the server's own imports,
+    made once by the server for every job of that stage: ``eegexp.stages.<module>`` of the registry's
+    stage (none for another command)."""
+    from .stages import STAGES
+
+    stage = STAGES.get(argv[0]) if argv else None
+    return [f"eegexp.stages.{stage.module}"] if stage else []
 
 
 class _Server:
-    def __init__(self, path, preload, entry, parent, log):
+    def __init__(self, path, preload, entry, parent, log, listen_fd=None):
         t0, self.env = time.perf_counter(), dict(os.environ)
+        # listening before the imports: a job that comes meanwhile waits for them in the socket's queue
+        # (rather than importing the same modules beside them), and is served once they are done
+        if listen_fd is None:
+            self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.listener.bind(path)
+            self.listener.listen(64)
+        else:  # made by start(), before any job could look for it
+            self.listener = socket.socket(fileno=listen_fd)
         for m in preload:
             importlib.import_module(m)
         self.entry = load_entry(entry)
+        self.lazy = entry == ENTRY  # the stage a job runs imported here for the first one (job_modules)
         self.files = module_files()
-        # what the imports set in the environment (cv2 sets LD_LIBRARY_PATH, torch its inductor cache):
-        # a job's own imports would set it too, so it is applied to each job's environment
-        self.imported = {k: os.environ.get(k) for k in self.env.keys() | os.environ.keys()
-                         if os.environ.get(k) != self.env.get(k)}
+        self.imported = self.imports_set()
         self.path, self.parent, self.log = path, parent, log
         self.stopping: list[str] = []
         self.stale: str | None = None
@@ -212,16 +234,37 @@ class _Server:
         os.set_blocking(self.wake_w, False)
         signal.set_wakeup_fd(self.wake_w)
         signal.signal(signal.SIGCHLD, lambda *a: None)  # wakes the loop through the pipe
-        self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.listener.bind(path)
-        self.listener.listen(64)
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.listener, selectors.EVENT_READ)
         self.sel.register(self.wake_r, selectors.EVENT_READ)
         self.say(f"{len(self.files)} modules imported in {time.perf_counter() - t0:.1f} s; serving at {path} (pid {os.getpid()})")
 
+    def imports_set(self) -> dict[str, str | None]:
+        """What the imports set in the environment (cv2 sets LD_LIBRARY_PATH, torch its inductor cache):
+        a job's own imports would set it too, so it is applied to each job's environment."""
+        return {k: os.environ.get(k) for k in self.env.keys() | os.environ.keys() if os.environ.get(k) != self.env.get(k)}
+
+    def import_for(self, argv: list[str]) -> None:
+        """Import the modules a job of ``argv`` imports (:func:`job_modules`) once, here, so that it and
+        every later job of its stage are forked with them; their files join those watched for changes.
+        A module that fails to import is left to the job, whose own import then says why."""
+        todo = [m for m in job_modules(argv) if m not in sys.modules] if self.lazy else []
+        if not todo:
+            return
+        t0 = time.perf_counter()
+        try:
+            for m in todo:
+                importlib.import_module(m)
+        except Exception as e:  # noqa: BLE001  (the job's own import reports it)
+            self.say(f"{' '.join(todo)} not imported here ({type(e).__name__}: {e})")
+        for f, stat in module_files().items():
+            self.files.setdefault(f, stat)
+        self.imported = self.imports_set()
+        self.say(f"{' '.join(todo)} imported in {time.perf_counter() - t0:.1f} s")
+
     def say(self, text: str) -> None:
-        self.log.write(f"eegexp.prefork: {text}\n")
+        name = Path(self.path).stem  # a run's servers share a log: each line says which one it is from
+        self.log.write(f"eegexp.prefork{f' [{name}]' if name.startswith('threads-') else ''}: {text}\n")
         self.log.flush()
 
     def run(self) -> None:
@@ -266,6 +309,9 @@ class _Server:
                    env_difference(request["env"], self.env) or ("no standard streams" if len(fds) != 3 else None))
         if refused:
             _send(conn, {"refused": refused})
+        if not refused:
+            self.import_for(request["argv"])
+        if refused or _gone(conn):  # refused, or its command ended while it waited (killed, say)
             conn.close()
             for fd in fds:
                 os.close(fd)
@@ -305,7 +351,7 @@ class _Server:
         """Report each ended child's exit status to its command."""
         while self.jobs:
             try:
-                pid, status = os.waitpid(-1, os.WNOHANG)
+                pid, status, usage = os.wait4(-1, os.WNOHANG)
             except ChildProcessError:
                 return
             if pid == 0:
@@ -320,7 +366,9 @@ class _Server:
             except KeyError:
                 pass  # its command had ended already
             conn.close()
-            self.say(f"job {pid} ended: {f'killed by signal {-code}' if code < 0 else f'exit {code}'}")
+            # what Snakemake's benchmark: files of a forked job cannot count (they measure its command)
+            self.say(f"job {pid} ended: {f'killed by signal {-code}' if code < 0 else f'exit {code}'}; "
+                     f"{usage.ru_utime + usage.ru_stime:.1f} CPU-s, {usage.ru_maxrss / 1024:.0f} MiB at most")
 
 
 def _recv_request(conn: socket.socket) -> tuple[dict, list[int]]:
@@ -337,6 +385,16 @@ def _recv_request(conn: socket.socket) -> tuple[dict, list[int]]:
         body += more
     conn.settimeout(None)
     return json.loads(body), fds
+
+
+def _gone(conn: socket.socket) -> bool:
+    """Whether a job's command has closed its end (it sends nothing after its request)."""
+    try:
+        return conn.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True
 
 
 def _send(conn: socket.socket, message: dict) -> None:
@@ -420,22 +478,24 @@ def _fresh_random_state() -> None:
         sys.modules["torch"].seed()
 
 
-class ServerProcess:
-    """A server process started by :func:`start`; :meth:`stop` ends it and its jobs' children."""
+class Servers:
+    """The servers started by :func:`start`; :meth:`stop` ends them and their jobs' children."""
 
-    def __init__(self, process: subprocess.Popen, folder: str, path: str):
-        self.process, self.folder, self.path = process, folder, path
+    def __init__(self, processes: list[subprocess.Popen], folder: str):
+        self.processes, self.folder = processes, folder
 
     def stop(self) -> None:
-        if os.environ.get(ENV) == self.path:
+        if os.environ.get(ENV) == self.folder:
             del os.environ[ENV]
-        if self.process.poll() is None:
-            self.process.terminate()
+        for p in self.processes:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.processes:
             try:
-                self.process.wait(timeout=30)
+                p.wait(timeout=30)
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+                p.kill()
+                p.wait()
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
@@ -460,20 +520,36 @@ def remove_stale_folders(tmp: Path) -> list[Path]:
     return gone
 
 
-def start(threads: int, log: Path) -> ServerProcess:
-    """Start a server for this process's jobs: in the environment Snakemake gives a job of ``threads``
-    threads, its lines appended to ``log``, and ``$EEGEXP_PREFORK`` set here for the jobs to find it.
-    It ends with this process if :meth:`ServerProcess.stop` is not called."""
+def socket_path(folder: str, threads: int | str) -> str:
+    """The socket in a run's folder (:func:`start`) of the server for jobs of ``threads`` threads (their
+    ``OMP_NUM_THREADS``; empty: unset)."""
+    return os.path.join(folder, f"threads-{threads or 'default'}.socket")
+
+
+def start(threads: Iterable[int], log: Path) -> Servers:
+    """Start a server for this process's jobs of each thread count in ``threads``: each in the
+    environment Snakemake gives a job of that many threads (what its imports read), its socket made
+    here, listening before any job can look for it, and its lines appended to ``log``.
+    ``$EEGEXP_PREFORK`` is set to their folder, where a job finds the server of its threads. They end
+    with this process if :meth:`Servers.stop` is not called."""
     remove_stale_folders(Path(tempfile.gettempdir()))
     folder = tempfile.mkdtemp(prefix=FOLDER.format(pid=os.getpid()))  # the user's own (mode 700)
-    path = os.path.join(folder, "socket")
-    env = {**os.environ, **{v: str(threads) for v in THREAD_VARS}}
     log.parent.mkdir(parents=True, exist_ok=True)
+    processes = []
     with open(log, "a") as out:
-        process = subprocess.Popen([sys.executable, "-m", "eegexp.prefork", "--serve", path, "--parent", str(os.getpid())],
-                                   env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
-    os.environ[ENV] = path
-    return ServerProcess(process, folder, path)
+        for n in sorted(set(threads)):
+            path = socket_path(folder, n)
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as listener:
+                listener.bind(path)
+                listener.listen(64)
+                env = {**os.environ, **{v: str(n) for v in THREAD_VARS}}
+                processes.append(subprocess.Popen(
+                    [sys.executable, "-m", "eegexp.prefork", "--serve", path, "--fd", str(listener.fileno()),
+                     "--parent", str(os.getpid())],
+                    env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                    pass_fds=[listener.fileno()]))
+    os.environ[ENV] = folder
+    return Servers(processes, folder)
 
 
 if __name__ == "__main__":

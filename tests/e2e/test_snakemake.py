@@ -109,7 +109,7 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     # most trainings and evaluations were forked from the run's prefork server (eegexp/prefork.py; those
     # before it had imported started by themselves), each ending well, and the server refused none of them
     served = (root / "logs" / "prefork.log").read_text()
-    starts, ends = re.findall(r"job \d+: (\S+)", served), re.findall(r"job \d+ ended: (.*)", served)
+    starts, ends = re.findall(r"job \d+: (\S+)", served), re.findall(r"job \d+ ended: ([^;]*)", served)
     forked = {stage: starts.count(stage) for stage in ("train", "evaluate")}
     assert sum(forked.values()) >= STUDY_RUNS and set(ends) == {"exit 0"} and len(ends) == len(starts), served
     refused = [p.name for stage in forked for p in (root / "logs").glob(f"{stage}.*.log")

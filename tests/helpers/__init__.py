@@ -65,7 +65,8 @@ RUNNING: list[subprocess.Popen] = []  # the Snakemake runs of this process under
 # that differs from it only in what no import reads: the between-workflow cache's folder). A run in
 # another environment (``env=``: SLURM's) or through another module starts by itself, and so does every
 # run the warm process refuses (the checkout's code changed since it imported: it then ends, and the next
-# run starts a new one) or that comes while it imports. EEGEXP_WARM_SNAKEMAKE=0: every run by itself.
+# run starts a new one); a run that comes while it imports waits for it. EEGEXP_WARM_SNAKEMAKE=0: every
+# run by itself.
 # Besides Snakemake and the Snakefile's imports: smart_open, with which Snakemake reads the Snakefile (it
 # imports requests and urllib3, 140 modules), and the plugin registries filled (tests/helpers/snakemake_plugins.py):
 # a forked dry run of the tiny study 0.77 machine CPU-s against 1.12 without those two (in turns, AMD EPYC)
@@ -87,8 +88,8 @@ def _worker_env() -> dict[str, str]:
 def _use_warm_snakemake() -> str | None:
     """The socket of this process's warm Snakemake for one run (give it back with :func:`_done_with`),
     started here where none runs or where this process's environment has changed since it started (an
-    import here sets a variable: cv2 its library path), or None with ``EEGEXP_WARM_SNAKEMAKE=0``. A new
-    one imports while its first runs start by themselves; the one it replaces ends after its last run."""
+    import here sets a variable: cv2 its library path), or None with ``EEGEXP_WARM_SNAKEMAKE=0``. A run
+    that asks a new one while it imports waits for it; the one it replaces ends after its last run."""
     import tempfile
 
     if os.environ.get("EEGEXP_WARM_SNAKEMAKE") == "0":

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -164,3 +165,73 @@ def test_the_folders_of_servers_whose_run_has_ended_are_removed(tmp_path):
     (tmp_path / "eegexp-prefork-other").mkdir()  # not a server's name: left alone
     assert remove_stale_folders(tmp_path) == [dead]
     assert not dead.exists() and live.exists() and (tmp_path / "eegexp-prefork-other").exists()
+
+
+def test_a_job_that_comes_while_the_server_imports_waits_and_is_forked(tmp_path, env):
+    """The socket listens before the imports: a job that asks meanwhile is queued, not turned away to
+    import the same modules beside the server, and is forked once the imports are done."""
+    release = tmp_path / "release"
+    slow = tmp_path / "mods" / "prefork_slow.py"
+    slow.parent.mkdir()
+    slow.write_text(f"import os, time\nwhile not os.path.exists({str(release)!r}):\n    time.sleep(0.02)\n")
+    env = {**env, "PYTHONPATH": os.pathsep.join([str(slow.parent), str(ROOT)])}
+    sock, log = tmp_path / "socket", tmp_path / "server.log"
+    proc = start_prefork_server(sock, log, env, "--preload", "prefork_slow", "--entry", JOB)
+    try:
+        wait_for(sock.exists, "the server's socket")
+        job = subprocess.Popen([sys.executable, "-c", CLIENT, "show"], cwd=ROOT, env={**env, "EEGEXP_PREFORK": str(sock)},
+                               stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(lambda: job.poll() is not None or "job " in log.read_text() or _queued(sock),
+                 "the job's connection in the server's queue")
+        assert job.poll() is None and "serving at" not in log.read_text()  # the imports are still running
+        release.touch()
+        out, err = job.communicate(timeout=120)
+        assert job.returncode == 0, err
+        assert json.loads(out.splitlines()[0])["ppid"] == proc.pid  # forked by the server, not by itself
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+
+
+def _queued(sock: Path) -> bool:
+    """Whether a connection waits in the queue of the listening Unix socket ``sock``: the kernel's end of
+    a connection not yet accepted is named by the listener's path in ``/proc/net/unix`` beside it."""
+    lines = Path("/proc/net/unix").read_text().splitlines()[1:]
+    return sum(line.split()[-1] == str(sock) for line in lines if len(line.split()) >= 8) > 1
+
+
+def test_a_runs_servers_one_for_each_thread_count_take_the_jobs_of_their_threads(tmp_path, monkeypatch):
+    """``start``: a server for each thread count of the run's stage jobs, in one folder; a job goes to the
+    server of its threads (``OMP_NUM_THREADS``, as Snakemake sets it), which imports its stage once for
+    every job of that stage, and a job of threads no server has starts by itself, without a word."""
+    from eegexp import prefork
+
+    monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    monkeypatch.delenv(prefork.ENV, raising=False)
+    log = tmp_path / "prefork.log"
+    servers = prefork.start([2, 1, 2], log)
+    try:
+        folder = os.environ[prefork.ENV]
+        assert folder == servers.folder and len(servers.processes) == 2
+        assert sorted(os.listdir(folder)) == ["threads-1.socket", "threads-2.socket"]  # listening from the start
+
+        def job(threads, *argv):
+            return subprocess.run([sys.executable, "-m", "eegexp.prefork", *argv], cwd=ROOT, capture_output=True, text=True,
+                                  env={**os.environ, **{v: threads for v in prefork.THREAD_VARS}}, timeout=300)
+
+        for threads in ("1", "1", "2"):
+            r = job(threads, "capture", "--help")
+            assert r.returncode == 0 and "capture" in r.stdout and r.stderr == "", r.stderr
+        r = job("3", "--help")
+        assert r.returncode == 0 and r.stdout.startswith("usage: eegexp <stage>") and r.stderr == ""
+        text = log.read_text()
+        for threads, jobs in (("1", 2), ("2", 1)):
+            mine = [ln for ln in text.splitlines() if ln.startswith(f"eegexp.prefork [threads-{threads}]: ")]
+            assert sum(": job " in ln and ln.endswith(" capture --help") for ln in mine) == jobs, text
+            assert sum("eegexp.stages.capture imported" in ln for ln in mine) == 1, text  # once a server
+            assert sum(" ended: exit 0; " in ln and " CPU-s, " in ln for ln in mine) == jobs, text
+        assert len(re.findall(r": job \d+: ", text)) == 3  # the job of 3 threads was nobody's
+    finally:
+        servers.stop()
+    assert prefork.ENV not in os.environ and not Path(folder).exists()
+    assert all(p.poll() is not None for p in servers.processes)

@@ -1,4 +1,5 @@
 # Helpers of the workflow: the Hydra-composed config, the layout of its files, the grid, the stages.
+from collections import Counter
 import os
 import shlex
 import sys
@@ -114,25 +115,29 @@ def stage(name):
     another spelling of --config (defaults spelled out, overrides reordered) reruns no job. The command
     is ``eegexp <stage>`` forked from this run's warm process where one takes it (eegexp/prefork.py)."""
     cmd = Portable(f"eegexp {name}", f"{PYTHON} -m eegexp.prefork {name} {HYDRA_ARGS}")
-    return lambda wildcards: cmd
 
+    def command(wildcards):
+        return cmd
 
-# the stages whose jobs the run's warm process serves (eegexp.prefork.PRELOAD: they import torch)
-WARM_STAGES = {m.rsplit(".", 1)[1] for m in prefork.PRELOAD}
+    command.stage = name  # a stage job's (start_prefork counts them)
+    return command
 
 
 def start_prefork():
-    """The warm process of this run (eegexp/prefork.py), where it saves more than its own start: jobs
-    run on this machine (not SLURM's), at least two of them import torch, and ``EEGEXP_PREFORK`` is not
-    0. Its jobs are those of ``grid.threads`` threads (the trainings' and evaluations'); None else."""
+    """This run's warm processes (eegexp/prefork.py), where they save more than their own start: jobs
+    run on this machine (not SLURM's), ``EEGEXP_PREFORK`` is not 0, and one server for each thread count
+    that at least two stage jobs to run have (a server's imports read the threads' variables), from which
+    those jobs are forked. None where there is none."""
     if (os.environ.get(prefork.ENV) == "0" or workflow.touch
             or getattr(workflow.executor_plugin, "name", None) != "local"):
         return None
-    warm = [j for j in workflow.dag.needrun_jobs() if j.rule.name.split("_")[0] in WARM_STAGES]  # evaluate_adapted too
-    if len(warm) < 2:
+    jobs = Counter(min(j.threads, workflow.cores) for j in workflow.dag.needrun_jobs()
+                   if getattr(getattr(j.rule.params, "cmd", None), "stage", None))
+    threads = [n for n, count in jobs.items() if count >= 2]
+    if not threads:
         return None
     try:
-        return prefork.start(min(CFG.grid.threads, workflow.cores), L.log("prefork"))
+        return prefork.start(threads, L.log("prefork"))
     except OSError as e:  # no temporary folder to listen in, say: every job starts by itself
         print(f"eegexp.prefork: not started ({e}); every job starts a process of its own", file=sys.stderr)
         return None
