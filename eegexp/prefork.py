@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import ctypes
+import gc
 import importlib
 import io
 import json
@@ -318,6 +319,9 @@ class _Server:
             return
         for stream in (sys.stdout, sys.stderr, self.log):
             stream.flush()
+        # what the server made, out of the child's garbage collections: a collection over it would write
+        # to every page of its objects, and each such page is copied for the child
+        gc.freeze()
         pid = os.fork()
         if pid == 0:
             code = 1
