@@ -59,6 +59,10 @@ PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "O
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 ENTRY = "eegexp.cli:main"  # what a child runs with the job's arguments (its stage imported by the server: job_modules)
+# what a run's servers import before any stage: torch first, as a training's own process imports it. A
+# training forked from a server that had imported NumPy, OpenCV and the light stages before torch ran 7 %
+# slower (SE-ResNeXt50, one thread, forked in turns from either; AMD EPYC)
+FIRST = ("torch",)
 FORWARDED = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
 _HEADER = struct.Struct("!I")
 _PR_SET_PDEATHSIG = 1
@@ -549,7 +553,7 @@ def start(threads: Iterable[int], log: Path) -> Servers:
                 env = {**os.environ, **{v: str(n) for v in THREAD_VARS}}
                 processes.append(subprocess.Popen(
                     [sys.executable, "-m", "eegexp.prefork", "--serve", path, "--fd", str(listener.fileno()),
-                     "--parent", str(os.getpid())],
+                     "--parent", str(os.getpid()), "--preload", ",".join(FIRST)],
                     env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                     pass_fds=[listener.fileno()]))
     os.environ[ENV] = folder
