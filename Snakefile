@@ -80,8 +80,8 @@ onstart:
     from eegexp.stages.status import follow_in_background
 
     PROGRESS.append(follow_in_background(Path(ROOT), CFG))
-    # the process that has imported torch and the stage apps once, from which the jobs that import
-    # them are forked (eegexp/prefork.py; EEGEXP_PREFORK=0: every job starts by itself)
+    # the warm processes, one for each thread count of the stage jobs, from which those jobs are
+    # forked (eegexp/prefork.py; EEGEXP_PREFORK=0: every job starts by itself)
     PROGRESS.append(start_prefork())
 
 

@@ -256,16 +256,16 @@ class _Server:
         todo = [m for m in job_modules(argv) if m not in sys.modules] if self.lazy else []
         if not todo:
             return
-        t0 = time.perf_counter()
+        t0, said = time.perf_counter(), None
         try:
             for m in todo:
                 importlib.import_module(m)
         except Exception as e:  # noqa: BLE001  (the job's own import reports it)
-            self.say(f"{' '.join(todo)} not imported here ({type(e).__name__}: {e})")
+            said = f"not imported here ({type(e).__name__}: {e})"
         for f, stat in module_files().items():
             self.files.setdefault(f, stat)
         self.imported = self.imports_set()
-        self.say(f"{' '.join(todo)} imported in {time.perf_counter() - t0:.1f} s")
+        self.say(f"{' '.join(todo)} {said or f'imported in {time.perf_counter() - t0:.1f} s'}")
 
     def say(self, text: str) -> None:
         name = Path(self.path).stem  # a run's servers share a log: each line says which one it is from
@@ -314,7 +314,7 @@ class _Server:
                    env_difference(request["env"], self.env) or ("no standard streams" if len(fds) != 3 else None))
         if refused:
             _send(conn, {"refused": refused})
-        if not refused:
+        else:
             self.import_for(request["argv"])
         if refused or _gone(conn):  # refused, or its command ended while it waited (killed, say)
             conn.close()

@@ -106,8 +106,8 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     montage = json.loads((root / "localize" / "train" / "montage.json").read_text())  # from the generated labels
     assert montage["registered"] >= 9 and montage["source"] == "labels" and "montage-dig.fif" in montage["files"]
     assert json.loads((root / "localize" / "train" / "accuracy.json").read_text())["electrodes"]["mean"] < 6.0
-    # most trainings and evaluations were forked from the run's prefork server (eegexp/prefork.py; those
-    # before it had imported started by themselves), each ending well, and the server refused none of them
+    # the trainings and evaluations were forked from the run's prefork servers (eegexp/prefork.py), each
+    # ending well, and the servers refused none of them
     served = (root / "logs" / "prefork.log").read_text()
     starts, ends = re.findall(r"job \d+: (\S+)", served), re.findall(r"job \d+ ended: ([^;]*)", served)
     forked = {stage: starts.count(stage) for stage in ("train", "evaluate")}
