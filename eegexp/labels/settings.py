@@ -6,6 +6,7 @@ registration, the click, the nearest point's pixel); ``experiment=refined`` take
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 from ..core.settings import setting
 
@@ -58,6 +59,9 @@ class ViewSettings:
 
     per_electrode: int = setting(25, ge=1)  # each electrode's most face-on training frames
     min_cos: float = setting(0.8, ge=0, le=1)
+    # an electrode fewer than min_views frames face at min_cos: its least grazing views, down to this
+    # cosine (views.view_min_cos); null: such an electrode keeps its click
+    fallback_min_cos: Optional[float] = setting(None, ge=0, le=1)
     search_mm: float = setting(9.0, gt=0)  # its blob: within this of the current estimate
     min_pixels: int = setting(4, ge=1)
     min_whiteness: float = setting(0.85, ge=0, le=1)  # min over max color channel (light electrodes, blue cap)

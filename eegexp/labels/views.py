@@ -19,19 +19,37 @@ from .registration import crop_window
 from .settings import ViewSettings
 
 
-def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:
-    """The frames (indices into ``T_EF_K`` (F, 4, 4), sorted) in which some electrode faces the camera
-    best: each electrode's ``per_electrode`` most face-on frames (by the predicted cosine between its
-    normal and the line of sight, at least ``min_cos``), together."""
+def facing_cos(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray) -> np.ndarray:
+    """(F, N): the cosine between each electrode's normal and the line of sight to it in each frame of
+    ``T_EF_K`` (F, 4, 4); -1 where it is undefined."""
     T_K_EF = geo.inv(np.asarray(T_EF_K))
     p = np.einsum("fij,nj->fni", T_K_EF[:, :3, :3], electrodes_EF) + T_K_EF[:, None, :3, 3]
     n = np.einsum("fij,nj->fni", T_K_EF[:, :3, :3], normals_EF)
-    cos = np.sum(n * -p, axis=-1) / np.linalg.norm(p, axis=-1)  # (F, N)
-    cos = np.where(np.isfinite(cos), cos, -1.0)
+    cos = np.sum(n * -p, axis=-1) / np.linalg.norm(p, axis=-1)
+    return np.where(np.isfinite(cos), cos, -1.0)
+
+
+def view_min_cos(cos: np.ndarray, s: ViewSettings) -> np.ndarray:
+    """(N,): how face-on a view of each electrode must be (``cos`` (F, N) from :func:`facing_cos`):
+    ``min_cos``, and ``fallback_min_cos`` (where that is set) for an electrode fewer than ``min_views``
+    frames face so, so that a lateral electrode the session's poses never face squarely is still found
+    in its least grazing views (its ``per_electrode`` most face-on ones, as every electrode)."""
+    out = np.full(cos.shape[1], float(s.min_cos))
+    if s.fallback_min_cos is not None:
+        out[np.sum(cos >= s.min_cos, axis=0) < s.min_views] = min(float(s.fallback_min_cos), float(s.min_cos))
+    return out
+
+
+def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:
+    """The frames (indices into ``T_EF_K`` (F, 4, 4), sorted) in which some electrode faces the camera
+    best: each electrode's ``per_electrode`` most face-on frames (by the predicted cosine between its
+    normal and the line of sight, at least :func:`view_min_cos`'s), together."""
+    cos = facing_cos(T_EF_K, electrodes_EF, normals_EF)  # (F, N)
+    least = view_min_cos(cos, s)
     pick: set[int] = set()
     for i in range(cos.shape[1]):
         order = np.argsort(-cos[:, i], kind="stable")[: int(s.per_electrode)]
-        pick.update(int(j) for j in order if cos[j, i] >= s.min_cos)
+        pick.update(int(j) for j in order if cos[j, i] >= least[i])
     return np.array(sorted(pick), dtype=int)
 
 
@@ -71,11 +89,13 @@ def blob_point(points_K: np.ndarray, vs: np.ndarray, us: np.ndarray, camera: RGB
 
 
 def estimate_electrodes(frames_data, T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray,
-                        camera: RGBDCamera, radius_mm: float, s: ViewSettings) -> dict:
+                        camera: RGBDCamera, radius_mm: float, s: ViewSettings,
+                        min_cos: np.ndarray | None = None) -> dict:
     """Electrode positions (N, 3) in the model frame from many views.
 
     ``frames_data``: a callable ``j -> (depth, color)`` for the frames of ``T_EF_K`` (F, 4, 4), their
-    refined poses; ``electrodes_EF`` (N, 3) the click's estimate, ``normals_EF`` (N, 3) its normals.
+    refined poses; ``electrodes_EF`` (N, 3) the click's estimate, ``normals_EF`` (N, 3) its normals;
+    ``min_cos`` (N,) how face-on each electrode's views must be (:func:`view_min_cos`; None: ``s.min_cos``).
     Returns ``points_EF`` (N, 3; the click's where fewer than ``min_views`` views agree), ``n_views``
     (N,), ``spread_mm`` (N,: the inliers' RMS distance from their mean), ``moved_mm`` (N,: from the
     click), ``views`` (F, N, 3) every detection (NaN: none)."""
@@ -84,6 +104,7 @@ def estimate_electrodes(frames_data, T_EF_K: np.ndarray, electrodes_EF: np.ndarr
     F = len(T_EF_K)
     cache: dict[int, tuple] = {}
     dets = np.full((F, n_el, 3), np.nan)
+    least = np.full(n_el, float(s.min_cos)) if min_cos is None else np.asarray(min_cos, dtype=float)
     for _ in range(max(1, int(s.rounds))):
         dets[:] = np.nan
         for j in range(F):
@@ -91,7 +112,7 @@ def estimate_electrodes(frames_data, T_EF_K: np.ndarray, electrodes_EF: np.ndarr
             p_K = geo.transform_points(T_K_EF, est)
             n_K = normals_EF @ T_K_EF[:3, :3].T
             cos = np.sum(n_K * -p_K, axis=1) / np.linalg.norm(p_K, axis=1)
-            want = np.flatnonzero(np.isfinite(cos) & (cos >= s.min_cos))
+            want = np.flatnonzero(np.isfinite(cos) & (cos >= least))
             if not len(want):
                 continue
             if j not in cache:

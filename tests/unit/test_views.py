@@ -1,0 +1,47 @@
+"""Which frames each electrode is looked for in (eegexp.labels.views): the most face-on ones, and for an
+electrode that no frame faces squarely its least grazing ones where ``labels.views.fallback_min_cos`` is set."""
+
+import numpy as np
+
+from eegexp.core import geometry as geo
+from eegexp.labels.settings import ViewSettings
+from eegexp.labels.views import facing_cos, select_views, view_min_cos
+
+
+def _scene():
+    """A head-sized sphere seen from above in an arc: electrode 0 on the crown, which every camera faces
+    (cos 0.75-0.86, the middle of the arc best); electrode 1 on the side, which the arc's one end sees at
+    61 degrees (cos 0.48) and the other not at all."""
+    normals = np.array([[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]])
+    electrodes = 90.0 * normals
+    eyes = [600 * np.array([np.sin(a), 0.5 * np.cos(a), np.cos(a)]) for a in np.linspace(-0.5, 0.5, 9)]
+    poses = np.array([geo.look_at(e, np.zeros(3), np.array([1.0, 0.0, 0.0])) for e in eyes])  # T_EF_K
+    return poses, electrodes, normals
+
+
+def test_facing_cos_is_the_angle_between_the_normal_and_the_line_of_sight():
+    poses, electrodes, normals = _scene()
+    cos = facing_cos(poses, electrodes, normals)
+    eye = poses[:, :3, 3]
+    for i in range(2):
+        sight = eye - electrodes[i]
+        np.testing.assert_allclose(cos[:, i], sight @ normals[i] / np.linalg.norm(sight, axis=1), atol=1e-12)
+
+
+def test_an_electrode_no_frame_faces_squarely_is_looked_for_in_its_least_grazing_frames():
+    poses, electrodes, normals = _scene()
+    cos = facing_cos(poses, electrodes, normals)
+    assert (cos[:, 0] >= 0.7).all() and cos[:, 1].max() < 0.7 and (cos[:, 1] >= 0.3).sum() == 4
+    strict = ViewSettings(min_cos=0.7, min_views=3, per_electrode=4)
+    np.testing.assert_array_equal(view_min_cos(cos, strict), [0.7, 0.7])  # null: every electrode alike
+    crown = set(np.argsort(-cos[:, 0], kind="stable")[:4])
+    assert set(select_views(poses, electrodes, normals, strict)) == crown  # electrode 1 gets no frame
+
+    relaxed = ViewSettings(min_cos=0.7, min_views=3, per_electrode=5, fallback_min_cos=0.3)
+    np.testing.assert_array_equal(view_min_cos(cos, relaxed), [0.7, 0.3])  # the crown keeps min_cos
+    crown = set(np.argsort(-cos[:, 0], kind="stable")[:5])
+    side = {int(j) for j in np.argsort(-cos[:, 1], kind="stable")[:5] if cos[j, 1] >= 0.3}
+    assert side == {5, 6, 7, 8} and crown == {2, 3, 4, 5, 6}  # its four frames at cos >= 0.3, of its five best
+    assert set(select_views(poses, electrodes, normals, relaxed)) == crown | side
+    # a fallback above min_cos never makes an electrode stricter than min_cos
+    np.testing.assert_array_equal(view_min_cos(cos, ViewSettings(min_cos=0.7, fallback_min_cos=0.9)), [0.7, 0.7])
