@@ -210,6 +210,30 @@ def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radiu
     return out, heights
 
 
+def scalp_normals(model_points: np.ndarray, points_EF: np.ndarray, normals_EF: np.ndarray,
+                  dome_radius_mm: float, ring_mm: float = 20.0) -> np.ndarray:
+    """The scalp's normal (N, 3) under each electrode of ``points_EF`` (N, 3) on a fused surface: a sphere
+    fitted to the surface in a ring around it, outside its dome (``dome_radius_mm`` + 2 mm) and within
+    ``ring_mm``; the direction from the sphere's centre, on the side of ``normals_EF``. A click's own normal
+    comes from the depth around one pixel of one frame, and at a lateral electrode seen askew it is off
+    by as much as 30 degrees, so that the views it predicts to face the electrode do not. Where the ring
+    holds fewer than 20 points or the sphere is smaller than the ring, ``normals_EF``'s is kept."""
+    P = np.asarray(model_points, dtype=float)
+    out = np.asarray(normals_EF, dtype=float).copy()
+    for i, c in enumerate(np.asarray(points_EF, dtype=float)):
+        d = np.linalg.norm(P - c, axis=1)
+        ring = P[(d > dome_radius_mm + 2.0) & (d < ring_mm)]
+        if len(ring) < 20:
+            continue
+        center, radius = _fit_sphere(ring)
+        n = c - center
+        if not np.isfinite(radius) or radius < ring_mm or np.linalg.norm(n) == 0:
+            continue
+        n /= np.linalg.norm(n)
+        out[i] = n if n @ out[i] >= 0 else -n
+    return out
+
+
 def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares sphere through points (M, 3): centre, radius."""
     A = np.c_[2.0 * p, np.ones(len(p))]

@@ -45,3 +45,28 @@ def test_an_electrode_no_frame_faces_squarely_is_looked_for_in_its_least_grazing
     assert set(select_views(poses, electrodes, normals, relaxed)) == crown | side
     # a fallback above min_cos never makes an electrode stricter than min_cos
     np.testing.assert_array_equal(view_min_cos(cos, ViewSettings(min_cos=0.7, fallback_min_cos=0.9)), [0.7, 0.7])
+
+
+def test_the_scalp_normal_under_a_click_comes_from_the_fused_surface_not_from_the_click(rng):
+    """A head of radius 80 mm sampled as a fused surface, a 3 mm dome of radius 5 mm on it at a lateral
+    electrode: the normal a click askew gave (30 degrees off) becomes the scalp's under the dome, within
+    a degree; where the surface has no ring around the click (off the model) the click's stays."""
+    from eegexp.labels.views import scalp_normals
+
+    d = rng.normal(size=(60000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    surface = 80.0 * d
+    axis = np.array([0.0, 0.8, 0.6])
+    near = np.linalg.norm(surface - 80.0 * axis, axis=1) < 5.0
+    surface[near] += 3.0 * axis  # the electrode's dome
+    tilt = geo.rotvec_to_matrix(np.radians(30.0) * np.array([1.0, 0.0, 0.0]))
+    click, click_normal = 80.0 * axis + 2.0 * np.array([1.0, 0.0, 0.0]), tilt @ axis
+    out = scalp_normals(surface, np.array([click, [0.0, 0.0, 300.0]]), np.array([click_normal, [0.0, 0.0, 1.0]]), 5.0)
+    expect = click / np.linalg.norm(click)  # the sphere's normal under the click
+
+    def angle(a, b):
+        return np.degrees(np.arccos(np.clip(a @ b, -1, 1)))
+
+    assert angle(click_normal, expect) > 25
+    assert angle(out[0], expect) < 1.0
+    np.testing.assert_array_equal(out[1], [0.0, 0.0, 1.0])
