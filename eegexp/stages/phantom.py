@@ -79,10 +79,12 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
                  e["n_views"], "-" if e["spread_mm"] is None else f"{e['spread_mm']:.2f}",
                  "-" if e["dome_mm"] is None else f"{e['dome_mm']:.2f}")
         if lc.electrodes == "views" and e["n_views"] < vs.min_views and e["dome_mm"] is None:
+            lower = ("labels.views.fallback_min_cos looks for it in views less face-on" if vs.fallback_min_cos is None
+                     else f"none down to labels.views.fallback_min_cos = {vs.fallback_min_cos:g} either")
             log.warning("%s: found in %d views facing the camera (cos >= labels.views.min_cos = %g; "
                         "labels.views.min_views = %d) and no dome near its click: its labels are the click's, carried "
-                        "by eq. (2); a session with more frames facing it finds it", e["name"], e["n_views"],
-                        vs.min_cos, vs.min_views)
+                        "by eq. (2); a session with more frames facing it finds it (%s)", e["name"], e["n_views"],
+                        vs.min_cos, vs.min_views, lower)
     if "calibration_check" in record:
         c = record["calibration_check"]
         log.info("calibration check: T_R_K solved from %d registered poses differs from the calibration's by %.2f mm "
