@@ -44,7 +44,9 @@ ELECTRODES = FileSpec(
         Key("electrodes", "list[object]", "name, x, y, z (M, mm), normal, click_x/y/z (the click in M: eq. (1), or "
             "for a reference that spans frames, through the marked frame's registered pose), moved_mm, n_views, "
             "spread_mm, dome_mm, marked_frame, carried_by (reference frame, registration, or calibration where "
-            "that frame's registration was not accepted)"),
+            "that frame's registration was not accepted); with views, view_normal (the normal its views were "
+            "chosen by: the fused surface's under the click, or the click's) and view_min_cos (how face-on its "
+            "views had to be: labels.views.min_cos, or fallback_min_cos for an electrode few frames face)"),
         Key("fiducials", "list[object]", "name, x, y, z (M, mm): the reference's NAS, LPA, RPA, where it has them; "
             "marked in more frames (reference.json's fiducial_views), each carried by its frame's registration, "
             "their median, with n_views, spread_mm and the frames used: what the refined labels' fiducials are",
@@ -100,6 +102,8 @@ class PhantomElectrode(Strict):
     dome_mm: Finite | None = None
     marked_frame: int | None = None  # absent in the phantom files of older versions
     carried_by: Literal["reference frame", "registration", "calibration"] | None = None
+    view_normal: list[Finite] | None = None  # labels.electrodes views: the normal its views were chosen by
+    view_min_cos: Finite | None = None  # and how face-on they had to be
 
 
 class PhantomFiducial(Strict):

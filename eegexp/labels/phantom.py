@@ -43,6 +43,8 @@ class Phantom:
     frames: dict[str, list[int]] = field(default_factory=dict)  # the frames fused and the views
     solved: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (T_R_EF, T_M_K) accepted
     fiducials: dict[str, dict] = field(default_factory=dict)  # fused from marks in many frames (fuse_fiducial_marks)
+    view_normals_M: np.ndarray | None = None  # (N, 3) with views: the normals the views were chosen by
+    view_min_cos: np.ndarray | None = None  # (N,) and how face-on they had to be (views.view_min_cos)
 
 
 def fuse_fiducial_marks(marks: list[tuple[str, int, np.ndarray]], T_M_K_of: dict[int, np.ndarray]) -> dict[str, dict]:
@@ -140,6 +142,7 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
     n = len(ref.names)
     points, n_views, spread = clicks_M, np.zeros(n, int), np.full(n, np.nan)
     dome = np.full(n, np.nan)
+    n_v = least = None
     if electrodes == "views":
         # which frames face each electrode: by the fused surface's normal under its click where there is one
         n_v = scalp_normals(model.points, clicks_M, n_M, electrode_radius_mm) if s.model == "fused" else n_M
@@ -156,4 +159,4 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
         solved += [(T_R_EF[i], g.T_EF_K) for i, g in zip(idx, regs) if g.accepted]
         record_frames["views"] = [int(x) for x in fr]
     return Phantom(model, T_EF_K_ref, clicks_M, n_M, points, n_views, spread, dome, carried, record_frames, solved,
-                   fiducials)
+                   fiducials, n_v, least)

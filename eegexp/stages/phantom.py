@@ -59,6 +59,9 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
         "dome_mm": None if not np.isfinite(h) else float(h), "marked_frame": int(f), "carried_by": str(cb),
     } for n, p, nn, c, m, k, sp, h, f, cb in zip(names, ph.points_M, ph.normals_M, ph.clicks_M, moved, ph.n_views,
                                                  ph.spread_mm, ph.dome_mm, ref.frames, ph.carried_by)]
+    if ph.view_normals_M is not None:
+        for e, nv, c in zip(electrodes, ph.view_normals_M, ph.view_min_cos):
+            e["view_normal"], e["view_min_cos"] = [float(x) for x in nv], float(c)
     record = {
         "model": str(lc.refine.model), "source": str(lc.electrodes), "T_EF_K_ref": T_EF_K_ref.tolist(),
         "electrodes": electrodes, "model_points": len(model.points), "frames": ph.frames,

@@ -179,6 +179,11 @@ def test_refined_labels_through_the_stages(study, tmp_path, compose_cfg):
     phantom(compose_cfg(*over, f"out_dir={work / 'labels' / 'phantom'}"), progress=False)
     rec = json.loads((work / "labels" / "phantom" / "phantom.json").read_text())
     assert rec["source"] == "views" and rec["model"] == "fused" and sum(e["n_views"] > 0 for e in rec["electrodes"]) >= 4
+    # the views of each electrode chosen by the fused surface's normal under its click: a unit vector on
+    # the click's side, and how face-on they had to be (labels.views.min_cos, 0.6 here: no fallback set)
+    for e in rec["electrodes"]:
+        nv = np.array(e["view_normal"])
+        assert abs(np.linalg.norm(nv) - 1) < 1e-9 and nv @ np.array(e["normal"]) > 0 and e["view_min_cos"] == 0.6, e
     for session in ("test",):
         labels(compose_cfg(*over, f"session={session}", f"out_dir={work / 'labels'}"), progress=False)
     label_quality(compose_cfg(*over, f"out_dir={work / 'labels'}"), progress=False)
