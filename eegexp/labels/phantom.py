@@ -22,7 +22,7 @@ from ..core.errors import ArtifactError
 from .registration import bounding_sphere, fuse_model, model_from_frame, register_session
 from .settings import FuseSettings, RefineSettings, ViewSettings
 from .transfer import Reference
-from .views import estimate_electrodes, facing_cos, scalp_normals, select_views, snap_to_domes, view_min_cos
+from .views import estimate_electrodes, scalp_normals, select_views, snap_to_domes
 
 log = logging.getLogger("eegexp.phantom")
 
@@ -146,8 +146,7 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
     if electrodes == "views":
         # which frames face each electrode: by the fused surface's normal under its click where there is one
         n_v = scalp_normals(model.points, clicks_M, n_M, electrode_radius_mm) if s.model == "fused" else n_M
-        idx = select_views(T_init, clicks_M, n_v, v)
-        least = view_min_cos(facing_cos(T_init, clicks_M, n_v), v)
+        idx, least = select_views(T_init, clicks_M, n_v, v)
         fr = all_frames[idx]
         regs = register_session(session, fr, T_init[idx], clicks_M, model, s, workers, progress, desc="phantom: views")
         ok = np.array([g.accepted for g in regs], bool)

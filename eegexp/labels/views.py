@@ -40,17 +40,19 @@ def view_min_cos(cos: np.ndarray, s: ViewSettings) -> np.ndarray:
     return out
 
 
-def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray, s: ViewSettings) -> np.ndarray:
+def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.ndarray,
+                 s: ViewSettings) -> tuple[np.ndarray, np.ndarray]:
     """The frames (indices into ``T_EF_K`` (F, 4, 4), sorted) in which some electrode faces the camera
     best: each electrode's ``per_electrode`` most face-on frames (by the predicted cosine between its
-    normal and the line of sight, at least :func:`view_min_cos`'s), together."""
+    normal and the line of sight, at least :func:`view_min_cos`'s), together; and those thresholds (N,),
+    for :func:`estimate_electrodes`."""
     cos = facing_cos(T_EF_K, electrodes_EF, normals_EF)  # (F, N)
     least = view_min_cos(cos, s)
     pick: set[int] = set()
     for i in range(cos.shape[1]):
         order = np.argsort(-cos[:, i], kind="stable")[: int(s.per_electrode)]
         pick.update(int(j) for j in order if cos[j, i] >= least[i])
-    return np.array(sorted(pick), dtype=int)
+    return np.array(sorted(pick), dtype=int), least
 
 
 def detect(reg_rgb: np.ndarray, points_K: np.ndarray, predicted_K: np.ndarray, s: ViewSettings,

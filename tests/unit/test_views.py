@@ -35,14 +35,14 @@ def test_an_electrode_no_frame_faces_squarely_is_looked_for_in_its_least_grazing
     strict = ViewSettings(min_cos=0.7, min_views=3, per_electrode=4)
     np.testing.assert_array_equal(view_min_cos(cos, strict), [0.7, 0.7])  # null: every electrode alike
     crown = set(np.argsort(-cos[:, 0], kind="stable")[:4])
-    assert set(select_views(poses, electrodes, normals, strict)) == crown  # electrode 1 gets no frame
+    assert set(select_views(poses, electrodes, normals, strict)[0]) == crown  # electrode 1 gets no frame
 
     relaxed = ViewSettings(min_cos=0.7, min_views=3, per_electrode=5, fallback_min_cos=0.3)
     np.testing.assert_array_equal(view_min_cos(cos, relaxed), [0.7, 0.3])  # the crown keeps min_cos
     crown = set(np.argsort(-cos[:, 0], kind="stable")[:5])
     side = {int(j) for j in np.argsort(-cos[:, 1], kind="stable")[:5] if cos[j, 1] >= 0.3}
     assert side == {5, 6, 7, 8} and crown == {2, 3, 4, 5, 6}  # its four frames at cos >= 0.3, of its five best
-    assert set(select_views(poses, electrodes, normals, relaxed)) == crown | side
+    assert set(select_views(poses, electrodes, normals, relaxed)[0]) == crown | side
     # a fallback above min_cos never makes an electrode stricter than min_cos
     np.testing.assert_array_equal(view_min_cos(cos, ViewSettings(min_cos=0.7, fallback_min_cos=0.9)), [0.7, 0.7])
 
