@@ -8,7 +8,8 @@ Runs ``eegexp localize`` for (b), (c), (d) into ``localize/{session}.{run}/``, `
 ``….truth/``, each with the overrides given; (a) is
 (b)'s reference frame alone (``accuracy.json``'s ``one_frame``). Prints a Markdown table of the
 per-electrode Euclidean error in the true head frame (mean, median, 95th percentile; rigid: after a rigid
-alignment to the truth), the fiducials' errors and the head frame's, and each montage's wall time.
+alignment to the truth), the fiducials' errors and the head frame's (in M, and against the montage's
+electrodes aligned to the truth), and each montage's wall time.
 """
 
 from __future__ import annotations
@@ -46,14 +47,22 @@ def main() -> None:
     acc = {k: json.loads((out / "accuracy.json").read_text()) for k, (out, _) in variants.items()}
     rows = {"(a) one frame": acc["(b) network, fused"]["one_frame"], **{k: a["electrodes"] for k, a in acc.items()}}
     print(f"{session} of {cfg.experiment_name}, {cfg.localize.run} ({acc['(b) network, fused']['frame']} frame)\n")
-    print("| montage | mean (mm) | median | p95 | rigid mean | NAS / LPA / RPA (mm) | head frame (deg / mm) | time (s) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| montage | mean (mm) | median | p95 | rigid mean | NAS / LPA / RPA (mm) | head frame (deg / mm) "
+          "| the same against the electrodes | time (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+
+    def fid(a, key):
+        return " / ".join(f"{a[key][n]:.1f}" for n in ("NAS", "LPA", "RPA")) if key in a else "-"
+
+    def frame(a, key):
+        return f"{a[key]['rotation_deg']:.2f} / {a[key]['offset_mm']:.1f}" if key in a else "-"
+
     for k, e in rows.items():
         a = acc.get(k, {})
-        fid = " / ".join(f"{a['fiducials'][n]:.1f}" for n in ("NAS", "LPA", "RPA")) if "fiducials" in a else "-"
-        hf = f"{a['head_frame']['rotation_deg']:.2f} / {a['head_frame']['offset_mm']:.1f}" if "head_frame" in a else "-"
         t = f"{secs[k]:.1f}" if k in secs else "-"
-        print(f"| {k} | {e['mean']:.2f} | {e['median']:.2f} | {e['p95']:.2f} | {e['rigid_mean']:.2f} | {fid} | {hf} | {t} |")
+        print(f"| {k} | {e['mean']:.2f} | {e['median']:.2f} | {e['p95']:.2f} | {e['rigid_mean']:.2f} | "
+              f"{fid(a, 'fiducials')} | {frame(a, 'head_frame')} | {fid(a, 'fiducials_to_electrodes')}, "
+              f"{frame(a, 'head_frame_to_electrodes')} | {t} |")
 
 
 if __name__ == "__main__":

@@ -98,6 +98,11 @@ ACCURACY = FileSpec(
         Key("fiducials", "object", "name: the fused (or given) fiducial's error in M (mm)", required=False),
         Key("head_frame", "object", "rotation_deg and offset_mm of the head frame from the true one",
             required=False),
+        Key("fiducials_to_electrodes", "object", "name: the fiducial's error (mm) once the montage's electrodes are "
+            "aligned rigidly to the truth in M: its error against the electrodes, which the head coordinates carry (a "
+            "place of the whole montage in M, which the head frame cancels, apart)", required=False),
+        Key("head_frame_to_electrodes", "object", "rotation_deg and offset_mm of the head frame from the true one "
+            "after the same alignment", required=False),
         Key("one_frame", "object", "the same statistics for the reference frame's own predictions alone, in the "
             "true head frame (what export does with one frame)", required=False),
     ),

@@ -93,6 +93,33 @@ def rigid_residuals(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return out
 
 
+def fiducial_errors(electrodes_M: np.ndarray, true_M: np.ndarray, fiducials_M: dict[str, np.ndarray],
+                    true_fiducials_M: dict[str, np.ndarray], T_frame_M: np.ndarray, T_true: np.ndarray,
+                    head: bool = True) -> dict:
+    """A montage's fiducials and head frame against the truth, all in M: ``fiducials`` (name: distance, mm),
+    ``head_frame`` (``T_frame_M``, M into the montage's frame, against ``T_true``'s: rotation_deg, offset_mm of
+    their origins); with ``head`` (the frame is the fiducials' head frame), the same once the montage's electrodes
+    (``electrodes_M``, N x 3; NaN: none) are aligned rigidly to theirs (``true_M``): ``fiducials_to_electrodes``
+    and ``head_frame_to_electrodes``.
+
+    The registrations of a session share an error: the whole montage, fiducials and electrodes alike, stands
+    that far off in M, and the head frame, built from the montage's own fiducials, cancels it. What the head
+    coordinates carry is the fiducials' error against the electrodes, the aligned figures."""
+    def frame(T: np.ndarray) -> dict:
+        return {"rotation_deg": float(geo.rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)),
+                "offset_mm": float(np.linalg.norm(geo.inv(T)[:3, 3] - geo.inv(T_true)[:3, 3]))}
+
+    out = {"fiducials": {n: float(np.linalg.norm(p - true_fiducials_M[n])) for n, p in fiducials_M.items()},
+           "head_frame": frame(T_frame_M)}
+    fin = np.isfinite(electrodes_M).all(1) & np.isfinite(true_M).all(1)
+    if head and fin.sum() >= 3:
+        G = geo.rigid_fit(electrodes_M[fin], true_M[fin])  # the montage's place in M, taken out
+        out["fiducials_to_electrodes"] = {n: float(np.linalg.norm(geo.transform_points(G, p) - true_fiducials_M[n]))
+                                          for n, p in fiducials_M.items()}
+        out["head_frame_to_electrodes"] = frame(T_frame_M @ geo.inv(G))
+    return out
+
+
 def triangulate(origins: np.ndarray, directions: np.ndarray, inlier_k: float, inlier_min_mm: float
                 ) -> tuple[np.ndarray, int, int, float, float]:
     """The point nearest, in the least-squares sense, to the rays ``origins + t directions`` (V, 3; unit

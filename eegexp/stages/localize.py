@@ -42,7 +42,7 @@ from ..core.errors import ArtifactError, ConfigError
 from ..formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
 from ..learn.data import crop_box_of, from_crop, model_window, split
 from ..localize.fiducials import FiducialOffsets, learn_offsets, learn_ray_offsets
-from ..localize.fuse import rigid_residuals
+from ..localize.fuse import fiducial_errors, rigid_residuals
 from ..localize.montage import Montage, localize
 from ..localize.register import given_poses, reference_index
 from ..localize.settings import LocalizeSettings
@@ -293,11 +293,9 @@ def accuracy(folder: Path, m: Montage, session: SessionFrames, one_frame_M: np.n
                          **{f"rigid_{k}": v for k, v in _stats(rigid_residuals(one, truth)).items() if k != "n"}}}
     if m.fiducials is not None:
         T_M_frame = geo.inv(m.T_frame_M)
-        rec["fiducials"] = {n: float(np.linalg.norm(geo.transform_points(T_M_frame, p) - fid_true_M[n]))
-                            for n, p in m.fiducials.items()}
-        dR = m.T_frame_M[:3, :3] @ T_true[:3, :3].T
-        rec["head_frame"] = {"rotation_deg": float(geo.rotation_angle_deg(dR)),
-                             "offset_mm": float(np.linalg.norm(geo.inv(m.T_frame_M)[:3, 3] - geo.inv(T_true)[:3, 3]))}
+        rec.update(fiducial_errors(geo.transform_points(T_M_frame, m.points), true_M,
+                                   {n: geo.transform_points(T_M_frame, p) for n, p in m.fiducials.items()}, fid_true_M,
+                                   m.T_frame_M, T_true, head=m.frame == "head"))
     return rec
 
 
@@ -369,8 +367,11 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         acc = accuracy(Path(lc.input), m, session, points[ref][[names.index(n) for n in m.names]])
         art.write_accuracy(out.accuracy, acc)
         e = acc["electrodes"]
-        log.info("against the truth (%s frame): mean %.2f mm, median %.2f, p95 %.2f; one frame %.2f mm", m.frame,
-                 e["mean"], e["median"], e["p95"], acc["one_frame"]["mean"])
+        hf = acc.get("head_frame_to_electrodes")
+        log.info("against the truth (%s frame): mean %.2f mm, median %.2f, p95 %.2f; one frame %.2f mm%s", m.frame,
+                 e["mean"], e["median"], e["p95"], acc["one_frame"]["mean"],
+                 f"; the head frame against the electrodes {hf['rotation_deg']:.2f} deg, {hf['offset_mm']:.1f} mm"
+                 if hf else "")
     record = {"subject": subject, "bids_session": ses, "frame": m.frame, "description": m.description,
               "source": lc.source, "model": str(source) if lc.source == "network" else None,
               "registration": lc.registration,

@@ -115,6 +115,10 @@ def test_localize_the_generated_labels_end_to_end(labels_montage):
     acc = json.loads((tmp_path / "accuracy.json").read_text())
     assert acc["electrodes"]["mean"] < acc["one_frame"]["mean"] + 0.5 < 6.0, acc
     assert set(acc["fiducials"]) == {"NAS", "LPA", "RPA"} and acc["head_frame"]["rotation_deg"] < 5.0, acc
+    # against the montage's own electrodes (aligned to the truth): the labels' fiducials as they are, 1.6-2.5 mm
+    # off here, the head frame half a degree
+    assert set(acc["fiducials_to_electrodes"]) == {"NAS", "LPA", "RPA"}, acc
+    assert max(acc["fiducials_to_electrodes"].values()) < 4.0 and acc["head_frame_to_electrodes"]["rotation_deg"] < 2.0, acc
     table = pd.read_csv(tmp_path / "montage.csv")
     assert table["name"].tolist() == [*NAMES, "NAS", "LPA", "RPA"] and (table["n_views"] >= 3).all()
     el = table[table["kind"] == "electrode"]

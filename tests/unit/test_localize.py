@@ -9,7 +9,7 @@ import pytest
 
 from eegexp.core import geometry as geo
 from eegexp.formats import Extra, bids_folder, bids_label, bids_stem, write_bids, write_dig, write_elc, write_sfp
-from eegexp.localize.fuse import fuse_views, rigid_residuals, to_model_frame
+from eegexp.localize.fuse import fiducial_errors, fuse_views, rigid_residuals, to_model_frame
 from eegexp.localize.register import reference_index, seed_poses
 
 NAMES = ["Fz", "FC1", "FC2", "C3", "Cz", "C4", "CPz", "Pz"]
@@ -83,6 +83,36 @@ def test_rigid_residuals_remove_the_frame_error(rng):
     moved = geo.transform_points(geo.make_T(geo.rotvec_to_matrix([0.1, 0, 0.05]), [5, -3, 2]), truth)
     assert np.linalg.norm(moved - truth, axis=1).mean() > 5
     assert np.nanmax(rigid_residuals(moved, truth)) < 1e-6
+
+
+def test_a_montage_off_in_m_as_a_whole_has_its_fiducials_right_against_its_electrodes(rng):
+    """The whole montage 2 degrees and 3 mm off in M: its fiducials are millimetres off there, its head frame
+    as much, yet against its electrodes they are right; then one ear moved 2 mm against the electrodes is 2 mm off."""
+    el = _head(rng)
+    fid = {"NAS": np.array([0.0, 95.0, 0.0]), "LPA": np.array([-75.0, 0.0, 0.0]), "RPA": np.array([75.0, 0.0, 0.0])}
+    T_true = geo.head_transform(fid["NAS"], fid["LPA"], fid["RPA"])
+    off = geo.make_T(geo.rotvec_to_matrix(np.deg2rad([2.0, 0.0, 0.0])), [0.0, 3.0, 0.0])
+    fid_m = {n: geo.transform_points(off, p) for n, p in fid.items()}
+    el_m = geo.transform_points(off, el)
+
+    def errors(f):
+        return fiducial_errors(el_m, el, f, fid, geo.head_transform(f["NAS"], f["LPA"], f["RPA"]), T_true)
+
+    e = errors(fid_m)
+    assert e["fiducials"]["LPA"] > 2.5 and e["head_frame"]["rotation_deg"] == pytest.approx(2.0, abs=1e-6)
+    assert max(e["fiducials_to_electrodes"].values()) < 1e-6
+    assert e["head_frame_to_electrodes"]["rotation_deg"] < 1e-4 and e["head_frame_to_electrodes"]["offset_mm"] < 1e-6
+    up = {**fid_m, "LPA": fid_m["LPA"] + off[:3, :3] @ [0.0, 0.0, 2.0]}  # 2 mm up, in the montage's own frame
+    e = errors(up)
+    assert e["fiducials_to_electrodes"]["LPA"] == pytest.approx(2.0, abs=1e-6)
+    assert e["fiducials_to_electrodes"]["RPA"] < 1e-6
+    # the ears' line tilted by 2 mm over 150 mm (about y), and the nasion's 95 mm line from the origin, 1 mm
+    # higher now, by 1 mm (about x): the head frame turns by both
+    tilt = np.hypot(np.degrees(np.arctan2(2.0, 150.0)), np.degrees(np.arctan2(1.0, 95.0)))
+    assert e["head_frame_to_electrodes"]["rotation_deg"] == pytest.approx(tilt, rel=0.01)
+    assert e["head_frame_to_electrodes"]["offset_mm"] == pytest.approx(1.0, abs=1e-3)  # the foot of the nasion on the line
+    # a montage in K (no head frame): the aligned figures are not given
+    assert "fiducials_to_electrodes" not in fiducial_errors(el_m, el, fid_m, fid, np.eye(4), T_true, head=False)
 
 
 def test_montage_files_read_back_by_mne(tmp_path, rng):
