@@ -59,9 +59,10 @@ PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "O
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 ENTRY = "eegexp.cli:main"  # what a child runs with the job's arguments (its stage imported by the server: job_modules)
-# what a run's servers import before any stage: torch first, as a training's own process imports it. A
-# training forked from a server that had imported NumPy, OpenCV and the light stages before torch ran 7 %
-# slower (SE-ResNeXt50, one thread, forked in turns from either; AMD EPYC)
+# what a run's server imports before any stage where one of its jobs runs torch: torch first, as a training's
+# own process imports it. A training forked from a server that had imported NumPy, OpenCV and the light stages
+# before torch ran 7 % slower (SE-ResNeXt50, one thread, forked in turns from either; AMD EPYC). A server
+# whose jobs are all light stages (captures, labels, datasets) imports none of it: 2-3 CPU-s a server
 FIRST = ("torch",)
 FORWARDED = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
 _HEADER = struct.Struct("!I")
@@ -242,7 +243,9 @@ class _Server:
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.listener, selectors.EVENT_READ)
         self.sel.register(self.wake_r, selectors.EVENT_READ)
-        self.say(f"{len(self.files)} modules imported in {time.perf_counter() - t0:.1f} s; serving at {path} (pid {os.getpid()})")
+        first = f" ({', '.join(preload)} first)" if preload else ""
+        self.say(f"{len(self.files)} modules imported{first} in {time.perf_counter() - t0:.1f} s; serving at {path} "
+                 f"(pid {os.getpid()})")
 
     def imports_set(self) -> dict[str, str | None]:
         """What the imports set in the environment (cv2 sets LD_LIBRARY_PATH, torch its inductor cache):
@@ -534,18 +537,22 @@ def socket_path(folder: str, threads: int | str) -> str:
     return os.path.join(folder, f"threads-{threads or 'default'}.socket")
 
 
-def start(threads: Iterable[int], log: Path) -> Servers:
+def start(threads: Iterable[int], log: Path, torch: Iterable[int] | None = None) -> Servers:
     """Start a server for this process's jobs of each thread count in ``threads``: each in the
     environment Snakemake gives a job of that many threads (what its imports read), its socket made
-    here, listening before any job can look for it, and its lines appended to ``log``.
-    ``$EEGEXP_PREFORK`` is set to their folder, where a job finds the server of its threads. They end
-    with this process if :meth:`Servers.stop` is not called."""
+    here, listening before any job can look for it, and its lines appended to ``log``. The servers of
+    the thread counts in ``torch`` (None: all) import :data:`FIRST` before any job comes; the others
+    import only each stage's app as its first job comes. ``$EEGEXP_PREFORK`` is set to their folder,
+    where a job finds the server of its threads. They end with this process if :meth:`Servers.stop` is
+    not called."""
     remove_stale_folders(Path(tempfile.gettempdir()))
     folder = tempfile.mkdtemp(prefix=FOLDER.format(pid=os.getpid()))  # the user's own (mode 700)
     log.parent.mkdir(parents=True, exist_ok=True)
     processes = []
+    threads = sorted(set(threads))
+    warm = set(threads if torch is None else torch)
     with open(log, "a") as out:
-        for n in sorted(set(threads)):
+        for n in threads:
             path = socket_path(folder, n)
             with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as listener:
                 listener.bind(path)
@@ -553,7 +560,7 @@ def start(threads: Iterable[int], log: Path) -> Servers:
                 env = {**os.environ, **{v: str(n) for v in THREAD_VARS}}
                 processes.append(subprocess.Popen(
                     [sys.executable, "-m", "eegexp.prefork", "--serve", path, "--fd", str(listener.fileno()),
-                     "--parent", str(os.getpid()), "--preload", ",".join(FIRST)],
+                     "--parent", str(os.getpid()), "--preload", ",".join(FIRST if n in warm else ())],
                     env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                     pass_fds=[listener.fileno()]))
     os.environ[ENV] = folder

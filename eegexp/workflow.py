@@ -17,6 +17,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -95,6 +96,15 @@ def stage_closure(module: str) -> list[Path]:
     """The source files a stage's job runs: ``python -m eegexp <stage>`` (the CLI) and the stage app,
     without the config's checks (:data:`CONFIG_CHECKS`)."""
     return code_closure("eegexp.__main__", f"eegexp.stages.{module}", skip=CONFIG_CHECKS)
+
+
+_TORCH_IMPORT = re.compile(r"^\s*(import torch\b|from torch\b)", re.MULTILINE)
+
+
+def runs_torch(files: Iterable[Path]) -> bool:
+    """Whether source files (a stage's closure, :func:`stage_closure`) import torch anywhere, at the top or in
+    a function: a job of that stage may need it (a prefork server for its jobs imports it first)."""
+    return any(_TORCH_IMPORT.search(Path(f).read_text()) for f in files)
 
 
 def _pruned(value):

@@ -115,6 +115,10 @@ def test_tiny_experiment_runs_through_snakemake(trained_study):
     refused = [p.name for stage in forked for p in (root / "logs").glob(f"{stage}.*.log")
                if "starts a process of its own" in p.read_text()]
     assert not refused, refused
+    # the first run's two servers (captures; annotations, labels, datasets: no stage of theirs runs torch)
+    # imported none of it; the second run's, whose trainings run it, imported it first
+    servers = re.findall(r"\[threads-\d+\]: \d+ modules imported( \(torch first\))? in", served)
+    assert servers[:2] == ["", ""] and " (torch first)" in servers[2:], served
     md = (root / "report" / "table1.md").read_text()
     assert len([ln for ln in md.splitlines() if ln.startswith("| ")]) == 1 + STUDY_RUNS + 2  # the paper's two rows
     assert "(5.69 ± 6.10)" in md  # the paper's best 3D row beside ours

@@ -360,6 +360,18 @@ def test_what_each_stage_reads_is_a_key_of_the_tree_and_in_no_jobs_code():
     assert not reads, reads
 
 
+def test_the_stages_that_run_torch_are_told_from_their_code(tmp_path):
+    """A run's prefork server imports torch first only where one of its jobs' stages runs it: a training's
+    closure imports torch, a capture's, a labels' or a dataset's nowhere (not in a function either)."""
+    from eegexp.workflow import runs_torch, stage_closure
+
+    assert runs_torch(stage_closure("train")) and runs_torch(stage_closure("evaluate"))
+    assert not any(runs_torch(stage_closure(s)) for s in ("capture", "labels", "dataset"))
+    (tmp_path / "a.py").write_text("def f():\n    from torch import nn\n")
+    (tmp_path / "b.py").write_text("import torchvision  # not torch\n# import torch\n")
+    assert runs_torch([tmp_path / "a.py"]) and not runs_torch([tmp_path / "b.py"])
+
+
 def test_fiducial_views_without_the_phantom_that_fuses_them_are_refused():
     """labels.fiducial_views is the phantom stage's to fuse: with the paper's labels (no refinement, the
     click's electrodes) it would change nothing, so it is one error naming the keys that use it."""

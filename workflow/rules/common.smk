@@ -11,7 +11,7 @@ from eegexp import prefork
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
 from eegexp.stages.reads import READS
-from eegexp.workflow import WorkflowCache, stage_closure
+from eegexp.workflow import WorkflowCache, runs_torch, stage_closure
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
 # stage apps compose one tree: --config experiment=paper paths='{results: /data}'
@@ -131,13 +131,17 @@ def start_prefork():
     if (os.environ.get(prefork.ENV) == "0" or workflow.touch
             or getattr(workflow.executor_plugin, "name", None) != "local"):
         return None
-    jobs = Counter(min(j.threads, workflow.cores) for j in workflow.dag.needrun_jobs()
-                   if getattr(getattr(j.rule.params, "cmd", None), "stage", None))
+    stages = [(min(j.threads, workflow.cores), getattr(getattr(j.rule.params, "cmd", None), "stage", None))
+              for j in workflow.dag.needrun_jobs()]
+    jobs = Counter(n for n, name in stages if name)
     threads = [n for n, count in jobs.items() if count >= 2]
     if not threads:
         return None
+    # torch imported first only by the servers that have a job of a stage that runs it (a training, say)
+    heavy = {name for name in {name for _, name in stages if name} if runs_torch(stage_code(name))}
+    torch = {n for n, name in stages if name in heavy and n in threads}
     try:
-        return prefork.start(threads, L.log("prefork"))
+        return prefork.start(threads, L.log("prefork"), torch=torch)
     except OSError as e:  # no temporary folder to listen in, say: every job starts by itself
         print(f"eegexp.prefork: not started ({e}); every job starts a process of its own", file=sys.stderr)
         return None
