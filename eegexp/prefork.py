@@ -59,10 +59,11 @@ PER_JOB = frozenset({"TMPDIR", "TMP", "TEMP", "TEMPDIR", "_", "SHLVL", "PWD", "O
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 ENTRY = "eegexp.cli:main"  # what a child runs with the job's arguments (its stage imported by the server: job_modules)
-# what a run's server imports before any stage where one of its jobs runs torch: torch first, as a training's
-# own process imports it. A training forked from a server that had imported NumPy, OpenCV and the light stages
-# before torch ran 7 % slower (SE-ResNeXt50, one thread, forked in turns from either; AMD EPYC). A server
-# whose jobs are all light stages (captures, labels, datasets) imports none of it: 2-3 CPU-s a server
+# what a run's server imports before any stage where one of its jobs' stage apps imports torch
+# (eegexp.workflow.imports_torch): torch first, as a training's own process imports it. A training forked
+# from a server that had imported NumPy, OpenCV and the light stages before torch ran 7 % slower
+# (SE-ResNeXt50, one thread, forked in turns from either; AMD EPYC). A server whose jobs are all light
+# stages (captures, labels, datasets, the report) imports none of it: 2-3 CPU-s a server
 FIRST = ("torch",)
 FORWARDED = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1, signal.SIGUSR2)
 _HEADER = struct.Struct("!I")

@@ -17,7 +17,6 @@ import hashlib
 import importlib.util
 import json
 import os
-import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -38,26 +37,42 @@ def _module_file(module: str) -> Path | None:
     return None
 
 
-def _imports(module: str, path: Path) -> set[str]:
-    """The ``eegexp.*`` modules a source file imports (at any depth in the file). Each file is parsed
-    once per process and version of it (the workflow asks for every stage's closure at start)."""
+def _imports(module: str, path: Path, at_load: bool = False) -> set[str]:
+    """The ``eegexp.*`` modules a source file imports (at any depth in the file; ``at_load``: among its
+    own statements, :func:`_load_statements`). Each file is parsed once per process and version of it
+    (the workflow asks for every stage's closure at start)."""
     st = path.stat()
-    return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size))
+    return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size, at_load))
+
+
+def _load_statements(tree: ast.Module):
+    """The statements a module runs when it is imported: its own, and those in an ``if``, ``try`` or
+    ``with`` among them; not a function's, which run only when it is called."""
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, (ast.If, ast.Try, ast.With)):
+            todo += [*node.body, *getattr(node, "orelse", []), *getattr(node, "finalbody", []),
+                     *(n for h in getattr(node, "handlers", []) for n in h.body)]
 
 
 @functools.cache
-def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[str]:
+def _imports_of(module: str, path_: str, mtime_ns: int, size: int, at_load: bool = False) -> frozenset[str]:
     path = Path(path_)
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    tree = ast.parse(path.read_text(), str(path))
+    for node in _load_statements(tree) if at_load else ast.walk(tree):
         if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names if a.name.split(".")[0] == "eegexp")
+            found.update(a.name for a in node.names if a.name.split(".")[0] in ("eegexp", "torch"))
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
                 parts = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join(parts + ([base] if base else []))
+            if base.split(".")[0] == "torch":
+                found.add(base)
             if base.split(".")[0] != "eegexp":
                 continue
             found.add(base)
@@ -65,10 +80,11 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int) -> frozenset[
     return frozenset(found)
 
 
-def code_closure(*modules: str, skip: Iterable[str] = ()) -> list[Path]:
+def code_closure(*modules: str, skip: Iterable[str] = (), at_load: bool = False) -> list[Path]:
     """The source files the modules run: their import closure inside eegexp, parent packages included.
     A change to any of them can change what the modules compute. The modules of ``skip`` are left out,
-    and so is what only they import."""
+    and so is what only they import. ``at_load``: only what importing the modules imports (no function's
+    own imports)."""
     seen: dict[str, Path] = {}
     todo, skip = list(modules), set(skip)
     while todo:
@@ -81,8 +97,21 @@ def code_closure(*modules: str, skip: Iterable[str] = ()) -> list[Path]:
         if path is None:
             continue  # a name imported from a module, not a module itself
         seen[m] = path
-        todo += sorted(_imports(m, path) - seen.keys())
+        todo += sorted(x for x in _imports(m, path, at_load) - seen.keys() if x.split(".")[0] == "eegexp")
     return sorted(set(seen.values()))
+
+
+def imports_torch(module: str) -> bool:
+    """Whether importing ``module`` (an ``eegexp.*`` module: a stage's app) imports torch, read from the
+    source (:func:`code_closure` at load): a training's app does, the report's does not (it reads runs/
+    files without torch, importing it only in a function it does not call). A prefork server whose jobs'
+    stage apps import torch imports it first."""
+    for path in code_closure(module, at_load=True):
+        name = "eegexp." + ".".join(path.relative_to(PACKAGE_DIR).with_suffix("").parts)
+        name = name.removesuffix(".__init__")
+        if any(x.split(".")[0] == "torch" for x in _imports(name, path, at_load=True)):
+            return True
+    return False
 
 
 # What a job runs only to check its config: the schema's types, ranges and choices and the cross-key
@@ -96,15 +125,6 @@ def stage_closure(module: str) -> list[Path]:
     """The source files a stage's job runs: ``python -m eegexp <stage>`` (the CLI) and the stage app,
     without the config's checks (:data:`CONFIG_CHECKS`)."""
     return code_closure("eegexp.__main__", f"eegexp.stages.{module}", skip=CONFIG_CHECKS)
-
-
-_TORCH_IMPORT = re.compile(r"^\s*(import torch\b|from torch\b)", re.MULTILINE)
-
-
-def runs_torch(files: Iterable[Path]) -> bool:
-    """Whether source files (a stage's closure, :func:`stage_closure`) import torch anywhere, at the top or in
-    a function: a job of that stage may need it (a prefork server for its jobs imports it first)."""
-    return any(_TORCH_IMPORT.search(Path(f).read_text()) for f in files)
 
 
 def _pruned(value):
@@ -243,4 +263,12 @@ class WorkflowCache:
             self._code[stage] = [str(p) for p in closure()]
             self._save()
         return self._code[stage]
+
+    def imports_torch(self, module: str) -> bool:
+        """:func:`imports_torch` of ``module``, from the cache where it is current."""
+        key = f"{module}: imports torch"
+        if key not in self._code:
+            self._code[key] = imports_torch(module)
+            self._save()
+        return self._code[key]
 

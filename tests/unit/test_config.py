@@ -1,6 +1,8 @@
 """Composition and validation of the config tree (eegexp/config/)."""
 
 import shutil
+import subprocess
+import sys
 
 import pytest
 from hydra.errors import HydraException
@@ -8,6 +10,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from eegexp.config.composition import compose
 from eegexp.core.errors import ConfigError
+from tests.helpers import ROOT
 
 
 def test_tiny_and_paper_compose():
@@ -360,16 +363,21 @@ def test_what_each_stage_reads_is_a_key_of_the_tree_and_in_no_jobs_code():
     assert not reads, reads
 
 
-def test_the_stages_that_run_torch_are_told_from_their_code(tmp_path):
-    """A run's prefork server imports torch first only where one of its jobs' stages runs it: a training's
-    closure imports torch, a capture's, a labels' or a dataset's nowhere (not in a function either)."""
-    from eegexp.workflow import runs_torch, stage_closure
+def test_the_stage_apps_that_import_torch_are_told_from_their_code():
+    """A run's prefork server imports torch first only where one of its jobs' stage apps imports it when
+    loaded: a training's and an evaluation's do; a capture's, a dataset's, the report's and the montage's do
+    not (the last two import it only in functions the report never calls, or a montage of labels)."""
+    from eegexp.workflow import imports_torch
 
-    assert runs_torch(stage_closure("train")) and runs_torch(stage_closure("evaluate"))
-    assert not any(runs_torch(stage_closure(s)) for s in ("capture", "labels", "dataset"))
-    (tmp_path / "a.py").write_text("def f():\n    from torch import nn\n")
-    (tmp_path / "b.py").write_text("import torchvision  # not torch\n# import torch\n")
-    assert runs_torch([tmp_path / "a.py"]) and not runs_torch([tmp_path / "b.py"])
+    assert imports_torch("eegexp.stages.train") and imports_torch("eegexp.stages.evaluate")
+    assert not any(imports_torch(f"eegexp.stages.{s}") for s in ("capture", "dataset", "report", "localize"))
+    assert not imports_torch("eegexp.artifacts.runs")  # torch.load inside its readers
+    assert imports_torch("eegexp.learn.models")
+    # as Python finds it: the four light apps loaded, torch is not
+    code = ("import sys; import eegexp.stages.capture, eegexp.stages.dataset, eegexp.stages.report, "
+            "eegexp.stages.localize; print(sorted(m for m in sys.modules if m.split('.')[0] == 'torch'))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout[-500:] + r.stderr[-2000:]
 
 
 def test_fiducial_views_without_the_phantom_that_fuses_them_are_refused():

@@ -11,7 +11,7 @@ from eegexp import prefork
 from eegexp.speedups import freeze_at_exit, stop_rate_timers
 from eegexp.stages import STAGES
 from eegexp.stages.reads import READS
-from eegexp.workflow import WorkflowCache, runs_torch, stage_closure
+from eegexp.workflow import WorkflowCache, stage_closure
 
 # every --config entry is a Hydra override (nested ones as dotted keys), so Snakemake and the
 # stage apps compose one tree: --config experiment=paper paths='{results: /data}'
@@ -137,8 +137,9 @@ def start_prefork():
     threads = [n for n, count in jobs.items() if count >= 2]
     if not threads:
         return None
-    # torch imported first only by the servers that have a job of a stage that runs it (a training, say)
-    heavy = {name for name in {name for _, name in stages if name} if runs_torch(stage_code(name))}
+    # torch imported first only by the servers that have a job of a stage whose app imports it (a training, say)
+    heavy = {name for name in {name for _, name in stages if name}
+             if CACHE.imports_torch(f"eegexp.stages.{STAGES[name].module}")}
     torch = {n for n, name in stages if name in heavy and n in threads}
     try:
         return prefork.start(threads, L.log("prefork"), torch=torch)
