@@ -203,13 +203,14 @@ def _queued(sock: Path) -> bool:
 def test_a_runs_servers_one_for_each_thread_count_take_the_jobs_of_their_threads(tmp_path, monkeypatch):
     """``start``: a server for each thread count of the run's stage jobs, in one folder; a job goes to the
     server of its threads (``OMP_NUM_THREADS``, as Snakemake sets it), which imports its stage once for
-    every job of that stage, and a job of threads no server has starts by itself, without a word."""
+    every job of that stage, and a job of threads no server has starts by itself, without a word. Torch
+    is imported first by the servers of the thread counts asked for (here the one-thread server's)."""
     from eegexp import prefork
 
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
     monkeypatch.delenv(prefork.ENV, raising=False)
     log = tmp_path / "prefork.log"
-    servers = prefork.start([2, 1, 2], log)
+    servers = prefork.start([2, 1, 2], log, torch=[1])
     try:
         folder = os.environ[prefork.ENV]
         assert folder == servers.folder and len(servers.processes) == 2
@@ -219,18 +220,20 @@ def test_a_runs_servers_one_for_each_thread_count_take_the_jobs_of_their_threads
             return subprocess.run([sys.executable, "-m", "eegexp.prefork", *argv], cwd=ROOT, capture_output=True, text=True,
                                   env={**os.environ, **{v: threads for v in prefork.THREAD_VARS}}, timeout=300)
 
-        for threads in ("1", "1", "2"):
-            r = job(threads, "capture", "--help")
-            assert r.returncode == 0 and "capture" in r.stdout and r.stderr == "", r.stderr
+        for threads in ("1", "1", "2"):  # the capture app's Hydra, which answers --version before composing a config
+            r = job(threads, "capture", "--version")
+            assert r.returncode == 0 and r.stdout.startswith("Hydra ") and r.stderr == "", r.stderr
         r = job("3", "--help")
         assert r.returncode == 0 and r.stdout.startswith("usage: eegexp <stage>") and r.stderr == ""
         text = log.read_text()
         for threads, jobs in (("1", 2), ("2", 1)):
             mine = [ln for ln in text.splitlines() if ln.startswith(f"eegexp.prefork [threads-{threads}]: ")]
-            assert sum(": job " in ln and ln.endswith(" capture --help") for ln in mine) == jobs, text
+            assert sum(": job " in ln and ln.endswith(" capture --version") for ln in mine) == jobs, text
             assert sum("eegexp.stages.capture imported" in ln for ln in mine) == 1, text  # once a server
             assert sum(" ended: exit 0; " in ln and " CPU-s, " in ln for ln in mine) == jobs, text
         assert len(re.findall(r": job \d+: ", text)) == 3  # the job of 3 threads was nobody's
+        first = dict(re.findall(r"\[threads-(\d)\]: \d+ modules imported( \(torch first\))? in", text))
+        assert first == {"1": " (torch first)", "2": ""}, text
     finally:
         servers.stop()
     assert prefork.ENV not in os.environ and not Path(folder).exists()
