@@ -38,9 +38,9 @@ def _module_file(module: str) -> Path | None:
 
 
 def _imports(module: str, path: Path, at_load: bool = False) -> set[str]:
-    """The ``eegexp.*`` modules a source file imports (at any depth in the file; ``at_load``: among its
-    own statements, :func:`_load_statements`). Each file is parsed once per process and version of it
-    (the workflow asks for every stage's closure at start)."""
+    """The ``eegexp.*`` and ``torch.*`` modules a source file imports (at any depth in the file; ``at_load``:
+    among its own statements, :func:`_load_statements`). Each file is parsed once per process and version
+    of it (the workflow asks for every stage's closure at start)."""
     st = path.stat()
     return set(_imports_of(module, str(path), st.st_mtime_ns, st.st_size, at_load))
 
