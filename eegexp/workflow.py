@@ -80,11 +80,8 @@ def _imports_of(module: str, path_: str, mtime_ns: int, size: int, at_load: bool
     return frozenset(found)
 
 
-def code_closure(*modules: str, skip: Iterable[str] = (), at_load: bool = False) -> list[Path]:
-    """The source files the modules run: their import closure inside eegexp, parent packages included.
-    A change to any of them can change what the modules compute. The modules of ``skip`` are left out,
-    and so is what only they import. ``at_load``: only what importing the modules imports (no function's
-    own imports)."""
+def _closure(modules: Iterable[str], skip: Iterable[str], at_load: bool) -> dict[str, Path]:
+    """Each module of the import closure inside eegexp (parent packages included) and its source file."""
     seen: dict[str, Path] = {}
     todo, skip = list(modules), set(skip)
     while todo:
@@ -98,20 +95,24 @@ def code_closure(*modules: str, skip: Iterable[str] = (), at_load: bool = False)
             continue  # a name imported from a module, not a module itself
         seen[m] = path
         todo += sorted(x for x in _imports(m, path, at_load) - seen.keys() if x.split(".")[0] == "eegexp")
-    return sorted(set(seen.values()))
+    return seen
+
+
+def code_closure(*modules: str, skip: Iterable[str] = (), at_load: bool = False) -> list[Path]:
+    """The source files the modules run: their import closure inside eegexp, parent packages included.
+    A change to any of them can change what the modules compute. The modules of ``skip`` are left out,
+    and so is what only they import. ``at_load``: only what importing the modules imports (no function's
+    own imports)."""
+    return sorted(set(_closure(modules, skip, at_load).values()))
 
 
 def imports_torch(module: str) -> bool:
     """Whether importing ``module`` (an ``eegexp.*`` module: a stage's app) imports torch, read from the
-    source (:func:`code_closure` at load): a training's app does, the report's does not (it reads runs/
-    files without torch, importing it only in a function it does not call). A prefork server whose jobs'
-    stage apps import torch imports it first."""
-    for path in code_closure(module, at_load=True):
-        name = "eegexp." + ".".join(path.relative_to(PACKAGE_DIR).with_suffix("").parts)
-        name = name.removesuffix(".__init__")
-        if any(x.split(".")[0] == "torch" for x in _imports(name, path, at_load=True)):
-            return True
-    return False
+    source (its closure at load): a training's app does, the report's does not (it reads runs/ files
+    without torch, importing it only in a function it does not call). A prefork server whose jobs' stage
+    apps import torch imports it first."""
+    return any(x.split(".")[0] == "torch" for m, path in _closure([module], (), True).items()
+               for x in _imports(m, path, at_load=True))
 
 
 # What a job runs only to check its config: the schema's types, ranges and choices and the cross-key

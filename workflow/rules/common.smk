@@ -131,16 +131,14 @@ def start_prefork():
     if (os.environ.get(prefork.ENV) == "0" or workflow.touch
             or getattr(workflow.executor_plugin, "name", None) != "local"):
         return None
-    stages = [(min(j.threads, workflow.cores), getattr(getattr(j.rule.params, "cmd", None), "stage", None))
-              for j in workflow.dag.needrun_jobs()]
-    jobs = Counter(n for n, name in stages if name)
+    stages = [(min(j.threads, workflow.cores), name) for j in workflow.dag.needrun_jobs()
+              if (name := getattr(getattr(j.rule.params, "cmd", None), "stage", None))]
+    jobs = Counter(n for n, _ in stages)
     threads = [n for n, count in jobs.items() if count >= 2]
     if not threads:
         return None
     # torch imported first only by the servers that have a job of a stage whose app imports it (a training, say)
-    heavy = {name for name in {name for _, name in stages if name}
-             if CACHE.imports_torch(f"eegexp.stages.{STAGES[name].module}")}
-    torch = {n for n, name in stages if name in heavy and n in threads}
+    torch = {n for n, name in stages if n in threads and CACHE.imports_torch(f"eegexp.stages.{STAGES[name].module}")}
     try:
         return prefork.start(threads, L.log("prefork"), torch=torch)
     except OSError as e:  # no temporary folder to listen in, say: every job starts by itself
