@@ -89,6 +89,10 @@ def test_the_heads_splits_never_share_a_phantom_between_train_and_unseen():
     gpu = compose(["experiment=heads_gpu"])  # the same study at the paper's settings
     assert gpu.dataset.splits == cfg.dataset.splits and gpu.rig.sim.phantoms == cfg.rig.sim.phantoms
     assert gpu.train.epochs == 300 and sum(gpu.capture.sessions[s].n_frames for s in gpu.dataset.splits.train.sessions) == 3000
+    floor = compose(["experiment=heads_floor"])  # the labels' floor of the montages on the unseen phantoms
+    assert floor.rig.sim.phantoms == cfg.rig.sim.phantoms and floor.localize.source == "labels"
+    assert list(floor.localize.sessions) == list(cfg.dataset.splits.unseen.sessions)
+    assert floor.labels.electrodes == "views" and floor.labels.refine.model == "fused"
 
 
 def test_a_session_films_its_own_phantom_on_the_shared_rig(tmp_path):

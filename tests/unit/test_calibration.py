@@ -147,3 +147,35 @@ def test_detected_corner_order_follows_the_board_not_the_image(roll_deg):
     pose = board_pose(found, corners_CB, PINHOLE)
     dt, dr = geo.pose_distance(pose.T_K_CB, T_K_CB)
     assert dt < 3.0 and dr < 0.5 and pose.reprojection_px < 0.3
+
+
+def _board_depth(T_K_CB, cam, offset_mm, noise_mm, rng, cols=8, rows=5, s=40.0):
+    """A uint16 depth image of the board's plane (and one square beyond its inner corners) read
+    ``offset_mm`` too far with Gaussian noise; nothing elsewhere."""
+    T_CB_K = geo.inv(T_K_CB)
+    d = cam.pixel_rays @ T_CB_K[:3, :3].T
+    t = -T_CB_K[2, 3] / d[..., 2]  # the ray (x, y, 1) scaled to the plane: its z is t
+    p = T_CB_K[:3, 3] + t[..., None] * d
+    on = (p[..., 0] > -s) & (p[..., 0] < cols * s) & (p[..., 1] > -s) & (p[..., 1] < rows * s) & (t > 0)
+    z = t + offset_mm + noise_mm * rng.standard_normal(t.shape)
+    return np.where(on, np.rint(z), 0).astype(np.uint16)
+
+
+def test_depth_offset_recovered_from_boards_and_a_frame_without_one_left_out(rng):
+    from eegexp.calibration.depth import board_residuals, depth_offset
+
+    poses = [geo.make_T(geo.rotvec_to_matrix(rng.normal(0, 0.25, 3)), [rng.uniform(-60, 60), rng.uniform(-40, 40),
+                                                                      rng.uniform(800, 1100)]) for _ in range(5)]
+    depths = [_board_depth(T, PINHOLE, 2.4, 1.5, rng) for T in poses]
+    r, z = board_residuals(depths[0], poses[0], PINHOLE, (8, 5), 40.0)
+    assert len(r) > 1000 and np.all((z > 700) & (z < 1300))
+    assert abs(np.median(r) - 2.4) < 0.15  # thousands of pixels: the median within a tenth of the noise
+    away = geo.make_T(np.eye(3), [0.0, 0.0, -900.0])  # behind the camera: no pixel of it
+    off = depth_offset([0, 1, 2, 3, 4, 5], depths + [depths[0]], poses + [away], PINHOLE, (8, 5), 40.0)
+    assert off.frames.tolist() == [0, 1, 2, 3, 4]
+    assert abs(off.offset_mm - 2.4) < 0.1 and off.stderr_mm < 0.1
+    # the board's pose a millimetre closer than it is in every frame: read as a millimetre more offset
+    closer = [geo.make_T(T[:3, :3], T[:3, 3] * (1 - 1.0 / T[2, 3])) for T in poses]
+    assert abs(depth_offset(range(5), depths, closer, PINHOLE, (8, 5), 40.0).offset_mm - 3.4) < 0.15
+    with pytest.raises(ValueError, match="no frame shows the board"):
+        depth_offset([5], [depths[0]], [away], PINHOLE, (8, 5), 40.0)
