@@ -127,6 +127,8 @@ localize:
   registration: images     # images: from depth and colour, no robot pose; flange: seeded by the rig's poses and
   #                          localize.handeye; truth: the simulator's true poses (the floor the network allows)
   handeye: ${labels.handeye}
+  depth_offset: ${labels.depth_offset}   # localize.handeye's measured depth offset taken out of the session's depth,
+  #                          as the labels do
   fiducials: auto          # auto: the head frame from the model's fiducials, else localize.fiducials_file, else K;
   #                          head: the same, but an error where there are none; marked: from localize.fiducials_file
   #                          whatever the model predicts; none: K

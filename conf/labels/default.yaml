@@ -21,6 +21,8 @@ fiducial_views: null         # the simulated digitizer takes the fiducials in th
                              # session (null: the reference frame's alone); the phantom stage carries each by its
                              # frame's registration and takes the median: the refined labels' fiducials
 digitizer_noise_mm: null     # the simulated digitizer's error, per axis (null: none, the truth itself)
+depth_offset: false          # take the depth camera's offset, measured on the calibration boards (handeye.json's
+                             # depth), out of every depth image the label stages read (the paper: the depth as captured)
 
 # Beyond the paper: labels better than the calibration allows. The paper's choices are
 # the defaults (refine.method none, electrodes click, pixel nearest); experiment=refined takes the best.

@@ -8,8 +8,9 @@ import numpy as np
 import pandas as pd
 from pydantic import model_validator
 
+from ..core.errors import ArtifactError
 from ..core.io import read_csv, write_csv, write_json
-from .jsonfiles import Rigid, Strict, read_model
+from .jsonfiles import Finite, Rigid, Strict, read_model
 from .spec import Column, FileSpec, Key, pose_columns
 from .tables import check_table
 
@@ -28,6 +29,9 @@ HANDEYE = FileSpec(
         Key("T_EF_CB", "4x4 list", "the checkerboard CB in the flange frame EF (mm)"),
         Key("units", "str", "\"mm\""),
         Key("pairs", "object", "frame numbers: solve, eval (held out), dropped (with the reason)"),
+        Key("depth", "object or null", "the depth camera's offset over the usable frames' boards: offset_mm (how "
+            "far the depth reads beyond the board's plane as PnP puts it, the mean of the frames' medians), "
+            "stderr_mm, frames; null where no board showed enough depth", required=False),
         Key("errors", "object", "per method: the row of report.csv"),
         Key("methods", "object", "per method: its T_R_K and T_EF_CB"),
     ),
@@ -62,6 +66,9 @@ DETECTIONS = FileSpec(
         Column("found", "bool", "", "checkerboard detected"),
         Column("reprojection_px", "float", "px", "PnP reprojection RMS (empty: not found)"),
         Column("reason", "str", "", "why the frame was dropped (empty: used)"),
+        Column("depth_offset_mm", "float", "mm", "median of measured minus expected depth over the board's inner "
+               "corners (empty: not found, or under 200 depth pixels)", nullable=True),
+        Column("depth_pixels", "int", "", "the depth pixels that median is of"),
         *pose_columns("K_", "K", "CB"),
         *pose_columns(),
         Column("use", "str", "", "solve, eval or dropped"),
@@ -72,11 +79,21 @@ DETECTIONS = FileSpec(
 SPECS = (HANDEYE, REPORT, DETECTIONS)
 
 
+class DepthRecord(Strict):
+    """handeye.json's ``depth``: the depth camera's offset measured on the boards."""
+
+    offset_mm: Finite
+    stderr_mm: Finite | None = None
+    frames: int
+
+
 class HandEyeFile(Strict):
-    """handeye.json's transforms, rigid, in mm (checked to be plausible for a robot and a camera)."""
+    """handeye.json's transforms, rigid, in mm (checked to be plausible for a robot and a camera), and the
+    depth's offset where it was measured."""
 
     T_R_K: Rigid
     T_EF_CB: Rigid
+    depth: DepthRecord | None = None
 
     @model_validator(mode="after")
     def _units(self):
@@ -102,6 +119,23 @@ def read_handeye(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     would leave (:data:`CAMERA_DISTANCE_MM`, :data:`BOARD_DISTANCE_MM`)."""
     m = read_model(path, HandEyeFile)
     return np.asarray(m.T_R_K, dtype=float), np.asarray(m.T_EF_CB, dtype=float)
+
+
+def read_depth_offset(path: str | Path) -> float | None:
+    """handeye.json's measured depth offset (mm): how far the depth camera reads beyond the boards' planes;
+    None where the file has none (no board showed enough depth, or written before the offset was measured)."""
+    depth = read_model(path, HandEyeFile).depth
+    return None if depth is None else float(depth.offset_mm)
+
+
+def depth_offset_for(path: str | Path, key: str) -> float:
+    """handeye.json's measured depth offset (mm), which the setting ``key`` asks for; an error naming the file
+    and the key where it has none."""
+    off = read_depth_offset(path)
+    if off is None:
+        raise ArtifactError(f"{path}: no measured depth offset (no board showed enough depth, or the calibration "
+                            f"predates it: rerun calibrate), which {key}=true takes out of the depth")
+    return off
 
 
 def write_report(path: str | Path, report: pd.DataFrame) -> Path:

@@ -7,16 +7,22 @@ structured-light camera's) is the median of those differences over the frames. P
 limits it: the board's scale in pixels sets its distance, so a 0.1 % error in scale is a millimetre at a
 metre, in every pixel of that frame alike. So the frames' medians scatter by that error, and their mean is
 good to about that error over the square root of the frames.
+
+The calibrate stage measures it (``handeye.json``'s ``depth``); where ``labels.depth_offset`` is set, the
+label stages and localize read their sessions through :func:`with_depth_offset`, which takes it out.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from ..core.camera import PinholeCamera
+from ..core.data import SessionFrames
 
 
 def board_residuals(depth_mm: np.ndarray, T_K_CB: np.ndarray, camera: PinholeCamera, inner_corners: tuple[int, int],
@@ -43,6 +49,14 @@ def board_residuals(depth_mm: np.ndarray, T_K_CB: np.ndarray, camera: PinholeCam
     return depth[inside] - expected, expected
 
 
+def frame_offset(depth_mm: np.ndarray, T_K_CB: np.ndarray, camera: PinholeCamera, inner_corners: tuple[int, int],
+                 square_mm: float, min_pixels: int = 200) -> tuple[float, int]:
+    """One frame's median of measured minus expected depth over its board (:func:`board_residuals`) and
+    how many pixels it is of; NaN where fewer than ``min_pixels``."""
+    r, _ = board_residuals(depth_mm, T_K_CB, camera, inner_corners, square_mm)
+    return (float(np.median(r)) if len(r) >= min_pixels else float("nan")), int(len(r))
+
+
 @dataclass
 class DepthOffset:
     """The depth's offset over a session's boards (mm): per frame the median difference and its pixels;
@@ -52,7 +66,7 @@ class DepthOffset:
     frames: np.ndarray
     medians_mm: np.ndarray
     pixels: np.ndarray
-    distance_mm: np.ndarray  # each frame's median expected depth
+    distance_mm: np.ndarray | None = None  # each frame's median expected depth
 
     @property
     def offset_mm(self) -> float:
@@ -79,3 +93,25 @@ def depth_offset(frames, depths, poses_T_K_CB, camera: PinholeCamera, inner_corn
     if not kept:
         raise ValueError(f"no frame shows the board in at least {min_pixels} depth pixels")
     return DepthOffset(np.array(kept), np.array(med), np.array(npx), np.array(dist))
+
+
+@dataclass(frozen=True)
+class OffsetDepth:
+    """A session's depth reader (``SessionFrames.load_depth``) with a constant offset taken out: each frame's
+    depth in mm as float32 (the captured images are whole millimetres; the offset is not), 0 where there
+    is no measurement. Picklable, as the reader it wraps, for worker processes."""
+
+    load: Callable[[int], np.ndarray]
+    offset_mm: float
+
+    def __call__(self, frame: int) -> np.ndarray:
+        d = np.asarray(self.load(frame), dtype=np.float32)
+        z = d - np.float32(self.offset_mm)
+        return np.where((d > 0) & (z > 0), z, np.float32(0.0))
+
+
+def with_depth_offset(session: SessionFrames, offset_mm: float | None) -> SessionFrames:
+    """``session`` whose depth reads ``offset_mm`` less (None or 0: the session as it is)."""
+    if not offset_mm:
+        return session
+    return dataclasses.replace(session, load_depth=OffsetDepth(session.load_depth, float(offset_mm)))

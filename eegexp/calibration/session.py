@@ -1,5 +1,6 @@
 """A calibration session end to end (paper 2.1, 3): the board in every frame, the seeded split
-into solving and held-out pairs, every method solved and measured, the selection.
+into solving and held-out pairs, every method solved and measured, the selection; and the depth's
+offset from the boards' planes (:mod:`.depth`).
 
 Poses: ``T_R_EF`` the session's flange poses, ``T_K_CB`` from PnP in the depth camera K; all mm. The
 calibrate stage reads the session (:class:`eegexp.core.data.SessionFrames`) and the simulator's truth,
@@ -18,6 +19,7 @@ from ..core import geometry as geo
 from ..core.camera import register_color_to_depth
 from ..core.data import POSE_NAMES, SessionFrames, table_poses
 from .board import board_corners, board_pose, detect_corners
+from .depth import DepthOffset, frame_offset
 from .methods import held_out_errors, solve
 from .qr24 import CalibrationError
 from .settings import CalibrationSettings
@@ -34,8 +36,10 @@ def detect_session(session: SessionFrames, cal: CalibrationSettings, progress: b
     for frame, pose_EF in tqdm(zip(session.frames, session.poses), total=len(session.frames), desc="detect board",
                                unit="frame", disable=not progress):
         i = int(frame)
-        reg = register_color_to_depth(session.load_color(i), session.load_depth(i), camera)
-        row = {"frame": i, "found": False, "reprojection_px": np.nan, "reason": ""}
+        depth = session.load_depth(i)
+        reg = register_color_to_depth(session.load_color(i), depth, camera)
+        row = {"frame": i, "found": False, "reprojection_px": np.nan, "reason": "", "depth_offset_mm": np.nan,
+               "depth_pixels": 0}
         corners = detect_corners(reg, tuple(cb.inner_corners))
         if corners is None:
             row["reason"] = "board not found"
@@ -43,6 +47,8 @@ def detect_session(session: SessionFrames, cal: CalibrationSettings, progress: b
         else:
             pose = board_pose(corners, corners_CB, camera.depth)
             row.update(found=True, reprojection_px=pose.reprojection_px)
+            row["depth_offset_mm"], row["depth_pixels"] = frame_offset(depth, pose.T_K_CB, camera.depth,
+                                                                       tuple(cb.inner_corners), cb.square_mm)
             row.update({f"K_{c}": v for c, v in zip(POSE_NAMES, geo.T_to_pose(pose.T_K_CB))})
             row["corners"] = corners.round(4).ravel().tolist()
             if pose.reprojection_px > cal.max_reprojection_px:
@@ -51,6 +57,22 @@ def detect_session(session: SessionFrames, cal: CalibrationSettings, progress: b
         row.update({c: float(v) for c, v in zip(POSE_NAMES, pose_EF)})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def session_depth_offset(det: pd.DataFrame, usable: np.ndarray) -> dict | None:
+    """The depth's offset over the usable frames' boards (:class:`eegexp.calibration.depth.DepthOffset`) as
+    handeye.json records it; None, with a warning, where no board showed enough depth pixels."""
+    d = det.set_index("frame").loc[usable]
+    d = d[np.isfinite(d["depth_offset_mm"].to_numpy(dtype=float))]
+    if d.empty:
+        log.warning("no calibration board showed enough depth pixels: the depth's offset is not measured")
+        return None
+    off = DepthOffset(d.index.to_numpy(), d["depth_offset_mm"].to_numpy(dtype=float), d["depth_pixels"].to_numpy())
+    err = off.stderr_mm
+    log.info("depth offset: the depth reads %+.2f mm %s the boards' planes (standard error %s, %d frames)",
+             off.offset_mm, "beyond" if off.offset_mm >= 0 else "short of",
+             f"{err:.2f} mm" if np.isfinite(err) else "unknown", len(off.frames))
+    return {"offset_mm": off.offset_mm, "stderr_mm": err if np.isfinite(err) else None, "frames": len(off.frames)}
 
 
 def split_pairs(usable: np.ndarray, n_solve: int, n_eval: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -124,6 +146,7 @@ def calibrate_session(session: SessionFrames, cal: CalibrationSettings, seed: in
             "eval": [int(i) for i in held_out],
             "dropped": [{"frame": int(r.frame), "reason": r.reason} for r in det.itertuples() if r.use == "dropped"],
         },
+        "depth": session_depth_offset(det, usable),
         "errors": {m: results[m]["errors"] for m in results},
         "methods": {m: {"T_R_K": results[m]["T_R_K"].tolist(), "T_EF_CB": results[m]["T_EF_CB"].tolist()} for m in results},
     }

@@ -281,6 +281,7 @@ class LabelsConf:
     fiducial_views: Optional[int] = _f(MISSING, ge=1, le=50)  # the simulated digitizer takes the fiducials in this
     # many frames (null: the reference frame's alone); the phantom fuses them (its fiducials, the refined labels')
     digitizer_noise_mm: Optional[float] = _f(MISSING, ge=0)  # the simulated digitizer's error per axis (null: none)
+    depth_offset: bool = MISSING  # the calibration's measured depth offset taken out of the depth the label stages read
 
 
 @dataclass
@@ -402,6 +403,7 @@ class LocalizeConf:
     calibration_frames: int = _f(MISSING, ge=1)
     registration: str = _f(MISSING, choices=("images", "flange", "truth"))
     handeye: str = MISSING
+    depth_offset: bool = MISSING  # localize.handeye's measured depth offset taken out of the session's depth
     fiducials: str = _f(MISSING, choices=("auto", "head", "marked", "none"))
     fiducials_file: Optional[str] = MISSING
     subject: Optional[str] = MISSING

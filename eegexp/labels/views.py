@@ -170,8 +170,11 @@ def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radiu
     are the dome, and their height-weighted centroid its axis (a symmetric dome: unbiased); the apex
     is where the axis leaves the surface. A fusion rounds the dome off (measured ~1 mm low on a 3 mm dome),
     so where the cap's ``dome_height_mm`` is known the apex is that far above the base surface on the
-    axis. Repeated from the point found (the estimate may be off by ``search_mm``). Returns the apexes
-    and the dome heights measured (NaN: no dome found; the estimate kept)."""
+    axis: the scalp's height there from a quadric fitted to the ring (:func:`_height_at`). The sphere
+    would not do for that: fitted algebraically to a ring 8-17 mm wide, it comes out 37-64 mm in radius
+    on a head whose scalp curves at 60-150 mm there, and bulges 0.6 mm above it under the dome.
+    Repeated from the point found (the estimate may be off by ``search_mm``). Returns the apexes and the
+    dome heights measured (NaN: no dome found; the estimate kept)."""
     P = np.asarray(model_points, dtype=float)
     out = np.asarray(estimates_EF, dtype=float).copy()
     heights = np.full(len(out), np.nan)
@@ -201,11 +204,10 @@ def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radiu
             sel = off < 1.5
             if not np.any(sel):
                 break
-            top = np.argsort(-along[sel])[:3]
-            c = axis_pt + float(np.mean(along[sel][top])) * n
-            heights[i] = float(np.linalg.norm(c - center) - radius)
-            if dome_height_mm is not None:
-                c = center + (radius + float(dome_height_mm)) * n
+            top = float(np.mean(along[sel][np.argsort(-along[sel])[:3]]))
+            base = _height_at(ring, axis_pt, n)
+            heights[i] = top - base
+            c = axis_pt + (top if dome_height_mm is None else base + float(dome_height_mm)) * n
             ok = True
         if ok:
             out[i] = c
@@ -234,6 +236,20 @@ def scalp_normals(model_points: np.ndarray, points_EF: np.ndarray, normals_EF: n
         n /= np.linalg.norm(n)
         out[i] = n if n @ out[i] >= 0 else -n
     return out
+
+
+def _height_at(points: np.ndarray, origin: np.ndarray, normal: np.ndarray) -> float:
+    """The height along ``normal`` at ``origin`` of a surface sampled by ``points`` around it: a quadric height
+    field over the plane normal to ``normal``, fitted by least squares (linear in its six coefficients, so
+    noise along the normal leaves it unbiased), evaluated at ``origin``."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(normal, a)
+    x /= np.linalg.norm(x)
+    y = np.cross(normal, x)
+    q = points - origin
+    u, v, w = q @ x, q @ y, q @ normal
+    A = np.c_[np.ones_like(u), u, v, u * u, u * v, v * v]
+    return float(np.linalg.lstsq(A, w, rcond=None)[0][0])
 
 
 def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:

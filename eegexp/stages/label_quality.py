@@ -29,11 +29,12 @@ from ..artifacts.labels import read_labels, write_quality
 from ..artifacts.layout import CaptureDir, LabelsDir
 from ..artifacts.phantom import read_phantom, read_registration
 from ..artifacts.report import write_figure
+from ..calibration.depth import with_depth_offset
 from ..config import target_names, uses_phantom
 from ..labels.quality import frame_error_figure, quality_table
 from ..labels.transfer import generate_labels
 from . import CONF_PATH, run_app, run_stage
-from .inputs import transfer_inputs
+from .inputs import label_depth_offset, transfer_inputs
 
 log = logging.getLogger("eegexp.label_quality")
 
@@ -109,10 +110,11 @@ def compare_methods(cfg: DictConfig, test: CaptureDir, reg: pd.DataFrame, names:
     """The test session's labels by each method of :func:`variants`, from the same inputs: the
     registration table's poses (the labels stage's registrations) and the phantom's electrodes."""
     lc = cfg.labels
+    depth_offset = label_depth_offset(lc)
     T_R_K, reference, T_R_EF_ref, _ = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
-                                                      cfg.capture.workspace.center)
+                                                      cfg.capture.workspace.center, depth_offset)
     _, ph = read_phantom(lc.phantom, names)
-    session = cap.session_frames(test)
+    session = with_depth_offset(cap.session_frames(test), depth_offset)
     reg = reg.set_index("frame").loc[session.frames]
     T_M_K_used = cap.poses(reg.reset_index(), "")
     T_M_K_eq2 = np.linalg.inv(session.T_R_EF) @ T_R_K

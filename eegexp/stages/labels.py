@@ -22,6 +22,7 @@ from ..artifacts.annotations import read_reference_json
 from ..artifacts.labels import write_labels
 from ..artifacts.layout import LabelsDir
 from ..artifacts.phantom import read_phantom, write_registration
+from ..calibration.depth import with_depth_offset
 from ..config import uses_phantom
 from ..core import geometry as geo
 from ..core.data import FIDUCIALS
@@ -29,7 +30,7 @@ from ..labels.registration import register_session
 from ..labels.settings import RefineSettings
 from ..labels.transfer import generate_labels, with_fiducials
 from . import CONF_PATH, run_app, run_stage, settings
-from .inputs import transfer_inputs
+from .inputs import label_depth_offset, transfer_inputs
 
 log = logging.getLogger("eegexp.labels")
 
@@ -37,12 +38,14 @@ log = logging.getLogger("eegexp.labels")
 def labels(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
+    depth_offset = label_depth_offset(lc)
     T_R_K, reference, T_R_EF_ref, ref_session = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir,
-                                                                names, cfg.capture.workspace.center)
+                                                                names, cfg.capture.workspace.center, depth_offset)
     if lc.fiducials:  # NAS, LPA, RPA: targets beside the electrodes
         reference = with_fiducials(reference, read_reference_json(lc.reference), T_R_K, ref_session, str(lc.reference))
     same = Path(lc.capture_dir).resolve() == Path(lc.reference_capture_dir).resolve()
-    session = ref_session if same else cap.session_frames(lc.capture_dir)  # frames.csv, the camera; images on demand
+    # frames.csv, the camera; images on demand
+    session = ref_session if same else with_depth_offset(cap.session_frames(lc.capture_dir), depth_offset)
     T_R_EF = session.T_R_EF
     T_M_K = geo.inv(T_R_EF) @ T_R_K  # eq. (2) in the model frame M (EF as the calibration sees it)
     regs = None

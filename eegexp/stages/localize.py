@@ -30,11 +30,12 @@ from ..artifacts import capture as cap
 from ..artifacts import localize as art
 from ..artifacts import runs
 from ..artifacts.annotations import read_fiducial_marks
-from ..artifacts.calibration import read_handeye
+from ..artifacts.calibration import depth_offset_for, read_handeye
 from ..artifacts.dataset import read_dataset
 from ..artifacts.labels import read_parquet
 from ..artifacts.layout import CaptureDir, Layout, LocalizeDir
 from ..artifacts.report import write_figure, write_text
+from ..calibration.depth import with_depth_offset
 from ..core import geometry as geo
 from ..core.camera import PinholeCamera
 from ..core.data import FIDUCIALS, SessionFrames, electrode_index, to_array
@@ -73,6 +74,16 @@ def session_of(lc: DictConfig) -> SessionFrames:
         raise ConfigError(f"localize.frames: {missing} are not frames of {folder}")
     keep = np.isin(session.frames, want)
     return dataclasses.replace(session, frames=session.frames[keep], poses=session.poses[keep])
+
+
+def depth_corrected(lc: DictConfig, session: SessionFrames) -> SessionFrames:
+    """``session`` with ``localize.handeye``'s measured depth offset taken out of its depth, where
+    ``localize.depth_offset`` asks for it (as the labels stages take it out: ``labels.depth_offset``)."""
+    if not lc.depth_offset:
+        return session
+    off = depth_offset_for(lc.handeye, "localize.depth_offset")
+    log.info("depth: %+.2f mm taken out of every frame (%s's measured offset, localize.depth_offset)", off, lc.handeye)
+    return with_depth_offset(session, off)
 
 
 def network(cfg: DictConfig, session: SessionFrames) -> tuple[dict, Path]:
@@ -309,7 +320,7 @@ def run(cfg: DictConfig, progress: bool = True) -> Path:
         raise ConfigError(f"localize.formats: {unknown} unknown (known: {list(FORMATS)})")
     subject = bids_label(lc.subject or re.sub(r"[^A-Za-z0-9]", "", Path(lc.input).name) or "01", "localize.subject")
     ses = bids_label(lc.bids_session, "localize.bids_session") if lc.bids_session else None
-    session = session_of(lc)
+    session = depth_corrected(lc, session_of(lc))
     clicks = clicked_fiducials(lc)
     if lc.source == "network":
         ck, source = network(cfg, session)

@@ -27,7 +27,7 @@ from ..labels.phantom import build_phantom
 from ..labels.registration import solve_T_R_K, transform_difference
 from ..labels.settings import FuseSettings, RefineSettings, ViewSettings
 from . import CONF_PATH, run_app, run_stage, settings
-from .inputs import transfer_inputs
+from .inputs import label_depth_offset, transfer_inputs
 
 log = logging.getLogger("eegexp.phantom")
 
@@ -42,7 +42,7 @@ def phantom(cfg: DictConfig, progress: bool = True) -> Path:
     lc = cfg.labels
     names = list(cfg.eeg_cap.electrodes)
     T_R_K, ref, T_R_EF_ref, session = transfer_inputs(lc.handeye, lc.reference, lc.reference_capture_dir, names,
-                                                      cfg.capture.workspace.center)
+                                                      cfg.capture.workspace.center, label_depth_offset(lc))
     vs = settings(ViewSettings, lc.views)
     raw = read_reference_json(lc.reference)
     marks = [(n, fr, p) for n, views in fiducial_marks(raw, lc.reference).items() for fr, p in views] \

@@ -52,6 +52,16 @@ def test_calibrate_stage_artifacts(calibrated):
     dt, dr = geo.pose_distance(T_R_K, np.array(truth["T_R_K"]))
     assert dt < 15.0 and dr < 1.0
     assert (rep["position_mm_mean"] < 10).all() and (rep["rotation_deg_mean"] < 2).all()
+    # the depth's offset over the boards: each frame's median from thousands of pixels, their mean near the
+    # simulated camera's 1 mm bias within what PnP's distance error (about a millimetre a frame) leaves
+    from eegexp.artifacts.calibration import read_depth_offset
+
+    assert (det["depth_pixels"] > 1000).all() and det["depth_offset_mm"].notna().all()
+    depth = handeye["depth"]
+    assert depth["frames"] == 14 and 0.1 < depth["stderr_mm"] < 0.8
+    assert abs(depth["offset_mm"] - 1.0) < 3 * depth["stderr_mm"]
+    assert read_depth_offset(out / "handeye.json") == depth["offset_mm"]
+    np.testing.assert_allclose(depth["offset_mm"], det["depth_offset_mm"].mean())
 
 
 def test_calibrate_select_a_method(calibrated):

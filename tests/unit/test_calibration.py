@@ -179,3 +179,24 @@ def test_depth_offset_recovered_from_boards_and_a_frame_without_one_left_out(rng
     assert abs(depth_offset(range(5), depths, closer, PINHOLE, (8, 5), 40.0).offset_mm - 3.4) < 0.15
     with pytest.raises(ValueError, match="no frame shows the board"):
         depth_offset([5], [depths[0]], [away], PINHOLE, (8, 5), 40.0)
+
+
+def test_a_depth_offset_is_taken_out_of_a_sessions_depth_and_no_measurement_stays_none():
+    import dataclasses
+    import pickle
+
+    from eegexp.calibration.depth import OffsetDepth, with_depth_offset
+    from eegexp.core.data import SessionFrames
+
+    raw = np.array([[0, 1000], [1001, 2]], dtype=np.uint16)
+    frames = {3: raw}
+    session = SessionFrames("s", np.array([3]), np.zeros((1, 6)), None, frames.get, frames.get, str)
+    assert with_depth_offset(session, None) is session and with_depth_offset(session, 0.0) is session
+    out = with_depth_offset(session, 2.4)
+    assert isinstance(out.load_depth, OffsetDepth) and out.load_color is session.load_color
+    d = out.load_depth(3)
+    assert d.dtype == np.float32
+    np.testing.assert_allclose(d, [[0.0, 997.6], [998.6, 0.0]], atol=1e-3)  # 0 stays 0; 2 - 2.4 is no depth
+    again = pickle.loads(pickle.dumps(out.load_depth))  # worker processes load their own frames
+    np.testing.assert_array_equal(again(3), d)
+    assert dataclasses.replace(out, frames=np.array([3])).load_depth is out.load_depth

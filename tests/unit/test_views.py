@@ -70,3 +70,27 @@ def test_the_scalp_normal_under_a_click_comes_from_the_fused_surface_not_from_th
     assert angle(click_normal, expect) > 25
     assert angle(out[0], expect) < 1.0
     np.testing.assert_array_equal(out[1], [0.0, 0.0, 1.0])
+
+
+def test_a_dome_snapped_on_a_fused_scalp_stands_its_height_above_the_scalp_not_above_a_fitted_sphere(rng):
+    """A head of radius 80 mm sampled as a fused surface (0.4 mm of noise along the normal) with a 3 mm dome of
+    radius 6 mm on it: the snap from an estimate 2.5 mm to the side puts the apex on the dome's axis and its
+    height above the scalp within 0.3 mm. (A sphere fitted algebraically to the ring around the dome comes out
+    small and stands a millimetre above the scalp under it: the apex set on it was 1.0 mm out.)"""
+    from eegexp.labels.views import snap_to_domes
+
+    d = rng.normal(size=(60000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    surface = 80.0 * d
+    axis = np.array([0.0, 0.6, 0.8])
+    lateral = 80.0 * np.linalg.norm(np.cross(d, axis), axis=1)
+    on = (d @ axis > 0) & (lateral < 6.0)
+    cap_radius = (6.0**2 + 3.0**2) / (2 * 3.0)  # the spherical cap of base radius 6 and height 3
+    surface[on] += (np.sqrt(cap_radius**2 - lateral[on] ** 2) - (cap_radius - 3.0))[:, None] * d[on]
+    surface += 0.4 * rng.standard_normal(len(d))[:, None] * d
+    apex = 83.0 * axis
+    out, heights = snap_to_domes(surface, (apex + [2.5, 0.0, 0.0])[None], 6.0, 3.0)
+    err = out[0] - apex
+    assert abs(err @ axis) < 0.3
+    assert np.linalg.norm(err - (err @ axis) * axis) < 1.0
+    assert 2.5 < heights[0] < 3.6  # measured above the scalp: the dome's height, less what noise rounds off

@@ -11,6 +11,8 @@ rule localize:
         # the run's training frames: the int8 runtimes' ranges, and the held-out frames its fiducials' error is
         # measured on
         dataset=lambda wc: [L.dataset("train").meta] if CFG.localize.source == "network" else [],
+        # localize.depth_offset: the calibration's measured depth offset taken out of the session's depth
+        handeye=[CFG.localize.handeye] if CFG.localize.depth_offset else [],
         code=stage_code("localize"),
     output:
         montage=L.localize("{session}").montage,
