@@ -101,11 +101,11 @@ class OffsetDepth:
     depth in mm as float32 (the captured images are whole millimetres; the offset is not), 0 where there
     is no measurement. Picklable, as the reader it wraps, for worker processes."""
 
-    load: Callable[[int], np.ndarray]
+    depth_of: Callable[[int], np.ndarray]
     offset_mm: float
 
     def __call__(self, frame: int) -> np.ndarray:
-        d = np.asarray(self.load(frame), dtype=np.float32)
+        d = np.asarray(self.depth_of(frame), dtype=np.float32)
         z = d - np.float32(self.offset_mm)
         return np.where((d > 0) & (z > 0), z, np.float32(0.0))
 
