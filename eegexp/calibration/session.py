@@ -69,8 +69,8 @@ def session_depth_offset(det: pd.DataFrame, usable: np.ndarray) -> dict | None:
         return None
     off = DepthOffset(d.index.to_numpy(), d["depth_offset_mm"].to_numpy(dtype=float), d["depth_pixels"].to_numpy())
     err = off.stderr_mm
-    log.info("depth offset: the depth reads %+.2f mm %s the boards' planes (standard error %s, %d frames)",
-             off.offset_mm, "beyond" if off.offset_mm >= 0 else "short of",
+    log.info("depth offset: the depth reads %.2f mm %s the boards' planes (standard error %s, %d frames)",
+             abs(off.offset_mm), "beyond" if off.offset_mm >= 0 else "short of",
              f"{err:.2f} mm" if np.isfinite(err) else "unknown", len(off.frames))
     return {"offset_mm": off.offset_mm, "stderr_mm": err if np.isfinite(err) else None, "frames": len(off.frames)}
 

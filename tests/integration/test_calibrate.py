@@ -90,3 +90,28 @@ def test_calibrate_fails_cleanly_on_a_missing_frame(calibrated, tmp_path):
     with pytest.raises(ArtifactError, match="000003_color.png"):
         calibrate(cfg, progress=False)
     assert not (tmp_path / "out" / "handeye.json").exists()
+
+
+def test_the_label_stages_take_the_measured_depth_offset_out_and_name_a_calibration_without_one(calibrated, tmp_path):
+    from types import SimpleNamespace
+
+    from eegexp.artifacts.capture import session_frames
+    from eegexp.core.errors import ArtifactError
+    from eegexp.stages.inputs import label_depth_offset
+
+    root, handeye = calibrated
+    path = root / "calibration" / "handeye.json"
+    assert label_depth_offset(SimpleNamespace(depth_offset=False, handeye=str(path))) is None
+    off = label_depth_offset(SimpleNamespace(depth_offset=True, handeye=str(path)))
+    assert off == handeye["depth"]["offset_mm"]
+    from eegexp.calibration.depth import with_depth_offset
+
+    session = session_frames(root / "capture" / "calib")
+    raw, taken = session.load_depth(0), with_depth_offset(session, off).load_depth(0)
+    seen = raw > off
+    np.testing.assert_allclose(taken[seen], raw[seen] - off, rtol=0, atol=1e-3)
+    assert (taken[~seen] == 0).all()
+    old = tmp_path / "handeye.json"  # one written before the calibration measured the offset
+    old.write_text(json.dumps({k: v for k, v in handeye.items() if k != "depth"}))
+    with pytest.raises(ArtifactError, match=r"handeye.json: no measured depth offset .*labels.depth_offset=true"):
+        label_depth_offset(SimpleNamespace(depth_offset=True, handeye=str(old)))
