@@ -15,10 +15,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from eegexp.artifacts import capture as cap
-from eegexp.artifacts.calibration import DETECTIONS
+from eegexp.artifacts.calibration import read_detections
 from eegexp.artifacts.jsonfiles import read_json
 from eegexp.artifacts.layout import Layout
 from eegexp.calibration.depth import depth_offset
@@ -33,12 +32,8 @@ def main() -> None:
     path = L.calibration.detections
     if not path.exists():
         sys.exit(f"{path}: no calibration yet (snakemake ... -- {L.calibration.handeye})")
-    det = pd.read_csv(path, keep_default_na=False, na_values={c.name: [""] for c in DETECTIONS.columns
-                                                               if c.dtype == "float"})
-    missing = [c.name for c in DETECTIONS.columns if c.name not in det.columns]
-    if missing:
-        sys.exit(f"{path}: missing column(s) {missing}")
-    det = det[det["found"].astype(str).eq("True") & det["reason"].isin(["", "spare"])]
+    det = read_detections(path)
+    det = det[det["found"] & det["reason"].isin(["", "spare"])]
     capture_dir = Path(cfg.calibration.capture_dir)
     session = cap.session_frames(capture_dir)
     cb = cfg.calibration.checkerboard

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -64,12 +65,12 @@ DETECTIONS = FileSpec(
     columns=(
         Column("frame", "int", "", "frame number"),
         Column("found", "bool", "", "checkerboard detected"),
-        Column("reprojection_px", "float", "px", "PnP reprojection RMS (empty: not found)"),
-        Column("reason", "str", "", "why the frame was dropped (empty: used)"),
+        Column("reprojection_px", "float", "px", "PnP reprojection RMS (empty: not found)", nullable=True),
+        Column("reason", "str", "", "why the frame was dropped (empty: used)", nullable=True),
         Column("depth_offset_mm", "float", "mm", "median of measured minus expected depth over the board's inner "
                "corners (empty: not found, or under 200 depth pixels)", nullable=True),
         Column("depth_pixels", "int", "", "the depth pixels that median is of"),
-        *pose_columns("K_", "K", "CB"),
+        *(dataclasses.replace(c, nullable=True) for c in pose_columns("K_", "K", "CB")),  # empty: not found
         *pose_columns(),
         Column("use", "str", "", "solve, eval or dropped"),
     ),
@@ -144,6 +145,12 @@ def write_report(path: str | Path, report: pd.DataFrame) -> Path:
 
 def read_report(path: str | Path) -> pd.DataFrame:
     return check_table(read_csv(path), REPORT, path)
+
+
+def read_detections(path: str | Path) -> pd.DataFrame:
+    """detections.csv, checked; ``reason`` "" where the frame was used."""
+    df = check_table(read_csv(path), DETECTIONS, path)
+    return df.assign(reason=df["reason"].fillna(""))
 
 
 def write_detections(path: str | Path, detections: pd.DataFrame) -> Path:

@@ -31,7 +31,7 @@ def calibrated(tmp_path_factory):
     return root, calibrate(cfg, progress=False)
 
 
-def test_calibrate_stage_artifacts(calibrated):
+def test_calibrate_stage_artifacts(calibrated, tmp_path):
     from eegexp.artifacts.calibration import read_handeye as load_handeye
 
     root, handeye = calibrated
@@ -54,7 +54,7 @@ def test_calibrate_stage_artifacts(calibrated):
     assert (rep["position_mm_mean"] < 10).all() and (rep["rotation_deg_mean"] < 2).all()
     # the depth's offset over the boards: each frame's median from thousands of pixels, their mean near the
     # simulated camera's 1 mm bias within what PnP's distance error (about a millimetre a frame) leaves
-    from eegexp.artifacts.calibration import read_depth_offset
+    from eegexp.artifacts.calibration import read_depth_offset, read_detections
 
     assert (det["depth_pixels"] > 1000).all() and det["depth_offset_mm"].notna().all()
     depth = handeye["depth"]
@@ -62,6 +62,13 @@ def test_calibrate_stage_artifacts(calibrated):
     assert abs(depth["offset_mm"] - 1.0) < 3 * depth["stderr_mm"]
     assert read_depth_offset(out / "handeye.json") == depth["offset_mm"]
     np.testing.assert_allclose(depth["offset_mm"], det["depth_offset_mm"].mean())
+    # read back through its spec: a frame whose board was not found has empty cells, and passes
+    det.loc[0, ["found", "reprojection_px", "depth_offset_mm", "K_x", "K_rz"]] = [False, np.nan, np.nan, np.nan, np.nan]
+    det["reason"] = det["reason"].astype(object)
+    det.loc[0, ["reason", "use", "depth_pixels"]] = ["board not found", "dropped", 0]
+    det.to_csv(tmp_path / "detections.csv", index=False)
+    back = read_detections(tmp_path / "detections.csv")
+    assert (back["reason"] == "").sum() == 13 and not back.loc[0, "found"] and back["found"].sum() == 13
 
 
 def test_calibrate_select_a_method(calibrated):
