@@ -154,7 +154,7 @@ def build_phantom(session: SessionFrames, T_R_K: np.ndarray, ref: Reference, T_R
                                   radius, v, least)
         points, n_views, spread = est["points_EF"], est["n_views"], est["spread_mm"]
         if v.snap and s.model == "fused":
-            points, dome = snap_to_domes(model.points, points, electrode_radius_mm, electrode_height_mm)
+            points, dome = snap_to_domes(model.points, points, n_v, electrode_radius_mm, electrode_height_mm)
         solved += [(T_R_EF[i], g.T_EF_K) for i, g in zip(idx, regs) if g.accepted]
         record_frames["views"] = [int(x) for x in fr]
     return Phantom(model, T_EF_K_ref, clicks_M, n_M, points, n_views, spread, dome, carried, record_frames, solved,

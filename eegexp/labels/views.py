@@ -60,19 +60,26 @@ def detect(reg_rgb: np.ndarray, points_K: np.ndarray, predicted_K: np.ndarray, s
     """One electrode in one frame: the 3D point (K, mm) at the sub-pixel centroid of its blob, or None.
 
     ``reg_rgb`` (h, w, 3) the registered color of a window whose top-left pixel is ``uv0``,
-    ``points_K`` (h, w, 3) its cloud (NaN: no depth). The blob: pixels near-grey and lit (min over
-    max channel at least ``min_whiteness``: the electrodes are light grey, the cap blue, skin warm),
-    with a 3D point within ``search_mm`` of the prediction; the largest 8-connected one."""
+    ``points_K`` (h, w, 3) its cloud (NaN: no depth). The blobs: 8-connected pixels near-grey and lit
+    (min over max channel at least ``min_whiteness``: the electrodes are light grey, the cap blue, skin
+    warm) with depth, within twice ``search_mm`` of the prediction; the electrode's is the largest of
+    those with a pixel within ``search_mm`` of it, whole. A blob cut at ``search_mm`` would pull its
+    centroid toward the prediction, and an electrode whose estimate is as far off as its click (a
+    lateral one, clicked askew) would show too few pixels inside to be found at all."""
     import cv2
 
     rgb = reg_rgb.astype(float)
     mx, mn = rgb.max(-1), rgb.min(-1)
-    near = np.sum((points_K - predicted_K) ** 2, axis=-1) < s.search_mm**2  # False where NaN
-    mask = (near & (mx > 30) & (mn >= s.min_whiteness * mx)).astype(np.uint8)
+    d2 = np.sum((points_K - predicted_K) ** 2, axis=-1)  # NaN where there is no depth
+    near, around = d2 < s.search_mm**2, d2 < (2.0 * s.search_mm) ** 2  # False where NaN
+    mask = (around & (mx > 30) & (mn >= s.min_whiteness * mx)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    touching = np.unique(lab[near & (lab > 0)])
+    if not len(touching):
+        return None
+    k = int(touching[np.argmax(stats[touching, cv2.CC_STAT_AREA])])
     if stats[k, cv2.CC_STAT_AREA] < s.min_pixels:
         return None
     return blob_point(points_K, *np.nonzero(lab == k), camera, uv0)
@@ -160,21 +167,23 @@ def _combine(dets: np.ndarray, fallback: np.ndarray, s: ViewSettings) -> tuple[n
     return out, n_views, spread
 
 
-def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radius_mm: float,
+def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, normals_EF: np.ndarray, dome_radius_mm: float,
                   dome_height_mm: float | None = None, search_mm: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
     """Each estimate moved to the apex of the electrode's dome on a fused surface (N, 3), EF.
 
     The color blob's centroid comes through the color-to-depth registration, whose error (the
-    factory T_K_C) shifts it; the surface has no such error. Around the estimate, a sphere fitted to
-    the scalp in a ring outside the dome gives the base surface and its normal; the points above it
-    are the dome, and their height-weighted centroid its axis (a symmetric dome: unbiased); the apex
-    is where the axis leaves the surface. A fusion rounds the dome off (measured ~1 mm low on a 3 mm dome),
-    so where the cap's ``dome_height_mm`` is known the apex is that far above the base surface on the
-    axis: the scalp's height there from a quadric fitted to the ring (:func:`_height_at`). The sphere
-    would not do for that: fitted algebraically to a ring 8-17 mm wide, it comes out 37-64 mm in radius
-    on a head whose scalp curves at 60-150 mm there, and bulges 0.6 mm above it under the dome.
-    Repeated from the point found (the estimate may be off by ``search_mm``). Returns the apexes and the
-    dome heights measured (NaN: no dome found; the estimate kept)."""
+    factory T_K_C) shifts it; the surface has no such error. Around the estimate, a quadric height field
+    fitted to the scalp in a ring outside the dome (over the ring's own plane, on the side of the
+    estimate's normal in ``normals_EF`` (N, 3)) is the base surface: the points above it are the dome,
+    and their height-weighted centroid its axis (a symmetric dome: unbiased), along the base's normal
+    there; the apex is where the axis leaves the surface. A fusion rounds the dome off (measured ~1 mm low
+    on a 3 mm dome), so where the cap's ``dome_height_mm`` is known the apex is that far above the base
+    surface on the axis. A sphere would not do for the base: fitted algebraically to a ring 8-17 mm wide,
+    it comes out 37-64 mm in radius on a head whose scalp curves at 60-150 mm there, bulges 0.6 mm above
+    it under the dome, and where the fused scalp is rough (a lateral electrode, fused from grazing views)
+    shrinks to the ring's size and leaves no point above it. Repeated from the point found (the estimate
+    may be off by ``search_mm``). Returns the apexes and the dome heights measured (NaN: no dome found;
+    the estimate kept)."""
     P = np.asarray(model_points, dtype=float)
     out = np.asarray(estimates_EF, dtype=float).copy()
     heights = np.full(len(out), np.nan)
@@ -187,16 +196,16 @@ def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radiu
             ring = P[(d > r_in) & (d < r_out)]
             if len(ring) < 20:
                 break
-            center, radius = _fit_sphere(ring)
             near = P[d < dome_radius_mm + search_mm]
-            h = np.linalg.norm(near - center, axis=1) - radius  # height above the base surface
-            dome = near[h > 0.3 * np.nanmax(h)] if np.any(h > 0) else near[:0]
-            if len(dome) < 5:
+            base = _Quadric(ring, c, _plane_normal(ring, normals_EF[i]))
+            h = base.height(near)
+            if not np.any(h > 0):
                 break
-            w = h[h > 0.3 * np.nanmax(h)]
-            axis_pt = (dome * w[:, None]).sum(0) / w.sum()
-            n = axis_pt - center
-            n /= np.linalg.norm(n)
+            keep = h > 0.3 * h.max()
+            if keep.sum() < 5:
+                break
+            axis_pt = (near[keep] * h[keep, None]).sum(0) / h[keep].sum()
+            n = base.normal_at(axis_pt)
             # where the axis leaves the surface: the points near the axis line, the farthest out along it
             rel = near - axis_pt
             along = rel @ n
@@ -205,9 +214,9 @@ def snap_to_domes(model_points: np.ndarray, estimates_EF: np.ndarray, dome_radiu
             if not np.any(sel):
                 break
             top = float(np.mean(along[sel][np.argsort(-along[sel])[:3]]))
-            base = _height_at(ring, axis_pt, n)
-            heights[i] = top - base
-            c = axis_pt + (top if dome_height_mm is None else base + float(dome_height_mm)) * n
+            scalp = _height_at(ring, axis_pt, n)
+            heights[i] = top - scalp
+            c = axis_pt + (top if dome_height_mm is None else scalp + float(dome_height_mm)) * n
             ok = True
         if ok:
             out[i] = c
@@ -239,17 +248,54 @@ def scalp_normals(model_points: np.ndarray, points_EF: np.ndarray, normals_EF: n
 
 
 def _height_at(points: np.ndarray, origin: np.ndarray, normal: np.ndarray) -> float:
-    """The height along ``normal`` at ``origin`` of a surface sampled by ``points`` around it: a quadric height
-    field over the plane normal to ``normal``, fitted by least squares (linear in its six coefficients, so
-    noise along the normal leaves it unbiased), evaluated at ``origin``."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(normal, a)
-    x /= np.linalg.norm(x)
-    y = np.cross(normal, x)
-    q = points - origin
-    u, v, w = q @ x, q @ y, q @ normal
-    A = np.c_[np.ones_like(u), u, v, u * u, u * v, v * v]
-    return float(np.linalg.lstsq(A, w, rcond=None)[0][0])
+    """The height along ``normal`` at ``origin`` of a surface sampled by ``points`` around it (:class:`_Quadric`)."""
+    return float(_Quadric(points, origin, normal).coef[0])
+
+
+def _plane_normal(points: np.ndarray, side: np.ndarray) -> np.ndarray:
+    """The normal of the plane that fits ``points`` (M, 3) best, on the side of ``side``."""
+    n = np.linalg.svd(points - points.mean(0), full_matrices=False)[2][2]
+    return n if n @ side >= 0 else -n
+
+
+class _Quadric:
+    """A quadric height field ``w = f(u, v)`` over the plane through ``origin`` normal to ``normal``, fitted to
+    ``points`` (M, 3) by least squares (linear in its six coefficients, so noise along the normal leaves it
+    unbiased), then again without the points more than three robust deviations off it (a fused surface's
+    stray layer or pit)."""
+
+    def __init__(self, points: np.ndarray, origin: np.ndarray, normal: np.ndarray):
+        a = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(normal, a)
+        x /= np.linalg.norm(x)
+        self.origin, self.axes = np.asarray(origin, dtype=float), np.stack([x, np.cross(normal, x), normal])
+        u, v, w = self._local(points)
+        A = self._terms(u, v)
+        self.coef = np.linalg.lstsq(A, w, rcond=None)[0]
+        res = w - A @ self.coef
+        fit = np.abs(res - np.median(res)) <= 3.0 * 1.4826 * np.median(np.abs(res - np.median(res))) + 1e-9
+        if 6 <= fit.sum() < len(w):
+            self.coef = np.linalg.lstsq(A[fit], w[fit], rcond=None)[0]
+
+    def _local(self, points: np.ndarray) -> np.ndarray:
+        return ((np.asarray(points, dtype=float) - self.origin) @ self.axes.T).T
+
+    @staticmethod
+    def _terms(u, v) -> np.ndarray:
+        return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """(M,): each point's height above the surface, along the plane's normal."""
+        u, v, w = self._local(points)
+        return w - self._terms(u, v) @ self.coef
+
+    def normal_at(self, point: np.ndarray) -> np.ndarray:
+        """The surface's unit normal under ``point`` (3,), on the plane normal's side."""
+        u, v, _ = self._local(np.asarray(point, dtype=float)[None])
+        c = self.coef
+        g = np.array([-(c[1] + 2 * c[3] * u[0] + c[4] * v[0]), -(c[2] + c[4] * u[0] + 2 * c[5] * v[0]), 1.0])
+        n = g @ self.axes
+        return n / np.linalg.norm(n)
 
 
 def _fit_sphere(p: np.ndarray) -> tuple[np.ndarray, float]:

@@ -1,5 +1,6 @@
-"""Which frames each electrode is looked for in (eegexp.labels.views): the most face-on ones, and for an
-electrode that no frame faces squarely its least grazing ones where ``labels.views.fallback_min_cos`` is set."""
+"""Each electrode from many views (eegexp.labels.views): the frames it is looked for in (the most face-on ones,
+and for an electrode that no frame faces squarely its least grazing ones where ``labels.views.fallback_min_cos``
+is set), its blob in each, and its dome's apex on the fused scalp."""
 
 import numpy as np
 
@@ -89,8 +90,74 @@ def test_a_dome_snapped_on_a_fused_scalp_stands_its_height_above_the_scalp_not_a
     surface[on] += (np.sqrt(cap_radius**2 - lateral[on] ** 2) - (cap_radius - 3.0))[:, None] * d[on]
     surface += 0.4 * rng.standard_normal(len(d))[:, None] * d
     apex = 83.0 * axis
-    out, heights = snap_to_domes(surface, (apex + [2.5, 0.0, 0.0])[None], 6.0, 3.0)
+    out, heights = snap_to_domes(surface, (apex + [2.5, 0.0, 0.0])[None], axis[None], 6.0, 3.0)
     err = out[0] - apex
     assert abs(err @ axis) < 0.3
     assert np.linalg.norm(err - (err @ axis) * axis) < 1.0
     assert 2.5 < heights[0] < 3.6  # measured above the scalp: the dome's height, less what noise rounds off
+
+
+def test_a_dome_is_found_on_a_rough_fused_scalp_with_a_pit_in_the_ring_around_it():
+    """A patch of the same head (0.4 mm of noise) with a pit 2.5 mm deep 11 mm from the dome, in the ring the
+    base surface is fitted to, as a lateral electrode's scalp fused from grazing views has: the dome is found
+    and its apex put within 1 mm of the truth on each of ten draws. (The sphere the snap fitted to the ring
+    found no dome on three of them and was 1.4-1.7 mm out on three more.)"""
+    from eegexp.labels.views import snap_to_domes
+
+    axis = np.array([0.0, 0.6, 0.8])
+    side = np.cross(axis, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    pit_centre = 80.0 * (np.cos(0.14) * axis + np.sin(0.14) * side)
+    cap_radius = (6.0**2 + 3.0**2) / (2 * 3.0)
+    apex = 83.0 * axis
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        d = rng.normal(size=(30000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = d[d @ axis > 0.85]
+        surface = 80.0 * d
+        lateral = 80.0 * np.linalg.norm(np.cross(d, axis), axis=1)
+        on = lateral < 6.0
+        surface[on] += (np.sqrt(cap_radius**2 - lateral[on] ** 2) - (cap_radius - 3.0))[:, None] * d[on]
+        surface += 0.4 * rng.standard_normal(len(d))[:, None] * d
+        pit = np.linalg.norm(surface - pit_centre, axis=1) < 3.0
+        surface[pit] -= 2.5 * d[pit]
+        out, heights = snap_to_domes(surface, (apex + [2.5, 0.0, 0.0])[None], axis[None], 6.0, 3.0)
+        assert np.isfinite(heights[0]) and np.linalg.norm(out[0] - apex) < 1.0, (seed, out[0] - apex)
+
+
+def _plane_window(blobs_mm: list[tuple[np.ndarray, float]]):
+    """A Kinect-like depth camera looking at a blue plane 1 m away with light grey discs (centre in K, radius,
+    mm) on it: the whole image as the window, its cloud, its colour."""
+    from eegexp.core.camera import PinholeCamera, RGBDCamera
+
+    cam = PinholeCamera(512, 424, 365.5, 365.5, 254.9, 205.4)
+    camera = RGBDCamera(cam, cam, np.eye(4), name="plane")
+    pts = cam.pixel_rays * 1000.0
+    rgb = np.zeros(pts.shape, dtype=np.uint8)
+    rgb[...] = (40, 60, 160)  # the cap
+    for centre, r in blobs_mm:
+        rgb[np.linalg.norm(pts - centre, axis=-1) < r] = (190, 190, 185)
+    return camera, pts, rgb
+
+
+def test_an_electrode_estimated_farther_off_than_the_search_is_found_whole_not_cut_at_the_search():
+    from eegexp.labels.views import blob_point, detect
+
+    true = np.array([0.0, 0.0, 1000.0])
+    neighbour = np.array([35.0, 0.0, 1000.0])  # the next electrode: a 10-20 cap's spacing on a small head
+    camera, pts, rgb = _plane_window([(true, 5.0), (neighbour, 5.0)])
+    disc = blob_point(pts, *np.nonzero(np.linalg.norm(pts - true, axis=-1) < 5.0), camera, (0, 0))
+    assert np.linalg.norm(disc - true) < 1.0  # ten pixels of 2.7 mm
+    s = ViewSettings(search_mm=9.0, min_pixels=4)
+    # the estimate 7 mm off, toward the neighbour: the blob is found, and its centroid is the whole disc's,
+    # not that of the part of it within 9 mm of the estimate
+    p = detect(rgb, pts, true + [7.0, 0.0, 0.0], s, camera, (0, 0))
+    assert p is not None and np.linalg.norm(p - disc) < 1e-9
+    # 11 mm off, away from the neighbour (as far as a lateral electrode's click): only the disc's rim lies
+    # within the search, and the disc is found whole
+    p = detect(rgb, pts, true - [11.0, 0.0, 0.0], s, camera, (0, 0))
+    assert p is not None and np.linalg.norm(p - disc) < 1e-9
+    # nothing within the search: none, though the neighbour lies within twice it
+    assert detect(rgb, pts, true - [16.0, 0.0, 0.0], s, camera, (0, 0)) is None
+    assert detect(rgb, pts, neighbour - [18.0, 0.0, 0.0], s, camera, (0, 0)) is None
