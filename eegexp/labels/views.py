@@ -55,24 +55,29 @@ def select_views(T_EF_K: np.ndarray, electrodes_EF: np.ndarray, normals_EF: np.n
     return np.array(sorted(pick), dtype=int), least
 
 
+def light_pixels(rgb: np.ndarray, min_whiteness: float) -> np.ndarray:
+    """(h, w) bool: the pixels of a colour image (h, w, 3; any channel order) that are lit and near-grey, as the
+    electrodes are (min over max channel at least ``min_whiteness``; the cap is blue, skin warm)."""
+    c = np.asarray(rgb, dtype=float)
+    mx, mn = c.max(-1), c.min(-1)
+    return (mx > 30) & (mn >= min_whiteness * mx)
+
+
 def detect(reg_rgb: np.ndarray, points_K: np.ndarray, predicted_K: np.ndarray, s: ViewSettings,
            camera: RGBDCamera, uv0: tuple[int, int]) -> np.ndarray | None:
     """One electrode in one frame: the 3D point (K, mm) at the sub-pixel centroid of its blob, or None.
 
     ``reg_rgb`` (h, w, 3) the registered color of a window whose top-left pixel is ``uv0``,
-    ``points_K`` (h, w, 3) its cloud (NaN: no depth). The blobs: 8-connected pixels near-grey and lit
-    (min over max channel at least ``min_whiteness``: the electrodes are light grey, the cap blue, skin
-    warm) with depth, within twice ``search_mm`` of the prediction; the electrode's is the largest of
+    ``points_K`` (h, w, 3) its cloud (NaN: no depth). The blobs: 8-connected light pixels
+    (:func:`light_pixels`, ``min_whiteness``) with depth, within twice ``search_mm`` of the prediction; the electrode's is the largest of
     those with a pixel within ``search_mm`` of it, whole. A blob cut at ``search_mm`` would pull its
     centroid toward the prediction, and an electrode whose estimate is as far off as its click (a
     lateral one, clicked askew) would show too few pixels inside to be found at all."""
     import cv2
 
-    rgb = reg_rgb.astype(float)
-    mx, mn = rgb.max(-1), rgb.min(-1)
     d2 = np.sum((points_K - predicted_K) ** 2, axis=-1)  # NaN where there is no depth
     near, around = d2 < s.search_mm**2, d2 < (2.0 * s.search_mm) ** 2  # False where NaN
-    mask = (around & (mx > 30) & (mn >= s.min_whiteness * mx)).astype(np.uint8)
+    mask = (around & light_pixels(reg_rgb, s.min_whiteness)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None

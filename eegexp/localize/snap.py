@@ -9,7 +9,7 @@ import numpy as np
 from ..core import geometry as geo
 from ..core.camera import RGBDCamera, register_color_to_depth
 from ..labels.registration import crop_window
-from ..labels.views import blob_point
+from ..labels.views import blob_point, light_pixels
 
 
 def light_blobs(depth_mm: np.ndarray, color: np.ndarray, camera: RGBDCamera, center_K: np.ndarray, radius_mm: float,
@@ -23,10 +23,9 @@ def light_blobs(depth_mm: np.ndarray, color: np.ndarray, camera: RGBDCamera, cen
         return np.zeros((0, 3))
     z = np.asarray(depth_mm, dtype=float)[win]
     pts = camera.depth.pixel_rays[win] * np.where(z > 0, z, np.nan)[..., None]
-    rgb = register_color_to_depth(color, depth_mm, camera, window=win).astype(float)
-    mx, mn = rgb.max(-1), rgb.min(-1)
+    rgb = register_color_to_depth(color, depth_mm, camera, window=win)
     inside = np.sum((pts - center_K) ** 2, axis=-1) < radius_mm**2  # False where no depth
-    mask = (inside & (mx > 30) & (mn >= min_whiteness * mx)).astype(np.uint8)
+    mask = (inside & light_pixels(rgb, min_whiteness)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     out = [blob_point(pts, *np.nonzero(lab == k), camera, (win[1].start, win[0].start)) for k in range(1, n)
            if min_pixels <= stats[k, cv2.CC_STAT_AREA] <= max_pixels]
